@@ -1,0 +1,119 @@
+#include <cmath>
+#include <sstream>
+
+#include "ambopt/assembly.hpp"
+#include "pybind.hpp"
+
+using namespace ambopt;
+
+namespace {
+
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+Index as_node(double v, const char* what, Index row) {
+  if (!std::isfinite(v) || v != std::floor(v)) {
+    std::ostringstream msg;
+    msg << what << " row " << row << ": node must be an integer, got " << v;
+    throw InvalidArgument(msg.str());
+  }
+  return static_cast<Index>(v);
+}
+
+Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
+                 const Eigen::Ref<const RowMatrix>& bodies,
+                 const Eigen::Ref<const RowMatrix>& bearings, bool rotary_inertia,
+                 bool shear, double structural_damping) {
+  require_shape("elements", elements.rows(), elements.cols(), elements.rows(), 6);
+  require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
+  require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
+  RotorSpec spec;
+  for (Index i = 0; i < elements.rows(); ++i) {
+    const auto r = elements.row(i);
+    spec.elements.push_back(BeamElement{r(0), r(1), r(2), r(3), r(4), r(5)});
+  }
+  for (Index i = 0; i < bodies.rows(); ++i) {
+    const auto r = bodies.row(i);
+    spec.bodies.push_back(RigidBody{as_node(r(0), "bodies", i), r(1), r(2), r(3)});
+  }
+  for (Index i = 0; i < bearings.rows(); ++i) {
+    const auto r = bearings.row(i);
+    spec.bearings.push_back(Bearing{as_node(r(0), "bearings", i), r(1), r(2)});
+  }
+  spec.rotary_inertia = rotary_inertia;
+  spec.shear = shear;
+  spec.structural_damping = structural_damping;
+  return Rotor(std::move(spec));
+}
+
+}  // namespace
+
+void bind_assembly(py::module_& m) {
+  py::class_<Rotor>(m, "Rotor",
+                    "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
+      .def(py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
+           "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
+           "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
+           "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]")
+      .def_property_readonly("n_nodes", &Rotor::n_nodes)
+      .def_property_readonly("n_dof", &Rotor::n_dof)
+      .def_property_readonly("n_bearings", &Rotor::n_bearings)
+      .def_property_readonly("n_gains", &Rotor::n_gains)
+      .def_property_readonly("bandwidth",
+                             [](const Rotor& r) { return r.mass().bandwidth(); })
+      .def_property_readonly("bearing_dofs",
+                             [](const Rotor& r) {
+                               Eigen::VectorXi d(r.n_bearings());
+                               for (Index b = 0; b < r.n_bearings(); ++b)
+                                 d(b) = static_cast<int>(r.bearing_dof(b));
+                               return d;
+                             })
+      .def("M", &Rotor::M, "mass matrix Mc (dense)")
+      .def("G", [](const Rotor& r) { return r.gyroscopic().dense(); },
+           "gyroscopic matrix G (dense)")
+      .def("Kc", [](const Rotor& r) { return r.structural_stiffness().dense(); },
+           "structural stiffness Kc (dense)")
+      .def("Cc", [](const Rotor& r) { return r.structural_damping().dense(); },
+           "structural damping Cc (dense)")
+      .def("band",
+           [](const Rotor& r, const std::string& which) -> MatrixXd {
+             if (which == "M") return r.mass().data();
+             if (which == "G") return r.gyroscopic().data();
+             if (which == "Kc") return r.structural_stiffness().data();
+             if (which == "Cc") return r.structural_damping().data();
+             throw InvalidArgument("which must be one of 'M', 'G', 'Kc', 'Cc', got '" +
+                                   which + "'");
+           },
+           "which"_a, "lower symmetric band storage: band[i - j, j] = A[i, j]")
+      .def("D", &Rotor::D, "omega"_a, "gains"_a,
+           "D = Cc + Cb(kd) - j omega G (eq. 2-11), omega in rad/s")
+      .def("K", &Rotor::K, "gains"_a, "K = Kc + Kb(kp) (eq. 2-11)")
+      .def("bearing_stiffness", &Rotor::bearing_stiffness, "gains"_a)
+      .def("bearing_damping", &Rotor::bearing_damping, "gains"_a)
+      .def("gain_dof", &Rotor::gain_dof, "m"_a)
+      .def("gain_derivative", &Rotor::gain_derivative, "m"_a);
+
+  m.def(
+      "beam_matrices",
+      [](double length, double ro, double ri, double E, double rho, double G,
+         bool rotary_inertia, bool shear) {
+        const BeamElement e{length, ro, ri, E, rho, G};
+        validate(e);
+        const BeamMatrices bm = beam_matrices(e, rotary_inertia, shear);
+        return py::make_tuple(MatrixXd(bm.mass), MatrixXd(bm.gyro),
+                              MatrixXd(bm.stiffness));
+      },
+      "length"_a, "outer_radius"_a, "inner_radius"_a, "youngs_modulus"_a, "density"_a,
+      "shear_modulus"_a, "rotary_inertia"_a = true, "shear"_a = false,
+      "(mass, gyro, stiffness) 4x4 matrices of one element, DOF [p_a, phi_a, p_b, "
+      "phi_b]");
+  m.def(
+      "ring_body",
+      [](double ro, double ri, double length, double density) {
+        const RigidBody b = ring_body(0, ro, ri, length, density);
+        return py::make_tuple(b.mass, b.polar, b.diametral);
+      },
+      "outer_radius"_a, "inner_radius"_a, "length"_a, "density"_a,
+      "(mass, polar, diametral) of a rigid ring about its centre");
+  m.def("hollow_shear_coefficient", &hollow_shear_coefficient, "outer_radius"_a,
+        "inner_radius"_a, "poisson"_a);
+}

@@ -1,0 +1,65 @@
+#include "ambopt/modal.hpp"
+#include "pybind.hpp"
+
+using namespace ambopt;
+
+void bind_modal(py::module_& m) {
+  m.def(
+      "solve_quadratic",
+      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXcd>& D,
+         const Eigen::Ref<const MatrixXcd>& K, bool vectors) {
+        QuadraticEigen qe;
+        {
+          // Pure Eigen work on arguments already converted: safe without the GIL.
+          py::gil_scoped_release release;
+          qe = solve_quadratic(M, D, K, vectors);
+        }
+        return py::make_tuple(qe.values, qe.vectors);
+      },
+      "M"_a, "D"_a, "K"_a, "vectors"_a = true,
+      "all eigenpairs of (lambda^2 M + lambda D + K) u = 0 (eq. 2-12), unsorted, "
+      "vectors not normalized");
+  m.def(
+      "normalize_modes",
+      [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXcd>& D,
+         const Eigen::Ref<const VectorXcd>& values, MatrixXcd U) {
+        require_shape("D", D.rows(), D.cols(), M.rows(), M.rows());
+        require_shape("M", M.rows(), M.cols(), M.rows(), M.rows());
+        normalize_modes(M, D, values, U);
+        return U;
+      },
+      "M"_a, "D"_a, "values"_a, "U"_a, "u^T (2 lambda M + D) u = 1 (eq. 2-13)");
+  m.def(
+      "label_modes",
+      [](const Eigen::Ref<const VectorXcd>& values) {
+        const ModeLabels l = label_modes(values);
+        return py::make_tuple(l.whirl, l.number, l.order);
+      },
+      "values"_a, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating");
+  m.def(
+      "rotor_modes",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         bool vectors) {
+        ModalSolution s;
+        {
+          py::gil_scoped_release release;  // pure C++ on converted arguments
+          s = rotor_modes(rotor, omega, gains, vectors);
+        }
+        return py::make_tuple(s.values, s.vectors, s.whirl, s.number);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true,
+      "(values, vectors, whirl, number) in label order at omega [rad/s]");
+  m.def(
+      "sweep_speeds",
+      [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+         const Eigen::Ref<const VectorXd>& gains) {
+        SpeedSweep s;
+        {
+          py::gil_scoped_release release;  // pure C++ on converted arguments
+          s = sweep_speeds(rotor, omegas, gains);
+        }
+        return py::make_tuple(s.values, s.whirl, s.number);
+      },
+      "rotor"_a, "omegas"_a, "gains"_a,
+      "(values, whirl, number), each (n_speeds, n_modes), in label order");
+}

@@ -1,0 +1,12 @@
+#include "ambopt/types.hpp"
+#include "pybind.hpp"
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "ambopt compiled core: FE assembly and the complex eigenproblem";
+  // NumericalError derives from RuntimeError; std::invalid_argument maps to
+  // ValueError by pybind11's default translation.
+  py::register_exception<ambopt::NumericalError>(m, "NumericalError",
+                                                 PyExc_RuntimeError);
+  bind_assembly(m);
+  bind_modal(m);
+}

@@ -1,0 +1,97 @@
+// Finite-element assembly of the rotor-bearing system (paper eq. 2-1, 2-21).
+//
+// DOF ordering, fixed for the whole project: node i (0-based, along the shaft) owns
+// the complex DOF 2 i (displacement p = y + j z) and 2 i + 1 (slope phi = dp/dx).
+// Element e joins nodes e and e + 1, so the structural matrices are symmetric and
+// banded with half-bandwidth 3; they are stored in symmetric band form.
+//
+// The rotor is assembled once: Mc, Cc, G, Kc do not depend on speed or gains.
+// Speed and the PD gains enter as cheap diagonal updates:
+//   D = Cc + Cb(kd) - j Omega G,   K = Kc + Kb(kp),
+//   Kb = diag(k_y + kappa kp) and Cb = diag(kappa kd) at the bearing DOF,
+// with kappa = k_i k_s k_c (eq. 2-21); dK/dkp_i = kappa_i e_i e_i^T and
+// dD/dkd_i = kappa_i e_i e_i^T (eq. 2-22).
+// Gains are ordered [kp_1 .. kp_nb, kd_1 .. kd_nb] (for two bearings
+// [kp1, kp2, kd1, kd2]).
+#pragma once
+
+#include <vector>
+
+#include "ambopt/beam.hpp"
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// Real symmetric band matrix, lower band stored: data(i - j, j) = A(i, j) for
+// 0 <= i - j <= bandwidth.
+class SymBand {
+ public:
+  SymBand() = default;
+  SymBand(Index size, Index bandwidth);
+
+  Index size() const { return m_data.cols(); }
+  Index bandwidth() const { return m_data.rows() - 1; }
+  // Adds v to A(i, j) (and so to A(j, i)); requires |i - j| <= bandwidth.
+  void add(Index i, Index j, double v);
+  double operator()(Index i, Index j) const;
+  const MatrixXd& data() const { return m_data; }
+  MatrixXd dense() const;
+
+ private:
+  MatrixXd m_data;
+};
+
+// Radial AMB at a node, linearized (eq. 4-1): force = k_i i + k_y y.
+struct Bearing {
+  Index node;
+  double position_stiffness;  // k_y [N/m], negative for an AMB
+  double kappa;               // k_i k_s k_c [N/m per unit gain]
+};
+
+struct RotorSpec {
+  std::vector<BeamElement> elements;  // element e joins nodes e and e + 1
+  std::vector<RigidBody> bodies;      // disks and rings
+  std::vector<Bearing> bearings;      // bearing b is gain index b
+  bool rotary_inertia = true;         // Rayleigh (true) or Euler-Bernoulli beam
+  bool shear = false;                 // Timoshenko shear correction
+  double structural_damping = 0.0;    // Cc = eta Kc, eta [s]
+};
+
+class Rotor {
+ public:
+  // Validates the spec (InvalidArgument naming the field) and assembles.
+  explicit Rotor(RotorSpec spec);
+
+  Index n_nodes() const { return static_cast<Index>(m_spec.elements.size()) + 1; }
+  Index n_dof() const { return 2 * n_nodes(); }
+  Index n_bearings() const { return static_cast<Index>(m_spec.bearings.size()); }
+  Index n_gains() const { return 2 * n_bearings(); }
+  const RotorSpec& spec() const { return m_spec; }
+
+  const SymBand& mass() const { return m_M; }
+  const SymBand& structural_damping() const { return m_C; }
+  const SymBand& gyroscopic() const { return m_G; }
+  const SymBand& structural_stiffness() const { return m_K; }
+
+  // DOF index of bearing b's displacement.
+  Index bearing_dof(Index b) const { return 2 * m_spec.bearings[b].node; }
+  // Throws InvalidArgument unless gains has n_gains() finite entries.
+  void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
+  // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m].
+  VectorXd bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const;
+  VectorXd bearing_damping(const Eigen::Ref<const VectorXd>& gains) const;
+
+  // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains.
+  MatrixXd M() const;
+  MatrixXcd D(double omega, const Eigen::Ref<const VectorXd>& gains) const;
+  MatrixXcd K(const Eigen::Ref<const VectorXd>& gains) const;
+  // (DOF, value) of the only nonzero of dK/dk_m (m < nb) or dD/dk_m (m >= nb).
+  Index gain_dof(Index m) const;
+  double gain_derivative(Index m) const;
+
+ private:
+  RotorSpec m_spec;
+  SymBand m_M, m_C, m_G, m_K;
+};
+
+}  // namespace ambopt

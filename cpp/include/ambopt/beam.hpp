@@ -1,0 +1,65 @@
+// Element matrices of the rotor: shaft beam elements and rigid bodies.
+//
+// Complex coordinates (paper eq. 2-1): at every node the displacement p = y + j z
+// and the complex slope phi = dp/dx = dy/dx + j dz/dx. A beam element has the
+// 4 complex DOF [p_a, phi_a, p_b, phi_b]; its matrices are the planar ones, the
+// same for the y-x and z-x planes, and the gyroscopic matrix G enters the damping
+// as -j Omega G (eq. 2-11), so forward whirl has Im(lambda) > 0.
+#pragma once
+
+#include <Eigen/Core>
+
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+using Matrix4 = Eigen::Matrix<double, 4, 4>;
+
+// A uniform hollow circular shaft element.
+struct BeamElement {
+  double length;          // [m]
+  double outer_radius;    // [m]
+  double inner_radius;    // [m], 0 for a solid shaft
+  double youngs_modulus;  // [Pa]
+  double density;         // [kg/m^3]
+  double shear_modulus;   // [Pa], used only with the Timoshenko correction
+};
+
+struct BeamMatrices {
+  Matrix4 mass;       // consistent translational + rotary inertia [kg, kg m, kg m^2]
+  Matrix4 gyro;       // gyroscopic G (polar inertia) [kg m^2 ...]
+  Matrix4 stiffness;  // bending stiffness [N/m, N, N m]
+};
+
+// Throws InvalidArgument naming the bad field of `e`.
+void validate(const BeamElement& e);
+
+// Matrices of one beam element. With `rotary_inertia` false the element is an
+// Euler-Bernoulli beam (translational mass only, no gyroscopic matrix); with it
+// a Rayleigh beam. `shear` adds the Timoshenko shear correction (Nelson 1980,
+// Phi = 12 E I / (k_s G A L^2)); Phi = 0 gives back the Rayleigh element exactly.
+BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear);
+
+// Shear coefficient k_s of a hollow circular section (Cowper 1966):
+// k_s = 6 (1 + nu) (1 + m^2)^2 / ((7 + 6 nu) (1 + m^2)^2 + (20 + 12 nu) m^2), m = ri/ro.
+double hollow_shear_coefficient(double outer_radius, double inner_radius,
+                                double poisson);
+
+// A rigid body lumped at a node: a disk, or a ring such as an AMB journal.
+struct RigidBody {
+  Index node;
+  double mass;       // [kg]
+  double polar;      // polar moment of inertia I_p [kg m^2]
+  double diametral;  // diametral moment of inertia I_d about its centre [kg m^2]
+};
+
+// Throws InvalidArgument naming the bad field of `b`.
+void validate(const RigidBody& b, Index n_nodes);
+
+// Rigid ring (hollow cylinder) of the given geometry, centred at the node:
+// m = rho pi (ro^2 - ri^2) L, Ip = m (ro^2 + ri^2) / 2,
+// Id = m (3 (ro^2 + ri^2) + L^2) / 12.
+RigidBody ring_body(Index node, double outer_radius, double inner_radius, double length,
+                    double density);
+
+}  // namespace ambopt

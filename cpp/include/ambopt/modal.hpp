@@ -1,0 +1,64 @@
+// The complex quadratic eigenproblem of the rotor (paper eq. 2-12, 2-13) and the
+// backward/forward labelling of its modes.
+#pragma once
+
+#include "ambopt/assembly.hpp"
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// All 2n eigenpairs of (lambda^2 M + lambda D + K) u = 0 (eq. 2-12), M real
+// symmetric positive definite, D and K complex. Solved through a scaled first-order
+// form: with M = L L^T and y = L^T u, the state [y; lambda y / s] with
+// s = sqrt(||L^-1 K L^-T||) keeps both blocks of the companion matrix of the same
+// size, so small and large eigenvalues are computed to similar relative accuracy.
+struct QuadraticEigen {
+  VectorXcd values;   // lambda [rad/s], unsorted
+  MatrixXcd vectors;  // u, columns, not normalized (empty unless requested)
+};
+QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
+                               const Eigen::Ref<const MatrixXcd>& D,
+                               const Eigen::Ref<const MatrixXcd>& K, bool vectors);
+
+// Scales every column of U so that u^T (2 lambda M + D) u = 1 (eq. 2-13, a
+// transpose, not a conjugate transpose), then fixes the remaining sign: the entry of
+// largest modulus (the first one within 1e-8 of the largest) gets a positive real
+// part. Throws NumericalError naming the mode if u^T (2 lambda M + D) u vanishes
+// (a defective eigenvalue, e.g. rigid-body modes of a free rotor).
+void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
+                     const Eigen::Ref<const MatrixXcd>& D,
+                     const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U);
+
+// Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
+// +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 1e-9 |lambda|, e.g.
+// overdamped). Modes are numbered 1, 2, ... by |Im lambda| within the backward and
+// forward sets (by |lambda| within the non-oscillating set). `order` lists the modes
+// in label order 1B, 1F, 2B, 2F, ... with non-oscillating modes 1R, 2R, ... last.
+struct ModeLabels {
+  VectorXi whirl;
+  VectorXi number;
+  VectorXi order;
+};
+ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
+
+// Modes of the rotor at spin speed `omega` [rad/s] and gains, in label order.
+struct ModalSolution {
+  VectorXcd values;
+  MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)
+  VectorXi whirl;
+  VectorXi number;
+};
+ModalSolution rotor_modes(const Rotor& rotor, double omega,
+                          const Eigen::Ref<const VectorXd>& gains, bool vectors);
+
+// Eigenvalues (label order) at many speeds [rad/s] for a Campbell diagram:
+// values(s, k), whirl(s, k) and number(s, k) of mode k at speed s.
+struct SpeedSweep {
+  MatrixXcd values;
+  Eigen::MatrixXi whirl;
+  Eigen::MatrixXi number;
+};
+SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+                        const Eigen::Ref<const VectorXd>& gains);
+
+}  // namespace ambopt

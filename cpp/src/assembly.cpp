@@ -1,0 +1,176 @@
+#include "ambopt/assembly.hpp"
+
+#include <cmath>
+#include <cstdlib>
+#include <sstream>
+
+namespace ambopt {
+
+SymBand::SymBand(Index size, Index bandwidth)
+    : m_data(MatrixXd::Zero(bandwidth + 1, size)) {}
+
+void SymBand::add(Index i, Index j, double v) {
+  if (i < j) std::swap(i, j);
+  m_data(i - j, j) += v;
+}
+
+double SymBand::operator()(Index i, Index j) const {
+  if (i < j) std::swap(i, j);
+  return i - j <= bandwidth() ? m_data(i - j, j) : 0.0;
+}
+
+MatrixXd SymBand::dense() const {
+  const Index n = size();
+  MatrixXd A = MatrixXd::Zero(n, n);
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bandwidth() && j + d < n; ++d) {
+      A(j + d, j) = m_data(d, j);
+      A(j, j + d) = m_data(d, j);
+    }
+  }
+  return A;
+}
+
+namespace {
+
+constexpr Index kBandwidth = 3;  // two nodes of 2 DOF per element
+
+void validate_spec(const RotorSpec& spec) {
+  if (spec.elements.empty()) {
+    throw InvalidArgument("the rotor needs at least one shaft element, got 0");
+  }
+  for (const auto& e : spec.elements) validate(e);
+  const Index n_nodes = static_cast<Index>(spec.elements.size()) + 1;
+  for (const auto& b : spec.bodies) validate(b, n_nodes);
+  for (std::size_t i = 0; i < spec.bearings.size(); ++i) {
+    const Bearing& b = spec.bearings[i];
+    std::ostringstream msg;
+    if (b.node < 0 || b.node >= n_nodes) {
+      msg << "bearing " << i << " node must be in [0, " << n_nodes - 1 << "], got "
+          << b.node;
+      throw InvalidArgument(msg.str());
+    }
+    if (!std::isfinite(b.position_stiffness)) {
+      msg << "bearing " << i << " position_stiffness must be finite, got "
+          << b.position_stiffness;
+      throw InvalidArgument(msg.str());
+    }
+    if (!(std::isfinite(b.kappa) && b.kappa > 0.0)) {
+      msg << "bearing " << i << " kappa (k_i k_s k_c) must be finite and > 0, got "
+          << b.kappa;
+      throw InvalidArgument(msg.str());
+    }
+    for (std::size_t k = 0; k < i; ++k) {
+      if (spec.bearings[k].node == b.node) {
+        msg << "bearings " << k << " and " << i << " are both at node " << b.node;
+        throw InvalidArgument(msg.str());
+      }
+    }
+  }
+  if (!(std::isfinite(spec.structural_damping) && spec.structural_damping >= 0.0)) {
+    std::ostringstream msg;
+    msg << "structural_damping must be finite and >= 0 [s], got "
+        << spec.structural_damping;
+    throw InvalidArgument(msg.str());
+  }
+}
+
+}  // namespace
+
+Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
+  validate_spec(m_spec);
+  const Index n = n_dof();
+  m_M = SymBand(n, kBandwidth);
+  m_G = SymBand(n, kBandwidth);
+  m_K = SymBand(n, kBandwidth);
+  m_C = SymBand(n, kBandwidth);
+  for (Index e = 0; e < static_cast<Index>(m_spec.elements.size()); ++e) {
+    const BeamMatrices em =
+        beam_matrices(m_spec.elements[e], m_spec.rotary_inertia, m_spec.shear);
+    const Index first = 2 * e;  // [p_e, phi_e, p_e+1, phi_e+1]
+    for (Index a = 0; a < 4; ++a) {
+      for (Index b = 0; b <= a; ++b) {
+        m_M.add(first + a, first + b, em.mass(a, b));
+        m_G.add(first + a, first + b, em.gyro(a, b));
+        m_K.add(first + a, first + b, em.stiffness(a, b));
+      }
+    }
+  }
+  for (const RigidBody& body : m_spec.bodies) {
+    m_M.add(2 * body.node, 2 * body.node, body.mass);
+    m_M.add(2 * body.node + 1, 2 * body.node + 1, body.diametral);
+    m_G.add(2 * body.node + 1, 2 * body.node + 1, body.polar);
+  }
+  if (m_spec.structural_damping > 0.0) {
+    for (Index j = 0; j < n; ++j) {
+      for (Index d = 0; d <= kBandwidth && j + d < n; ++d) {
+        m_C.add(j + d, j, m_spec.structural_damping * m_K(j + d, j));
+      }
+    }
+  }
+}
+
+void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
+  if (gains.size() != n_gains()) {
+    std::ostringstream msg;
+    msg << "gains must have " << n_gains() << " entries [kp_1..kp_" << n_bearings()
+        << ", kd_1..kd_" << n_bearings() << "], got " << gains.size();
+    throw InvalidArgument(msg.str());
+  }
+  require_finite("gains", gains.data(), gains.size());
+}
+
+VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const {
+  check_gains(gains);
+  VectorXd k(n_bearings());
+  for (Index b = 0; b < n_bearings(); ++b) {
+    const Bearing& brg = m_spec.bearings[b];
+    k(b) = brg.position_stiffness + brg.kappa * gains(b);
+  }
+  return k;
+}
+
+VectorXd Rotor::bearing_damping(const Eigen::Ref<const VectorXd>& gains) const {
+  check_gains(gains);
+  VectorXd c(n_bearings());
+  for (Index b = 0; b < n_bearings(); ++b) {
+    c(b) = m_spec.bearings[b].kappa * gains(n_bearings() + b);
+  }
+  return c;
+}
+
+MatrixXd Rotor::M() const { return m_M.dense(); }
+
+MatrixXcd Rotor::D(double omega, const Eigen::Ref<const VectorXd>& gains) const {
+  if (!std::isfinite(omega)) {
+    throw InvalidArgument("speed must be finite");
+  }
+  const VectorXd c = bearing_damping(gains);
+  // D = Cc + Cb - j Omega G (eq. 2-11)
+  MatrixXcd D = m_C.dense().cast<Complex>() - Complex(0.0, omega) * m_G.dense();
+  for (Index b = 0; b < n_bearings(); ++b) D(bearing_dof(b), bearing_dof(b)) += c(b);
+  return D;
+}
+
+MatrixXcd Rotor::K(const Eigen::Ref<const VectorXd>& gains) const {
+  const VectorXd k = bearing_stiffness(gains);
+  MatrixXcd K = m_K.dense().cast<Complex>();
+  for (Index b = 0; b < n_bearings(); ++b) K(bearing_dof(b), bearing_dof(b)) += k(b);
+  return K;
+}
+
+Index Rotor::gain_dof(Index m) const {
+  if (m < 0 || m >= n_gains()) {
+    std::ostringstream msg;
+    msg << "gain index must be in [0, " << n_gains() - 1 << "], got " << m;
+    throw InvalidArgument(msg.str());
+  }
+  return bearing_dof(m % n_bearings());
+}
+
+double Rotor::gain_derivative(Index m) const {
+  gain_dof(m);  // range check
+  return m_spec.bearings[m % n_bearings()].kappa;
+}
+
+}  // namespace ambopt

@@ -1,0 +1,144 @@
+#include "ambopt/beam.hpp"
+
+#include <cmath>
+#include <sstream>
+
+namespace ambopt {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+void require_positive(const char* name, double v) {
+  if (!(std::isfinite(v) && v > 0.0)) {
+    std::ostringstream msg;
+    msg << name << " must be finite and > 0, got " << v;
+    throw InvalidArgument(msg.str());
+  }
+}
+
+void require_nonnegative(const char* name, double v) {
+  if (!(std::isfinite(v) && v >= 0.0)) {
+    std::ostringstream msg;
+    msg << name << " must be finite and >= 0, got " << v;
+    throw InvalidArgument(msg.str());
+  }
+}
+
+// Fills the symmetric 4x4 pattern of a beam matrix from its upper triangle.
+Matrix4 symmetric4(double a11, double a12, double a13, double a14, double a22,
+                   double a23, double a24, double a33, double a34, double a44) {
+  Matrix4 m;
+  m << a11, a12, a13, a14,  //
+      a12, a22, a23, a24,   //
+      a13, a23, a33, a34,   //
+      a14, a24, a34, a44;
+  return m;
+}
+
+}  // namespace
+
+void validate(const BeamElement& e) {
+  require_positive("element length", e.length);
+  require_positive("element outer_radius", e.outer_radius);
+  require_nonnegative("element inner_radius", e.inner_radius);
+  if (!(e.inner_radius < e.outer_radius)) {
+    std::ostringstream msg;
+    msg << "element inner_radius must be < outer_radius (" << e.outer_radius
+        << "), got " << e.inner_radius;
+    throw InvalidArgument(msg.str());
+  }
+  require_positive("element youngs_modulus", e.youngs_modulus);
+  require_positive("element density", e.density);
+  require_nonnegative("element shear_modulus", e.shear_modulus);
+}
+
+double hollow_shear_coefficient(double outer_radius, double inner_radius,
+                                double poisson) {
+  const double m = inner_radius / outer_radius;
+  const double q = (1.0 + m * m) * (1.0 + m * m);
+  return 6.0 * (1.0 + poisson) * q /
+         ((7.0 + 6.0 * poisson) * q + (20.0 + 12.0 * poisson) * m * m);
+}
+
+BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear) {
+  const double L = e.length;
+  const double ro2 = e.outer_radius * e.outer_radius;
+  const double ri2 = e.inner_radius * e.inner_radius;
+  const double A = kPi * (ro2 - ri2);
+  const double I = kPi * (ro2 * ro2 - ri2 * ri2) / 4.0;
+
+  double phi = 0.0;  // shear parameter Phi = 12 E I / (k_s G A L^2)
+  if (shear) {
+    if (!(e.shear_modulus > 0.0)) {
+      throw InvalidArgument(
+          "element shear_modulus must be > 0 with the Timoshenko shear correction");
+    }
+    const double nu = e.youngs_modulus / (2.0 * e.shear_modulus) - 1.0;
+    const double ks = hollow_shear_coefficient(e.outer_radius, e.inner_radius, nu);
+    phi = 12.0 * e.youngs_modulus * I / (ks * e.shear_modulus * A * L * L);
+  }
+  const double p1 = 1.0 + phi;
+  const double p2 = phi * phi;
+
+  BeamMatrices out;
+  // Bending stiffness.
+  const double k = e.youngs_modulus * I / (p1 * L * L * L);
+  out.stiffness = k * symmetric4(12, 6 * L, -12, 6 * L, (4 + phi) * L * L, -6 * L,
+                                 (2 - phi) * L * L, 12, -6 * L, (4 + phi) * L * L);
+
+  // Consistent translational mass.
+  const double mt = e.density * A * L / (840.0 * p1 * p1);
+  const double t11 = 312 + 588 * phi + 280 * p2;
+  const double t12 = (44 + 77 * phi + 35 * p2) * L;
+  const double t13 = 108 + 252 * phi + 140 * p2;
+  const double t14 = -(26 + 63 * phi + 35 * p2) * L;
+  const double t22 = (8 + 14 * phi + 7 * p2) * L * L;
+  const double t24 = -(6 + 14 * phi + 7 * p2) * L * L;
+  out.mass = mt * symmetric4(t11, t12, t13, t14, t22, -t14, t24, t11, -t12, t22);
+
+  out.gyro.setZero();
+  if (rotary_inertia) {
+    // Rotary inertia rho I int(N'^T N'); the polar inertia per length is 2 rho I,
+    // so the gyroscopic matrix is twice the rotary inertia matrix.
+    const double mr = e.density * I / (30.0 * p1 * p1 * L);
+    const double r12 = (3 - 15 * phi) * L;
+    const double r22 = (4 + 5 * phi + 10 * p2) * L * L;
+    const double r24 = (-1 - 5 * phi + 5 * p2) * L * L;
+    const Matrix4 rot = mr * symmetric4(36, r12, -36, r12, r22, -r12, r24, 36, -r12, r22);
+    out.mass += rot;
+    out.gyro = 2.0 * rot;
+  }
+  return out;
+}
+
+void validate(const RigidBody& b, Index n_nodes) {
+  if (b.node < 0 || b.node >= n_nodes) {
+    std::ostringstream msg;
+    msg << "rigid body node must be in [0, " << n_nodes - 1 << "], got " << b.node;
+    throw InvalidArgument(msg.str());
+  }
+  require_nonnegative("rigid body mass", b.mass);
+  require_nonnegative("rigid body polar inertia", b.polar);
+  require_nonnegative("rigid body diametral inertia", b.diametral);
+}
+
+RigidBody ring_body(Index node, double outer_radius, double inner_radius,
+                    double length, double density) {
+  require_positive("ring outer_radius", outer_radius);
+  require_nonnegative("ring inner_radius", inner_radius);
+  require_positive("ring length", length);
+  require_positive("ring density", density);
+  if (!(inner_radius < outer_radius)) {
+    std::ostringstream msg;
+    msg << "ring inner_radius must be < outer_radius (" << outer_radius << "), got "
+        << inner_radius;
+    throw InvalidArgument(msg.str());
+  }
+  const double r2 = outer_radius * outer_radius + inner_radius * inner_radius;
+  const double m =
+      density * kPi * (outer_radius * outer_radius - inner_radius * inner_radius) *
+      length;
+  return RigidBody{node, m, m * r2 / 2.0, m * (3.0 * r2 + length * length) / 12.0};
+}
+
+}  // namespace ambopt

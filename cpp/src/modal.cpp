@@ -1,0 +1,197 @@
+#include "ambopt/modal.hpp"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <sstream>
+#include <vector>
+
+namespace ambopt {
+
+QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
+                               const Eigen::Ref<const MatrixXcd>& D,
+                               const Eigen::Ref<const MatrixXcd>& K, bool vectors) {
+  const Index n = M.rows();
+  if (n == 0) throw InvalidArgument("M must not be empty");
+  require_shape("M", M.rows(), M.cols(), n, n);
+  require_shape("D", D.rows(), D.cols(), n, n);
+  require_shape("K", K.rows(), K.cols(), n, n);
+  require_finite("M", M.data(), M.size());
+  require_finite("D", D.data(), D.size());
+  require_finite("K", K.data(), K.size());
+  if ((M - M.transpose()).cwiseAbs().maxCoeff() > 1e-12 * M.cwiseAbs().maxCoeff()) {
+    throw InvalidArgument("M must be symmetric");
+  }
+
+  const Eigen::LLT<MatrixXd> llt(M);
+  if (llt.info() != Eigen::Success) {
+    throw NumericalError("M is not positive definite (Cholesky factorization failed)");
+  }
+  const MatrixXcd L = MatrixXd(llt.matrixL()).cast<Complex>();
+  const auto Lt = L.triangularView<Eigen::Lower>();
+  // X -> L^-1 X L^-T, with (X L^-T) = (L^-1 X^T)^T.
+  const auto congruence = [&](const Eigen::Ref<const MatrixXcd>& X) -> MatrixXcd {
+    const MatrixXcd Y = Lt.solve(X);
+    return Lt.solve(Y.transpose()).transpose();
+  };
+  const MatrixXcd Dt = congruence(D);
+  const MatrixXcd Kt = congruence(K);
+
+  double s = std::sqrt(Kt.cwiseAbs().rowwise().sum().maxCoeff());
+  if (!(s > 0.0)) s = 1.0;
+
+  // Scaled companion form of lambda^2 y + lambda Dt y + Kt y = 0 with state
+  // [y; lambda y / s].
+  MatrixXcd A = MatrixXcd::Zero(2 * n, 2 * n);
+  A.topRightCorner(n, n).diagonal().setConstant(s);
+  A.bottomLeftCorner(n, n) = -Kt / s;
+  A.bottomRightCorner(n, n) = -Dt;
+
+  Eigen::ComplexEigenSolver<MatrixXcd> es(A, vectors);
+  if (es.info() != Eigen::Success) {
+    throw NumericalError("complex eigen-solver (QR iteration) did not converge");
+  }
+  QuadraticEigen out;
+  out.values = es.eigenvalues();
+  if (vectors) {
+    const MatrixXcd& Z = es.eigenvectors();
+    MatrixXcd Y(n, 2 * n);
+    for (Index k = 0; k < 2 * n; ++k) {
+      const Complex lam = out.values(k);
+      // Use the better conditioned half of the state vector.
+      if (std::abs(lam) <= s) {
+        Y.col(k) = Z.col(k).head(n);
+      } else {
+        Y.col(k) = Z.col(k).tail(n) * (s / lam);
+      }
+    }
+    // u = L^-T y
+    out.vectors = Lt.transpose().solve(Y);
+  }
+  return out;
+}
+
+void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
+                     const Eigen::Ref<const MatrixXcd>& D,
+                     const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U) {
+  const Index n = M.rows();
+  require_shape("U", U.rows(), U.cols(), n, values.size());
+  const double normM = M.cwiseAbs().rowwise().sum().maxCoeff();
+  const double normD = D.cwiseAbs().rowwise().sum().maxCoeff();
+  for (Index k = 0; k < U.cols(); ++k) {
+    const Complex lam = values(k);
+    auto u = U.col(k);
+    // eq. 2-13: u^T (2 lambda M + D) u = 1 (transpose, not conjugate transpose)
+    const VectorXcd w = (2.0 * lam) * (M * u) + D * u;
+    const Complex q = u.transpose() * w;
+    const double scale = (2.0 * std::abs(lam) * normM + normD) * u.squaredNorm();
+    if (!(std::abs(q) > 1e-11 * scale)) {
+      std::ostringstream msg;
+      msg << "mode with eigenvalue " << lam
+          << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
+             "vanishes (a defective eigenvalue, e.g. rigid-body modes of a rotor "
+             "without bearings)";
+      throw NumericalError(msg.str());
+    }
+    u /= std::sqrt(q);
+    Index imax = 0;
+    const double amax = u.cwiseAbs().maxCoeff();
+    while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
+    const Complex pivot = u(imax);
+    if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) u = -u;
+  }
+}
+
+ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
+  const Index m = values.size();
+  ModeLabels out;
+  out.whirl.resize(m);
+  out.number.resize(m);
+  std::vector<Index> sets[3];  // backward, non-oscillating, forward
+  for (Index k = 0; k < m; ++k) {
+    const Complex lam = values(k);
+    int w = 0;
+    if (lam.imag() > 1e-9 * std::abs(lam)) w = 1;
+    if (lam.imag() < -1e-9 * std::abs(lam)) w = -1;
+    out.whirl(k) = w;
+    sets[w + 1].push_back(k);
+  }
+  const auto by_frequency = [&](Index a, Index b) {
+    const double fa = std::abs(values(a).imag()), fb = std::abs(values(b).imag());
+    if (fa != fb) return fa < fb;
+    return values(a).real() < values(b).real();
+  };
+  const auto by_modulus = [&](Index a, Index b) {
+    return std::abs(values(a)) < std::abs(values(b));
+  };
+  std::stable_sort(sets[0].begin(), sets[0].end(), by_frequency);
+  std::stable_sort(sets[2].begin(), sets[2].end(), by_frequency);
+  std::stable_sort(sets[1].begin(), sets[1].end(), by_modulus);
+  for (auto& set : sets) {
+    for (std::size_t r = 0; r < set.size(); ++r) out.number(set[r]) = static_cast<int>(r) + 1;
+  }
+  out.order.resize(m);
+  Index pos = 0;
+  const std::size_t pairs = std::max(sets[0].size(), sets[2].size());
+  for (std::size_t r = 0; r < pairs; ++r) {
+    if (r < sets[0].size()) out.order(pos++) = static_cast<int>(sets[0][r]);
+    if (r < sets[2].size()) out.order(pos++) = static_cast<int>(sets[2][r]);
+  }
+  for (Index k : sets[1]) out.order(pos++) = static_cast<int>(k);
+  return out;
+}
+
+namespace {
+
+ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors) {
+  const ModeLabels labels = label_modes(values);
+  const Index m = values.size();
+  ModalSolution out;
+  out.values.resize(m);
+  out.whirl.resize(m);
+  out.number.resize(m);
+  if (vectors) out.vectors.resize(vectors->rows(), m);
+  for (Index k = 0; k < m; ++k) {
+    const Index src = labels.order(k);
+    out.values(k) = values(src);
+    out.whirl(k) = labels.whirl(src);
+    out.number(k) = labels.number(src);
+    if (vectors) out.vectors.col(k) = vectors->col(src);
+  }
+  return out;
+}
+
+}  // namespace
+
+ModalSolution rotor_modes(const Rotor& rotor, double omega,
+                          const Eigen::Ref<const VectorXd>& gains, bool vectors) {
+  const MatrixXd M = rotor.M();
+  const MatrixXcd D = rotor.D(omega, gains);
+  const MatrixXcd K = rotor.K(gains);
+  QuadraticEigen qe = solve_quadratic(M, D, K, vectors);
+  if (!vectors) return in_label_order(qe.values, nullptr);
+  normalize_modes(M, D, qe.values, qe.vectors);
+  return in_label_order(qe.values, &qe.vectors);
+}
+
+SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+                        const Eigen::Ref<const VectorXd>& gains) {
+  require_finite("speeds", omegas.data(), omegas.size());
+  rotor.check_gains(gains);
+  const Index m = 2 * rotor.n_dof();
+  SpeedSweep out;
+  out.values.resize(omegas.size(), m);
+  out.whirl.resize(omegas.size(), m);
+  out.number.resize(omegas.size(), m);
+  for (Index s = 0; s < omegas.size(); ++s) {
+    const ModalSolution sol = rotor_modes(rotor, omegas(s), gains, false);
+    out.values.row(s) = sol.values.transpose();
+    out.whirl.row(s) = sol.whirl.transpose();
+    out.number.row(s) = sol.number.transpose();
+  }
+  return out;
+}
+
+}  // namespace ambopt

@@ -1,0 +1,1 @@
+from ambopt import _core

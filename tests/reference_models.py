@@ -1,0 +1,785 @@
+"""Independent reference models for cross-checking the rotor finite-element core.
+
+Everything here is derived from textbook beam theory (Euler-Bernoulli, Rayleigh and
+Timoshenko beams) and from first principles for the rotor finite elements
+(Nelson & McVaugh 1976 style, Hermite cubic elements).  Only numpy and scipy are
+used; nothing is imported from the package under test.
+
+Units are SI throughout: lengths in m, Young's and shear moduli in Pa, densities in
+kg/m^3, masses in kg, inertias in kg m^2, stiffnesses in N/m, damping in N s/m,
+spin speeds and natural frequencies in rad/s.
+
+Coordinate and sign conventions of the finite-element models
+-------------------------------------------------------------
+The shaft axis is ``x``; ``x, y, z`` form a right-handed triad and the spin vector is
+``+Omega`` along ``+x``.  Each node carries the four real DOFs
+``[y, z, theta_y, theta_z]`` where ``y = v`` and ``z = w`` are the lateral
+translations and ``theta_y``, ``theta_z`` are *right-handed* small rotations of the
+cross-section about the ``+y`` and ``+z`` axes.  Rotating the section normal
+``e_x`` by ``theta = (0, theta_y, theta_z)`` gives
+``n = e_x + theta x e_x = (1, theta_z, -theta_y)``, hence for a Euler-Bernoulli
+beam (normal stays tangent to the centre line)::
+
+    theta_z = +dv/dx,        theta_y = -dw/dx.
+
+Gyroscopic matrix.  A spinning thin slice/disk has angular momentum
+``H = Ip Omega n + Id (n x dn/dt) = Ip Omega (1, theta_z, -theta_y)
++ Id (0, dtheta_y/dt, dtheta_z/dt)`` to first order, so ``dH/dt = M_ext`` reads::
+
+    Id theta_y'' + Omega Ip theta_z' = M_y
+    Id theta_z'' - Omega Ip theta_y' = M_z
+
+i.e. in ``M q'' + (C + Omega G) q' + K q = 0`` the disk block of ``G`` on
+``[theta_y, theta_z]`` is ``[[0, +Ip], [-Ip, 0]]`` (skew-symmetric).  For the shaft
+the same holds per unit length with ``Ip -> 2 rho I``, integrated over the element
+with the Hermite interpolation of ``theta_y`` and ``theta_z``.
+
+Forward whirl is a rotation of the shaft centre from ``+y`` towards ``+z`` (same
+sense as the spin).  For an eigenvalue ``s = +j omega`` (``omega > 0``) a forward
+circular orbit has ``z = -j y`` (``y = cos(omega t)``, ``z = sin(omega t)``) and
+``theta_y = +j theta_z``; a backward orbit has ``z = +j y``.  With the signs above
+the forward branch stiffens with spin (see :func:`whirl_direction`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from scipy.optimize import brentq
+
+__all__ = [
+    "eb_free_free",
+    "gyroscopic_eigenpairs",
+    "planar_matrices",
+    "quadratic_eigenpairs",
+    "quadratic_eigenvalues",
+    "rayleigh_free_free",
+    "rayleigh_pinned_whirl",
+    "real_rotor_matrices",
+    "section_properties",
+    "timoshenko_pinned",
+    "whirl_direction",
+]
+
+
+# ---------------------------------------------------------------------------
+# Section properties
+# ---------------------------------------------------------------------------
+def section_properties(ro: float, ri: float) -> tuple[float, float]:
+    """Area and diametral second moment of area of a hollow circular section.
+
+    Parameters
+    ----------
+    ro : float
+        Outer radius [m].
+    ri : float
+        Inner radius [m], ``0 <= ri < ro``.
+
+    Returns
+    -------
+    A : float
+        Cross-section area ``pi (ro^2 - ri^2)`` [m^2].
+    I : float
+        Diametral second moment of area ``pi (ro^4 - ri^4) / 4`` [m^4].  The polar
+        moment is ``2 I``.
+    """
+    if not 0.0 <= ri < ro:
+        raise ValueError("need 0 <= ri < ro")
+    A = np.pi * (ro**2 - ri**2)
+    Ib = np.pi * (ro**4 - ri**4) / 4.0
+    return float(A), float(Ib)
+
+
+# ---------------------------------------------------------------------------
+# Root finding helper
+# ---------------------------------------------------------------------------
+def _scan_roots(
+    f: Callable[[np.ndarray], np.ndarray],
+    lo: float,
+    hi: float,
+    n: int,
+    n_grid: int,
+    max_extend: int = 40,
+) -> np.ndarray:
+    """First ``n`` sign-change roots of a vectorised function on ``(lo, ...)``.
+
+    The interval ``[lo, hi]`` is scanned on a uniform grid of ``n_grid`` points;
+    every sign change is refined with :func:`scipy.optimize.brentq`.  When fewer
+    than ``n`` roots are found the scan is continued on ``[hi, 2 hi - lo]`` etc.
+    """
+    roots: list[float] = []
+    a = lo
+    b = hi
+    for _ in range(max_extend):
+        x = np.linspace(a, b, n_grid)
+        fx = np.asarray(f(x), dtype=float)
+        if not np.all(np.isfinite(fx)):
+            raise FloatingPointError("non-finite value while scanning for roots")
+        idx = np.nonzero(np.sign(fx[:-1]) * np.sign(fx[1:]) < 0)[0]
+        for i in idx:
+
+            def fs(t: float) -> float:
+                return float(f(np.array([t]))[0])
+
+            roots.append(brentq(fs, x[i], x[i + 1], xtol=1e-15, rtol=1e-14))
+            if len(roots) == n:
+                return np.array(roots)
+        width = b - a
+        a, b = b, b + width
+    raise RuntimeError(f"found only {len(roots)} of {n} roots")
+
+
+# ---------------------------------------------------------------------------
+# Closed-form / transcendental beam solutions
+# ---------------------------------------------------------------------------
+def eb_free_free(
+    E: float, rho: float, ro: float, ri: float, L: float, n: int
+) -> np.ndarray:
+    """Natural frequencies of a free-free uniform Euler-Bernoulli beam.
+
+    The roots ``beta L`` of ``cos(beta L) cosh(beta L) = 1`` are found numerically
+    (as roots of the well-conditioned ``cos(x) - 1/cosh(x)``), then
+    ``omega = (beta L)^2 / L^2 sqrt(E I / (rho A))``.
+
+    Parameters
+    ----------
+    E : float
+        Young's modulus [Pa].
+    rho : float
+        Density [kg/m^3].
+    ro, ri : float
+        Outer and inner radius [m].
+    L : float
+        Beam length [m].
+    n : int
+        Number of nonzero (elastic) modes.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` natural frequencies [rad/s], ascending.
+    """
+    A, Ib = section_properties(ro, ri)
+    bl = _eb_free_free_roots(n)
+    return bl**2 / L**2 * np.sqrt(E * Ib / (rho * A))
+
+
+def _eb_free_free_roots(n: int) -> np.ndarray:
+    """Roots ``x = beta L`` of ``cos(x) cosh(x) = 1``, ``x > 0``, ascending."""
+
+    def f(x: float) -> float:
+        # cos(x) - sech(x); sech computed without overflow.
+        return float(np.cos(x) - 2.0 * np.exp(-x) / (1.0 + np.exp(-2.0 * x)))
+
+    out = np.empty(n)
+    for m in range(1, n + 1):
+        c = (m + 0.5) * np.pi
+        out[m - 1] = brentq(f, c - 0.5, c + 0.5, xtol=1e-15, rtol=1e-15)
+    return out
+
+
+def _rayleigh_exponents(
+    omega: np.ndarray, E: float, rho: float, A: float, Ib: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exponents of the Rayleigh-beam equation at rest.
+
+    ``W'''' + a W'' - b W = 0`` with ``a = rho omega^2 / E`` and
+    ``b = rho A omega^2 / (E I)``; ``W = exp(lambda x)`` gives
+    ``lambda^2 = alpha^2`` or ``lambda^2 = -beta^2`` with
+    ``alpha^2 = (sqrt(a^2 + 4 b) - a) / 2`` and ``beta^2 = (sqrt(a^2 + 4 b) + a) / 2``.
+    Note ``beta^2 - a = alpha^2`` and ``alpha^2 + a = beta^2``.
+    """
+    a = rho * omega**2 / E
+    b = rho * A * omega**2 / (E * Ib)
+    s = np.sqrt(a * a + 4.0 * b)
+    beta2 = 0.5 * (s + a)
+    alpha2 = 2.0 * b / (s + a)  # = (s - a)/2 without cancellation
+    return np.sqrt(alpha2), np.sqrt(beta2), a
+
+
+def rayleigh_free_free(
+    E: float, rho: float, ro: float, ri: float, L: float, n: int
+) -> np.ndarray:
+    """Natural frequencies of a free-free uniform Rayleigh beam at rest.
+
+    Solves exactly ``W'''' + (rho I w^2 / EI) W'' - (rho A w^2 / EI) W = 0`` with
+    free ends ``W'' = 0`` and ``EI W''' + rho I w^2 W' = 0`` at ``x = 0, L``.  The
+    general solution is written with the bounded basis
+    ``exp(-alpha x), exp(-alpha (L - x)), cos(beta x), sin(beta x)`` (see
+    :func:`_rayleigh_exponents`); the moment rows are divided by ``beta^2`` and the
+    shear rows by ``alpha beta^2`` so all entries are O(1).  The 4x4 determinant is
+    scanned on a fine grid for sign changes and the roots are refined by brentq.
+
+    Parameters
+    ----------
+    E : float
+        Young's modulus [Pa].
+    rho : float
+        Density [kg/m^3].
+    ro, ri : float
+        Outer and inner radius [m].
+    L : float
+        Beam length [m].
+    n : int
+        Number of nonzero (elastic) modes.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` natural frequencies [rad/s], ascending.
+    """
+    A, Ib = section_properties(ro, ri)
+
+    def det(omega: np.ndarray) -> np.ndarray:
+        al, be, _ = _rayleigh_exponents(omega, E, rho, A, Ib)
+        r = al / be
+        eL = np.exp(-al * L)
+        cL, sL = np.cos(be * L), np.sin(be * L)
+        one = np.ones_like(omega)
+        zero = np.zeros_like(omega)
+        rows = [
+            # x = 0: scaled W''
+            [r**2, r**2 * eL, -one, zero],
+            # x = 0: scaled W''' + a W'
+            [-one, eL, zero, -r],
+            # x = L: scaled W''
+            [r**2 * eL, r**2, -cL, -sL],
+            # x = L: scaled W''' + a W'
+            [-eL, one, r * sL, -r * cL],
+        ]
+        mat = np.moveaxis(np.array(rows), -1, 0)
+        return np.linalg.det(mat)
+
+    w_eb = eb_free_free(E, rho, ro, ri, L, n)
+    # Rotary inertia only lowers the eigenvalues (min-max), so all n roots lie
+    # below the n-th EB frequency; scan a little beyond and extend if needed.
+    return _scan_roots(det, 0.05 * w_eb[0], 1.001 * w_eb[-1], n, 2000 * (n + 1))
+
+
+def rayleigh_pinned_whirl(
+    E: float, rho: float, ro: float, ri: float, L: float, spin: float, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whirl frequencies of a spinning pinned-pinned uniform Rayleigh shaft.
+
+    With ``r = v + j w`` (``v``, ``w`` the ``y``, ``z`` deflections), diametral
+    inertia ``rho I`` and polar inertia ``rho Ip = 2 rho I`` per unit length, and
+    spin ``Omega`` about ``+x``, the equations of motion combine into::
+
+        rho A r_tt - rho I r_xxtt + j rho Ip Omega r_xxt + E I r_xxxx = 0.
+
+    Inserting ``r = sin(k x) exp(j omega t)`` with ``k = m pi / L`` (pinned ends,
+    ``r = r_xx = 0``) gives the characteristic equation::
+
+        (rho A + rho I k^2) omega^2 - rho Ip k^2 Omega omega - E I k^4 = 0,
+
+    whose positive root is the forward whirl (orbit ``y -> z``) and whose negative
+    root is the backward whirl::
+
+        omega_f,b = [ +/- rho Ip k^2 Omega
+                      + sqrt((rho Ip k^2 Omega)^2 + 4 (rho A + rho I k^2) E I k^4) ]
+                    / (2 (rho A + rho I k^2)).
+
+    Parameters
+    ----------
+    E : float
+        Young's modulus [Pa].
+    rho : float
+        Density [kg/m^3].
+    ro, ri : float
+        Outer and inner radius [m].
+    L : float
+        Shaft length between the pins [m].
+    spin : float
+        Spin speed ``Omega`` [rad/s].
+    n : int
+        Number of modes ``m = 1..n``.
+
+    Returns
+    -------
+    backward : numpy.ndarray
+        ``(n,)`` backward whirl frequencies [rad/s] (positive numbers, decreasing
+        with ``spin``).
+    forward : numpy.ndarray
+        ``(n,)`` forward whirl frequencies [rad/s] (increasing with ``spin``).
+    """
+    A, Ib = section_properties(ro, ri)
+    k = np.arange(1, n + 1) * np.pi / L
+    mass = rho * A + rho * Ib * k**2
+    g = 2.0 * rho * Ib * k**2 * spin
+    root = np.sqrt(g * g + 4.0 * mass * E * Ib * k**4)
+    forward = (root + g) / (2.0 * mass)
+    # (root - g) written without cancellation for large spin
+    backward = 2.0 * E * Ib * k**4 / (root + g)
+    return backward, forward
+
+
+def timoshenko_pinned(
+    E: float,
+    G: float,
+    rho: float,
+    ro: float,
+    ri: float,
+    L: float,
+    shear_coef: float,
+    n: int,
+) -> np.ndarray:
+    """Bending-branch natural frequencies of a simply supported Timoshenko beam.
+
+    With ``kappa`` the shear coefficient, the equations
+    ``rho A w_tt = kappa G A (w_x - psi)_x`` and
+    ``rho I psi_tt = E I psi_xx + kappa G A (w_x - psi)`` with
+    ``w = W sin(k x)``, ``psi = Psi cos(k x)``, ``k = m pi / L`` give::
+
+        rho^2 A I omega^4
+        - (kappa G A rho I k^2 + rho A E I k^2 + rho A kappa G A) omega^2
+        + kappa G A E I k^4 = 0.
+
+    The smaller root in ``omega^2`` is the bending branch; it tends to the Rayleigh
+    value ``E I k^4 / (rho A + rho I k^2)`` when ``G -> inf``.
+
+    Parameters
+    ----------
+    E : float
+        Young's modulus [Pa].
+    G : float
+        Shear modulus [Pa].
+    rho : float
+        Density [kg/m^3].
+    ro, ri : float
+        Outer and inner radius [m].
+    L : float
+        Beam length [m].
+    shear_coef : float
+        Shear coefficient ``kappa`` [-].
+    n : int
+        Number of modes ``m = 1..n``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` natural frequencies [rad/s], ascending in ``m``.
+    """
+    A, Ib = section_properties(ro, ri)
+    k = np.arange(1, n + 1) * np.pi / L
+    kga = shear_coef * G * A
+    qa = rho * rho * A * Ib
+    qb = kga * rho * Ib * k**2 + rho * A * E * Ib * k**2 + rho * A * kga
+    qc = kga * E * Ib * k**4
+    disc = np.sqrt(qb * qb - 4.0 * qa * qc)
+    w2 = 2.0 * qc / (qb + disc)  # smaller root, cancellation-free
+    return np.sqrt(w2)
+
+
+# ---------------------------------------------------------------------------
+# Finite elements
+# ---------------------------------------------------------------------------
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
+_GAUSS_XI = 0.5 * (_GAUSS_X + 1.0)  # on [0, 1]
+_GAUSS_WI = 0.5 * _GAUSS_W
+
+
+def _hermite(xi: float, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hermite cubic shape functions for DOFs ``[v1, v1', v2, v2']``.
+
+    Returns values, first and second ``x``-derivatives at ``x = xi h``.
+    """
+    n = np.array(
+        [
+            1.0 - 3.0 * xi**2 + 2.0 * xi**3,
+            h * (xi - 2.0 * xi**2 + xi**3),
+            3.0 * xi**2 - 2.0 * xi**3,
+            h * (-(xi**2) + xi**3),
+        ]
+    )
+    dn = (
+        np.array(
+            [
+                -6.0 * xi + 6.0 * xi**2,
+                h * (1.0 - 4.0 * xi + 3.0 * xi**2),
+                6.0 * xi - 6.0 * xi**2,
+                h * (-2.0 * xi + 3.0 * xi**2),
+            ]
+        )
+        / h
+    )
+    ddn = (
+        np.array(
+            [
+                -6.0 + 12.0 * xi,
+                h * (-4.0 + 6.0 * xi),
+                6.0 - 12.0 * xi,
+                h * (-2.0 + 6.0 * xi),
+            ]
+        )
+        / h**2
+    )
+    return n, dn, ddn
+
+
+def _planar_element(
+    h: float, E: float, rho: float, ro: float, ri: float, rotary: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Element stiffness and mass for one plane, DOFs ``[v1, v1', v2, v2']``.
+
+    ``K = E I int N''^T N'' dx``, ``M = rho A int N^T N dx
+    + rho I int N'^T N' dx`` (the last term only when ``rotary``), integrated
+    exactly with 6-point Gauss-Legendre quadrature.
+    """
+    A, Ib = section_properties(ro, ri)
+    k = np.zeros((4, 4))
+    m = np.zeros((4, 4))
+    for xi, wq in zip(_GAUSS_XI, _GAUSS_WI, strict=True):
+        n, dn, ddn = _hermite(xi, h)
+        k += wq * h * E * Ib * np.outer(ddn, ddn)
+        m += wq * h * rho * A * np.outer(n, n)
+        if rotary:
+            m += wq * h * rho * Ib * np.outer(dn, dn)
+    return k, m
+
+
+def _rotor_element(
+    h: float, E: float, rho: float, ro: float, ri: float, rotary: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two-plane 8x8 element matrices ``K, M, G``.
+
+    Element DOFs ``[y1, z1, ty1, tz1, y2, z2, ty2, tz2]``.  Interpolation (rows of
+    length 8 acting on the element DOF vector):
+
+    * ``v = Nv q`` with ``N1, N2, N3, N4`` on ``y1, tz1, y2, tz2``
+      (because ``tz = v'``);
+    * ``w = Nw q`` with ``N1, -N2, N3, -N4`` on ``z1, ty1, z2, ty2``
+      (because ``ty = -w'``);
+    * ``theta_y = -Nw' q``, ``theta_z = Nv' q``.
+
+    ``K = EI int (Nv''^T Nv'' + Nw''^T Nw'')``,
+    ``M = rho A int (Nv^T Nv + Nw^T Nw) + rho I int (Ty^T Ty + Tz^T Tz)`` and
+    ``G = 2 rho I int (Ty^T Tz - Tz^T Ty)`` (the slice version of the disk
+    gyroscopic block ``[[0, Ip], [-Ip, 0]]`` on ``[theta_y, theta_z]``).
+    """
+    A, Ib = section_properties(ro, ri)
+    iv = [0, 3, 4, 7]
+    iw = [1, 2, 5, 6]
+    sw = np.array([1.0, -1.0, 1.0, -1.0])
+    k = np.zeros((8, 8))
+    m = np.zeros((8, 8))
+    g = np.zeros((8, 8))
+    for xi, wq in zip(_GAUSS_XI, _GAUSS_WI, strict=True):
+        n, dn, ddn = _hermite(xi, h)
+        nv = np.zeros(8)
+        nw = np.zeros(8)
+        dnv = np.zeros(8)
+        dnw = np.zeros(8)
+        ddnv = np.zeros(8)
+        ddnw = np.zeros(8)
+        nv[iv] = n
+        dnv[iv] = dn
+        ddnv[iv] = ddn
+        nw[iw] = sw * n
+        dnw[iw] = sw * dn
+        ddnw[iw] = sw * ddn
+        ty = -dnw
+        tz = dnv
+        dx = wq * h
+        k += dx * E * Ib * (np.outer(ddnv, ddnv) + np.outer(ddnw, ddnw))
+        m += dx * rho * A * (np.outer(nv, nv) + np.outer(nw, nw))
+        if rotary:
+            m += dx * rho * Ib * (np.outer(ty, ty) + np.outer(tz, tz))
+            g += dx * 2.0 * rho * Ib * (np.outer(ty, tz) - np.outer(tz, ty))
+    return k, m, g
+
+
+def _check_beam(beam: str) -> bool:
+    if beam not in ("rayleigh", "euler"):
+        raise ValueError("beam must be 'rayleigh' or 'euler'")
+    return beam == "rayleigh"
+
+
+def real_rotor_matrices(
+    elements: Sequence[dict[str, Any]],
+    disks: Sequence[dict[str, Any]],
+    bearings: Sequence[dict[str, Any]],
+    n_nodes: int,
+    beam: str = "rayleigh",
+) -> dict[str, np.ndarray]:
+    """Real-coordinate two-plane finite-element rotor model.
+
+    Four DOFs per node, ordered ``[y, z, theta_y, theta_z]`` node after node
+    (global index ``4 * node + {0, 1, 2, 3}``).  ``theta_y`` and ``theta_z`` are
+    right-handed rotations about ``+y`` and ``+z``, so ``theta_z = dy/dx`` and
+    ``theta_y = -dz/dx``.  The equation of motion is::
+
+        M q'' + (C + Omega G) q' + K q = 0
+
+    with spin ``+Omega`` about ``+x``.  Forward whirl (``y -> z``) frequencies rise
+    with ``Omega``; for ``s = +j omega`` a forward orbit has ``z = -j y``.
+
+    Parameters
+    ----------
+    elements : sequence of dict
+        Shaft elements between consecutive nodes (element ``e`` joins nodes ``e``
+        and ``e + 1``), each with keys ``"length"`` [m], ``"ro"``, ``"ri"`` [m],
+        ``"E"`` [Pa], ``"rho"`` [kg/m^3].  Hermite cubic Euler-Bernoulli elements
+        with consistent translational mass.
+    disks : sequence of dict
+        Rigid disks with keys ``"node"``, ``"m"`` [kg], ``"Ip"`` (polar) and
+        ``"Id"`` (diametral) [kg m^2].
+    bearings : sequence of dict
+        Isotropic springs/dashpots on the ``y`` and ``z`` translations of
+        ``"node"``, keys ``"k"`` [N/m] and ``"c"`` [N s/m].
+    n_nodes : int
+        Number of nodes; must equal ``len(elements) + 1``.
+    beam : {"rayleigh", "euler"}
+        ``"rayleigh"`` includes the distributed rotary inertia ``rho I`` and the
+        distributed gyroscopic effect (polar inertia ``2 rho I`` per length) of
+        the shaft; ``"euler"`` omits both (disks keep their ``Id`` and ``Ip``).
+
+    Returns
+    -------
+    dict
+        Real ``(4 n_nodes, 4 n_nodes)`` arrays ``"M"`` (symmetric, kg / kg m^2),
+        ``"C"`` (bearing damping), ``"G"`` (gyroscopic, skew-symmetric, to be
+        multiplied by ``Omega``) and ``"K"`` (symmetric).
+    """
+    rotary = _check_beam(beam)
+    if n_nodes != len(elements) + 1:
+        raise ValueError("n_nodes must equal len(elements) + 1")
+    ndof = 4 * n_nodes
+    M = np.zeros((ndof, ndof))
+    C = np.zeros((ndof, ndof))
+    G = np.zeros((ndof, ndof))
+    K = np.zeros((ndof, ndof))
+    for e, el in enumerate(elements):
+        ke, me, ge = _rotor_element(
+            el["length"], el["E"], el["rho"], el["ro"], el["ri"], rotary
+        )
+        s = slice(4 * e, 4 * e + 8)
+        K[s, s] += ke
+        M[s, s] += me
+        G[s, s] += ge
+    for d in disks:
+        i = 4 * int(d["node"])
+        M[i, i] += d["m"]
+        M[i + 1, i + 1] += d["m"]
+        M[i + 2, i + 2] += d["Id"]
+        M[i + 3, i + 3] += d["Id"]
+        G[i + 2, i + 3] += d["Ip"]
+        G[i + 3, i + 2] -= d["Ip"]
+    for b in bearings:
+        i = 4 * int(b["node"])
+        for j in (i, i + 1):
+            K[j, j] += b["k"]
+            C[j, j] += b["c"]
+    return {"M": M, "C": C, "G": G, "K": K}
+
+
+def planar_matrices(
+    elements: Sequence[dict[str, Any]],
+    disks: Sequence[dict[str, Any]],
+    bearings: Sequence[dict[str, Any]],
+    n_nodes: int,
+    beam: str = "rayleigh",
+) -> dict[str, np.ndarray]:
+    """One-plane finite-element model, DOFs ``[v, dv/dx]`` per node.
+
+    Same elements as :func:`real_rotor_matrices` restricted to the ``x-y`` plane
+    (``v = y``, ``dv/dx = theta_z``); no gyroscopic coupling.
+
+    Parameters
+    ----------
+    elements, disks, bearings, n_nodes, beam
+        As in :func:`real_rotor_matrices`; disks contribute ``"m"`` and ``"Id"``
+        only, bearings ``"k"`` and ``"c"`` on ``v``.
+
+    Returns
+    -------
+    dict
+        Real ``(2 n_nodes, 2 n_nodes)`` arrays ``"M"``, ``"C"`` and ``"K"``.
+    """
+    rotary = _check_beam(beam)
+    if n_nodes != len(elements) + 1:
+        raise ValueError("n_nodes must equal len(elements) + 1")
+    ndof = 2 * n_nodes
+    M = np.zeros((ndof, ndof))
+    C = np.zeros((ndof, ndof))
+    K = np.zeros((ndof, ndof))
+    for e, el in enumerate(elements):
+        ke, me = _planar_element(
+            el["length"], el["E"], el["rho"], el["ro"], el["ri"], rotary
+        )
+        s = slice(2 * e, 2 * e + 4)
+        K[s, s] += ke
+        M[s, s] += me
+    for d in disks:
+        i = 2 * int(d["node"])
+        M[i, i] += d["m"]
+        M[i + 1, i + 1] += d["Id"]
+    for b in bearings:
+        i = 2 * int(b["node"])
+        K[i, i] += b["k"]
+        C[i, i] += b["c"]
+    return {"M": M, "C": C, "K": K}
+
+
+# ---------------------------------------------------------------------------
+# Eigenvalue helpers
+# ---------------------------------------------------------------------------
+def quadratic_eigenpairs(
+    M: np.ndarray, C: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenpairs of ``(s^2 M + s C + K) x = 0`` (matrices may be complex).
+
+    The problem is first balanced, which leaves the eigenvalues unchanged: a
+    two-sided diagonal DOF scaling ``D`` (``D_ii = |M_ii|^(-1/2)`` where
+    ``M_ii != 0``) makes translations and rotations commensurate, and the
+    eigenvalue is scaled as ``s = gamma mu`` with ``gamma = sqrt(|K| / |M|)``
+    (Fan, Lin & Van Dooren 2004).  The scaled problem is solved in the
+    first-order form ``mu B u = A u`` with ``u = [y, mu y]``,
+    ``A = [[0, I], [-K', -C']]`` and ``B = [[I, 0], [0, M']]`` by
+    :func:`scipy.linalg.eig` (QZ), and ``x = D y``.
+
+    Parameters
+    ----------
+    M, C, K : numpy.ndarray
+        ``(n, n)`` mass, damping(+gyroscopic) and stiffness matrices.
+
+    Returns
+    -------
+    s : numpy.ndarray
+        ``(2 n,)`` complex eigenvalues [rad/s] (infinite ones if ``M`` is
+        singular).
+    X : numpy.ndarray
+        ``(n, 2 n)`` displacement parts of the eigenvectors (columns, not
+        normalised).
+    """
+    M = np.asarray(M)
+    C = np.asarray(C)
+    K = np.asarray(K)
+    n = M.shape[0]
+    dtype = np.result_type(M, C, K, float)
+    dm = np.abs(np.diag(M)).astype(float)
+    d = np.ones(n)
+    d[dm > 0] = 1.0 / np.sqrt(dm[dm > 0])
+    Ms = d[:, None] * M * d[None, :]
+    Cs = d[:, None] * C * d[None, :]
+    Ks = d[:, None] * K * d[None, :]
+    nm, nc, nk = (float(np.linalg.norm(a)) for a in (Ms, Cs, Ks))
+    gamma = np.sqrt(nk / nm) if nk > 0 and nm > 0 else 1.0
+    delta = 2.0 / (nk + nc * gamma + nm * gamma**2)
+    Ms = (delta * gamma**2) * Ms
+    Cs = (delta * gamma) * Cs
+    Ks = delta * Ks
+    eye = np.eye(n, dtype=dtype)
+    zero = np.zeros((n, n), dtype=dtype)
+    A = np.block([[zero, eye], [-Ks, -Cs]])
+    B = np.block([[eye, zero], [zero, Ms]])
+    mu, u = scipy.linalg.eig(A, B)
+    return gamma * mu, d[:, None] * u[:n, :]
+
+
+def quadratic_eigenvalues(M: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """All ``2 n`` roots of ``det(s^2 M + s C + K) = 0``.
+
+    Parameters
+    ----------
+    M, C, K : numpy.ndarray
+        ``(n, n)`` real or complex matrices.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(2 n,)`` complex eigenvalues [rad/s].
+    """
+    return quadratic_eigenpairs(M, C, K)[0]
+
+
+def gyroscopic_eigenpairs(
+    M: np.ndarray,
+    G: np.ndarray,
+    K: np.ndarray,
+    spin: float,
+    n_pairs: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whirl frequencies of an undamped gyroscopic system with ``K`` positive definite.
+
+    For ``M q'' + spin G q' + K q = 0`` (``M``, ``K`` symmetric positive definite,
+    ``G`` skew-symmetric) and ``z = [q, q']``::
+
+        P z' = S z,   P = [[K, 0], [0, M]],   S = [[0, K], [-K, -spin G]],
+
+    where ``P`` is symmetric positive definite and ``S`` is skew-symmetric.  With
+    the Cholesky factor ``P = R^T R`` and ``y = R z`` this becomes
+    ``y' = A y`` with the real skew-symmetric ``A = R^-T S R^-1``, so the
+    eigenvalues ``s = j omega`` are exactly imaginary and follow from the
+    Hermitian eigenproblem ``(j A) y = -omega y`` (:func:`scipy.linalg.eigh`).
+
+    Parameters
+    ----------
+    M, G, K : numpy.ndarray
+        ``(n, n)`` real mass, gyroscopic and stiffness matrices.
+    spin : float
+        Spin speed [rad/s].
+    n_pairs : int, optional
+        If given, only the ``n_pairs`` positive and ``n_pairs`` negative roots
+        of smallest magnitude are computed (the spectrum is symmetric).
+
+    Returns
+    -------
+    omega : numpy.ndarray
+        ``(2 n,)`` (or ``(2 n_pairs,)``) signed frequencies [rad/s], ascending;
+        ``s = j omega`` and the roots come in pairs ``+/- omega``.
+    X : numpy.ndarray
+        Complex displacement eigenvectors (columns), one per entry of ``omega``.
+    """
+    M = np.asarray(M, dtype=float)
+    G = np.asarray(G, dtype=float)
+    K = np.asarray(K, dtype=float)
+    n = M.shape[0]
+    zero = np.zeros((n, n))
+    P = np.block([[K, zero], [zero, M]])
+    S = np.block([[zero, K], [-K, -spin * G]])
+    R = scipy.linalg.cholesky(P, lower=False)
+    T = scipy.linalg.solve_triangular(R, S.T, trans="T", lower=False).T  # S R^-1
+    A = scipy.linalg.solve_triangular(R, T, trans="T", lower=False)  # R^-T S R^-1
+    A = 0.5 * (A - A.T)
+    if n_pairs is None:
+        lam, Y = scipy.linalg.eigh(1j * A)
+    else:
+        k = min(int(n_pairs), n)
+        lam, Y = scipy.linalg.eigh(1j * A, subset_by_index=[n - k, n + k - 1])
+    Z = scipy.linalg.solve_triangular(R, Y, lower=False)
+    omega = -lam
+    order = np.argsort(omega)
+    return omega[order], Z[:n, order]
+
+
+def whirl_direction(s: complex, x: np.ndarray, length_scale: float = 1.0) -> float:
+    """Whirl sense of a mode of the real 4-DOF-per-node model.
+
+    Parameters
+    ----------
+    s : complex
+        Eigenvalue [rad/s]; the physical motion is ``Re(x exp(s t))``.
+    x : numpy.ndarray
+        ``(4 n_nodes,)`` eigenvector in ``[y, z, theta_y, theta_z]`` ordering.
+    length_scale : float
+        Length [m] used to weigh the tilts against the translations.
+
+    Returns
+    -------
+    float
+        ``+1`` for a purely forward circular orbit (``y -> z``, same sense as the
+        spin), ``-1`` for a purely backward one, values in between for elliptic
+        orbits.  Translations ``(y, z)`` and tilts ``(theta_z, -theta_y)`` (which
+        whirl like ``(y, z)``) are both used.
+    """
+    x = np.asarray(x)
+    a = np.concatenate([x[0::4], length_scale * x[3::4]])
+    b = np.concatenate([x[1::4], -length_scale * x[2::4]])
+    norm = float(np.sum(np.abs(a) ** 2 + np.abs(b) ** 2))
+    if norm == 0.0:
+        raise ValueError("zero eigenvector")
+    val = -2.0 * float(np.sum(np.imag(np.conj(a) * b))) / norm
+    return float(np.sign(np.imag(s))) * val

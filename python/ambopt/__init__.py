@@ -1,1 +1,46 @@
-from ambopt import _core
+"""ambopt: flexible rotors on active magnetic bearings.
+
+Finite-element rotor models in complex coordinates, their complex modes and
+Campbell diagrams, computed by a compiled C++/Eigen core. See the README.
+
+>>> import ambopt
+>>> system = ambopt.load_model("flywheel").assemble()
+>>> modes = system.modes(speed_rpm=5000, kp=[0.4, 0.4], kd=[0.001, 0.001])
+>>> modes.labels[:4]
+['1B', '1F', '2B', '2F']
+"""
+
+from __future__ import annotations
+
+from ambopt.campbell import CampbellDiagram
+from ambopt.errors import ModelError, NumericalError
+from ambopt.modal import Modes
+from ambopt.model import (
+    Disk,
+    MagneticBearing,
+    Ring,
+    RotorModel,
+    ShaftSection,
+    builtin_models,
+    load_model,
+)
+from ambopt.system import RotorSystem, rpm_to_rad_s
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CampbellDiagram",
+    "Disk",
+    "MagneticBearing",
+    "ModelError",
+    "Modes",
+    "NumericalError",
+    "Ring",
+    "RotorModel",
+    "RotorSystem",
+    "ShaftSection",
+    "__version__",
+    "builtin_models",
+    "load_model",
+    "rpm_to_rad_s",
+]

@@ -1,0 +1,99 @@
+"""Campbell diagram: damped natural frequencies of the lowest modes vs rotor speed."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ambopt.modal import mode_labels
+
+__all__ = ["CampbellDiagram"]
+
+
+@dataclass(frozen=True)
+class CampbellDiagram:
+    """Eigenvalues of the lowest modes at each speed, in label order.
+
+    Attributes
+    ----------
+    speeds_rpm : ndarray, shape (n_speeds,)
+    gains : ndarray
+        [kp_1 .. kp_nb, kd_1 .. kd_nb].
+    eigenvalues : ndarray of complex, shape (n_speeds, n_modes)
+        lambda [rad/s] of mode k (label order) at speed s.
+    whirl, number : ndarray of int, shape (n_speeds, n_modes)
+        Whirl code (-1 B, +1 F, 0 R) and mode number of each entry.
+    """
+
+    speeds_rpm: np.ndarray
+    gains: np.ndarray
+    eigenvalues: np.ndarray
+    whirl: np.ndarray
+    number: np.ndarray
+
+    @property
+    def frequencies_hz(self) -> np.ndarray:
+        """Damped frequencies |Im lambda| / 2 pi [Hz], shape (n_speeds, n_modes)."""
+        return np.abs(self.eigenvalues.imag) / (2 * math.pi)
+
+    @property
+    def damping_ratios(self) -> np.ndarray:
+        mod = np.abs(self.eigenvalues)
+        return np.divide(-self.eigenvalues.real, mod, out=np.zeros_like(mod),
+                         where=mod > 0)
+
+    def labels(self, speed_index: int = 0) -> list[str]:
+        """Mode labels at one speed."""
+        return mode_labels(self.whirl[speed_index], self.number[speed_index])
+
+    def curves(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per label, (speeds [rpm], damped frequencies [Hz]) where that label exists."""
+        out: dict[str, tuple[list[float], list[float]]] = {}
+        freq = self.frequencies_hz
+        for s, speed in enumerate(self.speeds_rpm):
+            for k, lab in enumerate(self.labels(s)):
+                xs, ys = out.setdefault(lab, ([], []))
+                xs.append(float(speed))
+                ys.append(float(freq[s, k]))
+        return {lab: (np.array(x), np.array(y)) for lab, (x, y) in out.items()}
+
+    def critical_speeds(self, order: float = 1.0,
+                        forward_only: bool = True) -> dict[str, list[float]]:
+        """Speeds [rpm] where a mode's damped frequency crosses ``order`` x the
+        running speed (linear interpolation between sweep points). By default only
+        forward modes, the ones unbalance excites in an isotropic rotor."""
+        out: dict[str, list[float]] = {}
+        for lab, (x, y) in self.curves().items():
+            if forward_only and not lab.endswith("F"):
+                continue
+            gap = y - order * np.abs(x) / 60.0
+            hits = np.nonzero(np.sign(gap[:-1]) * np.sign(gap[1:]) < 0)[0]
+            found = [float(x[i] - gap[i] * (x[i + 1] - x[i]) / (gap[i + 1] - gap[i]))
+                     for i in hits]
+            if found:
+                out[lab] = found
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready data: speeds, gains and per-label frequency curves."""
+        nb = len(self.gains) // 2
+        return {
+            "speeds_rpm": [float(s) for s in self.speeds_rpm],
+            "kp": [float(x) for x in self.gains[:nb]],
+            "kd": [float(x) for x in self.gains[nb:]],
+            "modes": [
+                {"label": lab, "speeds_rpm": x.tolist(), "frequency_hz": y.tolist()}
+                for lab, (x, y) in self.curves().items()],
+            "critical_speeds_rpm": self.critical_speeds(),
+        }
+
+    def plot(self, path: str | Path | None = None, ax: Any = None,
+             title: str | None = None) -> Any:
+        """Plot with the 1x synchronous line; B dashed, F solid. Returns the axes."""
+        from ambopt.plot import plot_campbell
+
+        return plot_campbell(self, path=path, ax=ax, title=title)

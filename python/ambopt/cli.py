@@ -1,0 +1,132 @@
+"""The ``ambopt`` command line.
+
+    ambopt modes MODEL --speed RPM [--kp KP1 KP2] [--kd KD1 KD2] [--modes N] [--json]
+    ambopt campbell MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--modes N]
+                          [--plot FILE.png] [--json]
+
+MODEL is a built-in model name (``flywheel``) or a .toml/.json model file. Gains
+default to the model's nominal gains. Bad input ends with a one-line message on
+stderr and exit status 2; a numerical failure with exit status 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from ambopt.errors import NumericalError
+from ambopt.model import builtin_models, load_model
+
+__all__ = ["main"]
+
+
+def parse_speed_range(text: str) -> np.ndarray:
+    """'START:STOP:COUNT' [rpm] -> COUNT evenly spaced speeds (COUNT >= 1)."""
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise ValueError(f"--speeds must be START:STOP:COUNT (rpm), got '{text}'")
+    try:
+        start, stop = float(parts[0]), float(parts[1])
+        count = int(parts[2])
+    except ValueError:
+        raise ValueError(f"--speeds must be START:STOP:COUNT with numbers and an "
+                         f"integer COUNT, got '{text}'") from None
+    if not (math.isfinite(start) and math.isfinite(stop)):
+        raise ValueError(f"--speeds START and STOP must be finite, got '{text}'")
+    if not 1 <= count <= 100_000:
+        raise ValueError(f"--speeds COUNT must be in [1, 100000], got {count}")
+    if count > 1 and start == stop:
+        raise ValueError(f"--speeds START and STOP must differ when COUNT > 1, got "
+                         f"'{text}'")
+    return np.linspace(start, stop, count)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ambopt",
+        description="Flexible rotors on active magnetic bearings: FE model, complex "
+                    "modes, Campbell diagrams.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("model", help=f"built-in model ({', '.join(builtin_models())})"
+                        " or a .toml/.json model file")
+        sp.add_argument("--kp", type=float, nargs="+", metavar="KP",
+                        help="P gains, one per bearing (default: the model's)")
+        sp.add_argument("--kd", type=float, nargs="+", metavar="KD",
+                        help="D gains [s], one per bearing (default: the model's)")
+        sp.add_argument("--json", action="store_true", help="print JSON")
+
+    m = sub.add_parser("modes", help="complex modes at one speed")
+    common(m)
+    m.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
+    m.add_argument("--modes", type=int, default=None,
+                   help="show the lowest N modes (default: all in JSON, 10 in text)")
+
+    c = sub.add_parser("campbell", help="Campbell diagram over a speed range")
+    common(c)
+    c.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
+                   help="speed range [rpm], e.g. 0:20000:101")
+    c.add_argument("--modes", type=int, default=10, help="lowest N modes (default 10)")
+    c.add_argument("--plot", metavar="FILE.png", help="write the diagram as PNG")
+    return p
+
+
+def _run(args: argparse.Namespace) -> None:
+    system = load_model(args.model).assemble()
+    if args.command == "modes":
+        n_modes = args.modes
+        if n_modes is not None and not 1 <= n_modes <= 2 * system.n_dof:
+            raise ValueError(f"--modes must be in [1, {2 * system.n_dof}], got "
+                             f"{n_modes}")
+        modes = system.modes(args.speed, args.kp, args.kd)
+        if args.json:
+            print(json.dumps(modes.to_dict(n_modes), indent=2))
+        else:
+            print(modes.table(n_modes or 10))
+        return
+    speeds = parse_speed_range(args.speeds)
+    diagram = system.campbell(speeds, args.kp, args.kd, n_modes=args.modes)
+    if args.plot:
+        if not args.plot.lower().endswith(".png"):
+            raise ValueError(f"--plot must name a .png file, got '{args.plot}'")
+        diagram.plot(args.plot)
+    if args.json:
+        out = diagram.to_dict()
+        if args.plot:
+            out["plot"] = args.plot
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
+              f"{speeds[0]:g}..{speeds[-1]:g} rpm, {args.modes} modes")
+        crit = diagram.critical_speeds()
+        for lab, values in crit.items():
+            print(f"  {lab} crosses 1x at " + ", ".join(f"{v:.0f}" for v in values)
+                  + " rpm")
+        if not crit:
+            print("  no mode crosses the 1x line in this range")
+        if args.plot:
+            print(f"wrote {args.plot}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ambopt`` console script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    try:
+        _run(args)
+    except ValueError as exc:
+        print(f"ambopt: error: {exc}", file=sys.stderr)
+        return 2
+    except NumericalError as exc:
+        print(f"ambopt: numerical failure: {exc}", file=sys.stderr)
+        return 3
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""Modes of the rotor-bearing system: eigenvalues, eigenvectors, B/F labels."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Modes", "mode_labels"]
+
+_WHIRL = {-1: "B", 1: "F", 0: "R"}
+
+
+def mode_labels(whirl: np.ndarray, number: np.ndarray) -> list[str]:
+    """Labels such as '1B', '1F' from whirl codes (-1 B, +1 F, 0 R) and numbers."""
+    return [f"{int(n)}{_WHIRL[int(w)]}" for w, n in zip(whirl, number)]
+
+
+@dataclass(frozen=True)
+class Modes:
+    """Modes at one speed and set of gains, in label order 1B, 1F, 2B, 2F, ...
+
+    Backward modes (B) have Im lambda < 0 and forward modes (F) Im lambda > 0; each
+    set is numbered by |Im lambda|. Non-oscillating modes (|Im lambda| <= 1e-9
+    |lambda|, e.g. overdamped) are labelled 1R, 2R, ... and listed last.
+
+    Attributes
+    ----------
+    speed_rpm : float
+        Rotor speed [rpm].
+    gains : ndarray
+        [kp_1 .. kp_nb, kd_1 .. kd_nb].
+    eigenvalues : ndarray of complex
+        lambda [rad/s].
+    vectors : ndarray of complex or None
+        Column k is mode k's eigenvector u (DOF 2i: p [m], 2i+1: slope),
+        normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13). None when only
+        eigenvalues were computed.
+    whirl : ndarray of int
+        -1 backward, +1 forward, 0 non-oscillating.
+    number : ndarray of int
+        Mode number within its set.
+    """
+
+    speed_rpm: float
+    gains: np.ndarray
+    eigenvalues: np.ndarray
+    vectors: np.ndarray | None
+    whirl: np.ndarray
+    number: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.eigenvalues)
+
+    @property
+    def labels(self) -> list[str]:
+        return mode_labels(self.whirl, self.number)
+
+    @property
+    def natural_frequency_hz(self) -> np.ndarray:
+        """Undamped natural frequency |lambda| / 2 pi [Hz]."""
+        return np.abs(self.eigenvalues) / (2 * math.pi)
+
+    @property
+    def frequency_hz(self) -> np.ndarray:
+        """Damped natural frequency |Im lambda| / 2 pi [Hz]."""
+        return np.abs(self.eigenvalues.imag) / (2 * math.pi)
+
+    @property
+    def damping_ratio(self) -> np.ndarray:
+        """Damping ratio -Re lambda / |lambda| (negative: unstable mode)."""
+        mod = np.abs(self.eigenvalues)
+        return np.divide(-self.eigenvalues.real, mod, out=np.zeros_like(mod),
+                         where=mod > 0)
+
+    @property
+    def is_stable(self) -> bool:
+        """True if every eigenvalue has Re lambda < 0."""
+        return bool(np.all(self.eigenvalues.real < 0))
+
+    def index(self, label: str) -> int:
+        """Position of the mode with this label (e.g. '1F')."""
+        try:
+            return self.labels.index(label)
+        except ValueError:
+            raise KeyError(f"no mode labelled {label!r}; modes are "
+                           f"{', '.join(self.labels[:6])}, ...") from None
+
+    def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
+        """JSON-ready data: ``{"speed_rpm", "gains", "modes": [...]}``.
+
+        Each mode is ``{"label", "whirl", "real", "imag", "frequency_hz",
+        "damping_ratio"}``, lambda in rad/s, frequency the damped one.
+        """
+        n = len(self) if n_modes is None else min(n_modes, len(self))
+        nb = len(self.gains) // 2
+        return {
+            "speed_rpm": self.speed_rpm,
+            "kp": [float(x) for x in self.gains[:nb]],
+            "kd": [float(x) for x in self.gains[nb:]],
+            "modes": [
+                {"label": lab, "whirl": _WHIRL[int(w)], "real": float(lam.real),
+                 "imag": float(lam.imag), "frequency_hz": float(f),
+                 "damping_ratio": float(z)}
+                for lab, w, lam, f, z in list(zip(
+                    self.labels, self.whirl, self.eigenvalues, self.frequency_hz,
+                    self.damping_ratio))[:n]],
+        }
+
+    def table(self, n_modes: int | None = 10) -> str:
+        """A readable table of the lowest ``n_modes`` modes (all with None)."""
+        n = len(self) if n_modes is None else min(n_modes, len(self))
+        head = (f"{'mode':>5} {'Re lambda':>13} {'Im lambda':>13} {'f_d [Hz]':>10} "
+                f"{'f_n [Hz]':>10} {'zeta':>9}")
+        rows = [f"modes at {self.speed_rpm:g} rpm", head, "-" * len(head)]
+        for k in range(n):
+            lam = self.eigenvalues[k]
+            rows.append(f"{self.labels[k]:>5} {lam.real:13.5g} {lam.imag:13.5g} "
+                        f"{self.frequency_hz[k]:10.4g} "
+                        f"{self.natural_frequency_hz[k]:10.4g} "
+                        f"{self.damping_ratio[k]:9.4f}")
+        return "\n".join(rows)
+
+    def __repr__(self) -> str:
+        return (f"Modes(speed_rpm={self.speed_rpm:g}, n={len(self)}, "
+                f"labels={self.labels[:4]}...)")

@@ -1,0 +1,564 @@
+"""Rotor model description: shaft sections, disks, rings and magnetic bearings.
+
+A :class:`RotorModel` is plain data (frozen dataclasses, SI units). It is checked
+once, when it is built, and turned into the compiled finite-element model by
+:meth:`RotorModel.assemble`. Models load from and save to TOML or JSON files of the
+same structure (see the README for the format), and ``load_model("flywheel")``
+gives the built-in reference system of the paper.
+
+Nodes are numbered 0, 1, ... along the shaft from its first end; the sections are
+laid end to end, section s contributing ``elements`` equal beam elements.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ambopt import _core
+from ambopt.errors import ModelError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+if TYPE_CHECKING:
+    from ambopt.system import RotorSystem
+
+__all__ = [
+    "Disk",
+    "MagneticBearing",
+    "Ring",
+    "RotorModel",
+    "ShaftSection",
+    "builtin_models",
+    "load_model",
+]
+
+
+# --- validation helpers ------------------------------------------------------------
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise ModelError(f"{where} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ModelError(f"{where} must be finite, got {v}")
+    return v
+
+
+def _positive(where: str, value: Any, unit: str) -> float:
+    v = _number(where, value)
+    if v <= 0.0:
+        raise ModelError(f"{where} must be > 0 [{unit}], got {v}")
+    return v
+
+
+def _nonnegative(where: str, value: Any, unit: str) -> float:
+    v = _number(where, value)
+    if v < 0.0:
+        raise ModelError(f"{where} must be >= 0 [{unit}], got {v}")
+    return v
+
+
+def _integer(where: str, value: Any, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ModelError(f"{where} must be an integer, got {value!r}")
+    v = int(value)
+    if v < low or (high is not None and v > high):
+        allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ModelError(f"{where} must be {allowed}, got {v}")
+    return v
+
+
+def _check_node(where: str, node: int, n_nodes: int) -> None:
+    if not 0 <= node < n_nodes:
+        raise ModelError(f"{where} must be in [0, {n_nodes - 1}] (the model has "
+                         f"{n_nodes} nodes), got {node}")
+
+
+# --- the parts of a rotor ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ShaftSection:
+    """A uniform hollow (or solid) circular shaft section.
+
+    Parameters
+    ----------
+    length : float
+        Section length [m].
+    outer_radius : float
+        Outer radius [m].
+    elements : int
+        Number of equal beam elements the section is divided into (>= 1).
+    youngs_modulus : float
+        Young's modulus E [Pa].
+    density : float
+        Density [kg/m^3].
+    inner_radius : float, optional
+        Inner radius [m], 0 for a solid shaft; must be < ``outer_radius``.
+    shear_modulus : float or None, optional
+        Shear modulus G [Pa]; needed only with the Timoshenko shear correction.
+    """
+
+    length: float
+    outer_radius: float
+    elements: int
+    youngs_modulus: float
+    density: float
+    inner_radius: float = 0.0
+    shear_modulus: float | None = None
+
+    def _validate(self, where: str) -> None:
+        _positive(f"{where}.length", self.length, "m")
+        _positive(f"{where}.outer_radius", self.outer_radius, "m")
+        ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
+        if ri >= self.outer_radius:
+            raise ModelError(f"{where}.inner_radius must be < outer_radius "
+                             f"({self.outer_radius} m), got {ri}")
+        _integer(f"{where}.elements", self.elements, 1)
+        _positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
+        _positive(f"{where}.density", self.density, "kg/m^3")
+        if self.shear_modulus is not None:
+            _positive(f"{where}.shear_modulus", self.shear_modulus, "Pa")
+
+
+@dataclass(frozen=True)
+class Disk:
+    """A rigid disk lumped at a node.
+
+    Parameters
+    ----------
+    node : int
+        Node index.
+    mass : float
+        Mass [kg], > 0.
+    polar_inertia : float
+        Polar moment of inertia I_p [kg m^2], >= 0.
+    diametral_inertia : float
+        Diametral moment of inertia I_d about the disk's centre [kg m^2], >= 0.
+    name : str, optional
+    """
+
+    node: int
+    mass: float
+    polar_inertia: float
+    diametral_inertia: float
+    name: str = ""
+
+    @classmethod
+    def from_geometry(cls, node: int, outer_radius: float, length: float,
+                      density: float, inner_radius: float = 0.0,
+                      name: str = "") -> Disk:
+        """A uniform disk (hollow cylinder) from its geometry [m] and density [kg/m^3]."""
+        m, ip, idiam = Ring(node, outer_radius, inner_radius, length, density).inertia()
+        return cls(node, m, ip, idiam, name)
+
+    def _validate(self, where: str, n_nodes: int) -> None:
+        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        _positive(f"{where}.mass", self.mass, "kg")
+        _nonnegative(f"{where}.polar_inertia", self.polar_inertia, "kg m^2")
+        _nonnegative(f"{where}.diametral_inertia", self.diametral_inertia, "kg m^2")
+
+
+@dataclass(frozen=True)
+class Ring:
+    """A rigid ring (hollow cylinder) centred at a node, e.g. an AMB journal.
+
+    Its inertia is m = rho pi (ro^2 - ri^2) L, I_p = m (ro^2 + ri^2) / 2 and
+    I_d = m (3 (ro^2 + ri^2) + L^2) / 12 about its own centre.
+
+    Parameters
+    ----------
+    node : int
+        Node index.
+    outer_radius, inner_radius : float
+        Radii [m], 0 <= inner < outer (the inner radius is usually the shaft's).
+    length : float
+        Axial length [m].
+    density : float
+        Density [kg/m^3].
+    name : str, optional
+    """
+
+    node: int
+    outer_radius: float
+    inner_radius: float
+    length: float
+    density: float
+    name: str = ""
+
+    def inertia(self) -> tuple[float, float, float]:
+        """Mass [kg], polar and diametral inertia [kg m^2]."""
+        m, ip, idiam = _core.ring_body(self.outer_radius, self.inner_radius,
+                                       self.length, self.density)
+        return float(m), float(ip), float(idiam)
+
+    def _validate(self, where: str, n_nodes: int) -> None:
+        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        ro = _positive(f"{where}.outer_radius", self.outer_radius, "m")
+        ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
+        if ri >= ro:
+            raise ModelError(f"{where}.inner_radius must be < outer_radius ({ro} m), "
+                             f"got {ri}")
+        _positive(f"{where}.length", self.length, "m")
+        _positive(f"{where}.density", self.density, "kg/m^3")
+
+
+@dataclass(frozen=True)
+class MagneticBearing:
+    """A radial active magnetic bearing at a node, linearized (paper eq. 4-1).
+
+    With PD gains kp, kd its equivalent stiffness is k_y + kappa kp [N/m] and its
+    damping kappa kd [N s/m], kappa = k_i k_s k_c (eq. 2-21). Sensors are collocated.
+
+    Parameters
+    ----------
+    node : int
+        Node index.
+    current_stiffness : float
+        k_i [N/A], > 0.
+    position_stiffness : float
+        k_y [N/m], <= 0 (negative for an AMB; 0 for an ideal force actuator).
+    sensor_gain : float
+        k_s [V/m], > 0.
+    amplifier_gain : float
+        k_c [A/V], > 0.
+    name : str, optional
+    """
+
+    node: int
+    current_stiffness: float
+    position_stiffness: float
+    sensor_gain: float
+    amplifier_gain: float
+    name: str = ""
+
+    @property
+    def kappa(self) -> float:
+        """k_i k_s k_c [N/m per unit gain]."""
+        return self.current_stiffness * self.sensor_gain * self.amplifier_gain
+
+    def _validate(self, where: str, n_nodes: int) -> None:
+        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        _positive(f"{where}.current_stiffness", self.current_stiffness, "N/A")
+        ky = _number(f"{where}.position_stiffness", self.position_stiffness)
+        if ky > 0.0:
+            raise ModelError(f"{where}.position_stiffness must be <= 0 [N/m] "
+                             f"(an AMB's negative stiffness), got {ky}")
+        _positive(f"{where}.sensor_gain", self.sensor_gain, "V/m")
+        _positive(f"{where}.amplifier_gain", self.amplifier_gain, "A/V")
+
+
+# --- the rotor ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RotorModel:
+    """A flexible rotor on magnetic bearings.
+
+    Parameters
+    ----------
+    sections : sequence of ShaftSection
+        Shaft sections laid end to end from node 0.
+    disks, rings : sequence of Disk, Ring, optional
+        Rigid bodies at nodes.
+    bearings : sequence of MagneticBearing, optional
+        Bearing b (0-based) owns gains kp_{b+1}, kd_{b+1}; at distinct nodes.
+    name : str, optional
+    rotary_inertia : bool, optional
+        Rayleigh beam elements (True, default) or Euler-Bernoulli (no rotary inertia
+        and no gyroscopic effect of the shaft itself).
+    shear : bool, optional
+        Timoshenko shear correction (needs every section's ``shear_modulus``).
+    structural_damping : float, optional
+        Stiffness-proportional structural damping Cc = eta Kc, eta [s], >= 0.
+    gains : mapping, optional
+        Nominal gains {"kp": [...], "kd": [...]}, one per bearing; used as defaults.
+    """
+
+    sections: tuple[ShaftSection, ...]
+    disks: tuple[Disk, ...] = ()
+    rings: tuple[Ring, ...] = ()
+    bearings: tuple[MagneticBearing, ...] = ()
+    name: str = "rotor"
+    rotary_inertia: bool = True
+    shear: bool = False
+    structural_damping: float = 0.0
+    gains: Mapping[str, tuple[float, ...]] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        for attr in ("sections", "disks", "rings", "bearings"):
+            value = getattr(self, attr)
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+                raise ModelError(f"{attr} must be a sequence, got {value!r}")
+            object.__setattr__(self, attr, tuple(value))
+        self._validate()
+
+    def _validate(self) -> None:
+        if not self.sections:
+            raise ModelError("sections must hold at least one shaft section, got none")
+        for i, s in enumerate(self.sections):
+            if not isinstance(s, ShaftSection):
+                raise ModelError(f"sections[{i}] must be a ShaftSection, got {s!r}")
+            s._validate(f"sections[{i}]")
+        n = self.n_nodes
+        for attr, kind in (("disks", Disk), ("rings", Ring),
+                           ("bearings", MagneticBearing)):
+            for i, part in enumerate(getattr(self, attr)):
+                if not isinstance(part, kind):
+                    raise ModelError(f"{attr}[{i}] must be a {kind.__name__}, "
+                                     f"got {part!r}")
+                part._validate(f"{attr}[{i}]", n)
+        seen: dict[int, int] = {}
+        for i, b in enumerate(self.bearings):
+            if b.node in seen:
+                raise ModelError(f"bearings[{i}].node {b.node} is already the node of "
+                                 f"bearings[{seen[b.node]}]; bearings need distinct "
+                                 "nodes")
+            seen[b.node] = i
+        for flag in ("rotary_inertia", "shear"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ModelError(f"{flag} must be true or false, got "
+                                 f"{getattr(self, flag)!r}")
+        if self.shear:
+            for i, s in enumerate(self.sections):
+                if s.shear_modulus is None:
+                    raise ModelError(f"sections[{i}].shear_modulus is needed with "
+                                     "shear = true")
+        _nonnegative("structural_damping", self.structural_damping, "s")
+        if self.gains is not None:
+            object.__setattr__(self, "gains", self._checked_gains(self.gains))
+
+    def _checked_gains(self, gains: Any) -> dict[str, tuple[float, ...]]:
+        if not isinstance(gains, Mapping) or set(gains) != {"kp", "kd"}:
+            raise ModelError(f"gains must have exactly the keys 'kp' and 'kd', got "
+                             f"{gains!r}")
+        out = {}
+        for key in ("kp", "kd"):
+            values = gains[key]
+            if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) \
+                    or len(values) != len(self.bearings):
+                raise ModelError(f"gains.{key} must list {len(self.bearings)} numbers "
+                                 f"(one per bearing), got {values!r}")
+            out[key] = tuple(_number(f"gains.{key}[{i}]", v)
+                             for i, v in enumerate(values))
+        return out
+
+    # --- derived geometry ---
+
+    @property
+    def n_elements(self) -> int:
+        """Number of beam elements."""
+        return sum(s.elements for s in self.sections)
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes (elements + 1)."""
+        return self.n_elements + 1
+
+    @property
+    def node_positions(self) -> np.ndarray:
+        """Axial position of every node from node 0 [m]."""
+        steps = [np.full(s.elements, s.length / s.elements) for s in self.sections]
+        return np.concatenate([[0.0], np.cumsum(np.concatenate(steps))])
+
+    @property
+    def length(self) -> float:
+        """Shaft length [m]."""
+        return float(sum(s.length for s in self.sections))
+
+    def assemble(self) -> RotorSystem:
+        """Assemble the finite-element model (once; speed and gains are cheap)."""
+        from ambopt.system import RotorSystem
+
+        return RotorSystem(self)
+
+    def _core_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Element, rigid-body and bearing tables for ``_core.Rotor``."""
+        elements = np.array([
+            [s.length / s.elements, s.outer_radius, s.inner_radius, s.youngs_modulus,
+             s.density, s.shear_modulus or 0.0]
+            for s in self.sections for _ in range(s.elements)], dtype=float)
+        bodies = [[d.node, d.mass, d.polar_inertia, d.diametral_inertia]
+                  for d in self.disks]
+        bodies += [[r.node, *r.inertia()] for r in self.rings]
+        bearings = [[b.node, b.position_stiffness, b.kappa] for b in self.bearings]
+        return (elements, np.array(bodies, dtype=float).reshape(-1, 4),
+                np.array(bearings, dtype=float).reshape(-1, 3))
+
+    # --- files ---
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model as plain data, in the layout of the model file."""
+        def part(obj: Any) -> dict[str, Any]:
+            d = {f.name: getattr(obj, f.name) for f in fields(obj)}
+            return {k: v for k, v in d.items() if v is not None and v != ""}
+
+        out: dict[str, Any] = {
+            "name": self.name,
+            "rotary_inertia": self.rotary_inertia,
+            "shear": self.shear,
+            "structural_damping": self.structural_damping,
+            "sections": [part(s) for s in self.sections],
+            "disks": [part(d) for d in self.disks],
+            "rings": [part(r) for r in self.rings],
+            "bearings": [part(b) for b in self.bearings],
+        }
+        if self.gains is not None:
+            out["gains"] = {k: list(v) for k, v in self.gains.items()}
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RotorModel:
+        """Build a model from plain data (the layout of the model file).
+
+        Raises
+        ------
+        ModelError
+            On a missing or unknown key, or an invalid value; the message names it.
+        """
+        if not isinstance(data, Mapping):
+            raise ModelError(f"a model must be a table/object, got {type(data).__name__}")
+        top = {"name", "rotary_inertia", "shear", "structural_damping", "sections",
+               "disks", "rings", "bearings", "gains"}
+        _check_keys("model", data, required={"sections"}, allowed=top)
+
+        def parts(key: str, kind: type, required: set[str]) -> list[Any]:
+            items = data.get(key, [])
+            if not isinstance(items, list):
+                raise ModelError(f"{key} must be a list of tables, got {items!r}")
+            out = []
+            allowed = {f.name for f in fields(kind)}
+            for i, item in enumerate(items):
+                where = f"{key}[{i}]"
+                if not isinstance(item, Mapping):
+                    raise ModelError(f"{where} must be a table/object, got {item!r}")
+                if kind is Disk and "outer_radius" in item:  # disk from geometry
+                    _check_keys(where, item,
+                                required={"node", "outer_radius", "length", "density"},
+                                allowed={"node", "outer_radius", "inner_radius",
+                                         "length", "density", "name"})
+                    geometry = dict(item)
+                    for k in ("outer_radius", "length", "density"):
+                        _positive(f"{where}.{k}", geometry[k], "SI")
+                    out.append(Disk.from_geometry(**geometry))
+                    continue
+                _check_keys(where, item, required=required, allowed=allowed)
+                out.append(kind(**item))
+            return out
+
+        kwargs = {k: data[k] for k in ("name", "rotary_inertia", "shear",
+                                       "structural_damping", "gains") if k in data}
+        return cls(
+            sections=parts("sections", ShaftSection,
+                           {"length", "outer_radius", "elements", "youngs_modulus",
+                            "density"}),
+            disks=parts("disks", Disk,
+                        {"node", "mass", "polar_inertia", "diametral_inertia"}),
+            rings=parts("rings", Ring,
+                        {"node", "outer_radius", "inner_radius", "length", "density"}),
+            bearings=parts("bearings", MagneticBearing,
+                           {"node", "current_stiffness", "position_stiffness",
+                            "sensor_gain", "amplifier_gain"}),
+            **kwargs,
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> RotorModel:
+        """Load a model from a ``.toml`` or ``.json`` file."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".toml", ".json"):
+            raise ModelError(f"model file must end in .toml or .json, got '{path}'")
+        if not path.is_file():
+            raise ModelError(f"model file '{path}' does not exist")
+        text = path.read_text(encoding="utf-8")
+        try:
+            data = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            raise ModelError(f"cannot parse model file '{path}': {exc}") from None
+        return cls.from_dict(data)
+
+    def save(self, path: str | Path) -> None:
+        """Save to a ``.toml`` or ``.json`` file (by its suffix)."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        elif suffix == ".toml":
+            path.write_text(_to_toml(self.to_dict()), encoding="utf-8")
+        else:
+            raise ModelError(f"model file must end in .toml or .json, got '{path}'")
+
+
+def _check_keys(where: str, data: Mapping[str, Any], required: set[str],
+                allowed: set[str]) -> None:
+    missing = sorted(required - set(data))
+    if missing:
+        raise ModelError(f"{where}: missing key(s) {', '.join(missing)}")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ModelError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+                         f"{', '.join(sorted(allowed))}")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def _to_toml(data: Mapping[str, Any]) -> str:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items()
+             if not isinstance(v, (list, dict))]
+    for key, items in data.items():
+        if isinstance(items, list):
+            for item in items:
+                lines += ["", f"[[{key}]]"]
+                lines += [f"{k} = {_toml_value(v)}" for k, v in item.items()]
+        elif isinstance(items, dict):
+            lines += ["", f"[{key}]"]
+            lines += [f"{k} = {_toml_value(v)}" for k, v in items.items()]
+    return "\n".join(lines) + "\n"
+
+
+def builtin_models() -> list[str]:
+    """Names of the models shipped with ambopt."""
+    folder = resources.files("ambopt") / "models"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_model(name_or_path: str | Path) -> RotorModel:
+    """Load a built-in model by name (e.g. ``"flywheel"``) or a model file by path.
+
+    Raises
+    ------
+    ModelError
+        For an unknown built-in name or an invalid file.
+    """
+    text = str(name_or_path)
+    if isinstance(name_or_path, str) and not text.lower().endswith((".toml", ".json")):
+        if text not in builtin_models():
+            raise ModelError(f"unknown built-in model '{text}'; built-in models: "
+                             f"{', '.join(builtin_models())} (or give a .toml/.json "
+                             "path)")
+        data = (resources.files("ambopt") / "models" / f"{text}.toml").read_text(
+            encoding="utf-8")
+        return RotorModel.from_dict(tomllib.loads(data))
+    return RotorModel.load(name_or_path)

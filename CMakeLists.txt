@@ -44,7 +44,9 @@ add_library(ambopt_core STATIC
   cpp/src/types.cpp
   cpp/src/beam.cpp
   cpp/src/assembly.cpp
-  cpp/src/modal.cpp)
+  cpp/src/bordered.cpp
+  cpp/src/modal.cpp
+  cpp/src/refine.cpp)
 target_include_directories(ambopt_core PUBLIC cpp/include)
 target_link_libraries(ambopt_core PUBLIC Eigen3::Eigen)
 set_target_properties(ambopt_core PROPERTIES POSITION_INDEPENDENT_CODE ON)

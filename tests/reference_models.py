@@ -783,3 +783,41 @@ def whirl_direction(s: complex, x: np.ndarray, length_scale: float = 1.0) -> flo
         raise ValueError("zero eigenvector")
     val = -2.0 * float(np.sum(np.imag(np.conj(a) * b))) / norm
     return float(np.sign(np.imag(s))) * val
+
+
+def refine_eigenvalues(
+    M: np.ndarray, C: np.ndarray, K: np.ndarray, s: np.ndarray, X: np.ndarray,
+    iterations: int = 5,
+) -> np.ndarray:
+    """Newton-refined eigenvalues of ``(s^2 M + s C + K) x = 0``.
+
+    Each pair is corrected by Newton's method on ``[P(s) x; c^H x - 1]`` with the
+    fixed vector ``c = x0 / |x0|^2`` (a linear normalization, valid for any pencil,
+    symmetric or not) and the residual ``P(s) x`` evaluated in extended precision
+    (``numpy.clongdouble``), so that eigenvalues that are ill-conditioned in double
+    precision (the rigid-body modes of a rotor on soft bearings, where ``K`` has
+    entries ~1e5 times larger than the bearing stiffness) become accurate to
+    ~1e-12 relative.  Dense solves; meant for tests.
+    """
+    ML, CL, KL = (np.asarray(A, dtype=np.clongdouble) for A in (M, C, K))
+    n = M.shape[0]
+    out = np.array(s, dtype=complex)
+    for k in range(len(out)):
+        lam = complex(out[k])
+        x = np.asarray(X[:, k], dtype=complex)
+        c = x.conj() / np.vdot(x, x)
+        for _ in range(iterations):
+            lamL = np.clongdouble(lam)
+            r = (lamL * lamL * ML + lamL * CL + KL) @ x.astype(np.clongdouble)
+            J = np.zeros((n + 1, n + 1), dtype=complex)
+            J[:n, :n] = lam * lam * M + lam * C + K
+            J[:n, n] = (2 * lam * M + C) @ x
+            J[n, :n] = c
+            rhs = np.concatenate([r.astype(complex), [c @ x - 1]])
+            d = np.linalg.solve(J, -rhs)
+            x = x + d[:n]
+            lam = lam + d[n]
+            if abs(d[n]) <= 1e-15 * abs(lam):
+                break
+        out[k] = lam
+    return out

@@ -74,6 +74,13 @@ BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear
           "element shear_modulus must be > 0 with the Timoshenko shear correction");
     }
     const double nu = e.youngs_modulus / (2.0 * e.shear_modulus) - 1.0;
+    if (!(nu > -1.0 && nu <= 0.5)) {
+      std::ostringstream msg;
+      msg << "element shear_modulus " << e.shear_modulus
+          << " Pa gives Poisson's ratio E/(2G) - 1 = " << nu
+          << ", outside the allowed (-1, 0.5]";
+      throw InvalidArgument(msg.str());
+    }
     const double ks = hollow_shear_coefficient(e.outer_radius, e.inner_radius, nu);
     phi = 12.0 * e.youngs_modulus * I / (ks * e.shear_modulus * A * L * L);
   }

@@ -1,5 +1,7 @@
 #include "ambopt/modal.hpp"
 
+#include "ambopt/refine.hpp"
+
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <algorithm>
@@ -73,34 +75,43 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
   return out;
 }
 
+bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
+                    const Eigen::Ref<const MatrixXcd>& D, Complex lambda,
+                    Eigen::Ref<VectorXcd> u) {
+  const double normM = M.cwiseAbs().rowwise().sum().maxCoeff();
+  const double normD = D.cwiseAbs().rowwise().sum().maxCoeff();
+  // eq. 2-13: u^T (2 lambda M + D) u = 1 (transpose, not conjugate transpose)
+  const VectorXcd w = (2.0 * lambda) * (M * u) + D * u;
+  const Complex q = u.transpose() * w;
+  const double scale = (2.0 * std::abs(lambda) * normM + normD) * u.squaredNorm();
+  if (!(std::abs(q) > 1e-11 * scale)) return false;
+  u /= std::sqrt(q);
+  fix_sign(u);
+  return true;
+}
+
+void fix_sign(Eigen::Ref<VectorXcd> u) {
+  Index imax = 0;
+  const double amax = u.cwiseAbs().maxCoeff();
+  while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
+  const Complex pivot = u(imax);
+  if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) u = -u;
+}
+
 void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
                      const Eigen::Ref<const MatrixXcd>& D,
                      const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U) {
   const Index n = M.rows();
   require_shape("U", U.rows(), U.cols(), n, values.size());
-  const double normM = M.cwiseAbs().rowwise().sum().maxCoeff();
-  const double normD = D.cwiseAbs().rowwise().sum().maxCoeff();
   for (Index k = 0; k < U.cols(); ++k) {
-    const Complex lam = values(k);
-    auto u = U.col(k);
-    // eq. 2-13: u^T (2 lambda M + D) u = 1 (transpose, not conjugate transpose)
-    const VectorXcd w = (2.0 * lam) * (M * u) + D * u;
-    const Complex q = u.transpose() * w;
-    const double scale = (2.0 * std::abs(lam) * normM + normD) * u.squaredNorm();
-    if (!(std::abs(q) > 1e-11 * scale)) {
+    if (!normalize_mode(M, D, values(k), U.col(k))) {
       std::ostringstream msg;
-      msg << "mode with eigenvalue " << lam
+      msg << "mode with eigenvalue " << values(k)
           << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
              "vanishes (a defective eigenvalue, e.g. rigid-body modes of a rotor "
              "without bearings)";
       throw NumericalError(msg.str());
     }
-    u /= std::sqrt(q);
-    Index imax = 0;
-    const double amax = u.cwiseAbs().maxCoeff();
-    while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
-    const Complex pivot = u(imax);
-    if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) u = -u;
   }
 }
 
@@ -170,10 +181,64 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   const MatrixXd M = rotor.M();
   const MatrixXcd D = rotor.D(omega, gains);
   const MatrixXcd K = rotor.K(gains);
-  QuadraticEigen qe = solve_quadratic(M, D, K, vectors);
-  if (!vectors) return in_label_order(qe.values, nullptr);
-  normalize_modes(M, D, qe.values, qe.vectors);
-  return in_label_order(qe.values, &qe.vectors);
+  const QuadraticEigen schur = solve_quadratic(M, D, K, false);
+  const Index n = rotor.n_dof(), m = schur.values.size();
+  VectorXcd values = schur.values;
+  MatrixXcd U = MatrixXcd::Zero(n, m);
+  std::vector<bool> refined(m, false);
+  QuadraticEigen dense;  // companion eigenvectors, computed only if needed
+
+  const auto accept = [&](Index k, Complex lam, VectorXcd u) {
+    // Newton from (lam, u); keep it unless it failed or wandered off.
+    Complex lam0 = lam;
+    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u);
+    if (!st.converged || std::abs(lam - lam0) > 1e-6 * std::abs(lam0)) return false;
+    fix_sign(u);
+    values(k) = lam;
+    U.col(k) = u;
+    refined[k] = true;
+    return true;
+  };
+  for (Index k = 0; k < m; ++k) {
+    VectorXcd u;
+    if (null_vector(rotor, omega, gains, values(k), u) &&
+        normalize_mode(M, D, values(k), u) && accept(k, values(k), u)) {
+      continue;
+    }
+    if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
+    Index src = 0;
+    (dense.values.array() - schur.values(k)).abs().minCoeff(&src);
+    u = dense.vectors.col(src);
+    if (normalize_mode(M, D, schur.values(k), u)) {
+      if (!accept(k, schur.values(k), u)) U.col(k) = u;  // unrefined but normalized
+    } else if (vectors) {
+      std::ostringstream msg;
+      msg << "mode with eigenvalue " << schur.values(k)
+          << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
+             "vanishes (a defective eigenvalue, e.g. rigid-body modes of a rotor "
+             "without bearings)";
+      throw NumericalError(msg.str());
+    }
+  }
+  // Two modes refined onto the same eigenvalue: one of them jumped branch. Keep
+  // their Schur eigenvalues and dense eigenvectors instead.
+  for (Index k = 0; k < m; ++k) {
+    for (Index l = k + 1; l < m; ++l) {
+      const double size = std::max(std::abs(values(k)), 1.0);
+      if (refined[k] && refined[l] && std::abs(values(k) - values(l)) < 1e-10 * size &&
+          std::abs(schur.values(k) - schur.values(l)) > 1e-7 * size) {
+        if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
+        for (Index j : {k, l}) {
+          Index src = 0;
+          (dense.values.array() - schur.values(j)).abs().minCoeff(&src);
+          values(j) = schur.values(j);
+          U.col(j) = dense.vectors.col(src);
+          normalize_mode(M, D, values(j), U.col(j));
+        }
+      }
+    }
+  }
+  return in_label_order(values, vectors ? &U : nullptr);
 }
 
 SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

@@ -94,6 +94,8 @@ class RotorSystem:
             are given and the model has no nominal gains.
         """
         nominal = self.model.gains
+        if self.n_bearings == 0 and kp is None and kd is None:
+            return np.zeros(0)
         out = []
         for name, values in (("kp", kp), ("kd", kd)):
             if values is None:
@@ -167,7 +169,7 @@ class RotorSystem:
         from ambopt.modal import Modes
 
         speed = _speed(speed_rpm)
-        g = self.gains(kp, kd) if self.n_bearings else np.zeros(0)
+        g = self.gains(kp, kd)
         values, _, whirl, number = _core.rotor_modes(
             self._core, rpm_to_rad_s(speed), g, False)
         return Modes(speed, g, values, None, whirl, number)
@@ -187,7 +189,7 @@ class RotorSystem:
                 or not 1 <= n_modes <= total:
             raise ValueError(f"n_modes must be an integer in [1, {total}], got "
                              f"{n_modes!r}")
-        g = self.gains(kp, kd) if self.n_bearings else np.zeros(0)
+        g = self.gains(kp, kd)
         values, whirl, number = _core.sweep_speeds(
             self._core, rpm_to_rad_s(speeds), g)
         return CampbellDiagram(speeds, g, values[:, :n_modes], whirl[:, :n_modes],

@@ -29,6 +29,13 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
                      const Eigen::Ref<const MatrixXcd>& D,
                      const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U);
 
+// One mode: normalizes u in place as above and returns false if the product
+// vanishes. fix_sign() applies only the sign rule.
+bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
+                    const Eigen::Ref<const MatrixXcd>& D, Complex lambda,
+                    Eigen::Ref<VectorXcd> u);
+void fix_sign(Eigen::Ref<VectorXcd> u);
+
 // Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
 // +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 1e-9 |lambda|, e.g.
 // overdamped). Modes are numbered 1, 2, ... by |Im lambda| within the backward and
@@ -42,6 +49,13 @@ struct ModeLabels {
 ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
 
 // Modes of the rotor at spin speed `omega` [rad/s] and gains, in label order.
+// Eigenvalues come from the Schur form of the scaled companion matrix; each
+// eigenvector is the null vector of the bordered band matrix at that eigenvalue,
+// and the pair is then refined by refine_mode(). A pair whose refinement fails
+// falls back to the dense eigenvector of the companion matrix. With `vectors`
+// false, modes that cannot be refined (defective eigenvalues, e.g. rigid-body
+// modes of a free rotor) keep their Schur eigenvalue; with `vectors` true they
+// raise NumericalError.
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)

@@ -1,0 +1,63 @@
+// LU factorization of a bordered band matrix
+//
+//     B = [ P    b ]      P complex n x n with kl sub- and ku super-diagonals,
+//         [ c^T  d ]      b, c dense vectors, d a scalar,
+//
+// the matrix of the eigenpair sensitivity system (paper eq. 2-18 / 2-23) and of
+// Newton's method on (lambda^2 M + lambda D + K) u = 0 with the normalization
+// (2-13). At an eigenvalue P itself is singular while B is not, so plain block
+// elimination (solves with P) would be unstable. Instead columns 0 .. n-2 of P are
+// eliminated with partial pivoting among P's rows (the border row is eliminated
+// alongside, never a pivot), and the remaining 2 x 2 block [P(n-1, n-1), b; c, d]
+// is solved with pivoting. This is stable as long as the leading n-1 columns of P
+// keep full rank, which for a simple eigenvalue means the eigenvector's last entry
+// is not negligible; `ok()` reports a pivot that failed this test, and the caller
+// then falls back to a dense factorization. Cost O(n (kl + ku) kl) per factor and
+// O(n (kl + ku)) per right-hand side: linear in the number of elements.
+#pragma once
+
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// General complex band matrix with room for the fill of partial pivoting
+// (LAPACK layout: ab(kl + ku + i - j, j) = A(i, j)).
+class ComplexBand {
+ public:
+  ComplexBand(Index n, Index kl, Index ku);
+  Index size() const { return m_n; }
+  Index kl() const { return m_kl; }
+  Index ku() const { return m_ku; }
+  // Entry (i, j) for max(0, j - ku) <= i <= min(n - 1, j + kl) before factoring.
+  Complex& operator()(Index i, Index j) { return m_ab(m_kl + m_ku + i - j, j); }
+  Complex operator()(Index i, Index j) const { return m_ab(m_kl + m_ku + i - j, j); }
+  MatrixXcd dense() const;
+
+ private:
+  friend class BorderedBandLU;
+  Index m_n, m_kl, m_ku;
+  MatrixXcd m_ab;
+};
+
+class BorderedBandLU {
+ public:
+  // Factors B; `P` is consumed (its storage holds the factors).
+  BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                 const Eigen::Ref<const VectorXcd>& c, Complex d);
+  // False if a pivot of the band part was negligible (see the header comment) or
+  // the final 2 x 2 block is singular; solve() must not be used then.
+  bool ok() const { return m_ok; }
+  // Solves B [x; y] = rhs for each column of rhs ((n + 1) x k), in place.
+  void solve(Eigen::Ref<MatrixXcd> rhs) const;
+
+ private:
+  ComplexBand m_P;          // L multipliers below, U on and above the diagonal
+  Eigen::VectorXi m_pivot;  // row swapped with row j at step j
+  VectorXcd m_col;          // border column, transformed
+  VectorXcd m_row;          // border row multipliers (first n-1 entries)
+  Eigen::Matrix2cd m_last;  // final 2x2 block
+  bool m_swap_last = false;
+  bool m_ok = true;
+};
+
+}  // namespace ambopt

@@ -1,0 +1,44 @@
+// Newton refinement of rotor eigenpairs with the bordered band system
+// (paper eq. 2-12, 2-13, 2-18).
+#pragma once
+
+#include "ambopt/assembly.hpp"
+#include "ambopt/bordered.hpp"
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3).
+ComplexBand pencil(const Rotor& rotor, double omega,
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda);
+
+// Null vector of P(lambda) at an (approximate) eigenvalue from one bordered solve
+// [P e; e^T 0] [u; y] = [0; 1] with e the last DOF. Returns false if the band
+// factorization is not reliable there (eigenvector's last entry negligible).
+bool null_vector(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+                 Complex lambda, VectorXcd& u);
+
+// Newton's method on F(u, lambda) = [(lambda^2 M + lambda D + K) u;
+// u^T (2 lambda M + D) u - 1] (eq. 2-12, 2-13) for one eigenpair of the rotor. Its
+// Jacobian is the bordered matrix of eq. 2-18 (bottom row doubled), factored in
+// band form (bordered.hpp). The residual is accumulated in long double from the
+// separate pieces Mc, Cc, G, Kc and the bearing terms, so the small bearing
+// stiffness (~1e5 N/m) is not lost against FE entries of ~1e10 and eigenvalues
+// reach ~1e-13 relative accuracy. Returns false (and leaves lambda, u unchanged) if
+// the iteration does not converge in `max_iter` steps.
+struct RefineStatus {
+  bool converged = false;
+  int iterations = 0;
+  double residual = 0.0;  // relative backward error of the final pair
+};
+RefineStatus refine_mode(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                         VectorXcd& u, int max_iter = 8);
+
+// Relative backward error ||P(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| +
+// ||K||) ||u||), residual in long double, infinity norms.
+double relative_residual(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                         const Eigen::Ref<const VectorXcd>& u);
+
+}  // namespace ambopt

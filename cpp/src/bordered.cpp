@@ -1,0 +1,117 @@
+#include "ambopt/bordered.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace ambopt {
+
+ComplexBand::ComplexBand(Index n, Index kl, Index ku)
+    : m_n(n), m_kl(kl), m_ku(ku), m_ab(MatrixXcd::Zero(2 * kl + ku + 1, n)) {}
+
+MatrixXcd ComplexBand::dense() const {
+  MatrixXcd A = MatrixXcd::Zero(m_n, m_n);
+  for (Index j = 0; j < m_n; ++j) {
+    for (Index i = std::max<Index>(0, j - m_ku); i <= std::min(m_n - 1, j + m_kl); ++i) {
+      A(i, j) = (*this)(i, j);
+    }
+  }
+  return A;
+}
+
+BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                               const Eigen::Ref<const VectorXcd>& c, Complex d)
+    : m_P(std::move(P)), m_col(b), m_row(c) {
+  const Index n = m_P.size(), kl = m_P.kl(), kv = m_P.kl() + m_P.ku();
+  if (b.size() != n || c.size() != n || n < 1) {
+    throw InvalidArgument("bordered matrix: border vectors must match P's size");
+  }
+  m_pivot.resize(n);
+  auto& ab = m_P.m_ab;
+  // Pivot threshold: relative to the largest entry of P.
+  const double scale = ab.cwiseAbs().maxCoeff();
+  const double tiny = 1e-10 * (scale > 0 ? scale : 1.0);
+  Complex corner = d;
+  for (Index j = 0; j + 1 < n; ++j) {
+    const Index last_row = std::min(n - 1, j + kl);
+    Index p = j;
+    double best = std::abs(ab(kv, j));
+    for (Index i = j + 1; i <= last_row; ++i) {
+      const double v = std::abs(ab(kv + i - j, j));
+      if (v > best) best = v, p = i;
+    }
+    m_pivot(j) = static_cast<int>(p);
+    if (!(best > tiny)) {
+      m_ok = false;
+      return;
+    }
+    const Index last_col = std::min(n - 1, j + kv);
+    if (p != j) {
+      for (Index k = j; k <= last_col; ++k) std::swap(ab(kv + p - k, k), ab(kv + j - k, k));
+      std::swap(m_col(p), m_col(j));
+    }
+    const Complex pivot = ab(kv, j);
+    for (Index i = j + 1; i <= last_row; ++i) {
+      const Complex l = ab(kv + i - j, j) / pivot;
+      ab(kv + i - j, j) = l;
+      for (Index k = j + 1; k <= last_col; ++k) ab(kv + i - k, k) -= l * ab(kv + j - k, k);
+      m_col(i) -= l * m_col(j);
+    }
+    // Border row: eliminate its entry in column j with row j.
+    const Complex r = m_row(j) / pivot;
+    m_row(j) = r;
+    for (Index k = j + 1; k <= last_col; ++k) m_row(k) -= r * ab(kv + j - k, k);
+    corner -= r * m_col(j);
+  }
+  // Final 2x2 block on rows/columns {n-1, border}, with row pivoting.
+  m_last << ab(kv, n - 1), m_col(n - 1), m_row(n - 1), corner;
+  if (std::abs(m_last(1, 0)) > std::abs(m_last(0, 0))) {
+    m_last.row(0).swap(m_last.row(1));
+    m_swap_last = true;
+  }
+  if (!(std::abs(m_last(0, 0)) > 0.0)) {
+    m_ok = false;
+    return;
+  }
+  m_last(1, 0) /= m_last(0, 0);
+  m_last(1, 1) -= m_last(1, 0) * m_last(0, 1);
+  const double block = std::max({std::abs(m_last(0, 0)), std::abs(m_last(0, 1)),
+                                  std::abs(d), tiny});
+  if (!(std::abs(m_last(1, 1)) > 1e-15 * block)) m_ok = false;
+}
+
+void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
+  const Index n = m_P.size(), kl = m_P.kl(), kv = m_P.kl() + m_P.ku();
+  if (!m_ok) throw NumericalError("bordered matrix factorization failed");
+  if (rhs.rows() != n + 1) {
+    throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
+  }
+  const auto& ab = m_P.m_ab;
+  for (Index col = 0; col < rhs.cols(); ++col) {
+    auto f = rhs.col(col);
+    // Forward: row swaps, L, and the border row's multipliers.
+    for (Index j = 0; j + 1 < n; ++j) {
+      const Index p = m_pivot(j);
+      if (p != j) std::swap(f(p), f(j));
+      const Index last_row = std::min(n - 1, j + kl);
+      for (Index i = j + 1; i <= last_row; ++i) f(i) -= ab(kv + i - j, j) * f(j);
+      f(n) -= m_row(j) * f(j);
+    }
+    // The 2x2 block.
+    Complex t0 = f(n - 1), t1 = f(n);
+    if (m_swap_last) std::swap(t0, t1);
+    t1 -= m_last(1, 0) * t0;
+    const Complex y = t1 / m_last(1, 1);
+    const Complex x_last = (t0 - m_last(0, 1) * y) / m_last(0, 0);
+    f(n) = y;
+    f(n - 1) = x_last;
+    // Back substitution with U (bandwidth kl + ku) and the border column.
+    for (Index j = n - 2; j >= 0; --j) {
+      Complex s = f(j) - m_col(j) * y;
+      const Index last_col = std::min(n - 1, j + kv);
+      for (Index k = j + 1; k <= last_col; ++k) s -= ab(kv + j - k, k) * f(k);
+      f(j) = s / ab(kv, j);
+    }
+  }
+}
+
+}  // namespace ambopt

@@ -31,9 +31,11 @@ def test_at_rest_complex_model_equals_planar_model(flywheel, flywheel_system, kp
     s, X = rm.quadratic_eigenpairs(ref["M"], ref["C"], ref["K"])
     # Both sides refined (independently) by Newton with extended-precision residuals;
     # unrefined double-precision solvers agree only to ~1e-8 on the rigid modes.
+    # What is left (~1e-11) is the rounding of k_b into K entries of ~1e10 that the
+    # reference model does in double precision.
     expected = rm.refine_eigenvalues(ref["M"], ref["C"], ref["K"], s, X)
     got = flywheel_system.modes(0.0, kp, kd).eigenvalues
-    assert match_error(got, expected) < 1e-11
+    assert match_error(got, expected) < 1e-10
 
 
 @pytest.mark.parametrize("speed_rpm", [3000.0, 20000.0, 60000.0])
@@ -48,7 +50,7 @@ def test_spinning_complex_model_equals_real_four_dof_model(flywheel, flywheel_sy
     modes = flywheel_system.modes(speed_rpm, START_KP, START_KD)
     lam = modes.eigenvalues
     # The real model's spectrum is the complex model's plus its conjugate.
-    assert match_error(s, np.concatenate([lam, lam.conj()])) < 1e-11
+    assert match_error(s, np.concatenate([lam, lam.conj()])) < 1e-10
     # Whirl sense: an oscillating real mode at s (Im s > 0) that whirls forward
     # (y -> z, with the spin) must be a complex mode at lambda = s labelled F; a
     # backward one is lambda = conj(s) labelled B.

@@ -56,6 +56,7 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
     throw NumericalError("complex eigen-solver (QR iteration) did not converge");
   }
   QuadraticEigen out;
+  out.scale = s;
   out.values = es.eigenvalues();
   if (vectors) {
     const MatrixXcd& Z = es.eigenvectors();
@@ -199,7 +200,20 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     refined[k] = true;
     return true;
   };
+  const double zero = 1e-7 * schur.scale;
   for (Index k = 0; k < m; ++k) {
+    if (std::abs(values(k)) <= zero) {
+      if (vectors) {
+        std::ostringstream msg;
+        msg << "the rotor has rigid-body modes (eigenvalue " << values(k)
+            << " is zero to working precision): it is free in some direction, so "
+               "its eigenvectors cannot be normalized by u^T (2 lambda M + D) u = 1; "
+               "add bearings or ask for eigenvalues only";
+        throw NumericalError(msg.str());
+      }
+      values(k) = 0.0;
+      continue;
+    }
     VectorXcd u;
     if (null_vector(rotor, omega, gains, values(k), u) &&
         normalize_mode(M, D, values(k), u) && accept(k, values(k), u)) {

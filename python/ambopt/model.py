@@ -81,12 +81,6 @@ def _integer(where: str, value: Any, low: int, high: int | None = None) -> int:
     return v
 
 
-def _check_node(where: str, node: int, n_nodes: int) -> None:
-    if not 0 <= node < n_nodes:
-        raise ModelError(f"{where} must be in [0, {n_nodes - 1}] (the model has "
-                         f"{n_nodes} nodes), got {node}")
-
-
 # --- the parts of a rotor ---------------------------------------------------------
 
 
@@ -166,7 +160,7 @@ class Disk:
         return cls(node, m, ip, idiam, name)
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
         _positive(f"{where}.mass", self.mass, "kg")
         _nonnegative(f"{where}.polar_inertia", self.polar_inertia, "kg m^2")
         _nonnegative(f"{where}.diametral_inertia", self.diametral_inertia, "kg m^2")
@@ -206,7 +200,7 @@ class Ring:
         return float(m), float(ip), float(idiam)
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
         ro = _positive(f"{where}.outer_radius", self.outer_radius, "m")
         ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= ro:
@@ -251,7 +245,7 @@ class MagneticBearing:
         return self.current_stiffness * self.sensor_gain * self.amplifier_gain
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _check_node(f"{where}.node", _integer(f"{where}.node", self.node, 0), n_nodes)
+        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
         _positive(f"{where}.current_stiffness", self.current_stiffness, "N/A")
         ky = _number(f"{where}.position_stiffness", self.position_stiffness)
         if ky > 0.0:

@@ -15,6 +15,7 @@ namespace ambopt {
 struct QuadraticEigen {
   VectorXcd values;   // lambda [rad/s], unsorted
   MatrixXcd vectors;  // u, columns, not normalized (empty unless requested)
+  double scale = 1.0;  // s, about the largest |lambda|
 };
 QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
                                const Eigen::Ref<const MatrixXcd>& D,
@@ -53,9 +54,11 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
 // eigenvector is the null vector of the bordered band matrix at that eigenvalue,
 // and the pair is then refined by refine_mode(). A pair whose refinement fails
 // falls back to the dense eigenvector of the companion matrix. With `vectors`
-// false, modes that cannot be refined (defective eigenvalues, e.g. rigid-body
-// modes of a free rotor) keep their Schur eigenvalue; with `vectors` true they
-// raise NumericalError.
+// false, modes that cannot be refined keep their Schur eigenvalue. Eigenvalues with
+// |lambda| <= 1e-7 s (s ~ the largest |lambda|) are rigid-body modes of a rotor
+// that is free in some direction (a defective double zero that the Schur form only
+// resolves to ~sqrt(eps) s): they are returned as exactly 0, non-oscillating, and
+// with `vectors` true they raise NumericalError (they cannot be normalized).
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)

@@ -1,0 +1,81 @@
+"""The ambopt console script."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ambopt.cli import main, parse_speed_range
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_modes_json(capsys, flywheel_system):
+    code, out, _ = run(capsys, "modes", "flywheel", "--speed", "5000", "--kp", "0.4",
+                       "0.4", "--kd", "0.001", "0.001", "--json")
+    assert code == 0
+    data = json.loads(out)
+    modes = data["modes"]
+    assert [m["label"] for m in modes[:4]] == ["1B", "1F", "2B", "2F"]
+    assert set(modes[0]) == {"label", "whirl", "real", "imag", "frequency_hz",
+                             "damping_ratio"}
+    assert {m["whirl"] for m in modes} == {"B", "F"}
+    lib = flywheel_system.modes(5000.0, (0.4, 0.4), (0.001, 0.001))
+    np.testing.assert_allclose([m["imag"] for m in modes], lib.eigenvalues.imag)
+    assert len(modes) == 88
+
+
+def test_modes_table_text(capsys):
+    code, out, _ = run(capsys, "modes", "flywheel", "--speed", "0", "--modes", "6")
+    assert code == 0
+    assert "3F" in out and "388.7" in out
+
+
+def test_campbell_png_and_json(capsys, tmp_path):
+    png = tmp_path / "campbell.png"
+    code, out, _ = run(capsys, "campbell", "flywheel", "--speeds", "0:20000:21",
+                       "--modes", "10", "--plot", str(png), "--json")
+    assert code == 0
+    assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 20_000
+    data = json.loads(out)
+    assert len(data["speeds_rpm"]) == 21
+    labels = [m["label"] for m in data["modes"]]
+    assert labels[:4] == ["1B", "1F", "2B", "2F"] and len(labels) == 10
+    forward = {m["label"]: m["frequency_hz"] for m in data["modes"]}
+    assert forward["3F"][-1] > forward["3F"][0] > forward["3B"][-1]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["modes", "nomodel"], "unknown built-in model 'nomodel'"),
+    (["modes", "flywheel", "--kp", "0.4"], "kp must have 2 entries"),
+    (["campbell", "flywheel", "--speeds", "0:100"], "START:STOP:COUNT"),
+    (["campbell", "flywheel", "--speeds", "0:100:0"], "COUNT must be in"),
+    (["campbell", "flywheel", "--speeds", "0:1e400:3"], "must be finite"),
+    (["campbell", "flywheel", "--speeds", "0:10:3", "--modes", "500"], "n_modes"),
+    (["campbell", "flywheel", "--speeds", "0:10:3", "--plot", "x.pdf"], ".png"),
+])
+def test_cli_errors_are_one_line_messages(capsys, args, message):
+    code, _, err = run(capsys, *args)
+    assert code == 2
+    assert message in err and "Traceback" not in err
+
+
+def test_speed_range():
+    np.testing.assert_allclose(parse_speed_range("-100:100:3"), [-100, 0, 100])
+    assert parse_speed_range("5000:5000:1").tolist() == [5000.0]
+
+
+def test_console_script_is_installed():
+    res = subprocess.run([sys.executable, "-m", "ambopt.cli", "modes", "flywheel",
+                          "--json"], capture_output=True, text=True, check=True)
+    assert json.loads(res.stdout)["kp"] == [0.4, 0.4]

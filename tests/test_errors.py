@@ -1,0 +1,171 @@
+"""Bad input: a clear ValueError naming the field and the allowed range, never a crash."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+
+import ambopt
+from ambopt import _core
+
+
+def flywheel_data():
+    return ambopt.load_model("flywheel").to_dict()
+
+
+def set_path(data, path, value):
+    obj = data
+    for key in path[:-1]:
+        obj = obj[key]
+    if value is DELETE:
+        del obj[path[-1]]
+    else:
+        obj[path[-1]] = value
+    return data
+
+
+DELETE = object()
+
+# (path into the model data, bad value, text the message must contain)
+BAD_FIELDS = [
+    (("sections", 0, "length"), 0.0, "sections[0].length must be > 0"),
+    (("sections", 0, "length"), -0.6, "sections[0].length must be > 0"),
+    (("sections", 0, "length"), math.nan, "sections[0].length must be finite"),
+    (("sections", 0, "length"), math.inf, "sections[0].length must be finite"),
+    (("sections", 0, "outer_radius"), 0.0, "sections[0].outer_radius must be > 0"),
+    (("sections", 0, "inner_radius"), 0.02, "inner_radius must be < outer_radius"),
+    (("sections", 0, "inner_radius"), -0.001, "sections[0].inner_radius must be >= 0"),
+    (("sections", 0, "elements"), 0, "sections[0].elements must be >= 1"),
+    (("sections", 0, "elements"), 2.5, "sections[0].elements must be an integer"),
+    (("sections", 0, "youngs_modulus"), -1.0, "youngs_modulus must be > 0"),
+    (("sections", 0, "density"), "steel", "sections[0].density must be a number"),
+    (("sections", 0, "shear_modulus"), 0.0, "shear_modulus must be > 0"),
+    (("disks", 0, "node"), 22, "disks[0].node must be in [0, 21]"),
+    (("disks", 0, "node"), -1, "disks[0].node must be in [0, 21]"),
+    (("disks", 1, "mass"), 0.0, "disks[1].mass must be > 0"),
+    (("disks", 1, "polar_inertia"), -1e-3, "disks[1].polar_inertia must be >= 0"),
+    (("rings", 0, "inner_radius"), 0.03, "rings[0].inner_radius must be < outer"),
+    (("rings", 0, "length"), 0.0, "rings[0].length must be > 0"),
+    (("bearings", 0, "node"), 99, "bearings[0].node must be in [0, 21]"),
+    (("bearings", 1, "node"), 4, "bearings need distinct nodes"),
+    (("bearings", 0, "current_stiffness"), 0.0, "current_stiffness must be > 0"),
+    (("bearings", 0, "position_stiffness"), 1e5, "position_stiffness must be <= 0"),
+    (("bearings", 0, "sensor_gain"), math.nan, "sensor_gain must be finite"),
+    (("bearings", 0, "amplifier_gain"), -2.0, "amplifier_gain must be > 0"),
+    (("structural_damping",), -1.0, "structural_damping must be >= 0"),
+    (("rotary_inertia",), "yes", "rotary_inertia must be true or false"),
+    (("gains", "kp"), [0.4], "gains.kp must list 2 numbers"),
+    (("sections", 0, "length"), DELETE, "sections[0]: missing key(s) length"),
+    (("bearings", 0, "sensor_gain"), DELETE, "missing key(s) sensor_gain"),
+    (("sections",), DELETE, "model: missing key(s) sections"),
+    (("sections",), [], "at least one shaft section"),
+    (("disks", 0, "colour"), "red", "disks[0]: unknown key(s) colour"),
+    (("speed",), 5000, "model: unknown key(s) speed"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), BAD_FIELDS)
+def test_bad_model_field(path, value, message):
+    data = set_path(copy.deepcopy(flywheel_data()), path, value)
+    with pytest.raises(ambopt.ModelError, match=None) as info:
+        ambopt.RotorModel.from_dict(data)
+    assert message in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_shear_without_shear_modulus():
+    data = flywheel_data()
+    del data["sections"][0]["shear_modulus"]
+    data["shear"] = True
+    with pytest.raises(ValueError, match=r"sections\[0\].shear_modulus is needed"):
+        ambopt.RotorModel.from_dict(data)
+
+
+def test_unphysical_shear_modulus_is_rejected_by_the_core():
+    data = flywheel_data()
+    data["shear"] = True
+    data["sections"][0]["shear_modulus"] = 5e10  # Poisson ratio E/(2G) - 1 > 0.5
+    with pytest.raises(ValueError, match=r"Poisson's ratio .* outside"):
+        ambopt.RotorModel.from_dict(data).assemble()
+
+
+def test_files(tmp_path):
+    with pytest.raises(ValueError, match="unknown built-in model 'flywheal'"):
+        ambopt.load_model("flywheal")
+    with pytest.raises(ValueError, match="does not exist"):
+        ambopt.load_model(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("sections = [")
+    with pytest.raises(ValueError, match="cannot parse model file"):
+        ambopt.load_model(bad)
+    with pytest.raises(ValueError, match=r"must end in \.toml or \.json"):
+        ambopt.load_model("rotor.yaml" if False else tmp_path / "rotor.yaml")
+    (tmp_path / "list.json").write_text(json.dumps([1, 2]))
+    with pytest.raises(ValueError, match="must be a table"):
+        ambopt.load_model(tmp_path / "list.json")
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"kp": [0.4]}, "kp must have 2 entries"),
+    ({"kd": [0.001, 0.001, 0.001]}, "kd must have 2 entries"),
+    ({"kp": [0.4, math.nan]}, "kp must be finite"),
+    ({"speed_rpm": math.inf}, "speed must be finite"),
+    ({"speed_rpm": "fast"}, "speed must be a number"),
+])
+def test_bad_speed_and_gains(flywheel_system, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        flywheel_system.modes(**kwargs)
+
+
+def test_bad_campbell_arguments(flywheel_system):
+    with pytest.raises(ValueError, match=r"n_modes must be an integer in \[1, 88\]"):
+        flywheel_system.campbell([0, 1000], n_modes=0)
+    with pytest.raises(ValueError, match="speeds_rpm must be a non-empty"):
+        flywheel_system.campbell([])
+    with pytest.raises(ValueError, match="speeds_rpm must be a non-empty"):
+        flywheel_system.campbell([0.0, math.nan])
+
+
+def test_negative_speed_is_valid(flywheel_system):
+    assert flywheel_system.modes(-3000.0).is_stable
+
+
+@pytest.mark.parametrize("shapes", [((3, 3), (3, 3), (2, 3)), ((2, 3), (2, 2), (2, 2)),
+                                    ((3, 3), (4, 4), (3, 3)), ((0, 0), (0, 0), (0, 0))])
+def test_wrong_shapes_at_the_core_boundary(shapes):
+    M, D, K = (np.eye(*s) if s[0] else np.zeros(s) for s in shapes)
+    with pytest.raises(ValueError):
+        _core.solve_quadratic(M, D.astype(complex), K.astype(complex))
+
+
+def test_core_rejects_bad_values_without_crashing():
+    with pytest.raises(ValueError, match="must be finite"):
+        _core.solve_quadratic(np.eye(2), np.full((2, 2), np.nan + 0j), np.eye(2) + 0j)
+    with pytest.raises(ValueError, match="symmetric"):
+        _core.solve_quadratic(np.array([[1.0, 2.0], [0.0, 1.0]]), np.eye(2) + 0j,
+                              np.eye(2) + 0j)
+    with pytest.raises(ambopt.NumericalError, match="positive definite"):
+        _core.solve_quadratic(-np.eye(2), np.eye(2) + 0j, np.eye(2) + 0j)
+    with pytest.raises(ValueError, match=r"elements must have shape \(1, 6\)"):
+        _core.Rotor(np.ones((1, 5)), np.zeros((0, 4)), np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="node must be an integer"):
+        _core.Rotor(np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
+                    np.array([[0.5, 1.0, 0.0, 0.0]]), np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="gains must have 2 entries"):
+        r = _core.Rotor(np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
+                        np.zeros((0, 4)), np.array([[1, -1e5, 5e5]]))
+        _core.rotor_modes(r, 0.0, np.ones(3))
+
+
+def test_free_rotor_modes_cannot_be_normalized_but_eigenvalues_work():
+    from conftest import uniform_shaft
+
+    system = uniform_shaft(elements=6).assemble()
+    with pytest.raises(ambopt.NumericalError, match="cannot be normalized"):
+        system.modes(0.0)
+    lam = system.eigenvalues(0.0).eigenvalues
+    assert np.isfinite(lam).all()

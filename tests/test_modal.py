@@ -1,0 +1,91 @@
+"""Eigenpairs of the flywheel: residuals, normalization, labels, dense cross-check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from conftest import START_KD, START_KP, match_error
+
+from ambopt import _core
+
+SPEEDS = [0.0, 5000.0, 20000.0, -7000.0]
+
+
+def relative_residuals(system, modes):
+    M, D, K = system.matrices(modes.speed_rpm, *np.split(modes.gains, 2))
+    norms = [np.linalg.norm(A, np.inf) for A in (M, D, K)]
+    out = []
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        r = (lam * lam * M + lam * D + K) @ u
+        scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
+        out.append(np.linalg.norm(r, np.inf) / (scale * np.linalg.norm(u, np.inf)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("speed", SPEEDS)
+@pytest.mark.parametrize(("kp", "kd"), [(START_KP, START_KD), ((1.5, 0.2), (4e-3, 1e-4))])
+def test_residual_and_normalization_hold_for_every_mode(flywheel_system, speed, kp, kd):
+    modes = flywheel_system.modes(speed, kp, kd)
+    assert len(modes) == 2 * flywheel_system.n_dof
+    assert relative_residuals(flywheel_system, modes).max() < 1e-12
+    M, D, _ = flywheel_system.matrices(speed, kp, kd)
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        assert abs(u @ ((2 * lam * M + D) @ u) - 1) < 1e-10  # eq. 2-13, transpose
+
+
+@pytest.mark.parametrize("speed", SPEEDS)
+def test_eigenvalues_match_dense_lapack_solver_of_first_order_form(
+        flywheel_system, speed):
+    # First-order form of eq. 2-11, w = [p; p'], solved by LAPACK (zgeev, balanced).
+    M, D, K = flywheel_system.matrices(speed, START_KP, START_KD)
+    n = M.shape[0]
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ D]])
+    expected = scipy.linalg.eigvals(A)
+    got = flywheel_system.modes(speed, START_KP, START_KD).eigenvalues
+    assert match_error(got, expected) < 1e-8  # the dense solve's own accuracy here
+
+
+def test_labels_follow_whirl_and_frequency_order(flywheel_system):
+    modes = flywheel_system.modes(12000.0)
+    lam = modes.eigenvalues
+    for whirl, sign in (("B", -1), ("F", 1)):
+        idx = [i for i, lab in enumerate(modes.labels) if lab.endswith(whirl)]
+        assert np.all(np.sign(lam[idx].imag) == sign)
+        assert [modes.labels[i] for i in idx] == [f"{k + 1}{whirl}" for k in range(len(idx))]
+        assert np.all(np.diff(np.abs(lam[idx].imag)) >= 0)
+    assert modes.labels[:6] == ["1B", "1F", "2B", "2F", "3B", "3F"]
+
+
+def test_flywheel_first_flexible_pair_near_389_hz(flywheel_system):
+    modes = flywheel_system.modes(0.0, START_KP, START_KD)
+    for label in ("3B", "3F"):
+        assert abs(modes.frequency_hz[modes.index(label)] - 389.0) < 2.0
+    # the two lower pairs are the rigid-body modes on the soft AMBs
+    assert modes.frequency_hz[modes.index("2F")] < 50.0
+    assert modes.is_stable
+
+
+def test_phase_rule_is_deterministic(flywheel_system):
+    a = flywheel_system.modes(5000.0)
+    b = flywheel_system.modes(5000.0)
+    np.testing.assert_array_equal(a.vectors, b.vectors)
+    for u in a.vectors.T:
+        k = int(np.argmax(np.abs(u) >= (1 - 1e-8) * np.abs(u).max()))
+        assert u[k].real > 0
+
+
+def test_negative_position_stiffness_without_gains_is_unstable(flywheel_system):
+    modes = flywheel_system.modes(0.0, (0.0, 0.0), (0.0, 0.0))
+    assert not modes.is_stable  # k_y < 0 alone cannot levitate the rotor
+    assert "1R" in modes.labels  # the unstable modes do not oscillate
+
+
+def test_refinement_beats_unrefined_companion_solution(flywheel_system):
+    # The companion-matrix eigenvalues of the rigid modes carry ~1e-9 relative error;
+    # the refined ones must satisfy the residual to round-off of the pieces.
+    M, D, K = flywheel_system.matrices(5000.0, START_KP, START_KD)
+    raw, _ = _core.solve_quadratic(M, D, K, False)
+    refined = flywheel_system.modes(5000.0).eigenvalues
+    assert match_error(raw, refined) < 1e-7

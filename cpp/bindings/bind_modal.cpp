@@ -1,4 +1,5 @@
 #include "ambopt/modal.hpp"
+#include "ambopt/refine.hpp"
 #include "pybind.hpp"
 
 using namespace ambopt;
@@ -62,4 +63,26 @@ void bind_modal(py::module_& m) {
       },
       "rotor"_a, "omegas"_a, "gains"_a,
       "(values, whirl, number), each (n_speeds, n_modes), in label order");
+  m.def(
+      "null_vector",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         Complex lambda) -> py::object {
+        rotor.check_gains(gains);
+        VectorXcd u;
+        if (!null_vector(rotor, omega, gains, lambda, u)) return py::none();
+        return py::cast(u);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "lam"_a,
+      "null vector of P(lam) from the bordered band system, or None");
+  m.def(
+      "refine_mode",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         Complex lambda, VectorXcd u, int max_iter) {
+        rotor.check_gains(gains);
+        if (max_iter < 1) throw InvalidArgument("max_iter must be >= 1");
+        const RefineStatus st = refine_mode(rotor, omega, gains, lambda, u, max_iter);
+        return py::make_tuple(lambda, u, st.converged, st.iterations, st.residual);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "lam"_a, "u"_a, "max_iter"_a = 8,
+      "Newton refinement (eq. 2-12, 2-13): (lam, u, converged, iterations, residual)");
 }

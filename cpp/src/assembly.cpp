@@ -14,11 +14,6 @@ void SymBand::add(Index i, Index j, double v) {
   m_data(i - j, j) += v;
 }
 
-double SymBand::operator()(Index i, Index j) const {
-  if (i < j) std::swap(i, j);
-  return i - j <= bandwidth() ? m_data(i - j, j) : 0.0;
-}
-
 MatrixXd SymBand::dense() const {
   const Index n = size();
   MatrixXd A = MatrixXd::Zero(n, n);

@@ -28,15 +28,20 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
   m_pivot.resize(n);
   auto& ab = m_P.m_ab;
   // Pivot threshold: relative to the largest entry of P.
-  const double scale = ab.cwiseAbs().maxCoeff();
+  // Magnitudes compared as |re| + |im| (no hypot in the inner loops).
+  const auto mag = [](const Complex& z) { return std::abs(z.real()) + std::abs(z.imag()); };
+  double scale = 0.0;
+  for (Index j = 0; j < n; ++j) {
+    for (Index r = 0; r < ab.rows(); ++r) scale = std::max(scale, mag(ab(r, j)));
+  }
   const double tiny = 1e-10 * (scale > 0 ? scale : 1.0);
   Complex corner = d;
   for (Index j = 0; j + 1 < n; ++j) {
     const Index last_row = std::min(n - 1, j + kl);
     Index p = j;
-    double best = std::abs(ab(kv, j));
+    double best = mag(ab(kv, j));
     for (Index i = j + 1; i <= last_row; ++i) {
-      const double v = std::abs(ab(kv + i - j, j));
+      const double v = mag(ab(kv + i - j, j));
       if (v > best) best = v, p = i;
     }
     m_pivot(j) = static_cast<int>(p);
@@ -64,19 +69,18 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
   }
   // Final 2x2 block on rows/columns {n-1, border}, with row pivoting.
   m_last << ab(kv, n - 1), m_col(n - 1), m_row(n - 1), corner;
-  if (std::abs(m_last(1, 0)) > std::abs(m_last(0, 0))) {
+  if (mag(m_last(1, 0)) > mag(m_last(0, 0))) {
     m_last.row(0).swap(m_last.row(1));
     m_swap_last = true;
   }
-  if (!(std::abs(m_last(0, 0)) > 0.0)) {
+  if (!(mag(m_last(0, 0)) > 0.0)) {
     m_ok = false;
     return;
   }
   m_last(1, 0) /= m_last(0, 0);
   m_last(1, 1) -= m_last(1, 0) * m_last(0, 1);
-  const double block = std::max({std::abs(m_last(0, 0)), std::abs(m_last(0, 1)),
-                                  std::abs(d), tiny});
-  if (!(std::abs(m_last(1, 1)) > 1e-15 * block)) m_ok = false;
+  const double block = std::max({mag(m_last(0, 0)), mag(m_last(0, 1)), mag(d), tiny});
+  if (!(mag(m_last(1, 1)) > 1e-15 * block)) m_ok = false;
 }
 
 void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {

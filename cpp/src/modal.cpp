@@ -76,11 +76,17 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
   return out;
 }
 
+double infinity_norm(const Eigen::Ref<const MatrixXd>& A) {
+  return A.cwiseAbs().rowwise().sum().maxCoeff();
+}
+
+double infinity_norm(const Eigen::Ref<const MatrixXcd>& A) {
+  return A.cwiseAbs().rowwise().sum().maxCoeff();
+}
+
 bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
                     const Eigen::Ref<const MatrixXcd>& D, Complex lambda,
-                    Eigen::Ref<VectorXcd> u) {
-  const double normM = M.cwiseAbs().rowwise().sum().maxCoeff();
-  const double normD = D.cwiseAbs().rowwise().sum().maxCoeff();
+                    Eigen::Ref<VectorXcd> u, double normM, double normD) {
   // eq. 2-13: u^T (2 lambda M + D) u = 1 (transpose, not conjugate transpose)
   const VectorXcd w = (2.0 * lambda) * (M * u) + D * u;
   const Complex q = u.transpose() * w;
@@ -104,8 +110,9 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
                      const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U) {
   const Index n = M.rows();
   require_shape("U", U.rows(), U.cols(), n, values.size());
+  const double normM = infinity_norm(M), normD = infinity_norm(D);
   for (Index k = 0; k < U.cols(); ++k) {
-    if (!normalize_mode(M, D, values(k), U.col(k))) {
+    if (!normalize_mode(M, D, values(k), U.col(k), normM, normD)) {
       std::ostringstream msg;
       msg << "mode with eigenvalue " << values(k)
           << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
@@ -188,6 +195,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   MatrixXcd U = MatrixXcd::Zero(n, m);
   std::vector<bool> refined(m, false);
   QuadraticEigen dense;  // companion eigenvectors, computed only if needed
+  const double normM = infinity_norm(M), normD = infinity_norm(D);
 
   const auto accept = [&](Index k, Complex lam, VectorXcd u) {
     // Newton from (lam, u); keep it unless it failed or wandered off.
@@ -216,14 +224,14 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     }
     VectorXcd u;
     if (null_vector(rotor, omega, gains, values(k), u) &&
-        normalize_mode(M, D, values(k), u) && accept(k, values(k), u)) {
+        normalize_mode(M, D, values(k), u, normM, normD) && accept(k, values(k), u)) {
       continue;
     }
     if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
     Index src = 0;
     (dense.values.array() - schur.values(k)).abs().minCoeff(&src);
     u = dense.vectors.col(src);
-    if (normalize_mode(M, D, schur.values(k), u)) {
+    if (normalize_mode(M, D, schur.values(k), u, normM, normD)) {
       if (!accept(k, schur.values(k), u)) U.col(k) = u;  // unrefined but normalized
     } else if (vectors) {
       std::ostringstream msg;
@@ -247,7 +255,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
           (dense.values.array() - schur.values(j)).abs().minCoeff(&src);
           values(j) = schur.values(j);
           U.col(j) = dense.vectors.col(src);
-          normalize_mode(M, D, values(j), U.col(j));
+          normalize_mode(M, D, values(j), U.col(j), normM, normD);
         }
       }
     }

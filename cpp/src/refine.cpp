@@ -10,9 +10,9 @@ namespace {
 using LComplex = std::complex<long double>;
 using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 
-// y += a (S u), accumulated in long double.
-void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, LComplex a,
-                LVector& y) {
+// y += S u, accumulated in long double (real entries times complex: no complex
+// multiplications in the inner loop).
+void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, LVector& y) {
   const MatrixXd& B = S.data();
   const Index n = S.size(), bw = S.bandwidth();
   for (Index j = 0; j < n; ++j) {
@@ -21,8 +21,8 @@ void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, LComplex
       const long double v = B(d, j);
       if (v == 0.0L) continue;
       const Index i = j + d;
-      y(i) += a * (v * uj);
-      if (d > 0) y(j) += a * (v * LComplex(u(i).real(), u(i).imag()));
+      y(i) += v * uj;
+      if (d > 0) y(j) += v * LComplex(u(i).real(), u(i).imag());
     }
   }
 }
@@ -51,18 +51,19 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   const Index n = rotor.n_dof();
   const LComplex lam(lambda.real(), lambda.imag());
   const LComplex jw(0.0L, -static_cast<long double>(pc.omega));  // -j Omega
-  LVector Mu = LVector::Zero(n), Du = LVector::Zero(n);
+  LVector Mu = LVector::Zero(n), Cu = LVector::Zero(n), Gu = LVector::Zero(n);
   r = LVector::Zero(n);
-  band_apply(rotor.mass(), u, 1.0L, Mu);
-  band_apply(rotor.structural_damping(), u, 1.0L, Du);
-  band_apply(rotor.gyroscopic(), u, jw, Du);
-  band_apply(rotor.structural_stiffness(), u, 1.0L, r);
+  band_apply(rotor.mass(), u, Mu);
+  band_apply(rotor.structural_damping(), u, Cu);
+  band_apply(rotor.gyroscopic(), u, Gu);
+  band_apply(rotor.structural_stiffness(), u, r);
   for (Index b = 0; b < rotor.n_bearings(); ++b) {
     const Index i = rotor.bearing_dof(b);
     const LComplex ui(u(i).real(), u(i).imag());
-    Du(i) += static_cast<long double>(pc.cb(b)) * ui;
+    Cu(i) += static_cast<long double>(pc.cb(b)) * ui;
     r(i) += static_cast<long double>(pc.kb(b)) * ui;
   }
+  const LVector Du = Cu + jw * Gu;  // D u = (Cc + Cb - j Omega G) u
   r += lam * lam * Mu + lam * Du;
   w = (2.0L * lam) * Mu + Du;
 }
@@ -160,7 +161,7 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
     const VectorXcd b = to_double(w);
     LVector Mu = LVector::Zero(n);
-    band_apply(rotor.mass(), x, 1.0L, Mu);
+    band_apply(rotor.mass(), x, Mu);
     const Complex d = 2.0 * (x.transpose() * to_double(Mu))(0);
     BorderedBandLU lu(pencil(rotor, omega, gains, lam), b, 2.0 * b, d);
     if (lu.ok()) {

@@ -15,6 +15,7 @@
 // [kp1, kp2, kd1, kd2]).
 #pragma once
 
+#include <utility>
 #include <vector>
 
 #include "ambopt/beam.hpp"
@@ -33,7 +34,10 @@ class SymBand {
   Index bandwidth() const { return m_data.rows() - 1; }
   // Adds v to A(i, j) (and so to A(j, i)); requires |i - j| <= bandwidth.
   void add(Index i, Index j, double v);
-  double operator()(Index i, Index j) const;
+  double operator()(Index i, Index j) const {
+    if (i < j) std::swap(i, j);
+    return i - j <= bandwidth() ? m_data(i - j, j) : 0.0;
+  }
   const MatrixXd& data() const { return m_data; }
   MatrixXd dense() const;
 

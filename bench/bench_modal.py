@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import ambopt
 import numpy as np
 import pytest
 import scipy.linalg
 from scipy.optimize import linear_sum_assignment
-
-import ambopt
 
 SPEED = 5000.0
 KP, KD = (0.4, 0.4), (0.001, 0.001)
@@ -46,7 +45,7 @@ def test_ambopt_assembly_and_modes(benchmark, model):
 @pytest.mark.benchmark(group="full eigen-solve (flywheel, 88 modes)")
 def test_scipy_eig_first_order(benchmark, model):
     system = model.assemble()
-    values, vectors = benchmark(scipy_modes, system, SPEED)
+    values, _ = benchmark(scipy_modes, system, SPEED)
     assert same_spectrum(values, system.modes(SPEED, KP, KD).eigenvalues)
 
 

@@ -786,7 +786,11 @@ def whirl_direction(s: complex, x: np.ndarray, length_scale: float = 1.0) -> flo
 
 
 def refine_eigenvalues(
-    M: np.ndarray, C: np.ndarray, K: np.ndarray, s: np.ndarray, X: np.ndarray,
+    M: np.ndarray,
+    C: np.ndarray,
+    K: np.ndarray,
+    s: np.ndarray,
+    X: np.ndarray,
     iterations: int = 5,
 ) -> np.ndarray:
     """Newton-refined eigenvalues of ``(s^2 M + s C + K) x = 0``.

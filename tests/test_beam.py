@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+import ambopt
 import numpy as np
 import pytest
-from conftest import uniform_shaft
-
-import ambopt
 import reference_models as rm
 from ambopt import _core
+from conftest import uniform_shaft
 
 E, RHO, G = 2.1e11, 7850.0, 8.1e10
 L, RO, RI = 1.0, 0.05, 0.01
@@ -21,8 +20,9 @@ def flexible_frequencies(system: ambopt.RotorSystem, n: int) -> np.ndarray:
     return w[:n]
 
 
-@pytest.mark.parametrize(("rotary", "exact"), [
-    (False, rm.eb_free_free), (True, rm.rayleigh_free_free)])
+@pytest.mark.parametrize(
+    ("rotary", "exact"), [(False, rm.eb_free_free), (True, rm.rayleigh_free_free)]
+)
 def test_free_free_converges_to_exact_beam(rotary: bool, exact) -> None:
     ref = exact(E, RHO, RO, RI, L, 3)
     errors = []
@@ -94,10 +94,21 @@ def test_element_matrices_match_closed_form() -> None:
     le = 0.2
     mass, gyro, stiff = _core.beam_matrices(le, RO, 0.0, E, RHO, G, False, False)
     area, inertia = rm.section_properties(RO, 0.0)
-    k_ref = E * inertia / le**3 * np.array([
-        [12, 6 * le, -12, 6 * le], [6 * le, 4 * le**2, -6 * le, 2 * le**2],
-        [-12, -6 * le, 12, -6 * le], [6 * le, 2 * le**2, -6 * le, 4 * le**2]])
+    k_ref = (
+        E
+        * inertia
+        / le**3
+        * np.array(
+            [
+                [12, 6 * le, -12, 6 * le],
+                [6 * le, 4 * le**2, -6 * le, 2 * le**2],
+                [-12, -6 * le, 12, -6 * le],
+                [6 * le, 2 * le**2, -6 * le, 4 * le**2],
+            ]
+        )
+    )
     np.testing.assert_allclose(stiff, k_ref, rtol=1e-13)
-    assert np.isclose(mass[0, 0] + mass[0, 2] + mass[2, 0] + mass[2, 2],
-                      RHO * area * le)  # translational mass sums to the element's
+    assert np.isclose(
+        mass[0, 0] + mass[0, 2] + mass[2, 0] + mass[2, 2], RHO * area * le
+    )  # translational mass sums to the element's
     assert not gyro.any()

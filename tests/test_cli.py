@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from ambopt.cli import main, parse_speed_range
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -21,14 +20,32 @@ def run(capsys, *args):
 
 
 def test_modes_json(capsys, flywheel_system):
-    code, out, _ = run(capsys, "modes", "flywheel", "--speed", "5000", "--kp", "0.4",
-                       "0.4", "--kd", "0.001", "0.001", "--json")
+    code, out, _ = run(
+        capsys,
+        "modes",
+        "flywheel",
+        "--speed",
+        "5000",
+        "--kp",
+        "0.4",
+        "0.4",
+        "--kd",
+        "0.001",
+        "0.001",
+        "--json",
+    )
     assert code == 0
     data = json.loads(out)
     modes = data["modes"]
     assert [m["label"] for m in modes[:4]] == ["1B", "1F", "2B", "2F"]
-    assert set(modes[0]) == {"label", "whirl", "real", "imag", "frequency_hz",
-                             "damping_ratio"}
+    assert set(modes[0]) == {
+        "label",
+        "whirl",
+        "real",
+        "imag",
+        "frequency_hz",
+        "damping_ratio",
+    }
     assert {m["whirl"] for m in modes} == {"B", "F"}
     lib = flywheel_system.modes(5000.0, (0.4, 0.4), (0.001, 0.001))
     np.testing.assert_allclose([m["imag"] for m in modes], lib.eigenvalues.imag)
@@ -43,8 +60,18 @@ def test_modes_table_text(capsys):
 
 def test_campbell_png_and_json(capsys, tmp_path):
     png = tmp_path / "campbell.png"
-    code, out, _ = run(capsys, "campbell", "flywheel", "--speeds", "0:20000:21",
-                       "--modes", "10", "--plot", str(png), "--json")
+    code, out, _ = run(
+        capsys,
+        "campbell",
+        "flywheel",
+        "--speeds",
+        "0:20000:21",
+        "--modes",
+        "10",
+        "--plot",
+        str(png),
+        "--json",
+    )
     assert code == 0
     assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 20_000
     data = json.loads(out)
@@ -55,15 +82,18 @@ def test_campbell_png_and_json(capsys, tmp_path):
     assert forward["3F"][-1] > forward["3F"][0] > forward["3B"][-1]
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["modes", "nomodel"], "unknown built-in model 'nomodel'"),
-    (["modes", "flywheel", "--kp", "0.4"], "kp must have 2 entries"),
-    (["campbell", "flywheel", "--speeds", "0:100"], "START:STOP:COUNT"),
-    (["campbell", "flywheel", "--speeds", "0:100:0"], "COUNT must be in"),
-    (["campbell", "flywheel", "--speeds", "0:1e400:3"], "must be finite"),
-    (["campbell", "flywheel", "--speeds", "0:10:3", "--modes", "500"], "n_modes"),
-    (["campbell", "flywheel", "--speeds", "0:10:3", "--plot", "x.pdf"], ".png"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["modes", "nomodel"], "unknown built-in model 'nomodel'"),
+        (["modes", "flywheel", "--kp", "0.4"], "kp must have 2 entries"),
+        (["campbell", "flywheel", "--speeds", "0:100"], "START:STOP:COUNT"),
+        (["campbell", "flywheel", "--speeds", "0:100:0"], "COUNT must be in"),
+        (["campbell", "flywheel", "--speeds", "0:1e400:3"], "must be finite"),
+        (["campbell", "flywheel", "--speeds", "0:10:3", "--modes", "500"], "n_modes"),
+        (["campbell", "flywheel", "--speeds", "0:10:3", "--plot", "x.pdf"], ".png"),
+    ],
+)
 def test_cli_errors_are_one_line_messages(capsys, args, message):
     code, _, err = run(capsys, *args)
     assert code == 2
@@ -76,6 +106,10 @@ def test_speed_range():
 
 
 def test_console_script_is_installed():
-    res = subprocess.run([sys.executable, "-m", "ambopt.cli", "modes", "flywheel",
-                          "--json"], capture_output=True, text=True, check=True)
+    res = subprocess.run(
+        [sys.executable, "-m", "ambopt.cli", "modes", "flywheel", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert json.loads(res.stdout)["kp"] == [0.4, 0.4]

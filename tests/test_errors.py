@@ -1,4 +1,4 @@
-"""Bad input: a clear ValueError naming the field and the allowed range, never a crash."""
+"""Bad input: a ValueError naming the field and the allowed range, never a crash."""
 
 from __future__ import annotations
 
@@ -6,10 +6,9 @@ import copy
 import json
 import math
 
+import ambopt
 import numpy as np
 import pytest
-
-import ambopt
 from ambopt import _core
 
 
@@ -109,13 +108,16 @@ def test_files(tmp_path):
         ambopt.load_model(tmp_path / "list.json")
 
 
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"kp": [0.4]}, "kp must have 2 entries"),
-    ({"kd": [0.001, 0.001, 0.001]}, "kd must have 2 entries"),
-    ({"kp": [0.4, math.nan]}, "kp must be finite"),
-    ({"speed_rpm": math.inf}, "speed must be finite"),
-    ({"speed_rpm": "fast"}, "speed must be a number"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"kp": [0.4]}, "kp must have 2 entries"),
+        ({"kd": [0.001, 0.001, 0.001]}, "kd must have 2 entries"),
+        ({"kp": [0.4, math.nan]}, "kp must be finite"),
+        ({"speed_rpm": math.inf}, "speed must be finite"),
+        ({"speed_rpm": "fast"}, "speed must be a number"),
+    ],
+)
 def test_bad_speed_and_gains(flywheel_system, kwargs, message):
     with pytest.raises(ValueError, match=message):
         flywheel_system.modes(**kwargs)
@@ -134,11 +136,18 @@ def test_negative_speed_is_valid(flywheel_system):
     assert flywheel_system.modes(-3000.0).is_stable
 
 
-@pytest.mark.parametrize("shapes", [((3, 3), (3, 3), (2, 3)), ((2, 3), (2, 2), (2, 2)),
-                                    ((3, 3), (4, 4), (3, 3)), ((0, 0), (0, 0), (0, 0))])
+@pytest.mark.parametrize(
+    "shapes",
+    [
+        ((3, 3), (3, 3), (2, 3)),
+        ((2, 3), (2, 2), (2, 2)),
+        ((3, 3), (4, 4), (3, 3)),
+        ((0, 0), (0, 0), (0, 0)),
+    ],
+)
 def test_wrong_shapes_at_the_core_boundary(shapes):
     M, D, K = (np.eye(*s) if s[0] else np.zeros(s) for s in shapes)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"must have shape|must not be empty"):
         _core.solve_quadratic(M, D.astype(complex), K.astype(complex))
 
 
@@ -146,18 +155,25 @@ def test_core_rejects_bad_values_without_crashing():
     with pytest.raises(ValueError, match="must be finite"):
         _core.solve_quadratic(np.eye(2), np.full((2, 2), np.nan + 0j), np.eye(2) + 0j)
     with pytest.raises(ValueError, match="symmetric"):
-        _core.solve_quadratic(np.array([[1.0, 2.0], [0.0, 1.0]]), np.eye(2) + 0j,
-                              np.eye(2) + 0j)
+        _core.solve_quadratic(
+            np.array([[1.0, 2.0], [0.0, 1.0]]), np.eye(2) + 0j, np.eye(2) + 0j
+        )
     with pytest.raises(ambopt.NumericalError, match="positive definite"):
         _core.solve_quadratic(-np.eye(2), np.eye(2) + 0j, np.eye(2) + 0j)
     with pytest.raises(ValueError, match=r"elements must have shape \(1, 6\)"):
         _core.Rotor(np.ones((1, 5)), np.zeros((0, 4)), np.zeros((0, 3)))
     with pytest.raises(ValueError, match="node must be an integer"):
-        _core.Rotor(np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
-                    np.array([[0.5, 1.0, 0.0, 0.0]]), np.zeros((0, 3)))
+        _core.Rotor(
+            np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
+            np.array([[0.5, 1.0, 0.0, 0.0]]),
+            np.zeros((0, 3)),
+        )
+    r = _core.Rotor(
+        np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
+        np.zeros((0, 4)),
+        np.array([[1, -1e5, 5e5]]),
+    )
     with pytest.raises(ValueError, match="gains must have 2 entries"):
-        r = _core.Rotor(np.array([[0.1, 0.02, 0, 2e11, 7800, 8e10]]),
-                        np.zeros((0, 4)), np.array([[1, -1e5, 5e5]]))
         _core.rotor_modes(r, 0.0, np.ones(3))
 
 

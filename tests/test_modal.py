@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import START_KD, START_KP, match_error
-
 from ambopt import _core
+from conftest import START_KD, START_KP, match_error
 
 SPEEDS = [0.0, 5000.0, 20000.0, -7000.0]
 
@@ -24,7 +23,9 @@ def relative_residuals(system, modes):
 
 
 @pytest.mark.parametrize("speed", SPEEDS)
-@pytest.mark.parametrize(("kp", "kd"), [(START_KP, START_KD), ((1.5, 0.2), (4e-3, 1e-4))])
+@pytest.mark.parametrize(
+    ("kp", "kd"), [(START_KP, START_KD), ((1.5, 0.2), (4e-3, 1e-4))]
+)
 def test_residual_and_normalization_hold_for_every_mode(flywheel_system, speed, kp, kd):
     modes = flywheel_system.modes(speed, kp, kd)
     assert len(modes) == 2 * flywheel_system.n_dof
@@ -36,7 +37,8 @@ def test_residual_and_normalization_hold_for_every_mode(flywheel_system, speed, 
 
 @pytest.mark.parametrize("speed", SPEEDS)
 def test_eigenvalues_match_dense_lapack_solver_of_first_order_form(
-        flywheel_system, speed):
+    flywheel_system, speed
+):
     # First-order form of eq. 2-11, w = [p; p'], solved by LAPACK (zgeev, balanced).
     M, D, K = flywheel_system.matrices(speed, START_KP, START_KD)
     n = M.shape[0]
@@ -53,7 +55,9 @@ def test_labels_follow_whirl_and_frequency_order(flywheel_system):
     for whirl, sign in (("B", -1), ("F", 1)):
         idx = [i for i, lab in enumerate(modes.labels) if lab.endswith(whirl)]
         assert np.all(np.sign(lam[idx].imag) == sign)
-        assert [modes.labels[i] for i in idx] == [f"{k + 1}{whirl}" for k in range(len(idx))]
+        assert [modes.labels[i] for i in idx] == [
+            f"{k + 1}{whirl}" for k in range(len(idx))
+        ]
         assert np.all(np.diff(np.abs(lam[idx].imag)) >= 0)
     assert modes.labels[:6] == ["1B", "1F", "2B", "2F", "3B", "3F"]
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 import json
 import math
 
+import ambopt
 import numpy as np
 import pytest
 from conftest import SHARED_REFERENCE, uniform_shaft
-
-import ambopt
 
 
 def test_flywheel_matches_the_shared_reference(flywheel):
@@ -29,7 +28,11 @@ def test_flywheel_matches_the_shared_reference(flywheel):
     assert flywheel.rotary_inertia and not flywheel.shear
     for disk, want in zip(flywheel.disks, ref["disks"]):
         assert (disk.node, disk.mass, disk.polar_inertia, disk.diametral_inertia) == (
-            want["node"], want["mass_kg"], want["polar_kgm2"], want["diametral_kgm2"])
+            want["node"],
+            want["mass_kg"],
+            want["polar_kgm2"],
+            want["diametral_kgm2"],
+        )
     amb = ref["amb"]
     assert [b.node for b in flywheel.bearings] == [b["node"] for b in ref["bearings"]]
     for b in flywheel.bearings:
@@ -41,16 +44,21 @@ def test_flywheel_matches_the_shared_reference(flywheel):
     journal = ref["journals"]
     for ring in flywheel.rings:
         assert ring.node in (4, 18)
-        assert (ring.outer_radius, ring.length) == (journal["outer_radius_m"],
-                                                    journal["length_m"])
+        assert (ring.outer_radius, ring.length) == (
+            journal["outer_radius_m"],
+            journal["length_m"],
+        )
         assert ring.inner_radius == shaft["radius_m"]
-    assert flywheel.gains == {"kp": tuple(ref["start_gains"]["kp"]),
-                              "kd": tuple(ref["start_gains"]["kd"])}
+    assert flywheel.gains == {
+        "kp": tuple(ref["start_gains"]["kp"]),
+        "kd": tuple(ref["start_gains"]["kd"]),
+    }
 
 
 def test_ring_inertia_formula():
-    ring = ambopt.Ring(node=0, outer_radius=0.025, inner_radius=0.02, length=0.048,
-                       density=7800.0)
+    ring = ambopt.Ring(
+        node=0, outer_radius=0.025, inner_radius=0.02, length=0.048, density=7800.0
+    )
     m, ip, idiam = ring.inertia()
     r2 = 0.025**2 + 0.02**2
     m_ref = 7800.0 * math.pi * (0.025**2 - 0.02**2) * 0.048
@@ -85,7 +93,7 @@ def test_assembled_mass_gives_total_mass_and_inertia(flywheel, flywheel_system):
 
 def test_structural_matrices_are_symmetric_banded(flywheel_system):
     G = flywheel_system.gyroscopic()
-    M, D, K = flywheel_system.matrices(0.0)
+    M, _, K = flywheel_system.matrices(0.0)
     for A in (M, G, K.real):
         np.testing.assert_array_equal(A, A.T)
         i, j = np.nonzero(A)
@@ -97,11 +105,12 @@ def test_structural_matrices_are_symmetric_banded(flywheel_system):
 
 def test_speed_and_gains_enter_as_exact_linear_updates(flywheel_system):
     base = np.array([0.4, 0.4, 0.001, 0.001])
-    M0, D0, K0 = flywheel_system.matrices(3000.0, base[:2], base[2:])
+    _, D0, K0 = flywheel_system.matrices(3000.0, base[:2], base[2:])
     G = flywheel_system.gyroscopic()
     _, D1, _ = flywheel_system.matrices(6000.0, base[:2], base[2:])
-    np.testing.assert_allclose(D1 - D0, -1j * (6000.0 - 3000.0) * np.pi / 30 * G,
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        D1 - D0, -1j * (6000.0 - 3000.0) * np.pi / 30 * G, atol=1e-15
+    )
     for m, (which, dof, value) in enumerate(flywheel_system.gain_derivatives()):
         g = base.copy()
         g[m] += 0.25
@@ -129,8 +138,9 @@ def test_model_file_round_trip(tmp_path, flywheel, suffix):
 def test_disk_from_geometry_in_a_file(tmp_path):
     path = tmp_path / "geo.json"
     data = uniform_shaft(elements=4).to_dict()
-    data["disks"] = [{"node": 2, "outer_radius": 0.15, "length": 0.03,
-                      "density": 7800.0}]
+    data["disks"] = [
+        {"node": 2, "outer_radius": 0.15, "length": 0.03, "density": 7800.0}
+    ]
     path.write_text(json.dumps(data))
     (disk,) = ambopt.load_model(path).disks
     m = 7800.0 * math.pi * 0.15**2 * 0.03

@@ -2,30 +2,43 @@
 
 from __future__ import annotations
 
+import ambopt
 import numpy as np
 import pytest
-from conftest import START_KD, START_KP, match_error
-
-import ambopt
 import reference_models as rm
+from conftest import START_KD, START_KP, match_error
 
 
 def reference_input(model: ambopt.RotorModel, kp, kd):
     """The model's data in the plain form of reference_models (nothing assembled)."""
-    elements = [{"length": s.length / s.elements, "ro": s.outer_radius,
-                 "ri": s.inner_radius, "E": s.youngs_modulus, "rho": s.density}
-                for s in model.sections for _ in range(s.elements)]
-    disks = [{"node": d.node, "m": d.mass, "Ip": d.polar_inertia,
-              "Id": d.diametral_inertia} for d in model.disks]
+    elements = [
+        {
+            "length": s.length / s.elements,
+            "ro": s.outer_radius,
+            "ri": s.inner_radius,
+            "E": s.youngs_modulus,
+            "rho": s.density,
+        }
+        for s in model.sections
+        for _ in range(s.elements)
+    ]
+    disks = [
+        {"node": d.node, "m": d.mass, "Ip": d.polar_inertia, "Id": d.diametral_inertia}
+        for d in model.disks
+    ]
     for r in model.rings:
         m, ip, idiam = r.inertia()
         disks.append({"node": r.node, "m": m, "Ip": ip, "Id": idiam})
-    bearings = [{"node": b.node, "k": b.position_stiffness + b.kappa * p,
-                 "c": b.kappa * d} for b, p, d in zip(model.bearings, kp, kd)]
+    bearings = [
+        {"node": b.node, "k": b.position_stiffness + b.kappa * p, "c": b.kappa * d}
+        for b, p, d in zip(model.bearings, kp, kd)
+    ]
     return elements, disks, bearings, model.n_nodes
 
 
-@pytest.mark.parametrize(("kp", "kd"), [(START_KP, START_KD), ((0.6, 0.3), (2e-3, 5e-4))])
+@pytest.mark.parametrize(
+    ("kp", "kd"), [(START_KP, START_KD), ((0.6, 0.3), (2e-3, 5e-4))]
+)
 def test_at_rest_complex_model_equals_planar_model(flywheel, flywheel_system, kp, kd):
     ref = rm.planar_matrices(*reference_input(flywheel, kp, kd))
     s, X = rm.quadratic_eigenpairs(ref["M"], ref["C"], ref["K"])
@@ -39,8 +52,9 @@ def test_at_rest_complex_model_equals_planar_model(flywheel, flywheel_system, kp
 
 
 @pytest.mark.parametrize("speed_rpm", [3000.0, 20000.0, 60000.0])
-def test_spinning_complex_model_equals_real_four_dof_model(flywheel, flywheel_system,
-                                                           speed_rpm):
+def test_spinning_complex_model_equals_real_four_dof_model(
+    flywheel, flywheel_system, speed_rpm
+):
     ref = rm.real_rotor_matrices(*reference_input(flywheel, START_KP, START_KD))
     assert np.allclose(ref["G"], -ref["G"].T)
     omega = speed_rpm * np.pi / 30

@@ -8,7 +8,8 @@ using namespace ambopt;
 
 namespace {
 
-using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using RowMatrix =
+    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 Index as_node(double v, const char* what, Index row) {
   if (!std::isfinite(v) || v != std::floor(v)) {
@@ -48,8 +49,8 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
 }  // namespace
 
 void bind_assembly(py::module_& m) {
-  py::class_<Rotor>(m, "Rotor",
-                    "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
+  py::class_<Rotor>(
+      m, "Rotor", "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
       .def(py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
            "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
            "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
@@ -68,22 +69,26 @@ void bind_assembly(py::module_& m) {
                                return d;
                              })
       .def("M", &Rotor::M, "mass matrix Mc (dense)")
-      .def("G", [](const Rotor& r) { return r.gyroscopic().dense(); },
-           "gyroscopic matrix G (dense)")
-      .def("Kc", [](const Rotor& r) { return r.structural_stiffness().dense(); },
-           "structural stiffness Kc (dense)")
-      .def("Cc", [](const Rotor& r) { return r.structural_damping().dense(); },
-           "structural damping Cc (dense)")
-      .def("band",
-           [](const Rotor& r, const std::string& which) -> MatrixXd {
-             if (which == "M") return r.mass().data();
-             if (which == "G") return r.gyroscopic().data();
-             if (which == "Kc") return r.structural_stiffness().data();
-             if (which == "Cc") return r.structural_damping().data();
-             throw InvalidArgument("which must be one of 'M', 'G', 'Kc', 'Cc', got '" +
-                                   which + "'");
-           },
-           "which"_a, "lower symmetric band storage: band[i - j, j] = A[i, j]")
+      .def(
+          "G", [](const Rotor& r) { return r.gyroscopic().dense(); },
+          "gyroscopic matrix G (dense)")
+      .def(
+          "Kc", [](const Rotor& r) { return r.structural_stiffness().dense(); },
+          "structural stiffness Kc (dense)")
+      .def(
+          "Cc", [](const Rotor& r) { return r.structural_damping().dense(); },
+          "structural damping Cc (dense)")
+      .def(
+          "band",
+          [](const Rotor& r, const std::string& which) -> MatrixXd {
+            if (which == "M") return r.mass().data();
+            if (which == "G") return r.gyroscopic().data();
+            if (which == "Kc") return r.structural_stiffness().data();
+            if (which == "Cc") return r.structural_damping().data();
+            throw InvalidArgument("which must be one of 'M', 'G', 'Kc', 'Cc', got '" +
+                                  which + "'");
+          },
+          "which"_a, "lower symmetric band storage: band[i - j, j] = A[i, j]")
       .def("D", &Rotor::D, "omega"_a, "gains"_a,
            "D = Cc + Cb(kd) - j omega G (eq. 2-11), omega in rad/s")
       .def("K", &Rotor::K, "gains"_a, "K = Kc + Kb(kp) (eq. 2-11)")

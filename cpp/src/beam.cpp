@@ -111,7 +111,8 @@ BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear
     const double r12 = (3 - 15 * phi) * L;
     const double r22 = (4 + 5 * phi + 10 * p2) * L * L;
     const double r24 = (-1 - 5 * phi + 5 * p2) * L * L;
-    const Matrix4 rot = mr * symmetric4(36, r12, -36, r12, r22, -r12, r24, 36, -r12, r22);
+    const Matrix4 rot =
+        mr * symmetric4(36, r12, -36, r12, r22, -r12, r24, 36, -r12, r22);
     out.mass += rot;
     out.gyro = 2.0 * rot;
   }
@@ -129,8 +130,8 @@ void validate(const RigidBody& b, Index n_nodes) {
   require_nonnegative("rigid body diametral inertia", b.diametral);
 }
 
-RigidBody ring_body(Index node, double outer_radius, double inner_radius,
-                    double length, double density) {
+RigidBody ring_body(Index node, double outer_radius, double inner_radius, double length,
+                    double density) {
   require_positive("ring outer_radius", outer_radius);
   require_nonnegative("ring inner_radius", inner_radius);
   require_positive("ring length", length);
@@ -142,9 +143,8 @@ RigidBody ring_body(Index node, double outer_radius, double inner_radius,
     throw InvalidArgument(msg.str());
   }
   const double r2 = outer_radius * outer_radius + inner_radius * inner_radius;
-  const double m =
-      density * kPi * (outer_radius * outer_radius - inner_radius * inner_radius) *
-      length;
+  const double m = density * kPi *
+                   (outer_radius * outer_radius - inner_radius * inner_radius) * length;
   return RigidBody{node, m, m * r2 / 2.0, m * (3.0 * r2 + length * length) / 12.0};
 }
 

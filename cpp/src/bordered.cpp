@@ -11,7 +11,8 @@ ComplexBand::ComplexBand(Index n, Index kl, Index ku)
 MatrixXcd ComplexBand::dense() const {
   MatrixXcd A = MatrixXcd::Zero(m_n, m_n);
   for (Index j = 0; j < m_n; ++j) {
-    for (Index i = std::max<Index>(0, j - m_ku); i <= std::min(m_n - 1, j + m_kl); ++i) {
+    for (Index i = std::max<Index>(0, j - m_ku); i <= std::min(m_n - 1, j + m_kl);
+         ++i) {
       A(i, j) = (*this)(i, j);
     }
   }
@@ -29,7 +30,9 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
   auto& ab = m_P.m_ab;
   // Pivot threshold: relative to the largest entry of P.
   // Magnitudes compared as |re| + |im| (no hypot in the inner loops).
-  const auto mag = [](const Complex& z) { return std::abs(z.real()) + std::abs(z.imag()); };
+  const auto mag = [](const Complex& z) {
+    return std::abs(z.real()) + std::abs(z.imag());
+  };
   double scale = 0.0;
   for (Index j = 0; j < n; ++j) {
     for (Index r = 0; r < ab.rows(); ++r) scale = std::max(scale, mag(ab(r, j)));
@@ -51,14 +54,16 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
     }
     const Index last_col = std::min(n - 1, j + kv);
     if (p != j) {
-      for (Index k = j; k <= last_col; ++k) std::swap(ab(kv + p - k, k), ab(kv + j - k, k));
+      for (Index k = j; k <= last_col; ++k)
+        std::swap(ab(kv + p - k, k), ab(kv + j - k, k));
       std::swap(m_col(p), m_col(j));
     }
     const Complex pivot = ab(kv, j);
     for (Index i = j + 1; i <= last_row; ++i) {
       const Complex l = ab(kv + i - j, j) / pivot;
       ab(kv + i - j, j) = l;
-      for (Index k = j + 1; k <= last_col; ++k) ab(kv + i - k, k) -= l * ab(kv + j - k, k);
+      for (Index k = j + 1; k <= last_col; ++k)
+        ab(kv + i - k, k) -= l * ab(kv + j - k, k);
       m_col(i) -= l * m_col(j);
     }
     // Border row: eliminate its entry in column j with row j.

@@ -1,7 +1,5 @@
 #include "ambopt/modal.hpp"
 
-#include "ambopt/refine.hpp"
-
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <algorithm>
@@ -9,6 +7,8 @@
 #include <numeric>
 #include <sstream>
 #include <vector>
+
+#include "ambopt/refine.hpp"
 
 namespace ambopt {
 
@@ -149,7 +149,8 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
   std::stable_sort(sets[2].begin(), sets[2].end(), by_frequency);
   std::stable_sort(sets[1].begin(), sets[1].end(), by_modulus);
   for (auto& set : sets) {
-    for (std::size_t r = 0; r < set.size(); ++r) out.number(set[r]) = static_cast<int>(r) + 1;
+    for (std::size_t r = 0; r < set.size(); ++r)
+      out.number(set[r]) = static_cast<int>(r) + 1;
   }
   out.order.resize(m);
   Index pos = 0;

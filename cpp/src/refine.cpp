@@ -68,14 +68,16 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   w = (2.0L * lam) * Mu + Du;
 }
 
-Pieces pieces(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains) {
+Pieces pieces(const Rotor& rotor, double omega,
+              const Eigen::Ref<const VectorXd>& gains) {
   return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega};
 }
 
 VectorXcd to_double(const LVector& v) {
   VectorXcd out(v.size());
   for (Index i = 0; i < v.size(); ++i) {
-    out(i) = Complex(static_cast<double>(v(i).real()), static_cast<double>(v(i).imag()));
+    out(i) =
+        Complex(static_cast<double>(v(i).real()), static_cast<double>(v(i).imag()));
   }
   return out;
 }
@@ -91,10 +93,10 @@ ComplexBand pencil(const Rotor& rotor, double omega,
   for (Index j = 0; j < n; ++j) {
     for (Index d = 0; d <= bw && j + d < n; ++d) {
       const Index i = j + d;
-      const Complex v = lam2 * rotor.mass()(i, j) +
-                        lambda * (rotor.structural_damping()(i, j) +
-                                  jw * rotor.gyroscopic()(i, j)) +
-                        rotor.structural_stiffness()(i, j);
+      const Complex v =
+          lam2 * rotor.mass()(i, j) +
+          lambda * (rotor.structural_damping()(i, j) + jw * rotor.gyroscopic()(i, j)) +
+          rotor.structural_stiffness()(i, j);
       P(i, j) = v;
       P(j, i) = v;
     }
@@ -106,8 +108,9 @@ ComplexBand pencil(const Rotor& rotor, double omega,
   return P;
 }
 
-bool null_vector(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-                 Complex lambda, VectorXcd& u) {
+bool null_vector(const Rotor& rotor, double omega,
+                 const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                 VectorXcd& u) {
   const Index n = rotor.n_dof();
   VectorXcd e = VectorXcd::Zero(n);
   e(n - 1) = 1.0;
@@ -157,7 +160,8 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     F.head(n) = to_double(r);
     LComplex ql(0.0L, 0.0L);
     for (Index i = 0; i < n; ++i) ql += LComplex(x(i).real(), x(i).imag()) * w(i);
-    F(n) = Complex(static_cast<double>(ql.real() - 1.0L), static_cast<double>(ql.imag()));
+    F(n) =
+        Complex(static_cast<double>(ql.real() - 1.0L), static_cast<double>(ql.imag()));
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
     const VectorXcd b = to_double(w);
     LVector Mu = LVector::Zero(n);
@@ -186,7 +190,8 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     }
     // Ill-conditioned pairs stagnate a little above round-off: accept a step that
     // no longer shrinks once it is already tiny.
-    if (it > 1 && step_lambda <= 1e-12 && step_u <= 1e-9 && step_lambda > 0.25 * last_step) {
+    if (it > 1 && step_lambda <= 1e-12 && step_u <= 1e-9 &&
+        step_lambda > 0.25 * last_step) {
       status.converged = true;
       break;
     }

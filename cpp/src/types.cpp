@@ -9,8 +9,8 @@ void require_shape(const char* name, Index rows, Index cols, Index want_rows,
                    Index want_cols) {
   if (rows != want_rows || cols != want_cols) {
     std::ostringstream msg;
-    msg << name << " must have shape (" << want_rows << ", " << want_cols
-        << "), got (" << rows << ", " << cols << ")";
+    msg << name << " must have shape (" << want_rows << ", " << want_cols << "), got ("
+        << rows << ", " << cols << ")";
     throw InvalidArgument(msg.str());
   }
 }

@@ -43,15 +43,16 @@ class CampbellDiagram:
     @property
     def damping_ratios(self) -> np.ndarray:
         mod = np.abs(self.eigenvalues)
-        return np.divide(-self.eigenvalues.real, mod, out=np.zeros_like(mod),
-                         where=mod > 0)
+        return np.divide(
+            -self.eigenvalues.real, mod, out=np.zeros_like(mod), where=mod > 0
+        )
 
     def labels(self, speed_index: int = 0) -> list[str]:
         """Mode labels at one speed."""
         return mode_labels(self.whirl[speed_index], self.number[speed_index])
 
     def curves(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Per label, (speeds [rpm], damped frequencies [Hz]) where that label exists."""
+        """Per label: (speeds [rpm], damped frequencies [Hz]) where it exists."""
         out: dict[str, tuple[list[float], list[float]]] = {}
         freq = self.frequencies_hz
         for s, speed in enumerate(self.speeds_rpm):
@@ -61,8 +62,9 @@ class CampbellDiagram:
                 ys.append(float(freq[s, k]))
         return {lab: (np.array(x), np.array(y)) for lab, (x, y) in out.items()}
 
-    def critical_speeds(self, order: float = 1.0,
-                        forward_only: bool = True) -> dict[str, list[float]]:
+    def critical_speeds(
+        self, order: float = 1.0, forward_only: bool = True
+    ) -> dict[str, list[float]]:
         """Speeds [rpm] where a mode's damped frequency crosses ``order`` x the
         running speed (linear interpolation between sweep points). By default only
         forward modes, the ones unbalance excites in an isotropic rotor."""
@@ -72,8 +74,10 @@ class CampbellDiagram:
                 continue
             gap = y - order * np.abs(x) / 60.0
             hits = np.nonzero(np.sign(gap[:-1]) * np.sign(gap[1:]) < 0)[0]
-            found = [float(x[i] - gap[i] * (x[i + 1] - x[i]) / (gap[i + 1] - gap[i]))
-                     for i in hits]
+            found = [
+                float(x[i] - gap[i] * (x[i + 1] - x[i]) / (gap[i + 1] - gap[i]))
+                for i in hits
+            ]
             if found:
                 out[lab] = found
         return out
@@ -87,12 +91,14 @@ class CampbellDiagram:
             "kd": [float(x) for x in self.gains[nb:]],
             "modes": [
                 {"label": lab, "speeds_rpm": x.tolist(), "frequency_hz": y.tolist()}
-                for lab, (x, y) in self.curves().items()],
+                for lab, (x, y) in self.curves().items()
+            ],
             "critical_speeds_rpm": self.critical_speeds(),
         }
 
-    def plot(self, path: str | Path | None = None, ax: Any = None,
-             title: str | None = None) -> Any:
+    def plot(
+        self, path: str | Path | None = None, ax: Any = None, title: str | None = None
+    ) -> Any:
         """Plot with the 1x synchronous line; B dashed, F solid. Returns the axes."""
         from ambopt.plot import plot_campbell
 

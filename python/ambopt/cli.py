@@ -34,15 +34,18 @@ def parse_speed_range(text: str) -> np.ndarray:
         start, stop = float(parts[0]), float(parts[1])
         count = int(parts[2])
     except ValueError:
-        raise ValueError(f"--speeds must be START:STOP:COUNT with numbers and an "
-                         f"integer COUNT, got '{text}'") from None
+        raise ValueError(
+            f"--speeds must be START:STOP:COUNT with numbers and an "
+            f"integer COUNT, got '{text}'"
+        ) from None
     if not (math.isfinite(start) and math.isfinite(stop)):
         raise ValueError(f"--speeds START and STOP must be finite, got '{text}'")
     if not 1 <= count <= 100_000:
         raise ValueError(f"--speeds COUNT must be in [1, 100000], got {count}")
     if count > 1 and start == stop:
-        raise ValueError(f"--speeds START and STOP must differ when COUNT > 1, got "
-                         f"'{text}'")
+        raise ValueError(
+            f"--speeds START and STOP must differ when COUNT > 1, got '{text}'"
+        )
     return np.linspace(start, stop, count)
 
 
@@ -50,28 +53,50 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ambopt",
         description="Flexible rotors on active magnetic bearings: FE model, complex "
-                    "modes, Campbell diagrams.")
+        "modes, Campbell diagrams.",
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("model", help=f"built-in model ({', '.join(builtin_models())})"
-                        " or a .toml/.json model file")
-        sp.add_argument("--kp", type=float, nargs="+", metavar="KP",
-                        help="P gains, one per bearing (default: the model's)")
-        sp.add_argument("--kd", type=float, nargs="+", metavar="KD",
-                        help="D gains [s], one per bearing (default: the model's)")
+        sp.add_argument(
+            "model",
+            help=f"built-in model ({', '.join(builtin_models())})"
+            " or a .toml/.json model file",
+        )
+        sp.add_argument(
+            "--kp",
+            type=float,
+            nargs="+",
+            metavar="KP",
+            help="P gains, one per bearing (default: the model's)",
+        )
+        sp.add_argument(
+            "--kd",
+            type=float,
+            nargs="+",
+            metavar="KD",
+            help="D gains [s], one per bearing (default: the model's)",
+        )
         sp.add_argument("--json", action="store_true", help="print JSON")
 
     m = sub.add_parser("modes", help="complex modes at one speed")
     common(m)
     m.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
-    m.add_argument("--modes", type=int, default=None,
-                   help="show the lowest N modes (default: all in JSON, 10 in text)")
+    m.add_argument(
+        "--modes",
+        type=int,
+        default=None,
+        help="show the lowest N modes (default: all in JSON, 10 in text)",
+    )
 
     c = sub.add_parser("campbell", help="Campbell diagram over a speed range")
     common(c)
-    c.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
-                   help="speed range [rpm], e.g. 0:20000:101")
+    c.add_argument(
+        "--speeds",
+        required=True,
+        metavar="START:STOP:COUNT",
+        help="speed range [rpm], e.g. 0:20000:101",
+    )
     c.add_argument("--modes", type=int, default=10, help="lowest N modes (default 10)")
     c.add_argument("--plot", metavar="FILE.png", help="write the diagram as PNG")
     return p
@@ -82,8 +107,9 @@ def _run(args: argparse.Namespace) -> None:
     if args.command == "modes":
         n_modes = args.modes
         if n_modes is not None and not 1 <= n_modes <= 2 * system.n_dof:
-            raise ValueError(f"--modes must be in [1, {2 * system.n_dof}], got "
-                             f"{n_modes}")
+            raise ValueError(
+                f"--modes must be in [1, {2 * system.n_dof}], got {n_modes}"
+            )
         modes = system.modes(args.speed, args.kp, args.kd)
         if args.json:
             print(json.dumps(modes.to_dict(n_modes), indent=2))
@@ -102,12 +128,17 @@ def _run(args: argparse.Namespace) -> None:
             out["plot"] = args.plot
         print(json.dumps(out, indent=2))
     else:
-        print(f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
-              f"{speeds[0]:g}..{speeds[-1]:g} rpm, {args.modes} modes")
+        print(
+            f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
+            f"{speeds[0]:g}..{speeds[-1]:g} rpm, {args.modes} modes"
+        )
         crit = diagram.critical_speeds()
         for lab, values in crit.items():
-            print(f"  {lab} crosses 1x at " + ", ".join(f"{v:.0f}" for v in values)
-                  + " rpm")
+            print(
+                f"  {lab} crosses 1x at "
+                + ", ".join(f"{v:.0f}" for v in values)
+                + " rpm"
+            )
         if not crit:
             print("  no mode crosses the 1x line in this range")
         if args.plot:

@@ -72,8 +72,9 @@ class Modes:
     def damping_ratio(self) -> np.ndarray:
         """Damping ratio -Re lambda / |lambda| (negative: unstable mode)."""
         mod = np.abs(self.eigenvalues)
-        return np.divide(-self.eigenvalues.real, mod, out=np.zeros_like(mod),
-                         where=mod > 0)
+        return np.divide(
+            -self.eigenvalues.real, mod, out=np.zeros_like(mod), where=mod > 0
+        )
 
     @property
     def is_stable(self) -> bool:
@@ -85,8 +86,10 @@ class Modes:
         try:
             return self.labels.index(label)
         except ValueError:
-            raise KeyError(f"no mode labelled {label!r}; modes are "
-                           f"{', '.join(self.labels[:6])}, ...") from None
+            raise KeyError(
+                f"no mode labelled {label!r}; modes are "
+                f"{', '.join(self.labels[:6])}, ..."
+            ) from None
 
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
         """JSON-ready data: ``{"speed_rpm", "gains", "modes": [...]}``.
@@ -101,28 +104,46 @@ class Modes:
             "kp": [float(x) for x in self.gains[:nb]],
             "kd": [float(x) for x in self.gains[nb:]],
             "modes": [
-                {"label": lab, "whirl": _WHIRL[int(w)], "real": float(lam.real),
-                 "imag": float(lam.imag), "frequency_hz": float(f),
-                 "damping_ratio": float(z)}
-                for lab, w, lam, f, z in list(zip(
-                    self.labels, self.whirl, self.eigenvalues, self.frequency_hz,
-                    self.damping_ratio))[:n]],
+                {
+                    "label": lab,
+                    "whirl": _WHIRL[int(w)],
+                    "real": float(lam.real),
+                    "imag": float(lam.imag),
+                    "frequency_hz": float(f),
+                    "damping_ratio": float(z),
+                }
+                for lab, w, lam, f, z in list(
+                    zip(
+                        self.labels,
+                        self.whirl,
+                        self.eigenvalues,
+                        self.frequency_hz,
+                        self.damping_ratio,
+                    )
+                )[:n]
+            ],
         }
 
     def table(self, n_modes: int | None = 10) -> str:
         """A readable table of the lowest ``n_modes`` modes (all with None)."""
         n = len(self) if n_modes is None else min(n_modes, len(self))
-        head = (f"{'mode':>5} {'Re lambda':>13} {'Im lambda':>13} {'f_d [Hz]':>10} "
-                f"{'f_n [Hz]':>10} {'zeta':>9}")
+        head = (
+            f"{'mode':>5} {'Re lambda':>13} {'Im lambda':>13} {'f_d [Hz]':>10} "
+            f"{'f_n [Hz]':>10} {'zeta':>9}"
+        )
         rows = [f"modes at {self.speed_rpm:g} rpm", head, "-" * len(head)]
         for k in range(n):
             lam = self.eigenvalues[k]
-            rows.append(f"{self.labels[k]:>5} {lam.real:13.5g} {lam.imag:13.5g} "
-                        f"{self.frequency_hz[k]:10.4g} "
-                        f"{self.natural_frequency_hz[k]:10.4g} "
-                        f"{self.damping_ratio[k]:9.4f}")
+            rows.append(
+                f"{self.labels[k]:>5} {lam.real:13.5g} {lam.imag:13.5g} "
+                f"{self.frequency_hz[k]:10.4g} "
+                f"{self.natural_frequency_hz[k]:10.4g} "
+                f"{self.damping_ratio[k]:9.4f}"
+            )
         return "\n".join(rows)
 
     def __repr__(self) -> str:
-        return (f"Modes(speed_rpm={self.speed_rpm:g}, n={len(self)}, "
-                f"labels={self.labels[:4]}...)")
+        return (
+            f"Modes(speed_rpm={self.speed_rpm:g}, n={len(self)}, "
+            f"labels={self.labels[:4]}...)"
+        )

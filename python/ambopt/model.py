@@ -119,8 +119,10 @@ class ShaftSection:
         _positive(f"{where}.outer_radius", self.outer_radius, "m")
         ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= self.outer_radius:
-            raise ModelError(f"{where}.inner_radius must be < outer_radius "
-                             f"({self.outer_radius} m), got {ri}")
+            raise ModelError(
+                f"{where}.inner_radius must be < outer_radius "
+                f"({self.outer_radius} m), got {ri}"
+            )
         _integer(f"{where}.elements", self.elements, 1)
         _positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
         _positive(f"{where}.density", self.density, "kg/m^3")
@@ -152,10 +154,16 @@ class Disk:
     name: str = ""
 
     @classmethod
-    def from_geometry(cls, node: int, outer_radius: float, length: float,
-                      density: float, inner_radius: float = 0.0,
-                      name: str = "") -> Disk:
-        """A uniform disk (hollow cylinder) from its geometry [m] and density [kg/m^3]."""
+    def from_geometry(
+        cls,
+        node: int,
+        outer_radius: float,
+        length: float,
+        density: float,
+        inner_radius: float = 0.0,
+        name: str = "",
+    ) -> Disk:
+        """A uniform disk (hollow cylinder) from geometry [m] and density [kg/m^3]."""
         m, ip, idiam = Ring(node, outer_radius, inner_radius, length, density).inertia()
         return cls(node, m, ip, idiam, name)
 
@@ -195,8 +203,9 @@ class Ring:
 
     def inertia(self) -> tuple[float, float, float]:
         """Mass [kg], polar and diametral inertia [kg m^2]."""
-        m, ip, idiam = _core.ring_body(self.outer_radius, self.inner_radius,
-                                       self.length, self.density)
+        m, ip, idiam = _core.ring_body(
+            self.outer_radius, self.inner_radius, self.length, self.density
+        )
         return float(m), float(ip), float(idiam)
 
     def _validate(self, where: str, n_nodes: int) -> None:
@@ -204,8 +213,9 @@ class Ring:
         ro = _positive(f"{where}.outer_radius", self.outer_radius, "m")
         ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= ro:
-            raise ModelError(f"{where}.inner_radius must be < outer_radius ({ro} m), "
-                             f"got {ri}")
+            raise ModelError(
+                f"{where}.inner_radius must be < outer_radius ({ro} m), got {ri}"
+            )
         _positive(f"{where}.length", self.length, "m")
         _positive(f"{where}.density", self.density, "kg/m^3")
 
@@ -249,8 +259,10 @@ class MagneticBearing:
         _positive(f"{where}.current_stiffness", self.current_stiffness, "N/A")
         ky = _number(f"{where}.position_stiffness", self.position_stiffness)
         if ky > 0.0:
-            raise ModelError(f"{where}.position_stiffness must be <= 0 [N/m] "
-                             f"(an AMB's negative stiffness), got {ky}")
+            raise ModelError(
+                f"{where}.position_stiffness must be <= 0 [N/m] "
+                f"(an AMB's negative stiffness), got {ky}"
+            )
         _positive(f"{where}.sensor_gain", self.sensor_gain, "V/m")
         _positive(f"{where}.amplifier_gain", self.amplifier_gain, "A/V")
 
@@ -308,46 +320,61 @@ class RotorModel:
                 raise ModelError(f"sections[{i}] must be a ShaftSection, got {s!r}")
             s._validate(f"sections[{i}]")
         n = self.n_nodes
-        for attr, kind in (("disks", Disk), ("rings", Ring),
-                           ("bearings", MagneticBearing)):
+        for attr, kind in (
+            ("disks", Disk),
+            ("rings", Ring),
+            ("bearings", MagneticBearing),
+        ):
             for i, part in enumerate(getattr(self, attr)):
                 if not isinstance(part, kind):
-                    raise ModelError(f"{attr}[{i}] must be a {kind.__name__}, "
-                                     f"got {part!r}")
+                    raise ModelError(
+                        f"{attr}[{i}] must be a {kind.__name__}, got {part!r}"
+                    )
                 part._validate(f"{attr}[{i}]", n)
         seen: dict[int, int] = {}
         for i, b in enumerate(self.bearings):
             if b.node in seen:
-                raise ModelError(f"bearings[{i}].node {b.node} is already the node of "
-                                 f"bearings[{seen[b.node]}]; bearings need distinct "
-                                 "nodes")
+                raise ModelError(
+                    f"bearings[{i}].node {b.node} is already the node of "
+                    f"bearings[{seen[b.node]}]; bearings need distinct "
+                    "nodes"
+                )
             seen[b.node] = i
         for flag in ("rotary_inertia", "shear"):
             if not isinstance(getattr(self, flag), bool):
-                raise ModelError(f"{flag} must be true or false, got "
-                                 f"{getattr(self, flag)!r}")
+                raise ModelError(
+                    f"{flag} must be true or false, got {getattr(self, flag)!r}"
+                )
         if self.shear:
             for i, s in enumerate(self.sections):
                 if s.shear_modulus is None:
-                    raise ModelError(f"sections[{i}].shear_modulus is needed with "
-                                     "shear = true")
+                    raise ModelError(
+                        f"sections[{i}].shear_modulus is needed with shear = true"
+                    )
         _nonnegative("structural_damping", self.structural_damping, "s")
         if self.gains is not None:
             object.__setattr__(self, "gains", self._checked_gains(self.gains))
 
     def _checked_gains(self, gains: Any) -> dict[str, tuple[float, ...]]:
         if not isinstance(gains, Mapping) or set(gains) != {"kp", "kd"}:
-            raise ModelError(f"gains must have exactly the keys 'kp' and 'kd', got "
-                             f"{gains!r}")
+            raise ModelError(
+                f"gains must have exactly the keys 'kp' and 'kd', got {gains!r}"
+            )
         out = {}
         for key in ("kp", "kd"):
             values = gains[key]
-            if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) \
-                    or len(values) != len(self.bearings):
-                raise ModelError(f"gains.{key} must list {len(self.bearings)} numbers "
-                                 f"(one per bearing), got {values!r}")
-            out[key] = tuple(_number(f"gains.{key}[{i}]", v)
-                             for i, v in enumerate(values))
+            if (
+                isinstance(values, (str, bytes))
+                or not isinstance(values, Sequence)
+                or len(values) != len(self.bearings)
+            ):
+                raise ModelError(
+                    f"gains.{key} must list {len(self.bearings)} numbers "
+                    f"(one per bearing), got {values!r}"
+                )
+            out[key] = tuple(
+                _number(f"gains.{key}[{i}]", v) for i, v in enumerate(values)
+            )
         return out
 
     # --- derived geometry ---
@@ -381,21 +408,37 @@ class RotorModel:
 
     def _core_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Element, rigid-body and bearing tables for ``_core.Rotor``."""
-        elements = np.array([
-            [s.length / s.elements, s.outer_radius, s.inner_radius, s.youngs_modulus,
-             s.density, s.shear_modulus or 0.0]
-            for s in self.sections for _ in range(s.elements)], dtype=float)
-        bodies = [[d.node, d.mass, d.polar_inertia, d.diametral_inertia]
-                  for d in self.disks]
+        elements = np.array(
+            [
+                [
+                    s.length / s.elements,
+                    s.outer_radius,
+                    s.inner_radius,
+                    s.youngs_modulus,
+                    s.density,
+                    s.shear_modulus or 0.0,
+                ]
+                for s in self.sections
+                for _ in range(s.elements)
+            ],
+            dtype=float,
+        )
+        bodies = [
+            [d.node, d.mass, d.polar_inertia, d.diametral_inertia] for d in self.disks
+        ]
         bodies += [[r.node, *r.inertia()] for r in self.rings]
         bearings = [[b.node, b.position_stiffness, b.kappa] for b in self.bearings]
-        return (elements, np.array(bodies, dtype=float).reshape(-1, 4),
-                np.array(bearings, dtype=float).reshape(-1, 3))
+        return (
+            elements,
+            np.array(bodies, dtype=float).reshape(-1, 4),
+            np.array(bearings, dtype=float).reshape(-1, 3),
+        )
 
     # --- files ---
 
     def to_dict(self) -> dict[str, Any]:
         """The model as plain data, in the layout of the model file."""
+
         def part(obj: Any) -> dict[str, Any]:
             d = {f.name: getattr(obj, f.name) for f in fields(obj)}
             return {k: v for k, v in d.items() if v is not None and v != ""}
@@ -424,9 +467,20 @@ class RotorModel:
             On a missing or unknown key, or an invalid value; the message names it.
         """
         if not isinstance(data, Mapping):
-            raise ModelError(f"a model must be a table/object, got {type(data).__name__}")
-        top = {"name", "rotary_inertia", "shear", "structural_damping", "sections",
-               "disks", "rings", "bearings", "gains"}
+            raise ModelError(
+                f"a model must be a table/object, got {type(data).__name__}"
+            )
+        top = {
+            "name",
+            "rotary_inertia",
+            "shear",
+            "structural_damping",
+            "sections",
+            "disks",
+            "rings",
+            "bearings",
+            "gains",
+        }
         _check_keys("model", data, required={"sections"}, allowed=top)
 
         def parts(key: str, kind: type, required: set[str]) -> list[Any]:
@@ -440,10 +494,19 @@ class RotorModel:
                 if not isinstance(item, Mapping):
                     raise ModelError(f"{where} must be a table/object, got {item!r}")
                 if kind is Disk and "outer_radius" in item:  # disk from geometry
-                    _check_keys(where, item,
-                                required={"node", "outer_radius", "length", "density"},
-                                allowed={"node", "outer_radius", "inner_radius",
-                                         "length", "density", "name"})
+                    _check_keys(
+                        where,
+                        item,
+                        required={"node", "outer_radius", "length", "density"},
+                        allowed={
+                            "node",
+                            "outer_radius",
+                            "inner_radius",
+                            "length",
+                            "density",
+                            "name",
+                        },
+                    )
                     geometry = dict(item)
                     for k in ("outer_radius", "length", "density"):
                         _positive(f"{where}.{k}", geometry[k], "SI")
@@ -453,19 +516,36 @@ class RotorModel:
                 out.append(kind(**item))
             return out
 
-        kwargs = {k: data[k] for k in ("name", "rotary_inertia", "shear",
-                                       "structural_damping", "gains") if k in data}
+        kwargs = {
+            k: data[k]
+            for k in ("name", "rotary_inertia", "shear", "structural_damping", "gains")
+            if k in data
+        }
         return cls(
-            sections=parts("sections", ShaftSection,
-                           {"length", "outer_radius", "elements", "youngs_modulus",
-                            "density"}),
-            disks=parts("disks", Disk,
-                        {"node", "mass", "polar_inertia", "diametral_inertia"}),
-            rings=parts("rings", Ring,
-                        {"node", "outer_radius", "inner_radius", "length", "density"}),
-            bearings=parts("bearings", MagneticBearing,
-                           {"node", "current_stiffness", "position_stiffness",
-                            "sensor_gain", "amplifier_gain"}),
+            sections=parts(
+                "sections",
+                ShaftSection,
+                {"length", "outer_radius", "elements", "youngs_modulus", "density"},
+            ),
+            disks=parts(
+                "disks", Disk, {"node", "mass", "polar_inertia", "diametral_inertia"}
+            ),
+            rings=parts(
+                "rings",
+                Ring,
+                {"node", "outer_radius", "inner_radius", "length", "density"},
+            ),
+            bearings=parts(
+                "bearings",
+                MagneticBearing,
+                {
+                    "node",
+                    "current_stiffness",
+                    "position_stiffness",
+                    "sensor_gain",
+                    "amplifier_gain",
+                },
+            ),
             **kwargs,
         )
 
@@ -490,22 +570,27 @@ class RotorModel:
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".json":
-            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+            path.write_text(
+                json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8"
+            )
         elif suffix == ".toml":
             path.write_text(_to_toml(self.to_dict()), encoding="utf-8")
         else:
             raise ModelError(f"model file must end in .toml or .json, got '{path}'")
 
 
-def _check_keys(where: str, data: Mapping[str, Any], required: set[str],
-                allowed: set[str]) -> None:
+def _check_keys(
+    where: str, data: Mapping[str, Any], required: set[str], allowed: set[str]
+) -> None:
     missing = sorted(required - set(data))
     if missing:
         raise ModelError(f"{where}: missing key(s) {', '.join(missing)}")
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise ModelError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
-                         f"{', '.join(sorted(allowed))}")
+        raise ModelError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+            f"{', '.join(sorted(allowed))}"
+        )
 
 
 def _toml_value(v: Any) -> str:
@@ -519,8 +604,11 @@ def _toml_value(v: Any) -> str:
 
 
 def _to_toml(data: Mapping[str, Any]) -> str:
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items()
-             if not isinstance(v, (list, dict))]
+    lines = [
+        f"{k} = {_toml_value(v)}"
+        for k, v in data.items()
+        if not isinstance(v, (list, dict))
+    ]
     for key, items in data.items():
         if isinstance(items, list):
             for item in items:
@@ -549,10 +637,13 @@ def load_model(name_or_path: str | Path) -> RotorModel:
     text = str(name_or_path)
     if isinstance(name_or_path, str) and not text.lower().endswith((".toml", ".json")):
         if text not in builtin_models():
-            raise ModelError(f"unknown built-in model '{text}'; built-in models: "
-                             f"{', '.join(builtin_models())} (or give a .toml/.json "
-                             "path)")
+            raise ModelError(
+                f"unknown built-in model '{text}'; built-in models: "
+                f"{', '.join(builtin_models())} (or give a .toml/.json "
+                "path)"
+            )
         data = (resources.files("ambopt") / "models" / f"{text}.toml").read_text(
-            encoding="utf-8")
+            encoding="utf-8"
+        )
         return RotorModel.from_dict(tomllib.loads(data))
     return RotorModel.load(name_or_path)

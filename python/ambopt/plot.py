@@ -17,14 +17,19 @@ def _pyplot() -> Any:
     try:
         import matplotlib.pyplot as plt
     except ImportError:  # pragma: no cover
-        raise ImportError("plotting needs matplotlib: pip install 'ambopt[plot]'") \
-            from None
+        raise ImportError(
+            "plotting needs matplotlib: pip install 'ambopt[plot]'"
+        ) from None
     # Without a display matplotlib falls back to its Agg (PNG) backend by itself.
     return plt
 
 
-def plot_campbell(diagram: CampbellDiagram, path: str | Path | None = None,
-                  ax: Any = None, title: str | None = None) -> Any:
+def plot_campbell(
+    diagram: CampbellDiagram,
+    path: str | Path | None = None,
+    ax: Any = None,
+    title: str | None = None,
+) -> Any:
     """Campbell diagram: damped frequency [Hz] of each mode vs speed [rpm].
 
     Backward modes are dashed, forward solid; the 1x synchronous line is dotted
@@ -34,7 +39,7 @@ def plot_campbell(diagram: CampbellDiagram, path: str | Path | None = None,
     plt = _pyplot()
     own = ax is None
     if own:
-        fig, ax = plt.subplots(figsize=(7.5, 5.0), dpi=120)
+        _, ax = plt.subplots(figsize=(7.5, 5.0), dpi=120)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     curves = diagram.curves()
     numbers = sorted({int(lab[:-1]) for lab in curves})
@@ -50,7 +55,7 @@ def plot_campbell(diagram: CampbellDiagram, path: str | Path | None = None,
         ax.plot([s.min(), 0.0, s.max()], sync, ":", color="k", lw=1.2, label="1x")
     else:
         ax.plot([s.min(), s.max()], sync, ":", color="k", lw=1.2, label="1x")
-    for lab, crossings in diagram.critical_speeds().items():
+    for crossings in diagram.critical_speeds().values():
         for c in crossings:
             ax.plot([c], [abs(c) / 60.0], "o", ms=6, mfc="none", color="k")
     ax.set_xlabel("rotor speed [rpm]")

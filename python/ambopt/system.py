@@ -26,8 +26,9 @@ def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
 
 
 def _speed(speed_rpm: float, name: str = "speed") -> float:
-    if isinstance(speed_rpm, bool) or not isinstance(speed_rpm, (int, float,
-                                                                np.number)):
+    if isinstance(speed_rpm, bool) or not isinstance(
+        speed_rpm, (int, float, np.number)
+    ):
         raise ValueError(f"{name} must be a number [rpm], got {speed_rpm!r}")
     if not math.isfinite(float(speed_rpm)):
         raise ValueError(f"{name} must be finite [rpm], got {speed_rpm}")
@@ -49,14 +50,20 @@ class RotorSystem:
     def __init__(self, model: RotorModel) -> None:
         self.model = model
         elements, bodies, bearings = model._core_arrays()
-        self._core = _core.Rotor(elements, bodies, bearings,
-                                 rotary_inertia=model.rotary_inertia,
-                                 shear=model.shear,
-                                 structural_damping=model.structural_damping)
+        self._core = _core.Rotor(
+            elements,
+            bodies,
+            bearings,
+            rotary_inertia=model.rotary_inertia,
+            shear=model.shear,
+            structural_damping=model.structural_damping,
+        )
 
     def __repr__(self) -> str:
-        return (f"RotorSystem(model={self.model.name!r}, nodes={self.n_nodes}, "
-                f"dof={self.n_dof}, bearings={self.n_bearings})")
+        return (
+            f"RotorSystem(model={self.model.name!r}, nodes={self.n_nodes}, "
+            f"dof={self.n_dof}, bearings={self.n_bearings})"
+        )
 
     @property
     def n_nodes(self) -> int:
@@ -81,8 +88,9 @@ class RotorSystem:
         """Half-bandwidth of the structural matrices."""
         return int(self._core.bandwidth)
 
-    def gains(self, kp: Sequence[float] | None = None,
-              kd: Sequence[float] | None = None) -> np.ndarray:
+    def gains(
+        self, kp: Sequence[float] | None = None, kd: Sequence[float] | None = None
+    ) -> np.ndarray:
         """The gain vector [kp_1 .. kp_nb, kd_1 .. kd_nb], checked.
 
         Missing ``kp`` or ``kd`` default to the model's nominal gains.
@@ -100,14 +108,21 @@ class RotorSystem:
         for name, values in (("kp", kp), ("kd", kd)):
             if values is None:
                 if nominal is None:
-                    raise ValueError(f"{name} is needed: the model '{self.model.name}' "
-                                     "has no nominal gains")
+                    raise ValueError(
+                        f"{name} is needed: the model '{self.model.name}' "
+                        "has no nominal gains"
+                    )
                 values = nominal[name]
-            arr = np.asarray(values, dtype=float).reshape(-1) if not isinstance(
-                values, (str, bytes)) else np.array([np.nan])
+            arr = (
+                np.asarray(values, dtype=float).reshape(-1)
+                if not isinstance(values, (str, bytes))
+                else np.array([np.nan])
+            )
             if arr.size != self.n_bearings:
-                raise ValueError(f"{name} must have {self.n_bearings} entries (one per "
-                                 f"bearing), got {arr.size}")
+                raise ValueError(
+                    f"{name} must have {self.n_bearings} entries (one per "
+                    f"bearing), got {arr.size}"
+                )
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"{name} must be finite, got {list(values)}")
             out.append(arr)
@@ -115,9 +130,12 @@ class RotorSystem:
 
     # --- matrices ---
 
-    def matrices(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-                 kd: Sequence[float] | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def matrices(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains."""
         g = self.gains(kp, kd)
         omega = rpm_to_rad_s(_speed(speed_rpm))
@@ -128,7 +146,7 @@ class RotorSystem:
         return np.asarray(self._core.G())
 
     def band(self, which: str) -> np.ndarray:
-        """Lower symmetric band storage of 'M', 'G', 'Kc' or 'Cc': ``b[i-j, j] = A[i, j]``."""
+        """Lower band storage of 'M', 'G', 'Kc' or 'Cc': ``b[i-j, j] = A[i, j]``."""
         return np.asarray(self._core.band(which))
 
     def gain_derivatives(self) -> list[tuple[str, int, float]]:
@@ -138,13 +156,23 @@ class RotorSystem:
         (eq. 2-22).
         """
         nb = self.n_bearings
-        return [("K" if m < nb else "D", int(self._core.gain_dof(m)),
-                 float(self._core.gain_derivative(m))) for m in range(2 * nb)]
+        return [
+            (
+                "K" if m < nb else "D",
+                int(self._core.gain_dof(m)),
+                float(self._core.gain_derivative(m)),
+            )
+            for m in range(2 * nb)
+        ]
 
     # --- modes ---
 
-    def modes(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-              kd: Sequence[float] | None = None) -> Modes:
+    def modes(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+    ) -> Modes:
         """All modes at a speed [rpm] and gains, labelled 1B, 1F, 2B, ...
 
         Eigenvectors are normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13).
@@ -160,37 +188,53 @@ class RotorSystem:
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
         values, vectors, whirl, number = _core.rotor_modes(
-            self._core, rpm_to_rad_s(speed), g, True)
+            self._core, rpm_to_rad_s(speed), g, True
+        )
         return Modes(speed, g, values, vectors, whirl, number)
 
-    def eigenvalues(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-                    kd: Sequence[float] | None = None) -> Modes:
+    def eigenvalues(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+    ) -> Modes:
         """Like :meth:`modes` without eigenvectors (works for free rotors too)."""
         from ambopt.modal import Modes
 
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
         values, _, whirl, number = _core.rotor_modes(
-            self._core, rpm_to_rad_s(speed), g, False)
+            self._core, rpm_to_rad_s(speed), g, False
+        )
         return Modes(speed, g, values, None, whirl, number)
 
-    def campbell(self, speeds_rpm: Sequence[float] | np.ndarray,
-                 kp: Sequence[float] | None = None, kd: Sequence[float] | None = None,
-                 n_modes: int = 10) -> CampbellDiagram:
-        """Damped frequencies of the lowest ``n_modes`` modes over a speed range [rpm]."""
+    def campbell(
+        self,
+        speeds_rpm: Sequence[float] | np.ndarray,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+        n_modes: int = 10,
+    ) -> CampbellDiagram:
+        """Damped frequencies of the lowest ``n_modes`` modes vs speed [rpm]."""
         from ambopt.campbell import CampbellDiagram
 
         speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
         if speeds.size == 0 or not np.all(np.isfinite(speeds)):
-            raise ValueError(f"speeds_rpm must be a non-empty list of finite speeds, "
-                             f"got {speeds_rpm!r}")
+            raise ValueError(
+                f"speeds_rpm must be a non-empty list of finite speeds, "
+                f"got {speeds_rpm!r}"
+            )
         total = 2 * self.n_dof
-        if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) \
-                or not 1 <= n_modes <= total:
-            raise ValueError(f"n_modes must be an integer in [1, {total}], got "
-                             f"{n_modes!r}")
+        if (
+            isinstance(n_modes, bool)
+            or not isinstance(n_modes, (int, np.integer))
+            or not 1 <= n_modes <= total
+        ):
+            raise ValueError(
+                f"n_modes must be an integer in [1, {total}], got {n_modes!r}"
+            )
         g = self.gains(kp, kd)
-        values, whirl, number = _core.sweep_speeds(
-            self._core, rpm_to_rad_s(speeds), g)
-        return CampbellDiagram(speeds, g, values[:, :n_modes], whirl[:, :n_modes],
-                               number[:, :n_modes])
+        values, whirl, number = _core.sweep_speeds(self._core, rpm_to_rad_s(speeds), g)
+        return CampbellDiagram(
+            speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
+        )

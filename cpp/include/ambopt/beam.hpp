@@ -41,7 +41,8 @@ void validate(const BeamElement& e);
 BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear);
 
 // Shear coefficient k_s of a hollow circular section (Cowper 1966):
-// k_s = 6 (1 + nu) (1 + m^2)^2 / ((7 + 6 nu) (1 + m^2)^2 + (20 + 12 nu) m^2), m = ri/ro.
+// k_s = 6 (1 + nu) (1 + m^2)^2 / ((7 + 6 nu) (1 + m^2)^2 + (20 + 12 nu) m^2), m =
+// ri/ro.
 double hollow_shear_coefficient(double outer_radius, double inner_radius,
                                 double poisson);
 

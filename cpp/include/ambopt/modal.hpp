@@ -13,8 +13,8 @@ namespace ambopt {
 // s = sqrt(||L^-1 K L^-T||) keeps both blocks of the companion matrix of the same
 // size, so small and large eigenvalues are computed to similar relative accuracy.
 struct QuadraticEigen {
-  VectorXcd values;   // lambda [rad/s], unsorted
-  MatrixXcd vectors;  // u, columns, not normalized (empty unless requested)
+  VectorXcd values;    // lambda [rad/s], unsorted
+  MatrixXcd vectors;   // u, columns, not normalized (empty unless requested)
   double scale = 1.0;  // s, about the largest |lambda|
 };
 QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,

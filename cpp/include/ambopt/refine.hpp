@@ -15,8 +15,8 @@ ComplexBand pencil(const Rotor& rotor, double omega,
 // Null vector of P(lambda) at an (approximate) eigenvalue from one bordered solve
 // [P e; e^T 0] [u; y] = [0; 1] with e the last DOF. Returns false if the band
 // factorization is not reliable there (eigenvector's last entry negligible).
-bool null_vector(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-                 Complex lambda, VectorXcd& u);
+bool null_vector(const Rotor& rotor, double omega,
+                 const Eigen::Ref<const VectorXd>& gains, Complex lambda, VectorXcd& u);
 
 // Newton's method on F(u, lambda) = [(lambda^2 M + lambda D + K) u;
 // u^T (2 lambda M + D) u - 1] (eq. 2-12, 2-13) for one eigenpair of the rotor. Its

@@ -274,7 +274,15 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
   out.whirl.resize(omegas.size(), m);
   out.number.resize(omegas.size(), m);
   for (Index s = 0; s < omegas.size(); ++s) {
-    const ModalSolution sol = rotor_modes(rotor, omegas(s), gains, false);
+    // Unrefined Schur eigenvalues (~1e-8 relative for the rigid modes, plenty for
+    // a diagram); rigid-body zeros as in rotor_modes().
+    const QuadraticEigen qe = solve_quadratic(rotor.M(), rotor.D(omegas(s), gains),
+                                              rotor.K(gains), false);
+    VectorXcd values = qe.values;
+    for (Index k = 0; k < values.size(); ++k) {
+      if (std::abs(values(k)) <= 1e-7 * qe.scale) values(k) = 0.0;
+    }
+    const ModalSolution sol = in_label_order(values, nullptr);
     out.values.row(s) = sol.values.transpose();
     out.whirl.row(s) = sol.whirl.transpose();
     out.number.row(s) = sol.number.transpose();

@@ -72,7 +72,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors);
 
 // Eigenvalues (label order) at many speeds [rad/s] for a Campbell diagram:
-// values(s, k), whirl(s, k) and number(s, k) of mode k at speed s.
+// values(s, k), whirl(s, k) and number(s, k) of mode k at speed s. These are the
+// unrefined Schur eigenvalues (see rotor_modes()).
 struct SpeedSweep {
   MatrixXcd values;
   Eigen::MatrixXi whirl;

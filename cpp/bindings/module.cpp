@@ -9,4 +9,6 @@ PYBIND11_MODULE(_core, m) {
                                                  PyExc_RuntimeError);
   bind_assembly(m);
   bind_modal(m);
+  bind_reduction(m);
+  bind_sensitivity(m);
 }

@@ -12,3 +12,5 @@ using namespace pybind11::literals;
 
 void bind_assembly(py::module_& m);
 void bind_modal(py::module_& m);
+void bind_reduction(py::module_& m);
+void bind_sensitivity(py::module_& m);

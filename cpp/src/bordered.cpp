@@ -1,5 +1,6 @@
 #include "ambopt/bordered.hpp"
 
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 
@@ -120,6 +121,30 @@ void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
       for (Index k = j + 1; k <= last_col; ++k) s -= ab(kv + j - k, k) * f(k);
       f(j) = s / ab(kv, j);
     }
+  }
+}
+
+void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                    const Eigen::Ref<const VectorXcd>& c, Complex d,
+                    Eigen::Ref<MatrixXcd> rhs) {
+  const Index n = P.size();
+  MatrixXcd dense;  // filled only on the fallback path
+  {
+    const BorderedBandLU lu(P, b, c, d);
+    if (lu.ok()) {
+      lu.solve(rhs);
+      if (rhs.allFinite()) return;
+      throw NumericalError("bordered system is singular (non-finite solution)");
+    }
+  }
+  dense = MatrixXcd::Zero(n + 1, n + 1);
+  dense.topLeftCorner(n, n) = P.dense();
+  dense.topRightCorner(n, 1) = b;
+  dense.bottomLeftCorner(1, n) = c.transpose();
+  dense(n, n) = d;
+  rhs = dense.partialPivLu().solve(rhs);
+  if (!rhs.allFinite()) {
+    throw NumericalError("bordered system is singular (non-finite solution)");
   }
 }
 

@@ -1,6 +1,5 @@
 #include "ambopt/refine.hpp"
 
-#include <Eigen/LU>
 #include <cmath>
 #include <limits>
 
@@ -83,6 +82,19 @@ VectorXcd to_double(const LVector& v) {
 }
 
 }  // namespace
+
+void derivative_products(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                         const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
+                         Complex& uMu) {
+  const Pieces pc = pieces(rotor, omega, gains);
+  LVector r, wl;
+  residual(rotor, pc, lambda, u, r, wl);
+  w = to_double(wl);
+  LVector Mu = LVector::Zero(rotor.n_dof());
+  band_apply(rotor.mass(), u, Mu);
+  uMu = (u.transpose() * to_double(Mu))(0);
+}
 
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda) {
@@ -167,18 +179,11 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     LVector Mu = LVector::Zero(n);
     band_apply(rotor.mass(), x, Mu);
     const Complex d = 2.0 * (x.transpose() * to_double(Mu))(0);
-    BorderedBandLU lu(pencil(rotor, omega, gains, lam), b, 2.0 * b, d);
-    if (lu.ok()) {
-      lu.solve(F);
-    } else {
-      MatrixXcd J(n + 1, n + 1);
-      J.topLeftCorner(n, n) = pencil(rotor, omega, gains, lam).dense();
-      J.topRightCorner(n, 1) = b;
-      J.bottomLeftCorner(1, n) = 2.0 * b.transpose();
-      J(n, n) = d;
-      F = J.partialPivLu().solve(F);
+    try {
+      solve_bordered(pencil(rotor, omega, gains, lam), b, 2.0 * b, d, F);
+    } catch (const NumericalError&) {
+      return status;
     }
-    if (!F.allFinite()) return status;
     x -= F.head(n);
     lam -= F(n);
     status.iterations = it;

@@ -60,4 +60,11 @@ class BorderedBandLU {
   bool m_ok = true;
 };
 
+// Solves B X = rhs in place ((n + 1) x k) with BorderedBandLU, falling back to a
+// dense LU of B when the band factorization reports an unreliable pivot.
+// Throws NumericalError if the result is not finite (B singular).
+void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                    const Eigen::Ref<const VectorXcd>& c, Complex d,
+                    Eigen::Ref<MatrixXcd> rhs);
+
 }  // namespace ambopt

@@ -12,6 +12,12 @@ namespace ambopt {
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda);
 
+// w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces.
+void derivative_products(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                         const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
+                         Complex& uMu);
+
 // Null vector of P(lambda) at an (approximate) eigenvalue from one bordered solve
 // [P e; e^T 0] [u; y] = [0; 1] with e the last DOF. Returns false if the band
 // factorization is not reliable there (eigenvector's last entry negligible).

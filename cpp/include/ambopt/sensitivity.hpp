@@ -1,0 +1,53 @@
+// Eigenpair sensitivities with respect to the PD gains (and the speed) by the
+// bordered algebraic system (paper eq. 2-16 to 2-23), and continuation of retained
+// eigenpairs to new speeds and gains (predictor: first order, eq. 2-19/2-20;
+// corrector: Newton, refine.hpp).
+#pragma once
+
+#include "ambopt/assembly.hpp"
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// d lambda / d k_m and d u / d k_m for one eigenpair (u normalized by eq. 2-13) from
+//   [ P(lambda)            (2 lambda M + D) u ] [u_,m     ]     [ (lambda D_,m + K_,m) u ]
+//   [ u^T (2 lambda M + D)  u^T M u           ] [lambda_,m] = - [ 0.5 u^T D_,m u         ]
+// (eq. 2-23; M_,m = 0 by eq. 2-22). The matrix is factored once (band LU with block
+// elimination of the border, bordered.hpp) and solved for all parameters:
+// m = 0 .. 2 nb - 1 are the gains [kp_1 .. kp_nb, kd_1 .. kd_nb]; with `with_speed`
+// a last column is d/d Omega [per rad/s] (D_,Omega = -j G).
+// Note the paper's typos: (2-14) writes C for D, (2-15) lacks a sign and a u^T:
+// lambda_,m = -u^T (lambda^2 M_,m + lambda D_,m + K_,m) u, which the bordered solve
+// reproduces.
+struct EigenpairSensitivity {
+  VectorXcd dlambda;  // (p)
+  MatrixXcd du;       // (n, p)
+};
+EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
+                                           const Eigen::Ref<const VectorXd>& gains,
+                                           Complex lambda,
+                                           const Eigen::Ref<const VectorXcd>& u,
+                                           bool with_speed);
+
+// Continues eigenpairs (values0, U0) known at (omega0, gains0) to (omega1, gains1)
+// without an eigen-solve: first-order prediction in speed and gains, Newton
+// correction, and a guard: a step is accepted only if Newton converged and the
+// correction is small against the predicted change (|lambda - lambda_pred| <=
+// 0.25 |lambda_pred - lambda_old| + 1e-10 |lambda_old|); otherwise the step is
+// halved (up to `max_halvings` times). Modes that still fail, or that end on the
+// same eigenvalue as another mode (a jump to another branch), get status 1 (not
+// converged) or 2 (collision); status 0 is success. Callers fall back to a full
+// solve for those.
+struct Continuation {
+  VectorXcd values;
+  MatrixXcd vectors;
+  VectorXi status;
+  VectorXi steps;  // substeps used per mode
+};
+Continuation continue_modes(const Rotor& rotor, double omega0,
+                            const Eigen::Ref<const VectorXd>& gains0,
+                            const Eigen::Ref<const VectorXcd>& values0,
+                            const Eigen::Ref<const MatrixXcd>& U0, double omega1,
+                            const Eigen::Ref<const VectorXd>& gains1, int max_halvings = 4);
+
+}  // namespace ambopt

@@ -13,7 +13,7 @@ Campbell diagrams, computed by a compiled C++/Eigen core. See the README.
 from __future__ import annotations
 
 from ambopt.campbell import CampbellDiagram
-from ambopt.errors import ModelError, NumericalError
+from ambopt.errors import ModelError, NumericalError, UnstableSystemError
 from ambopt.modal import Modes
 from ambopt.model import (
     Disk,
@@ -24,6 +24,8 @@ from ambopt.model import (
     builtin_models,
     load_model,
 )
+from ambopt.reduction import H2Table, ModalModel
+from ambopt.sensitivity import EigenSensitivities, GainScan
 from ambopt.system import RotorSystem, rpm_to_rad_s
 
 __version__ = "0.1.0"
@@ -31,7 +33,11 @@ __version__ = "0.1.0"
 __all__ = [
     "CampbellDiagram",
     "Disk",
+    "EigenSensitivities",
+    "GainScan",
+    "H2Table",
     "MagneticBearing",
+    "ModalModel",
     "ModelError",
     "Modes",
     "NumericalError",
@@ -39,6 +45,7 @@ __all__ = [
     "RotorModel",
     "RotorSystem",
     "ShaftSection",
+    "UnstableSystemError",
     "__version__",
     "builtin_models",
     "load_model",

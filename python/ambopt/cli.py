@@ -3,6 +3,9 @@
     ambopt modes MODEL --speed RPM [--kp KP1 KP2] [--kd KD1 KD2] [--modes N] [--json]
     ambopt campbell MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--modes N]
                           [--plot FILE.png] [--json]
+    ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
+                        [--plot FILE.png]
+    ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
 
 MODEL is a built-in model name (``flywheel``) or a .toml/.json model file. Gains
 default to the model's nominal gains. Bad input ends with a one-line message on
@@ -21,6 +24,7 @@ import numpy as np
 
 from ambopt.errors import NumericalError
 from ambopt.model import builtin_models, load_model
+from ambopt.system import RotorSystem
 
 __all__ = ["main"]
 
@@ -99,11 +103,38 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--modes", type=int, default=10, help="lowest N modes (default 10)")
     c.add_argument("--plot", metavar="FILE.png", help="write the diagram as PNG")
+
+    r = sub.add_parser("reduce", help="H2 model reduction error vs retained modes")
+    common(r)
+    r.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
+    r.add_argument("--modes", type=int, default=10,
+                   help="retained modes of the reduced model (default 10: 1B..5F); "
+                        "the table goes up to max(20, 2 N)")
+    r.add_argument("--plot", metavar="FILE.png", help="write the Fig. 3 plot as PNG")
+
+    s = sub.add_parser("sensitivity", help="eigenvalue sensitivities to the gains")
+    common(s)
+    s.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
+    s.add_argument("--modes", type=int, default=10,
+                   help="retained modes (default 10: 1B..5F)")
     return p
+
+
+def _check_png(path: str | None) -> None:
+    if path and not path.lower().endswith(".png"):
+        raise ValueError(f"--plot must name a .png file, got '{path}'")
 
 
 def _run(args: argparse.Namespace) -> None:
     system = load_model(args.model).assemble()
+    _check_png(getattr(args, "plot", None))
+    if args.command == "reduce":
+        _reduce(system, args)
+        return
+    if args.command == "sensitivity":
+        sens = system.sensitivities(args.speed, args.kp, args.kd, n_modes=args.modes)
+        print(json.dumps(sens.to_dict(), indent=2) if args.json else sens.table())
+        return
     if args.command == "modes":
         n_modes = args.modes
         if n_modes is not None and not 1 <= n_modes <= 2 * system.n_dof:
@@ -119,8 +150,6 @@ def _run(args: argparse.Namespace) -> None:
     speeds = parse_speed_range(args.speeds)
     diagram = system.campbell(speeds, args.kp, args.kd, n_modes=args.modes)
     if args.plot:
-        if not args.plot.lower().endswith(".png"):
-            raise ValueError(f"--plot must name a .png file, got '{args.plot}'")
         diagram.plot(args.plot)
     if args.json:
         out = diagram.to_dict()
@@ -143,6 +172,32 @@ def _run(args: argparse.Namespace) -> None:
             print("  no mode crosses the 1x line in this range")
         if args.plot:
             print(f"wrote {args.plot}")
+
+
+def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
+    total = 2 * system.n_dof
+    if not 1 <= args.modes <= total:
+        raise ValueError(f"--modes must be in [1, {total}], got {args.modes}")
+    table = system.h2_table(args.speed, args.kp, args.kd,
+                            max_modes=min(total, max(20, 2 * args.modes)))
+    full = system.modal_model(args.speed, args.kp, args.kd)
+    reduced = full.retained(n_modes=args.modes)
+    error = full.h2_error(reduced)
+    if args.plot:
+        table.plot(args.plot, highlight=args.modes)
+    if args.json:
+        out = {"speed_rpm": args.speed, "kp": list(table.gains[: system.n_bearings]),
+               "kd": list(table.gains[system.n_bearings:]), "h2": table.to_dict(),
+               "retained": {"modes": args.modes, "labels": reduced.labels,
+                            "error": error, "relative_error": error / table.full}}
+        print(json.dumps(out, indent=2))
+        return
+    print(table.table())
+    print(f"reduced model ({args.modes} modes, {reduced.labels[0]}..."
+          f"{reduced.labels[-1]}): relative H2 error {error / table.full:.3%} "
+          "(norm ratio ||H - H_R||_2 / ||H||_2)")
+    if args.plot:
+        print(f"wrote {args.plot}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

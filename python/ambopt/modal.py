@@ -91,6 +91,41 @@ class Modes:
                 f"{', '.join(self.labels[:6])}, ..."
             ) from None
 
+    def retained(self, n_modes: int | None = None,
+                 cutoff_hz: float | None = None) -> Modes:
+        """The modes kept in a reduced model (paper eq. 2-5).
+
+        Parameters
+        ----------
+        n_modes : int, optional
+            Keep the lowest ``n_modes`` in label order (10 keeps 1B .. 5F, as the
+            paper does).
+        cutoff_hz : float, optional
+            Keep every mode whose damped frequency |Im lambda| / 2 pi is at most
+            this 'cutting frequency' [Hz] (non-oscillating modes by |lambda| / 2 pi).
+        """
+        if (n_modes is None) == (cutoff_hz is None):
+            raise ValueError("give exactly one of n_modes and cutoff_hz")
+        if n_modes is not None:
+            if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) \
+                    or not 1 <= n_modes <= len(self):
+                raise ValueError(f"n_modes must be an integer in [1, {len(self)}], "
+                                 f"got {n_modes!r}")
+            keep = np.arange(int(n_modes))
+        else:
+            cut = float(cutoff_hz)  # type: ignore[arg-type]
+            if not (math.isfinite(cut) and cut > 0):
+                raise ValueError(f"cutoff_hz must be finite and > 0 [Hz], got "
+                                 f"{cutoff_hz!r}")
+            f = np.where(self.whirl == 0, self.natural_frequency_hz, self.frequency_hz)
+            keep = np.nonzero(f <= cut)[0]
+            if keep.size == 0:
+                raise ValueError(f"no mode has a frequency below cutoff_hz = {cut} Hz "
+                                 f"(the lowest is {f.min():.4g} Hz)")
+        return Modes(self.speed_rpm, self.gains, self.eigenvalues[keep],
+                     None if self.vectors is None else self.vectors[:, keep],
+                     self.whirl[keep], self.number[keep])
+
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
         """JSON-ready data: ``{"speed_rpm", "gains", "modes": [...]}``.
 

@@ -14,6 +14,8 @@ if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
     from ambopt.modal import Modes
     from ambopt.model import RotorModel
+    from ambopt.reduction import H2Table, ModalModel
+    from ambopt.sensitivity import EigenSensitivities, GainScan
 
 __all__ = ["RotorSystem", "rpm_to_rad_s"]
 
@@ -238,3 +240,82 @@ class RotorSystem:
         return CampbellDiagram(
             speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
         )
+
+    # --- reduced modal model, sensitivities, continuation ---
+
+    def modal_model(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
+                    kd: Sequence[float] | None = None, n_modes: int | None = None,
+                    cutoff_hz: float | None = None) -> ModalModel:
+        """Modal model (eq. 2-3), reduced to ``n_modes`` or below ``cutoff_hz``
+        (eq. 2-5); all modes when neither is given."""
+        from ambopt.reduction import ModalModel
+
+        modes = self.modes(speed_rpm, kp, kd)
+        if n_modes is not None or cutoff_hz is not None:
+            modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
+        return ModalModel.from_modes(self, modes)
+
+    def h2_table(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
+                 kd: Sequence[float] | None = None, max_modes: int = 20) -> H2Table:
+        """H2 norm of the full model and of the reduction error for 2, 4, ...,
+        ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
+        from ambopt.reduction import H2Table, pair_counts
+
+        total = 2 * self.n_dof
+        if isinstance(max_modes, bool) or not isinstance(max_modes, (int, np.integer)) \
+                or not 1 <= max_modes <= total:
+            raise ValueError(f"max_modes must be an integer in [1, {total}], got "
+                             f"{max_modes!r}")
+        full = self.modal_model(speed_rpm, kp, kd)
+        return H2Table.compute(full, pair_counts(total, int(max_modes)))
+
+    def sensitivities(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
+                      kd: Sequence[float] | None = None,
+                      n_modes: int = 10) -> EigenSensitivities:
+        """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
+        from ambopt.sensitivity import EigenSensitivities
+
+        modes = self.modes(speed_rpm, kp, kd).retained(n_modes=n_modes)
+        return EigenSensitivities.compute(self, modes)
+
+    def continue_modes(self, modes: Modes, speed_rpm: float | None = None,
+                       kp: Sequence[float] | None = None,
+                       kd: Sequence[float] | None = None,
+                       info: bool = False) -> Modes | tuple[Modes, dict]:
+        """Continue eigenpairs to a new speed [rpm] and gains without an eigen-solve.
+
+        First-order prediction (eq. 2-19, 2-20, in gains and speed) and Newton
+        correction; a guarded step is halved when needed, and modes that still fail
+        or jump to another branch fall back to a full solve. Arguments left out
+        keep the values of ``modes``. With ``info`` also returns
+        ``{"fallbacks", "substeps"}``.
+        """
+        from ambopt.sensitivity import continue_modes
+
+        nb = self.n_bearings
+        speed = modes.speed_rpm if speed_rpm is None else _speed(speed_rpm)
+        g = self.gains(modes.gains[:nb] if kp is None else kp,
+                       modes.gains[nb:] if kd is None else kd)
+        out, stats = continue_modes(self, modes, speed, g)
+        return (out, stats) if info else out
+
+    def gain_scan(self, label: str = "1B", gain: str = "kp1",
+                  values: Sequence[float] | np.ndarray | None = None,
+                  speed_rpm: float = 5000.0, kp: Sequence[float] | None = None,
+                  kd: Sequence[float] | None = None) -> GainScan:
+        """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4).
+
+        ``values`` default to the nominal gain x [0.5, 1.5] (41 points).
+        """
+        from ambopt.sensitivity import gain_names, gain_scan
+
+        g = self.gains(kp, kd)
+        names = gain_names(self.n_bearings)
+        if gain not in names:
+            raise ValueError(f"gain must be one of {', '.join(names)}, got {gain!r}")
+        if values is None:
+            values = g[names.index(gain)] * np.linspace(0.5, 1.5, 41)
+        vals = np.asarray(values, dtype=float).reshape(-1)
+        if vals.size == 0 or not np.all(np.isfinite(vals)):
+            raise ValueError("values must be a non-empty list of finite gains")
+        return gain_scan(self, _speed(speed_rpm), g, label, gain, vals)

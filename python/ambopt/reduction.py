@@ -1,0 +1,156 @@
+"""Modal model of the rotor-bearing system, its reduction and H2 norms (eq. 2-3 to 2-10)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ambopt import _core
+from ambopt.modal import Modes
+
+if TYPE_CHECKING:
+    from ambopt.system import RotorSystem
+
+__all__ = ["H2Table", "ModalModel"]
+
+
+@dataclass(frozen=True)
+class ModalModel:
+    """Modal model zeta' = A zeta + B g, y = C zeta (eq. 2-3, reduced: eq. 2-5).
+
+    A = diag(lambda) of the retained modes, B[k, b] = u_k at bearing b's
+    displacement (inputs g: forces at the bearings [N]), C = B^T (collocated
+    sensors, outputs: bearing displacements [m]). With all modes it reproduces the
+    FE model at the bearings exactly: C (sI - A)^-1 B = E^T (s^2 M + s D + K)^-1 E.
+
+    Attributes
+    ----------
+    modes : Modes
+        The retained modes (eigenvalues [rad/s], vectors, labels).
+    B : ndarray, shape (n_modes, n_bearings)
+    """
+
+    modes: Modes
+    B: np.ndarray
+
+    @classmethod
+    def from_modes(cls, system: RotorSystem, modes: Modes) -> ModalModel:
+        if modes.vectors is None:
+            raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
+        return cls(modes, np.asarray(_core.modal_input_matrix(system._core,
+                                                                modes.vectors)))
+
+    @property
+    def A(self) -> np.ndarray:
+        return np.diag(self.modes.eigenvalues)
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.B.T
+
+    @property
+    def labels(self) -> list[str]:
+        return self.modes.labels
+
+    def __len__(self) -> int:
+        return len(self.modes)
+
+    def transfer(self, s: complex) -> np.ndarray:
+        """C (sI - A)^-1 B at a complex frequency s [rad/s], (n_bearings, n_bearings)."""
+        return (self.C / (s - self.modes.eigenvalues)) @ self.B
+
+    def h2_norm(self) -> float:
+        """||C (sI - A)^-1 B||_2 = sqrt(tr(C P C^*)), A P + P A^* + B B^* = 0.
+
+        Eq. 2-10 as printed gives the trace, the square of this norm.
+
+        Raises
+        ------
+        UnstableSystemError
+            If a retained mode has Re lambda >= 0 (the norm is infinite).
+        """
+        return float(_core.h2_norm(self.modes.eigenvalues, self.B, self.C))
+
+    def h2_error(self, reduced: ModalModel) -> float:
+        """||H - H_R||_2 of this model against a reduced one (error system, eq. 2-9)."""
+        return float(_core.h2_error(self.modes.eigenvalues, self.B,
+                                    reduced.modes.eigenvalues, reduced.B))
+
+    def retained(self, n_modes: int | None = None,
+                 cutoff_hz: float | None = None) -> ModalModel:
+        """Reduced model by modal truncation (see :meth:`Modes.retained`)."""
+        keep = self.modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
+        idx = [self.modes.labels.index(lab) for lab in keep.labels]
+        return ModalModel(keep, self.B[idx])
+
+
+@dataclass(frozen=True)
+class H2Table:
+    """H2 reduction error vs the number of retained modes (paper Fig. 3).
+
+    ``relative_error`` is the norm ratio ||E||_2 / ||H||_2 (eq. 2-10 as printed
+    gives its square: the ratio of traces).
+    """
+
+    speed_rpm: float
+    gains: np.ndarray
+    full: float
+    modes: np.ndarray
+    reduced: np.ndarray
+    error: np.ndarray
+
+    @property
+    def relative_error(self) -> np.ndarray:
+        return self.error / self.full
+
+    @classmethod
+    def compute(cls, full: ModalModel, counts: list[int]) -> H2Table:
+        norm = full.h2_norm()
+        red, err = [], []
+        for n in counts:
+            r = full.retained(n_modes=n)
+            red.append(r.h2_norm())
+            err.append(full.h2_error(r))
+        return cls(full.modes.speed_rpm, full.modes.gains, norm,
+                   np.array(counts), np.array(red), np.array(err))
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"full": ||H||_2, "table": [{"modes", "reduced", "error",
+        "relative_error"}, ...]}``."""
+        return {
+            "full": self.full,
+            "table": [{"modes": int(n), "reduced": float(r), "error": float(e),
+                       "relative_error": float(e / self.full)}
+                      for n, r, e in zip(self.modes, self.reduced, self.error)],
+        }
+
+    def table(self) -> str:
+        rows = [f"H2 norm of the full model: {self.full:.6g} m/N (at the bearings)",
+                f"{'modes':>6} {'||H_R||_2':>12} {'||H-H_R||_2':>12} {'relative':>10}"]
+        rows += [f"{n:6d} {r:12.5g} {e:12.5g} {e / self.full:10.3%}"
+                 for n, r, e in zip(self.modes, self.reduced, self.error)]
+        return "\n".join(rows)
+
+    def plot(self, path: str | Path | None = None, ax: Any = None,
+             highlight: int | None = 10) -> Any:
+        from ambopt.plot import plot_h2_table
+
+        return plot_h2_table(self, path=path, ax=ax, highlight=highlight)
+
+
+def pair_counts(n_total: int, max_modes: int) -> list[int]:
+    """Retained-mode counts 2, 4, ... up to max_modes (and at most n_total)."""
+    top = min(max_modes, n_total)
+    counts = list(range(2, top + 1, 2))
+    return counts if counts else [top]
+
+
+def _check_count(name: str, value: Any, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not 1 <= value <= high:
+        raise ValueError(f"{name} must be an integer in [1, {high}], got {value!r}")
+    return int(value)
+

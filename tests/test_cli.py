@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -113,3 +114,57 @@ def test_console_script_is_installed():
         check=True,
     )
     assert json.loads(res.stdout)["kp"] == [0.4, 0.4]
+
+
+def ambopt_script():
+    return str(Path(sys.executable).parent / "ambopt")
+
+
+def test_installed_entry_point_and_negative_speed_range(tmp_path):
+    res = subprocess.run(
+        [ambopt_script(), "campbell", "flywheel", "--speeds", "-20000:0:11", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert json.loads(res.stdout)["speeds_rpm"][0] == -20000.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            [
+                "campbell",
+                "flywheel",
+                "--speeds",
+                "0:100:2",
+                "--plot",
+                "/nonexistent/x.png",
+            ],
+            "cannot write",
+        ),
+        (["modes", "{model}"], "must be finite"),
+    ],
+)
+def test_errors_in_a_real_process_have_no_traceback(tmp_path, args, message):
+    bad = tmp_path / "big.json"
+    data = json.loads(
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import ambopt, json; print(json.dumps("
+                "ambopt.load_model('flywheel').to_dict()))",
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
+    bad.write_text(json.dumps(data).replace('"length": 0.6', '"length": 1' + "0" * 400))
+    args = [a.replace("{model}", str(bad)) for a in args]
+    res = subprocess.run([ambopt_script(), *args], capture_output=True, text=True)
+    assert res.returncode == 2
+    assert message in res.stderr
+    assert "Traceback" not in res.stderr

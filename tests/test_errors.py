@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 import json
 import math
 
@@ -38,7 +39,7 @@ BAD_FIELDS = [
     (("sections", 0, "outer_radius"), 0.0, "sections[0].outer_radius must be > 0"),
     (("sections", 0, "inner_radius"), 0.02, "inner_radius must be < outer_radius"),
     (("sections", 0, "inner_radius"), -0.001, "sections[0].inner_radius must be >= 0"),
-    (("sections", 0, "elements"), 0, "sections[0].elements must be >= 1"),
+    (("sections", 0, "elements"), 0, "sections[0].elements must be in [1, 100000]"),
     (("sections", 0, "elements"), 2.5, "sections[0].elements must be an integer"),
     (("sections", 0, "youngs_modulus"), -1.0, "youngs_modulus must be > 0"),
     (("sections", 0, "density"), "steel", "sections[0].density must be a number"),
@@ -115,7 +116,7 @@ def test_files(tmp_path):
         ({"kd": [0.001, 0.001, 0.001]}, "kd must have 2 entries"),
         ({"kp": [0.4, math.nan]}, "kp must be finite"),
         ({"speed_rpm": math.inf}, "speed must be finite"),
-        ({"speed_rpm": "fast"}, "speed must be a number"),
+        ({"speed_rpm": "fast"}, "speed must be a real number"),
     ],
 )
 def test_bad_speed_and_gains(flywheel_system, kwargs, message):
@@ -185,3 +186,77 @@ def test_free_rotor_modes_cannot_be_normalized_but_eigenvalues_work():
         system.modes(0.0)
     lam = system.eigenvalues(0.0).eigenvalues
     assert np.isfinite(lam).all()
+
+
+# --- regressions from the independent review of the foundation -------------------
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        (("sections", 0, "length"), 10**400, "sections[0].length must be finite"),
+        (("name",), 5, "name must be a string"),
+        (("sections", 0, "elements"), 10**20, "sections[0].elements must be in"),
+    ],
+)
+def test_more_bad_fields(path, value, message):
+    data = set_path(copy.deepcopy(flywheel_data()), path, value)
+    with pytest.raises(ambopt.ModelError) as info:
+        ambopt.RotorModel.from_dict(data)
+    assert message in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("inner", "message"),
+    [
+        ("0.01", "disks[0].inner_radius must be a number"),
+        (None, "disks[0].inner_radius must be a number"),
+        (0.2, "disks[0].inner_radius must be < outer_radius"),
+    ],
+)
+def test_disk_geometry_is_checked_and_named(inner, message):
+    data = flywheel_data()
+    data["disks"][0] = {
+        "node": 1,
+        "outer_radius": 0.05,
+        "inner_radius": inner,
+        "length": 0.01,
+        "density": 7800.0,
+    }
+    with pytest.raises(ambopt.ModelError, match=re.escape(message)):
+        ambopt.RotorModel.from_dict(data)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"kp": [[0.4], [0.4]]},
+        {"kp": [0.4 + 1j, 0.4]},
+        {"kd": "0.001"},
+        {"speed_rpm": np.complex128(5000)},
+    ],
+)
+def test_gains_and_speed_must_be_flat_real(flywheel_system, kwargs):
+    with pytest.raises(ValueError, match="real number|flat list|list of real"):
+        flywheel_system.modes(**kwargs)
+
+
+def test_extreme_finite_values_name_the_cause():
+    data = flywheel_data()
+    data["structural_damping"] = 1e300
+    with pytest.raises(ValueError, match="structural_damping"):
+        ambopt.RotorModel.from_dict(data).assemble()
+
+
+def test_dense_eigen_solve_has_a_size_limit():
+    from conftest import uniform_shaft
+
+    system = uniform_shaft(elements=600).assemble()  # assembly itself is fine
+    assert system.n_dof == 1202
+    with pytest.raises(ValueError, match="limited to 1000 DOF"):
+        system.eigenvalues(0.0)
+
+
+def test_to_dict_rejects_a_negative_count(flywheel_system):
+    with pytest.raises(ValueError, match="n_modes must be an integer >= 1"):
+        flywheel_system.modes(0.0).to_dict(-3)

@@ -40,8 +40,9 @@ def test_closed_form_matches_bartels_stewart_for_diagonal_a():
     X = _core.lyapunov_diagonal(lam, Q)
     A = np.diag(lam)
     assert np.abs(A @ X + X @ A.conj().T + Q).max() < 1e-13 * np.abs(Q).max()
-    np.testing.assert_allclose(X, _core.lyapunov_schur(A, Q), rtol=1e-11,
-                               atol=1e-13 * np.abs(X).max())
+    np.testing.assert_allclose(
+        X, _core.lyapunov_schur(A, Q), rtol=1e-11, atol=1e-13 * np.abs(X).max()
+    )
 
 
 @pytest.mark.parametrize("solver", ["diagonal", "schur"])
@@ -61,8 +62,14 @@ def test_marginally_stable_is_rejected():
         _core.lyapunov_diagonal(np.array([0.0 + 5j]), np.eye(1, dtype=complex))
 
 
-@pytest.mark.parametrize(("A", "Q"), [(np.eye(3), np.eye(2)), (np.ones((2, 3)), np.eye(2)),
-                                      (np.zeros((0, 0)), np.zeros((0, 0)))])
+@pytest.mark.parametrize(
+    ("A", "Q"),
+    [
+        (np.eye(3), np.eye(2)),
+        (np.ones((2, 3)), np.eye(2)),
+        (np.zeros((0, 0)), np.zeros((0, 0))),
+    ],
+)
 def test_shapes_are_checked(A, Q):
     with pytest.raises(ValueError, match=r"must have shape|must not be empty"):
         _core.lyapunov_schur(-A.astype(complex), Q.astype(complex))

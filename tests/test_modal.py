@@ -93,3 +93,50 @@ def test_refinement_beats_unrefined_companion_solution(flywheel_system):
     raw, _ = _core.solve_quadratic(M, D, K, False)
     refined = flywheel_system.modes(5000.0).eigenvalues
     assert match_error(raw, refined) < 1e-7
+
+
+# --- regressions from the independent review of the foundation -------------------
+
+
+@pytest.mark.parametrize("speed", [0.0, 1.0, 5000.0])
+def test_overdamped_modes_stay_non_oscillating_at_speed(flywheel_system, speed):
+    modes = flywheel_system.modes(speed, START_KP, (0.05, 0.05))
+    assert modes.labels[-4:] == ["1R", "2R", "3R", "4R"]
+    # the lowest oscillating pair is the same physical mode at every speed
+    assert modes.labels[:2] == ["1B", "1F"]
+    assert abs(modes.frequency_hz[0] - 293.6) < 10.0
+
+
+def test_overdamped_campbell_has_no_spurious_critical_speeds(flywheel_system):
+    diagram = flywheel_system.campbell(
+        np.linspace(0, 20000, 41), START_KP, (0.05, 0.05)
+    )
+    for crossings in diagram.critical_speeds().values():
+        assert min(crossings) > 10000.0  # only flexible modes, at high speed
+
+
+@pytest.mark.parametrize(("kp", "stable"), [(0.2486, True), (0.2485, False)])
+def test_small_real_eigenvalues_near_the_stability_edge_are_kept(
+    flywheel_system, kp, stable
+):
+    # the two rigid modes have |lambda| ~ 0.03-0.07 rad/s here: not rigid-body zeros
+    modes = flywheel_system.modes(0.0, (kp, kp), START_KD)
+    assert modes.is_stable is stable
+    assert flywheel_system.eigenvalues(0.0, (kp, kp), START_KD).is_stable is stable
+    assert relative_residuals(flywheel_system, modes).max() < 1e-10
+    smallest = modes.eigenvalues[np.argmin(np.abs(modes.eigenvalues))]
+    assert 1e-3 < abs(smallest) < 0.1
+
+
+def test_very_large_derivative_gain_is_fine(flywheel_system):
+    modes = flywheel_system.modes(0.0, START_KP, (2.0, 2.0))
+    assert modes.is_stable
+    assert relative_residuals(flywheel_system, modes).max() < 1e-10
+
+
+def test_critical_speeds_mirror_at_negative_speed(flywheel_system):
+    plus = flywheel_system.campbell(np.arange(0, 20001, 200)).critical_speeds()
+    minus = flywheel_system.campbell(np.arange(-20000, 1, 200)).critical_speeds()
+    a = sorted(v for vs in plus.values() for v in vs)
+    b = sorted(-v for vs in minus.values() for v in vs)
+    np.testing.assert_allclose(a, b, rtol=1e-6)

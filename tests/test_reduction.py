@@ -37,8 +37,9 @@ def test_full_modal_model_reproduces_fe_transfer_function(flywheel_system, full)
     for w in (0.0, 50.0, 700.0, 2500.0, 9000.0):
         s = 1j * w
         fe = np.linalg.inv(s * s * M + s * D + K)[np.ix_(b, b)]
-        np.testing.assert_allclose(full.transfer(s), fe, rtol=1e-9,
-                                   atol=1e-9 * np.abs(fe).max())
+        np.testing.assert_allclose(
+            full.transfer(s), fe, rtol=1e-9, atol=1e-9 * np.abs(fe).max()
+        )
     assert np.array_equal(full.C, full.B.T)  # collocated: C = B^T (transpose)
 
 
@@ -80,9 +81,17 @@ def test_reduction_error_and_all_mode_limits(full):
         from ambopt.reduction import ModalModel
 
         m = full.modes
-        discarded = ModalModel(Modes(m.speed_rpm, m.gains, m.eigenvalues[rest],
-                                     m.vectors[:, rest], m.whirl[rest], m.number[rest]),
-                               full.B[rest])
+        discarded = ModalModel(
+            Modes(
+                m.speed_rpm,
+                m.gains,
+                m.eigenvalues[rest],
+                m.vectors[:, rest],
+                m.whirl[rest],
+                m.number[rest],
+            ),
+            full.B[rest],
+        )
         assert full.h2_error(reduced) == pytest.approx(discarded.h2_norm(), rel=1e-6)
 
 
@@ -101,7 +110,17 @@ def test_h2_table_matches_paper_scale(flywheel_system):
 def test_retention_by_count_and_cutting_frequency(flywheel_system):
     modes = flywheel_system.modes(SPEED, START_KP, START_KD)
     assert modes.retained(n_modes=10).labels == [
-        "1B", "1F", "2B", "2F", "3B", "3F", "4B", "4F", "5B", "5F"]
+        "1B",
+        "1F",
+        "2B",
+        "2F",
+        "3B",
+        "3F",
+        "4B",
+        "4F",
+        "5B",
+        "5F",
+    ]
     cut = modes.retained(cutoff_hz=1000.0)
     assert np.all(cut.frequency_hz <= 1000.0)
     assert len(cut) == int(np.sum(modes.frequency_hz <= 1000.0))

@@ -7,8 +7,8 @@ void bind_sensitivity(py::module_& m) {
   m.def(
       "eigenpair_sensitivities",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-         const Eigen::Ref<const VectorXcd>& values, const Eigen::Ref<const MatrixXcd>& U,
-         bool with_speed) {
+         const Eigen::Ref<const VectorXcd>& values,
+         const Eigen::Ref<const MatrixXcd>& U, bool with_speed) {
         require_shape("U", U.rows(), U.cols(), rotor.n_dof(), values.size());
         rotor.check_gains(gains);
         const Index p = rotor.n_gains() + (with_speed ? 1 : 0);
@@ -17,8 +17,8 @@ void bind_sensitivity(py::module_& m) {
         {
           py::gil_scoped_release release;  // pure C++ on converted arguments
           for (Index k = 0; k < values.size(); ++k) {
-            const EigenpairSensitivity s =
-                eigenpair_sensitivity(rotor, omega, gains, values(k), U.col(k), with_speed);
+            const EigenpairSensitivity s = eigenpair_sensitivity(
+                rotor, omega, gains, values(k), U.col(k), with_speed);
             dlam.row(k) = s.dlambda.transpose();
             du.push_back(s.du);
           }
@@ -31,8 +31,9 @@ void bind_sensitivity(py::module_& m) {
   m.def(
       "continue_modes",
       [](const Rotor& rotor, double omega0, const Eigen::Ref<const VectorXd>& gains0,
-         const Eigen::Ref<const VectorXcd>& values0, const Eigen::Ref<const MatrixXcd>& U0,
-         double omega1, const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
+         const Eigen::Ref<const VectorXcd>& values0,
+         const Eigen::Ref<const MatrixXcd>& U0, double omega1,
+         const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
         Continuation c;
         {
           py::gil_scoped_release release;  // pure C++ on converted arguments

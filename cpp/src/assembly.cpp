@@ -3,6 +3,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <sstream>
+#include <string>
+#include <utility>
 
 namespace ambopt {
 
@@ -96,11 +98,26 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
     m_M.add(2 * body.node + 1, 2 * body.node + 1, body.diametral);
     m_G.add(2 * body.node + 1, 2 * body.node + 1, body.polar);
   }
+  const std::pair<const char*, const SymBand*> parts[] = {
+      {"mass", &m_M}, {"gyroscopic", &m_G}, {"stiffness", &m_K}};
+  for (const auto& [name, band] : parts) {
+    if (!band->data().allFinite()) {
+      throw InvalidArgument(std::string("the assembled ") + name +
+                            " matrix is not finite: a model value (length, radius, "
+                            "modulus, density, mass or inertia) is too large or too "
+                            "small for double precision");
+    }
+  }
   if (m_spec.structural_damping > 0.0) {
     for (Index j = 0; j < n; ++j) {
       for (Index d = 0; d <= kBandwidth && j + d < n; ++d) {
         m_C.add(j + d, j, m_spec.structural_damping * m_K(j + d, j));
       }
+    }
+    if (!m_C.data().allFinite()) {
+      throw InvalidArgument(
+          "structural_damping times the stiffness overflows: structural_damping is "
+          "too large");
     }
   }
 }
@@ -144,6 +161,9 @@ MatrixXcd Rotor::D(double omega, const Eigen::Ref<const VectorXd>& gains) const 
   // D = Cc + Cb - j Omega G (eq. 2-11)
   MatrixXcd D = m_C.dense().cast<Complex>() - Complex(0.0, omega) * m_G.dense();
   for (Index b = 0; b < n_bearings(); ++b) D(bearing_dof(b), bearing_dof(b)) += c(b);
+  if (!D.allFinite()) {
+    throw InvalidArgument("D = Cc + Cb - j Omega G overflows: speed or kd too large");
+  }
   return D;
 }
 
@@ -151,6 +171,7 @@ MatrixXcd Rotor::K(const Eigen::Ref<const VectorXd>& gains) const {
   const VectorXd k = bearing_stiffness(gains);
   MatrixXcd K = m_K.dense().cast<Complex>();
   for (Index b = 0; b < n_bearings(); ++b) K(bearing_dof(b), bearing_dof(b)) += k(b);
+  if (!K.allFinite()) throw InvalidArgument("K = Kc + Kb overflows: kp too large");
   return K;
 }
 

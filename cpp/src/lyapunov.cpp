@@ -29,7 +29,8 @@ MatrixXcd lyapunov_diagonal(const Eigen::Ref<const VectorXcd>& lambda,
   require_hurwitz(lambda);
   MatrixXcd X(n, n);
   for (Index j = 0; j < n; ++j) {
-    for (Index i = 0; i < n; ++i) X(i, j) = -Q(i, j) / (lambda(i) + std::conj(lambda(j)));
+    for (Index i = 0; i < n; ++i)
+      X(i, j) = -Q(i, j) / (lambda(i) + std::conj(lambda(j)));
   }
   return X;
 }

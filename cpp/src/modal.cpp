@@ -132,8 +132,11 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
   for (Index k = 0; k < m; ++k) {
     const Complex lam = values(k);
     int w = 0;
-    if (lam.imag() > 1e-9 * std::abs(lam)) w = 1;
-    if (lam.imag() < -1e-9 * std::abs(lam)) w = -1;
+    // Non-oscillating unless |Im| > 0.02 |Re|: below that the amplitude changes by
+    // more than e^300 per whirl cycle (overdamped or real unstable modes, whose
+    // gyroscopic coupling at speed adds a tiny imaginary part).
+    if (lam.imag() > 0.02 * std::abs(lam.real())) w = 1;
+    if (lam.imag() < -0.02 * std::abs(lam.real())) w = -1;
     out.whirl(k) = w;
     sets[w + 1].push_back(k);
   }
@@ -185,8 +188,19 @@ ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors) 
 
 }  // namespace
 
+void require_dense_size(const Rotor& rotor) {
+  if (rotor.n_dof() > kMaxDenseDof) {
+    std::ostringstream msg;
+    msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
+        << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
+        << kMaxDenseDof / 2 - 1 << " elements); continue retained modes instead";
+    throw InvalidArgument(msg.str());
+  }
+}
+
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors) {
+  require_dense_size(rotor);
   const MatrixXd M = rotor.M();
   const MatrixXcd D = rotor.D(omega, gains);
   const MatrixXcd K = rotor.K(gains);
@@ -202,7 +216,10 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     // Newton from (lam, u); keep it unless it failed or wandered off.
     Complex lam0 = lam;
     const RefineStatus st = refine_mode(rotor, omega, gains, lam, u);
-    if (!st.converged || std::abs(lam - lam0) > 1e-6 * std::abs(lam0)) return false;
+    // Schur eigenvalues carry an absolute error ~ eps s cond: allow for it.
+    if (!st.converged ||
+        std::abs(lam - lam0) > 1e-6 * std::abs(lam0) + 1e-9 * schur.scale)
+      return false;
     fix_sign(u);
     values(k) = lam;
     U.col(k) = u;
@@ -211,18 +228,9 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   };
   const double zero = 1e-7 * schur.scale;
   for (Index k = 0; k < m; ++k) {
-    if (std::abs(values(k)) <= zero) {
-      if (vectors) {
-        std::ostringstream msg;
-        msg << "the rotor has rigid-body modes (eigenvalue " << values(k)
-            << " is zero to working precision): it is free in some direction, so "
-               "its eigenvectors cannot be normalized by u^T (2 lambda M + D) u = 1; "
-               "add bearings or ask for eigenvalues only";
-        throw NumericalError(msg.str());
-      }
-      values(k) = 0.0;
-      continue;
-    }
+    // A tiny eigenvalue is either genuine (it refines like any other) or the
+    // defective double zero of a rigid-body mode (it cannot be refined).
+    const bool tiny = std::abs(values(k)) <= zero;
     VectorXcd u;
     if (null_vector(rotor, omega, gains, values(k), u) &&
         normalize_mode(M, D, values(k), u, normM, normD) && accept(k, values(k), u)) {
@@ -232,16 +240,27 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     Index src = 0;
     (dense.values.array() - schur.values(k)).abs().minCoeff(&src);
     u = dense.vectors.col(src);
-    if (normalize_mode(M, D, schur.values(k), u, normM, normD)) {
-      if (!accept(k, schur.values(k), u)) U.col(k) = u;  // unrefined but normalized
-    } else if (vectors) {
+    const bool normalized = normalize_mode(M, D, schur.values(k), u, normM, normD);
+    if (normalized && accept(k, schur.values(k), u)) continue;
+    if (normalized && !tiny) {
+      U.col(k) = u;  // unrefined but normalized
+      continue;
+    }
+    if (vectors) {
       std::ostringstream msg;
-      msg << "mode with eigenvalue " << schur.values(k)
-          << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
-             "vanishes (a defective eigenvalue, e.g. rigid-body modes of a rotor "
-             "without bearings)";
+      if (tiny) {
+        msg << "the rotor has rigid-body modes (eigenvalue " << values(k)
+            << " is a defective zero to working precision): it is free in some "
+               "direction, so its eigenvectors cannot be normalized by "
+               "u^T (2 lambda M + D) u = 1; add bearings or ask for eigenvalues only";
+      } else {
+        msg << "mode with eigenvalue " << values(k)
+            << " cannot be normalized by u^T (2 lambda M + D) u = 1: the product "
+               "vanishes (a defective eigenvalue)";
+      }
       throw NumericalError(msg.str());
     }
+    if (tiny) values(k) = 0.0;
   }
   // Two modes refined onto the same eigenvalue: one of them jumped branch. Keep
   // their Schur eigenvalues and dense eigenvectors instead.
@@ -267,6 +286,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
 SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
                         const Eigen::Ref<const VectorXd>& gains) {
   require_finite("speeds", omegas.data(), omegas.size());
+  require_dense_size(rotor);
   rotor.check_gains(gains);
   const Index m = 2 * rotor.n_dof();
   SpeedSweep out;
@@ -276,11 +296,16 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
   for (Index s = 0; s < omegas.size(); ++s) {
     // Unrefined Schur eigenvalues (~1e-8 relative for the rigid modes, plenty for
     // a diagram); rigid-body zeros as in rotor_modes().
-    const QuadraticEigen qe = solve_quadratic(rotor.M(), rotor.D(omegas(s), gains),
-                                              rotor.K(gains), false);
+    const QuadraticEigen qe =
+        solve_quadratic(rotor.M(), rotor.D(omegas(s), gains), rotor.K(gains), false);
     VectorXcd values = qe.values;
     for (Index k = 0; k < values.size(); ++k) {
-      if (std::abs(values(k)) <= 1e-7 * qe.scale) values(k) = 0.0;
+      if (std::abs(values(k)) > 1e-7 * qe.scale) continue;
+      Complex lam = values(k);  // tiny: refine it, or it is a rigid-body zero
+      VectorXcd u;
+      const bool ok = null_vector(rotor, omegas(s), gains, lam, u) &&
+                      refine_mode(rotor, omegas(s), gains, lam, u).converged;
+      values(k) = ok ? lam : Complex(0.0);
     }
     const ModalSolution sol = in_label_order(values, nullptr);
     out.values.row(s) = sol.values.transpose();

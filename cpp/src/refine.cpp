@@ -1,5 +1,6 @@
 #include "ambopt/refine.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -165,6 +166,12 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
   constexpr double eps = std::numeric_limits<double>::epsilon();
   LVector r, w;
   double last_step = std::numeric_limits<double>::infinity();
+  // Steps of tiny eigenvalues are measured against a floor of the problem's own
+  // frequency scale sqrt(||K|| / ||M||): their absolute accuracy is what counts.
+  const double lambda_floor =
+      1e-7 * std::sqrt((band_norm(rotor.structural_stiffness()) +
+                        (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
+                       band_norm(rotor.mass()));
   for (int it = 1; it <= max_iter; ++it) {
     residual(rotor, pc, lam, x, r, w);
     // F = [P u; u^T (2 lambda M + D) u - 1]
@@ -187,7 +194,7 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     x -= F.head(n);
     lam -= F(n);
     status.iterations = it;
-    const double step_lambda = std::abs(F(n)) / std::abs(lam);
+    const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
     const double step_u = F.head(n).cwiseAbs().maxCoeff() / x.cwiseAbs().maxCoeff();
     if (step_lambda <= 8 * eps && step_u <= 1e-12) {
       status.converged = true;
@@ -201,6 +208,11 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
       break;
     }
     last_step = step_lambda;
+    // Nearly repeated eigenvalues make the bordered matrix ill-conditioned
+    // (cond ~1e14 seen for the two rigid modes near the stability edge): Newton
+    // then stagnates at a level set by that conditioning. Accept it if it is small.
+    if (it == max_iter && step_lambda <= 1e-9 && step_u <= 1e-5)
+      status.converged = true;
   }
   if (!status.converged) return status;
   status.residual = relative_residual(rotor, omega, gains, lam, x);

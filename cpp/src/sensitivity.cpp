@@ -83,7 +83,8 @@ Continuation continue_modes(const Rotor& rotor, double omega0,
                             const Eigen::Ref<const VectorXd>& gains0,
                             const Eigen::Ref<const VectorXcd>& values0,
                             const Eigen::Ref<const MatrixXcd>& U0, double omega1,
-                            const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
+                            const Eigen::Ref<const VectorXd>& gains1,
+                            int max_halvings) {
   const Index n = rotor.n_dof(), m = values0.size();
   require_shape("vectors", U0.rows(), U0.cols(), n, m);
   rotor.check_gains(gains0);

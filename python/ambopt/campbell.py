@@ -63,15 +63,22 @@ class CampbellDiagram:
         return {lab: (np.array(x), np.array(y)) for lab, (x, y) in out.items()}
 
     def critical_speeds(
-        self, order: float = 1.0, forward_only: bool = True
+        self, order: float = 1.0, co_rotating_only: bool = True
     ) -> dict[str, list[float]]:
         """Speeds [rpm] where a mode's damped frequency crosses ``order`` x the
-        running speed (linear interpolation between sweep points). By default only
-        forward modes, the ones unbalance excites in an isotropic rotor."""
+        running speed (linear interpolation between sweep points).
+
+        By default only modes whirling with the rotation, the ones unbalance
+        excites in an isotropic rotor: F modes at positive speeds, B modes at
+        negative speeds (labels refer to the fixed +y -> +z sense).
+        """
         out: dict[str, list[float]] = {}
         for lab, (x, y) in self.curves().items():
-            if forward_only and not lab.endswith("F"):
-                continue
+            if co_rotating_only:
+                keep = (x > 0) if lab.endswith("F") else (x < 0)
+                if not lab.endswith(("F", "B")) or not keep.any():
+                    continue
+                x, y = x[keep], y[keep]
             gap = y - order * np.abs(x) / 60.0
             hits = np.nonzero(np.sign(gap[:-1]) * np.sign(gap[1:]) < 0)[0]
             found = [

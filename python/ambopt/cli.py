@@ -107,16 +107,21 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("reduce", help="H2 model reduction error vs retained modes")
     common(r)
     r.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
-    r.add_argument("--modes", type=int, default=10,
-                   help="retained modes of the reduced model (default 10: 1B..5F); "
-                        "the table goes up to max(20, 2 N)")
+    r.add_argument(
+        "--modes",
+        type=int,
+        default=10,
+        help="retained modes of the reduced model (default 10: 1B..5F); "
+        "the table goes up to max(20, 2 N)",
+    )
     r.add_argument("--plot", metavar="FILE.png", help="write the Fig. 3 plot as PNG")
 
     s = sub.add_parser("sensitivity", help="eigenvalue sensitivities to the gains")
     common(s)
     s.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
-    s.add_argument("--modes", type=int, default=10,
-                   help="retained modes (default 10: 1B..5F)")
+    s.add_argument(
+        "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
+    )
     return p
 
 
@@ -178,35 +183,66 @@ def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
     total = 2 * system.n_dof
     if not 1 <= args.modes <= total:
         raise ValueError(f"--modes must be in [1, {total}], got {args.modes}")
-    table = system.h2_table(args.speed, args.kp, args.kd,
-                            max_modes=min(total, max(20, 2 * args.modes)))
+    table = system.h2_table(
+        args.speed, args.kp, args.kd, max_modes=min(total, max(20, 2 * args.modes))
+    )
     full = system.modal_model(args.speed, args.kp, args.kd)
     reduced = full.retained(n_modes=args.modes)
     error = full.h2_error(reduced)
     if args.plot:
         table.plot(args.plot, highlight=args.modes)
     if args.json:
-        out = {"speed_rpm": args.speed, "kp": list(table.gains[: system.n_bearings]),
-               "kd": list(table.gains[system.n_bearings:]), "h2": table.to_dict(),
-               "retained": {"modes": args.modes, "labels": reduced.labels,
-                            "error": error, "relative_error": error / table.full}}
+        out = {
+            "speed_rpm": args.speed,
+            "kp": list(table.gains[: system.n_bearings]),
+            "kd": list(table.gains[system.n_bearings :]),
+            "h2": table.to_dict(),
+            "retained": {
+                "modes": args.modes,
+                "labels": reduced.labels,
+                "error": error,
+                "relative_error": error / table.full,
+            },
+        }
         print(json.dumps(out, indent=2))
         return
     print(table.table())
-    print(f"reduced model ({args.modes} modes, {reduced.labels[0]}..."
-          f"{reduced.labels[-1]}): relative H2 error {error / table.full:.3%} "
-          "(norm ratio ||H - H_R||_2 / ||H||_2)")
+    print(
+        f"reduced model ({args.modes} modes, {reduced.labels[0]}..."
+        f"{reduced.labels[-1]}): relative H2 error {error / table.full:.3%} "
+        "(norm ratio ||H - H_R||_2 / ||H||_2)"
+    )
     if args.plot:
         print(f"wrote {args.plot}")
 
 
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """'--speeds -20000:0:101' -> '--speeds=-20000:0:101' (argparse would take a
+    value starting with '-' that is not a plain number for an option)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--speeds" and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            out.append(f"--speeds={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ambopt`` console script; returns the exit status."""
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(
+        _join_negative_values(list(sys.argv[1:] if argv is None else argv))
+    )
     try:
         _run(args)
     except ValueError as exc:
         print(f"ambopt: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"ambopt: error: cannot write or read a file: {exc}", file=sys.stderr)
         return 2
     except NumericalError as exc:
         print(f"ambopt: numerical failure: {exc}", file=sys.stderr)

@@ -13,6 +13,12 @@ __all__ = ["Modes", "mode_labels"]
 _WHIRL = {-1: "B", 1: "F", 0: "R"}
 
 
+def _count(n: Any, total: int) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n_modes must be an integer >= 1, got {n!r}")
+    return min(int(n), total)
+
+
 def mode_labels(whirl: np.ndarray, number: np.ndarray) -> list[str]:
     """Labels such as '1B', '1F' from whirl codes (-1 B, +1 F, 0 R) and numbers."""
     return [f"{int(n)}{_WHIRL[int(w)]}" for w, n in zip(whirl, number)]
@@ -91,8 +97,9 @@ class Modes:
                 f"{', '.join(self.labels[:6])}, ..."
             ) from None
 
-    def retained(self, n_modes: int | None = None,
-                 cutoff_hz: float | None = None) -> Modes:
+    def retained(
+        self, n_modes: int | None = None, cutoff_hz: float | None = None
+    ) -> Modes:
         """The modes kept in a reduced model (paper eq. 2-5).
 
         Parameters
@@ -107,24 +114,36 @@ class Modes:
         if (n_modes is None) == (cutoff_hz is None):
             raise ValueError("give exactly one of n_modes and cutoff_hz")
         if n_modes is not None:
-            if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) \
-                    or not 1 <= n_modes <= len(self):
-                raise ValueError(f"n_modes must be an integer in [1, {len(self)}], "
-                                 f"got {n_modes!r}")
+            if (
+                isinstance(n_modes, bool)
+                or not isinstance(n_modes, (int, np.integer))
+                or not 1 <= n_modes <= len(self)
+            ):
+                raise ValueError(
+                    f"n_modes must be an integer in [1, {len(self)}], got {n_modes!r}"
+                )
             keep = np.arange(int(n_modes))
         else:
             cut = float(cutoff_hz)  # type: ignore[arg-type]
             if not (math.isfinite(cut) and cut > 0):
-                raise ValueError(f"cutoff_hz must be finite and > 0 [Hz], got "
-                                 f"{cutoff_hz!r}")
+                raise ValueError(
+                    f"cutoff_hz must be finite and > 0 [Hz], got {cutoff_hz!r}"
+                )
             f = np.where(self.whirl == 0, self.natural_frequency_hz, self.frequency_hz)
             keep = np.nonzero(f <= cut)[0]
             if keep.size == 0:
-                raise ValueError(f"no mode has a frequency below cutoff_hz = {cut} Hz "
-                                 f"(the lowest is {f.min():.4g} Hz)")
-        return Modes(self.speed_rpm, self.gains, self.eigenvalues[keep],
-                     None if self.vectors is None else self.vectors[:, keep],
-                     self.whirl[keep], self.number[keep])
+                raise ValueError(
+                    f"no mode has a frequency below cutoff_hz = {cut} Hz "
+                    f"(the lowest is {f.min():.4g} Hz)"
+                )
+        return Modes(
+            self.speed_rpm,
+            self.gains,
+            self.eigenvalues[keep],
+            None if self.vectors is None else self.vectors[:, keep],
+            self.whirl[keep],
+            self.number[keep],
+        )
 
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
         """JSON-ready data: ``{"speed_rpm", "gains", "modes": [...]}``.
@@ -132,7 +151,7 @@ class Modes:
         Each mode is ``{"label", "whirl", "real", "imag", "frequency_hz",
         "damping_ratio"}``, lambda in rad/s, frequency the damped one.
         """
-        n = len(self) if n_modes is None else min(n_modes, len(self))
+        n = len(self) if n_modes is None else _count(n_modes, len(self))
         nb = len(self.gains) // 2
         return {
             "speed_rpm": self.speed_rpm,
@@ -161,7 +180,7 @@ class Modes:
 
     def table(self, n_modes: int | None = 10) -> str:
         """A readable table of the lowest ``n_modes`` modes (all with None)."""
-        n = len(self) if n_modes is None else min(n_modes, len(self))
+        n = len(self) if n_modes is None else _count(n_modes, len(self))
         head = (
             f"{'mode':>5} {'Re lambda':>13} {'Im lambda':>13} {'f_d [Hz]':>10} "
             f"{'f_n [Hz]':>10} {'zeta':>9}"

@@ -45,13 +45,20 @@ __all__ = [
 ]
 
 
+MAX_ELEMENTS = 100_000  # per model; band storage keeps even this small
+
 # --- validation helpers ------------------------------------------------------------
 
 
 def _number(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
         raise ModelError(f"{where} must be a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise ModelError(
+            f"{where} must be finite, got an integer too large for a float"
+        ) from None
     if not math.isfinite(v):
         raise ModelError(f"{where} must be finite, got {v}")
     return v
@@ -123,7 +130,7 @@ class ShaftSection:
                 f"{where}.inner_radius must be < outer_radius "
                 f"({self.outer_radius} m), got {ri}"
             )
-        _integer(f"{where}.elements", self.elements, 1)
+        _integer(f"{where}.elements", self.elements, 1, MAX_ELEMENTS)
         _positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
         _positive(f"{where}.density", self.density, "kg/m^3")
         if self.shear_modulus is not None:
@@ -162,9 +169,12 @@ class Disk:
         density: float,
         inner_radius: float = 0.0,
         name: str = "",
+        where: str = "disk",
     ) -> Disk:
         """A uniform disk (hollow cylinder) from geometry [m] and density [kg/m^3]."""
-        m, ip, idiam = Ring(node, outer_radius, inner_radius, length, density).inertia()
+        ring = Ring(node, outer_radius, inner_radius, length, density)
+        ring._check_geometry(where)
+        m, ip, idiam = ring.inertia()
         return cls(node, m, ip, idiam, name)
 
     def _validate(self, where: str, n_nodes: int) -> None:
@@ -210,6 +220,9 @@ class Ring:
 
     def _validate(self, where: str, n_nodes: int) -> None:
         _integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        self._check_geometry(where)
+
+    def _check_geometry(self, where: str) -> None:
         ro = _positive(f"{where}.outer_radius", self.outer_radius, "m")
         ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= ro:
@@ -340,6 +353,13 @@ class RotorModel:
                     "nodes"
                 )
             seen[b.node] = i
+        if not isinstance(self.name, str):
+            raise ModelError(f"name must be a string, got {self.name!r}")
+        if self.n_elements > MAX_ELEMENTS:
+            raise ModelError(
+                f"the sections hold {self.n_elements} elements in all; at "
+                f"most {MAX_ELEMENTS} are allowed"
+            )
         for flag in ("rotary_inertia", "shear"):
             if not isinstance(getattr(self, flag), bool):
                 raise ModelError(
@@ -507,10 +527,7 @@ class RotorModel:
                             "name",
                         },
                     )
-                    geometry = dict(item)
-                    for k in ("outer_radius", "length", "density"):
-                        _positive(f"{where}.{k}", geometry[k], "SI")
-                    out.append(Disk.from_geometry(**geometry))
+                    out.append(Disk.from_geometry(**item, where=where))
                     continue
                 _check_keys(where, item, required=required, allowed=allowed)
                 out.append(kind(**item))

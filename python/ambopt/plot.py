@@ -82,8 +82,12 @@ def _finish(ax: Any, path: str | Path | None, own: bool) -> Any:
     return ax
 
 
-def plot_h2_table(table: H2Table, path: str | Path | None = None, ax: Any = None,
-                  highlight: int | None = 10) -> Any:
+def plot_h2_table(
+    table: H2Table,
+    path: str | Path | None = None,
+    ax: Any = None,
+    highlight: int | None = 10,
+) -> Any:
     """Relative H2 reduction error ||E||_2 / ||H||_2 vs retained modes (Fig. 3)."""
     plt = _pyplot()
     own = ax is None
@@ -93,8 +97,15 @@ def plot_h2_table(table: H2Table, path: str | Path | None = None, ax: Any = None
     if highlight is not None and highlight in set(table.modes.tolist()):
         k = table.modes.tolist().index(highlight)
         err = 100 * table.relative_error[k]
-        ax.plot([highlight], [err], "s", ms=10, mfc="none", color="C3",
-                label=f"{highlight} modes: {err:.2f} %")
+        ax.plot(
+            [highlight],
+            [err],
+            "s",
+            ms=10,
+            mfc="none",
+            color="C3",
+            label=f"{highlight} modes: {err:.2f} %",
+        )
         ax.legend()
     ax.set_xlabel("number of retained modes")
     ax.set_ylabel("relative H2 error ||H - H_R||_2 / ||H||_2 [%]")
@@ -104,8 +115,9 @@ def plot_h2_table(table: H2Table, path: str | Path | None = None, ax: Any = None
     return _finish(ax, path, own)
 
 
-def plot_gain_scan(scan: GainScan, path: str | Path | None = None,
-                   ax: Any = None) -> Any:
+def plot_gain_scan(
+    scan: GainScan, path: str | Path | None = None, ax: Any = None
+) -> Any:
     """Re and Im of one eigenvalue vs a gain, exact and first order (Fig. 4)."""
     plt = _pyplot()
     own = ax is None
@@ -115,15 +127,22 @@ def plot_gain_scan(scan: GainScan, path: str | Path | None = None,
         axes = ax
     for a, part, name in ((axes[0], np.real, "Re"), (axes[1], np.imag, "Im")):
         a.plot(scan.values, part(scan.exact), "-", lw=1.8, label="exact (re-solved)")
-        a.plot(scan.values, part(scan.first_order), "--", lw=1.6,
-               label="first order (eq. 2-19)")
+        a.plot(
+            scan.values,
+            part(scan.first_order),
+            "--",
+            lw=1.6,
+            label="first order (eq. 2-19)",
+        )
         a.axvline(scan.nominal, color="k", lw=0.8, ls=":")
         a.set_ylabel(f"{name} lambda [rad/s]")
         a.grid(True, alpha=0.3)
     axes[0].legend()
     axes[1].set_xlabel(scan.gain)
-    axes[0].set_title(f"eigenvalue {scan.label} vs {scan.gain} at {scan.speed_rpm:g} "
-                      f"rpm (max. error {100 * scan.relative_error.max():.2f} %)")
+    axes[0].set_title(
+        f"eigenvalue {scan.label} vs {scan.gain} at {scan.speed_rpm:g} "
+        f"rpm (max. error {100 * scan.relative_error.max():.2f} %)"
+    )
     if path is not None:
         axes[0].figure.tight_layout()
         axes[0].figure.savefig(path)

@@ -40,8 +40,9 @@ class ModalModel:
     def from_modes(cls, system: RotorSystem, modes: Modes) -> ModalModel:
         if modes.vectors is None:
             raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
-        return cls(modes, np.asarray(_core.modal_input_matrix(system._core,
-                                                                modes.vectors)))
+        return cls(
+            modes, np.asarray(_core.modal_input_matrix(system._core, modes.vectors))
+        )
 
     @property
     def A(self) -> np.ndarray:
@@ -76,11 +77,15 @@ class ModalModel:
 
     def h2_error(self, reduced: ModalModel) -> float:
         """||H - H_R||_2 of this model against a reduced one (error system, eq. 2-9)."""
-        return float(_core.h2_error(self.modes.eigenvalues, self.B,
-                                    reduced.modes.eigenvalues, reduced.B))
+        return float(
+            _core.h2_error(
+                self.modes.eigenvalues, self.B, reduced.modes.eigenvalues, reduced.B
+            )
+        )
 
-    def retained(self, n_modes: int | None = None,
-                 cutoff_hz: float | None = None) -> ModalModel:
+    def retained(
+        self, n_modes: int | None = None, cutoff_hz: float | None = None
+    ) -> ModalModel:
         """Reduced model by modal truncation (see :meth:`Modes.retained`)."""
         keep = self.modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
         idx = [self.modes.labels.index(lab) for lab in keep.labels]
@@ -114,28 +119,45 @@ class H2Table:
             r = full.retained(n_modes=n)
             red.append(r.h2_norm())
             err.append(full.h2_error(r))
-        return cls(full.modes.speed_rpm, full.modes.gains, norm,
-                   np.array(counts), np.array(red), np.array(err))
+        return cls(
+            full.modes.speed_rpm,
+            full.modes.gains,
+            norm,
+            np.array(counts),
+            np.array(red),
+            np.array(err),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """``{"full": ||H||_2, "table": [{"modes", "reduced", "error",
         "relative_error"}, ...]}``."""
         return {
             "full": self.full,
-            "table": [{"modes": int(n), "reduced": float(r), "error": float(e),
-                       "relative_error": float(e / self.full)}
-                      for n, r, e in zip(self.modes, self.reduced, self.error)],
+            "table": [
+                {
+                    "modes": int(n),
+                    "reduced": float(r),
+                    "error": float(e),
+                    "relative_error": float(e / self.full),
+                }
+                for n, r, e in zip(self.modes, self.reduced, self.error)
+            ],
         }
 
     def table(self) -> str:
-        rows = [f"H2 norm of the full model: {self.full:.6g} m/N (at the bearings)",
-                f"{'modes':>6} {'||H_R||_2':>12} {'||H-H_R||_2':>12} {'relative':>10}"]
-        rows += [f"{n:6d} {r:12.5g} {e:12.5g} {e / self.full:10.3%}"
-                 for n, r, e in zip(self.modes, self.reduced, self.error)]
+        rows = [
+            f"H2 norm of the full model: {self.full:.6g} m/N (at the bearings)",
+            f"{'modes':>6} {'||H_R||_2':>12} {'||H-H_R||_2':>12} {'relative':>10}",
+        ]
+        rows += [
+            f"{n:6d} {r:12.5g} {e:12.5g} {e / self.full:10.3%}"
+            for n, r, e in zip(self.modes, self.reduced, self.error)
+        ]
         return "\n".join(rows)
 
-    def plot(self, path: str | Path | None = None, ax: Any = None,
-             highlight: int | None = 10) -> Any:
+    def plot(
+        self, path: str | Path | None = None, ax: Any = None, highlight: int | None = 10
+    ) -> Any:
         from ambopt.plot import plot_h2_table
 
         return plot_h2_table(self, path=path, ax=ax, highlight=highlight)
@@ -149,8 +171,10 @@ def pair_counts(n_total: int, max_modes: int) -> list[int]:
 
 
 def _check_count(name: str, value: Any, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
-            or not 1 <= value <= high:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not 1 <= value <= high
+    ):
         raise ValueError(f"{name} must be an integer in [1, {high}], got {value!r}")
     return int(value)
-

@@ -23,7 +23,8 @@ RPM = math.pi / 30.0  # rad/s per rpm
 def gain_names(n_bearings: int) -> list[str]:
     """['kp1', 'kp2', 'kd1', 'kd2'] for two bearings."""
     return [f"kp{i + 1}" for i in range(n_bearings)] + [
-        f"kd{i + 1}" for i in range(n_bearings)]
+        f"kd{i + 1}" for i in range(n_bearings)
+    ]
 
 
 @dataclass(frozen=True)
@@ -52,26 +53,36 @@ class EigenSensitivities:
         if modes.vectors is None:
             raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
         dlam, du = _core.eigenpair_sensitivities(
-            system._core, modes.speed_rpm * RPM, modes.gains, modes.eigenvalues,
-            modes.vectors, True)
+            system._core,
+            modes.speed_rpm * RPM,
+            modes.gains,
+            modes.eigenvalues,
+            modes.vectors,
+            True,
+        )
         dlam = np.asarray(dlam)
         ng = len(modes.gains)
-        dvec = np.stack([d[:, :ng] for d in du], axis=1) if du else np.zeros(
-            (system.n_dof, 0, ng), complex)
+        dvec = (
+            np.stack([d[:, :ng] for d in du], axis=1)
+            if du
+            else np.zeros((system.n_dof, 0, ng), complex)
+        )
         return cls(modes, dlam[:, :ng], dlam[:, ng] * RPM, dvec)
 
     @property
     def labels(self) -> list[str]:
         return self.modes.labels
 
-    def predict(self, kp: Sequence[float], kd: Sequence[float],
-                speed_rpm: float | None = None) -> np.ndarray:
+    def predict(
+        self, kp: Sequence[float], kd: Sequence[float], speed_rpm: float | None = None
+    ) -> np.ndarray:
         """First-order eigenvalues at other gains (eq. 2-19, with the increments
         Delta k_m that the paper's typo writes as k_m) and, optionally, speed."""
         g = np.concatenate([np.asarray(kp, float), np.asarray(kd, float)])
         if g.shape != self.modes.gains.shape:
-            raise ValueError(f"kp and kd must have {len(self.modes.gains) // 2} "
-                             "entries each")
+            raise ValueError(
+                f"kp and kd must have {len(self.modes.gains) // 2} entries each"
+            )
         lam = self.modes.eigenvalues + self.dlambda @ (g - self.modes.gains)
         if speed_rpm is not None:
             lam = lam + self.dlambda_dspeed * (float(speed_rpm) - self.modes.speed_rpm)
@@ -87,23 +98,36 @@ class EigenSensitivities:
             "kp": [float(x) for x in self.modes.gains[:nb]],
             "kd": [float(x) for x in self.modes.gains[nb:]],
             "sensitivities": [
-                {"label": lab, "lambda": [float(lam.real), float(lam.imag)],
-                 "dlambda": {n: [float(d.real), float(d.imag)]
-                             for n, d in zip(names, row)},
-                 "dlambda_dspeed": [float(ds.real), float(ds.imag)]}
-                for lab, lam, row, ds in zip(self.labels, self.modes.eigenvalues,
-                                             self.dlambda, self.dlambda_dspeed)],
+                {
+                    "label": lab,
+                    "lambda": [float(lam.real), float(lam.imag)],
+                    "dlambda": {
+                        n: [float(d.real), float(d.imag)] for n, d in zip(names, row)
+                    },
+                    "dlambda_dspeed": [float(ds.real), float(ds.imag)],
+                }
+                for lab, lam, row, ds in zip(
+                    self.labels,
+                    self.modes.eigenvalues,
+                    self.dlambda,
+                    self.dlambda_dspeed,
+                )
+            ],
         }
 
     def table(self) -> str:
         names = gain_names(len(self.modes.gains) // 2)
         head = f"{'mode':>5} {'lambda [rad/s]':>24} " + " ".join(
-            f"{'dlambda/d' + n:>24}" for n in names)
-        rows = [f"eigenvalue sensitivities at {self.modes.speed_rpm:g} rpm "
-                "(eq. 2-23)", head]
+            f"{'dlambda/d' + n:>24}" for n in names
+        )
+        rows = [
+            f"eigenvalue sensitivities at {self.modes.speed_rpm:g} rpm (eq. 2-23)",
+            head,
+        ]
         for lab, lam, row in zip(self.labels, self.modes.eigenvalues, self.dlambda):
-            rows.append(f"{lab:>5} {_c(lam):>24} " + " ".join(f"{_c(d):>24}"
-                                                              for d in row))
+            rows.append(
+                f"{lab:>5} {_c(lam):>24} " + " ".join(f"{_c(d):>24}" for d in row)
+            )
         return "\n".join(rows)
 
 
@@ -111,24 +135,41 @@ def _c(z: complex) -> str:
     return f"{z.real:.5g}{z.imag:+.5g}j"
 
 
-def continue_modes(system: RotorSystem, modes: Modes, speed_rpm: float,
-                   gains: np.ndarray) -> tuple[Modes, dict[str, Any]]:
+def continue_modes(
+    system: RotorSystem, modes: Modes, speed_rpm: float, gains: np.ndarray
+) -> tuple[Modes, dict[str, Any]]:
     """Continue retained eigenpairs to a new speed and gains (see RotorSystem)."""
     if modes.vectors is None:
         raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
     values, vectors, status, steps = _core.continue_modes(
-        system._core, modes.speed_rpm * RPM, modes.gains, modes.eigenvalues,
-        modes.vectors, speed_rpm * RPM, gains)
-    values, vectors, status = np.asarray(values), np.asarray(vectors), np.asarray(status)
+        system._core,
+        modes.speed_rpm * RPM,
+        modes.gains,
+        modes.eigenvalues,
+        modes.vectors,
+        speed_rpm * RPM,
+        gains,
+    )
+    values, vectors, status = (
+        np.asarray(values),
+        np.asarray(vectors),
+        np.asarray(status),
+    )
     failed = np.nonzero(status != 0)[0]
     if failed.size:
         # Fall back to a full solve; take for each failed mode the eigenpair nearest
         # to its first-order prediction that no continued mode already holds.
-        full = system.modes(speed_rpm, gains[: len(gains) // 2], gains[len(gains) // 2:])
+        full = system.modes(
+            speed_rpm, gains[: len(gains) // 2], gains[len(gains) // 2 :]
+        )
         pred = EigenSensitivities.compute(system, modes).predict(
-            gains[: len(gains) // 2], gains[len(gains) // 2:], speed_rpm)
-        taken = {int(np.argmin(np.abs(full.eigenvalues - v)))
-                 for k, v in enumerate(values) if status[k] == 0}
+            gains[: len(gains) // 2], gains[len(gains) // 2 :], speed_rpm
+        )
+        taken = {
+            int(np.argmin(np.abs(full.eigenvalues - v)))
+            for k, v in enumerate(values)
+            if status[k] == 0
+        }
         for k in failed:
             order = np.argsort(np.abs(full.eigenvalues - pred[k]))
             j = next(int(i) for i in order if int(i) not in taken)
@@ -137,10 +178,18 @@ def continue_modes(system: RotorSystem, modes: Modes, speed_rpm: float,
             vectors[:, k] = full.vectors[:, j]
     whirl, number, order = _core.label_modes(values)
     order = np.asarray(order)
-    out = Modes(float(speed_rpm), gains, values[order], vectors[:, order],
-                np.asarray(whirl)[order], np.asarray(number)[order])
-    info = {"fallbacks": int(failed.size), "substeps": int(np.asarray(steps).max()
-                                                           if len(steps) else 0)}
+    out = Modes(
+        float(speed_rpm),
+        gains,
+        values[order],
+        vectors[:, order],
+        np.asarray(whirl)[order],
+        np.asarray(number)[order],
+    )
+    info = {
+        "fallbacks": int(failed.size),
+        "substeps": int(np.asarray(steps).max() if len(steps) else 0),
+    }
     return out, info
 
 
@@ -172,11 +221,16 @@ class GainScan:
         return np.abs(self.first_order - self.exact) / np.abs(self.exact)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"label": self.label, "gain": self.gain, "speed_rpm": self.speed_rpm,
-                "nominal": self.nominal, "values": self.values.tolist(),
-                "exact": [[z.real, z.imag] for z in self.exact],
-                "first_order": [[z.real, z.imag] for z in self.first_order],
-                "max_relative_error": float(self.relative_error.max())}
+        return {
+            "label": self.label,
+            "gain": self.gain,
+            "speed_rpm": self.speed_rpm,
+            "nominal": self.nominal,
+            "values": self.values.tolist(),
+            "exact": [[z.real, z.imag] for z in self.exact],
+            "first_order": [[z.real, z.imag] for z in self.first_order],
+            "max_relative_error": float(self.relative_error.max()),
+        }
 
     def plot(self, path: Any = None, ax: Any = None) -> Any:
         from ambopt.plot import plot_gain_scan
@@ -184,15 +238,22 @@ class GainScan:
         return plot_gain_scan(self, path=path, ax=ax)
 
 
-def gain_scan(system: RotorSystem, speed_rpm: float, gains: np.ndarray, label: str,
-              gain: str, values: np.ndarray) -> GainScan:
+def gain_scan(
+    system: RotorSystem,
+    speed_rpm: float,
+    gains: np.ndarray,
+    label: str,
+    gain: str,
+    values: np.ndarray,
+) -> GainScan:
     """Scan one gain; see :meth:`RotorSystem.gain_scan`."""
     names = gain_names(system.n_bearings)
     if gain not in names:
         raise ValueError(f"gain must be one of {', '.join(names)}, got {gain!r}")
     m = names.index(gain)
-    nominal = system.modes(speed_rpm, gains[: system.n_bearings],
-                           gains[system.n_bearings:])
+    nominal = system.modes(
+        speed_rpm, gains[: system.n_bearings], gains[system.n_bearings :]
+    )
     k = nominal.index(label)
     sens = EigenSensitivities.compute(system, nominal.retained(n_modes=k + 1))
     nb = system.n_bearings
@@ -205,8 +266,11 @@ def gain_scan(system: RotorSystem, speed_rpm: float, gains: np.ndarray, label: s
     start = nominal.retained(n_modes=k + 1)
     for direction in (1, -1):
         order = np.argsort(vals)
-        order = order[vals[order] >= gains[m]] if direction > 0 else order[
-            vals[order] < gains[m]][::-1]
+        order = (
+            order[vals[order] >= gains[m]]
+            if direction > 0
+            else order[vals[order] < gains[m]][::-1]
+        )
         modes = start
         for i in order:
             g = _with(gains, m, vals[i])

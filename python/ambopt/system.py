@@ -28,10 +28,12 @@ def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
 
 
 def _speed(speed_rpm: float, name: str = "speed") -> float:
-    if isinstance(speed_rpm, bool) or not isinstance(
-        speed_rpm, (int, float, np.number)
+    if (
+        isinstance(speed_rpm, bool)
+        or np.iscomplexobj(speed_rpm)
+        or not isinstance(speed_rpm, (int, float, np.integer, np.floating))
     ):
-        raise ValueError(f"{name} must be a number [rpm], got {speed_rpm!r}")
+        raise ValueError(f"{name} must be a real number [rpm], got {speed_rpm!r}")
     if not math.isfinite(float(speed_rpm)):
         raise ValueError(f"{name} must be finite [rpm], got {speed_rpm}")
     return float(speed_rpm)
@@ -115,18 +117,23 @@ class RotorSystem:
                         "has no nominal gains"
                     )
                 values = nominal[name]
-            arr = (
-                np.asarray(values, dtype=float).reshape(-1)
-                if not isinstance(values, (str, bytes))
-                else np.array([np.nan])
-            )
-            if arr.size != self.n_bearings:
+            if isinstance(values, (str, bytes)) or np.iscomplexobj(values):
+                raise ValueError(
+                    f"{name} must be a list of real numbers, got {values!r}"
+                )
+            try:
+                arr = np.asarray(values, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{name} must be a list of real numbers, got {values!r}"
+                ) from None
+            if arr.ndim != 1 or arr.size != self.n_bearings:
                 raise ValueError(
                     f"{name} must have {self.n_bearings} entries (one per "
-                    f"bearing), got {arr.size}"
+                    f"bearing) in a flat list, got shape {arr.shape}"
                 )
             if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be finite, got {list(values)}")
+                raise ValueError(f"{name} must be finite, got {list(arr)}")
             out.append(arr)
         return np.concatenate(out)
 
@@ -243,9 +250,14 @@ class RotorSystem:
 
     # --- reduced modal model, sensitivities, continuation ---
 
-    def modal_model(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-                    kd: Sequence[float] | None = None, n_modes: int | None = None,
-                    cutoff_hz: float | None = None) -> ModalModel:
+    def modal_model(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+        n_modes: int | None = None,
+        cutoff_hz: float | None = None,
+    ) -> ModalModel:
         """Modal model (eq. 2-3), reduced to ``n_modes`` or below ``cutoff_hz``
         (eq. 2-5); all modes when neither is given."""
         from ambopt.reduction import ModalModel
@@ -255,33 +267,50 @@ class RotorSystem:
             modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
         return ModalModel.from_modes(self, modes)
 
-    def h2_table(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-                 kd: Sequence[float] | None = None, max_modes: int = 20) -> H2Table:
+    def h2_table(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+        max_modes: int = 20,
+    ) -> H2Table:
         """H2 norm of the full model and of the reduction error for 2, 4, ...,
         ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
         from ambopt.reduction import H2Table, pair_counts
 
         total = 2 * self.n_dof
-        if isinstance(max_modes, bool) or not isinstance(max_modes, (int, np.integer)) \
-                or not 1 <= max_modes <= total:
-            raise ValueError(f"max_modes must be an integer in [1, {total}], got "
-                             f"{max_modes!r}")
+        if (
+            isinstance(max_modes, bool)
+            or not isinstance(max_modes, (int, np.integer))
+            or not 1 <= max_modes <= total
+        ):
+            raise ValueError(
+                f"max_modes must be an integer in [1, {total}], got {max_modes!r}"
+            )
         full = self.modal_model(speed_rpm, kp, kd)
         return H2Table.compute(full, pair_counts(total, int(max_modes)))
 
-    def sensitivities(self, speed_rpm: float = 0.0, kp: Sequence[float] | None = None,
-                      kd: Sequence[float] | None = None,
-                      n_modes: int = 10) -> EigenSensitivities:
+    def sensitivities(
+        self,
+        speed_rpm: float = 0.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+        n_modes: int = 10,
+    ) -> EigenSensitivities:
         """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
         from ambopt.sensitivity import EigenSensitivities
 
         modes = self.modes(speed_rpm, kp, kd).retained(n_modes=n_modes)
         return EigenSensitivities.compute(self, modes)
 
-    def continue_modes(self, modes: Modes, speed_rpm: float | None = None,
-                       kp: Sequence[float] | None = None,
-                       kd: Sequence[float] | None = None,
-                       info: bool = False) -> Modes | tuple[Modes, dict]:
+    def continue_modes(
+        self,
+        modes: Modes,
+        speed_rpm: float | None = None,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+        info: bool = False,
+    ) -> Modes | tuple[Modes, dict]:
         """Continue eigenpairs to a new speed [rpm] and gains without an eigen-solve.
 
         First-order prediction (eq. 2-19, 2-20, in gains and speed) and Newton
@@ -294,15 +323,22 @@ class RotorSystem:
 
         nb = self.n_bearings
         speed = modes.speed_rpm if speed_rpm is None else _speed(speed_rpm)
-        g = self.gains(modes.gains[:nb] if kp is None else kp,
-                       modes.gains[nb:] if kd is None else kd)
+        g = self.gains(
+            modes.gains[:nb] if kp is None else kp,
+            modes.gains[nb:] if kd is None else kd,
+        )
         out, stats = continue_modes(self, modes, speed, g)
         return (out, stats) if info else out
 
-    def gain_scan(self, label: str = "1B", gain: str = "kp1",
-                  values: Sequence[float] | np.ndarray | None = None,
-                  speed_rpm: float = 5000.0, kp: Sequence[float] | None = None,
-                  kd: Sequence[float] | None = None) -> GainScan:
+    def gain_scan(
+        self,
+        label: str = "1B",
+        gain: str = "kp1",
+        values: Sequence[float] | np.ndarray | None = None,
+        speed_rpm: float = 5000.0,
+        kp: Sequence[float] | None = None,
+        kd: Sequence[float] | None = None,
+    ) -> GainScan:
         """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4).
 
         ``values`` default to the nominal gain x [0.5, 1.5] (41 points).

@@ -41,10 +41,11 @@ double infinity_norm(const Eigen::Ref<const MatrixXcd>& A);
 void fix_sign(Eigen::Ref<VectorXcd> u);
 
 // Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
-// +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 1e-9 |lambda|, e.g.
-// overdamped). Modes are numbered 1, 2, ... by |Im lambda| within the backward and
-// forward sets (by |lambda| within the non-oscillating set). `order` lists the modes
-// in label order 1B, 1F, 2B, 2F, ... with non-oscillating modes 1R, 2R, ... last.
+// +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 0.02 |Re lambda|:
+// overdamped or real unstable modes, whose gyroscopic coupling adds a tiny Im). Modes
+// are numbered 1, 2, ... by |Im lambda| within the backward and forward sets (by
+// |lambda| within the non-oscillating set). `order` lists the modes in label order 1B,
+// 1F, 2B, 2F, ... with non-oscillating modes 1R, 2R, ... last.
 struct ModeLabels {
   VectorXi whirl;
   VectorXi number;
@@ -52,16 +53,21 @@ struct ModeLabels {
 };
 ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
 
+// Largest model for the dense full eigen-solve (a 2000 x 2000 complex Schur form:
+// a few minutes on one core); rotor_modes() and sweep_speeds() refuse larger ones.
+constexpr Index kMaxDenseDof = 1000;
+void require_dense_size(const Rotor& rotor);
+
 // Modes of the rotor at spin speed `omega` [rad/s] and gains, in label order.
 // Eigenvalues come from the Schur form of the scaled companion matrix; each
 // eigenvector is the null vector of the bordered band matrix at that eigenvalue,
 // and the pair is then refined by refine_mode(). A pair whose refinement fails
 // falls back to the dense eigenvector of the companion matrix. With `vectors`
-// false, modes that cannot be refined keep their Schur eigenvalue. Eigenvalues with
-// |lambda| <= 1e-7 s (s ~ the largest |lambda|) are rigid-body modes of a rotor
-// that is free in some direction (a defective double zero that the Schur form only
-// resolves to ~sqrt(eps) s): they are returned as exactly 0, non-oscillating, and
-// with `vectors` true they raise NumericalError (they cannot be normalized).
+// false, modes that cannot be refined keep their Schur eigenvalue. An eigenvalue
+// with |lambda| <= 1e-7 s (s ~ the largest |lambda|) whose refinement fails is the
+// defective double zero of a rigid-body mode of a rotor free in some direction
+// (the Schur form resolves it only to ~sqrt(eps) s): it is returned as exactly 0,
+// and with `vectors` true it raises NumericalError (it cannot be normalized).
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)

@@ -17,7 +17,8 @@ MatrixXcd modal_input_matrix(const Rotor& rotor, const Eigen::Ref<const MatrixXc
 // diag(lambda) P + P diag(lambda)^* + B B^* = 0 (eq. 2-10, which prints the square:
 // the trace itself). Throws UnstableError if some Re(lambda) >= 0.
 double h2_norm(const Eigen::Ref<const VectorXcd>& lambda,
-               const Eigen::Ref<const MatrixXcd>& B, const Eigen::Ref<const MatrixXcd>& C);
+               const Eigen::Ref<const MatrixXcd>& B,
+               const Eigen::Ref<const MatrixXcd>& C);
 
 // H2 norm of the error system E = H - H_R of eq. 2-9: A_E = diag(lambda, lambda_R),
 // B_E = [B; B_R], C_E = [B^T, -B_R^T].

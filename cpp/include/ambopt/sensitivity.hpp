@@ -10,8 +10,8 @@
 namespace ambopt {
 
 // d lambda / d k_m and d u / d k_m for one eigenpair (u normalized by eq. 2-13) from
-//   [ P(lambda)            (2 lambda M + D) u ] [u_,m     ]     [ (lambda D_,m + K_,m) u ]
-//   [ u^T (2 lambda M + D)  u^T M u           ] [lambda_,m] = - [ 0.5 u^T D_,m u         ]
+//   [ P(lambda)            (2 lambda M + D) u ] [u_,m     ]     [ (lambda D_,m + K_,m)
+//   u ] [ u^T (2 lambda M + D)  u^T M u           ] [lambda_,m] = - [ 0.5 u^T D_,m u ]
 // (eq. 2-23; M_,m = 0 by eq. 2-22). The matrix is factored once (band LU with block
 // elimination of the border, bordered.hpp) and solved for all parameters:
 // m = 0 .. 2 nb - 1 are the gains [kp_1 .. kp_nb, kd_1 .. kd_nb]; with `with_speed`
@@ -48,6 +48,7 @@ Continuation continue_modes(const Rotor& rotor, double omega0,
                             const Eigen::Ref<const VectorXd>& gains0,
                             const Eigen::Ref<const VectorXcd>& values0,
                             const Eigen::Ref<const MatrixXcd>& U0, double omega1,
-                            const Eigen::Ref<const VectorXd>& gains1, int max_halvings = 4);
+                            const Eigen::Ref<const VectorXd>& gains1,
+                            int max_halvings = 4);
 
 }  // namespace ambopt

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import copy
-import re
 import json
 import math
+import re
 
 import ambopt
 import numpy as np
@@ -237,7 +237,7 @@ def test_disk_geometry_is_checked_and_named(inner, message):
     ],
 )
 def test_gains_and_speed_must_be_flat_real(flywheel_system, kwargs):
-    with pytest.raises(ValueError, match="real number|flat list|list of real"):
+    with pytest.raises(ValueError, match=r"real number|flat list|list of real"):
         flywheel_system.modes(**kwargs)
 
 

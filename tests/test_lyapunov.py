@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
+import ambopt
 import numpy as np
 import pytest
 import scipy.linalg
-
-import ambopt
 from ambopt import _core
 
 
@@ -49,11 +48,10 @@ def test_closed_form_matches_bartels_stewart_for_diagonal_a():
 def test_non_hurwitz_names_the_eigenvalue(solver):
     lam = np.array([-1.0 + 2j, 0.5 - 3j, -2.0])
     Q = np.eye(3, dtype=complex)
+    solve = {"diagonal": lambda: _core.lyapunov_diagonal(lam, Q),
+             "schur": lambda: _core.lyapunov_schur(np.diag(lam), Q)}[solver]
     with pytest.raises(ambopt.UnstableSystemError, match=r"eigenvalue 1 = \(0\.5"):
-        if solver == "diagonal":
-            _core.lyapunov_diagonal(lam, Q)
-        else:
-            _core.lyapunov_schur(np.diag(lam), Q)
+        solve()
     assert issubclass(ambopt.UnstableSystemError, ValueError)
 
 

@@ -1,4 +1,4 @@
-"""Modal model of the rotor-bearing system, its reduction and H2 norms (eq. 2-3 to 2-10)."""
+"""Modal model of the rotor-bearing system, its reduction, H2 norms (eq. 2-3..2-10)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ class ModalModel:
         return len(self.modes)
 
     def transfer(self, s: complex) -> np.ndarray:
-        """C (sI - A)^-1 B at a complex frequency s [rad/s], (n_bearings, n_bearings)."""
+        """C (sI - A)^-1 B at complex frequency s [rad/s]; (n_bearings, n_bearings)."""
         return (self.C / (s - self.modes.eigenvalues)) @ self.B
 
     def h2_norm(self) -> float:

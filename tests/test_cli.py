@@ -168,3 +168,30 @@ def test_errors_in_a_real_process_have_no_traceback(tmp_path, args, message):
     assert res.returncode == 2
     assert message in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_reduce_json_and_plot(capsys, tmp_path):
+    png = tmp_path / "fig3.png"
+    code, out, _ = run(
+        capsys, "reduce", "flywheel", "--speed", "5000", "--json", "--plot", str(png)
+    )
+    assert code == 0
+    data = json.loads(out)
+    h2 = data["h2"]
+    assert h2["full"] > 0
+    assert [row["modes"] for row in h2["table"]] == list(range(2, 21, 2))
+    assert set(h2["table"][0]) == {"modes", "reduced", "error", "relative_error"}
+    assert data["retained"]["labels"][-1] == "5F"
+    assert png.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_sensitivity_json(capsys, flywheel_system):
+    code, out, _ = run(capsys, "sensitivity", "flywheel", "--speed", "5000", "--json")
+    assert code == 0
+    sens = json.loads(out)["sensitivities"]
+    assert [s["label"] for s in sens[:3]] == ["1B", "1F", "2B"]
+    assert set(sens[0]["dlambda"]) == {"kp1", "kp2", "kd1", "kd2"}
+    lib = flywheel_system.sensitivities(5000.0)
+    assert sens[0]["dlambda"]["kd2"] == pytest.approx(
+        [lib.dlambda[0, 3].real, lib.dlambda[0, 3].imag]
+    )

@@ -48,8 +48,10 @@ def test_closed_form_matches_bartels_stewart_for_diagonal_a():
 def test_non_hurwitz_names_the_eigenvalue(solver):
     lam = np.array([-1.0 + 2j, 0.5 - 3j, -2.0])
     Q = np.eye(3, dtype=complex)
-    solve = {"diagonal": lambda: _core.lyapunov_diagonal(lam, Q),
-             "schur": lambda: _core.lyapunov_schur(np.diag(lam), Q)}[solver]
+    solve = {
+        "diagonal": lambda: _core.lyapunov_diagonal(lam, Q),
+        "schur": lambda: _core.lyapunov_schur(np.diag(lam), Q),
+    }[solver]
     with pytest.raises(ambopt.UnstableSystemError, match=r"eigenvalue 1 = \(0\.5"):
         solve()
     assert issubclass(ambopt.UnstableSystemError, ValueError)

@@ -49,7 +49,7 @@ def test_speed_sensitivity_matches_finite_differences(flywheel_system):
 
 def test_eigenvalue_sensitivity_matches_corrected_eq_2_15(flywheel_system):
     # (2-15) corrected: lambda_,m = -u^T (lambda^2 M_,m + lambda D_,m + K_,m) u with
-    # K_,kp_i = D_,kd_i = kappa e_i e_i^T (eq. 2-22): -kappa u_b^2 and -lambda kappa u_b^2
+    # K_,kp_i = D_,kd_i = kappa e_i e_i^T (eq. 2-22): -kappa u_b^2, -lambda kappa u_b^2
     sens = flywheel_system.sensitivities(5000.0, n_modes=10)
     lam, U = sens.modes.eigenvalues, sens.modes.vectors
     for m, (which, dof, kappa) in enumerate(flywheel_system.gain_derivatives()):
@@ -74,7 +74,8 @@ def test_first_order_prediction_is_exact_to_first_order(flywheel_system):
     ("start", "end", "max_fallbacks"),
     [
         ((5000.0, START_KP, START_KD), (6000.0, START_KP, START_KD), 0),
-        ((0.0, START_KP, START_KD), (20000.0, START_KP, START_KD), 0),
+        # one call from rest to full speed, past the near-crossing of 1F and 2B
+    ((0.0, START_KP, START_KD), (20000.0, START_KP, START_KD), 2),
         ((5000.0, START_KP, START_KD), (5000.0, (0.55, 0.62), (0.0018, 0.0019)), 0),
         # a huge step in everything: the guard sends some modes to the full solve
         (

@@ -128,23 +128,48 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                     const Eigen::Ref<const VectorXcd>& c, Complex d,
                     Eigen::Ref<MatrixXcd> rhs) {
   const Index n = P.size();
-  MatrixXcd dense;  // filled only on the fallback path
-  {
-    const BorderedBandLU lu(P, b, c, d);
-    if (lu.ok()) {
-      lu.solve(rhs);
-      if (rhs.allFinite()) return;
-      throw NumericalError("bordered system is singular (non-finite solution)");
+  // Symmetric diagonal scaling S = diag(|P_ii|^-1/2) before factoring: the FE DOF
+  // mix displacements [m] and slopes [rad], whose entries differ by the element
+  // length squared; equilibrating them cuts the condition number by orders of
+  // magnitude on fine meshes (and keeps Newton quadratic there).
+  VectorXd S(n);
+  double largest = 0.0;
+  for (Index i = 0; i < n; ++i) largest = std::max(largest, std::abs(P(i, i)));
+  for (Index i = 0; i < n; ++i) {
+    const double a = std::abs(P(i, i));
+    S(i) = 1.0 / std::sqrt(a > 1e-30 * largest && a > 0.0 ? a : (largest > 0 ? largest : 1.0));
+  }
+  for (Index j = 0; j < n; ++j) {
+    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl()); ++i) {
+      P(i, j) *= S(i) * S(j);
     }
   }
-  dense = MatrixXcd::Zero(n + 1, n + 1);
-  dense.topLeftCorner(n, n) = P.dense();
-  dense.topRightCorner(n, 1) = b;
-  dense.bottomLeftCorner(1, n) = c.transpose();
-  dense(n, n) = d;
-  rhs = dense.partialPivLu().solve(rhs);
+  const VectorXcd bs = S.cast<Complex>().cwiseProduct(b);
+  const VectorXcd cs = S.cast<Complex>().cwiseProduct(c);
+  for (Index k = 0; k < rhs.cols(); ++k) {
+    rhs.col(k).head(n) = S.cast<Complex>().cwiseProduct(rhs.col(k).head(n));
+  }
+  bool solved = false;
+  {
+    const BorderedBandLU lu(P, bs, cs, d);
+    if (lu.ok()) {
+      lu.solve(rhs);
+      solved = true;
+    }
+  }
+  if (!solved) {
+    MatrixXcd dense = MatrixXcd::Zero(n + 1, n + 1);
+    dense.topLeftCorner(n, n) = P.dense();
+    dense.topRightCorner(n, 1) = bs;
+    dense.bottomLeftCorner(1, n) = cs.transpose();
+    dense(n, n) = d;
+    rhs = dense.partialPivLu().solve(MatrixXcd(rhs));
+  }
   if (!rhs.allFinite()) {
     throw NumericalError("bordered system is singular (non-finite solution)");
+  }
+  for (Index k = 0; k < rhs.cols(); ++k) {
+    rhs.col(k).head(n) = S.cast<Complex>().cwiseProduct(rhs.col(k).head(n));
   }
 }
 

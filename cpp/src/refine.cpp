@@ -200,19 +200,15 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
       status.converged = true;
       break;
     }
-    // Ill-conditioned pairs stagnate a little above round-off: accept a step that
-    // no longer shrinks once it is already tiny.
-    if (it > 1 && step_lambda <= 1e-12 && step_u <= 1e-9 &&
-        step_lambda > 0.25 * last_step) {
+    // Ill-conditioned pairs stagnate above round-off: the eigenvector is stored in
+    // double, so ||K|| eps |u| bounds the residual (rigid modes near the stability
+    // edge; fine meshes, where ||K|| ~ EI / l_e^3 reaches 1e15). Once a step no
+    // longer shrinks and is already small, the pair is as good as it gets.
+    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 && step_lambda > 0.25 * last_step) {
       status.converged = true;
       break;
     }
     last_step = step_lambda;
-    // Nearly repeated eigenvalues make the bordered matrix ill-conditioned
-    // (cond ~1e14 seen for the two rigid modes near the stability edge): Newton
-    // then stagnates at a level set by that conditioning. Accept it if it is small.
-    if (it == max_iter && step_lambda <= 1e-9 && step_u <= 1e-5)
-      status.converged = true;
   }
   if (!status.converged) return status;
   status.residual = relative_residual(rotor, omega, gains, lam, x);

@@ -38,7 +38,10 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
   for (Index j = 0; j < n; ++j) {
     for (Index r = 0; r < ab.rows(); ++r) scale = std::max(scale, mag(ab(r, j)));
   }
-  const double tiny = 1e-10 * (scale > 0 ? scale : 1.0);
+  // Only a vanishing pivot stops the factorization: small pivots are legitimate
+  // here (a fine FE mesh's stiffness spans 1e10 and more between its entries and
+  // the bearing stiffness); solve_bordered() judges the result by its residual.
+  const double tiny = 1e-300 * (scale > 0 ? scale : 1.0);
   Complex corner = d;
   for (Index j = 0; j + 1 < n; ++j) {
     const Index last_row = std::min(n - 1, j + kl);
@@ -149,21 +152,61 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
   for (Index k = 0; k < rhs.cols(); ++k) {
     rhs.col(k).head(n) = S.cast<Complex>().cwiseProduct(rhs.col(k).head(n));
   }
+  // Residual of the scaled bordered system, B x - f, column by column.
+  const auto residual = [&](const MatrixXcd& x, const MatrixXcd& f) {
+    MatrixXcd r = -f;
+    for (Index j = 0; j < n; ++j) {
+      for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
+           ++i) {
+        r.row(i) += P(i, j) * x.row(j);
+      }
+    }
+    r.topRows(n) += bs * x.row(n);
+    r.row(n) += cs.transpose() * x.topRows(n) + d * x.row(n);
+    return r;
+  };
+  double norm_B = std::abs(d);
+  for (Index j = 0; j < n; ++j) {
+    double col = std::abs(bs(j)) + std::abs(cs(j));
+    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl()); ++i)
+      col += std::abs(P(i, j));
+    norm_B = std::max(norm_B, col);
+  }
+  const MatrixXcd f = rhs;
+  const auto accurate = [&](const MatrixXcd& x) {
+    if (!x.allFinite()) return false;
+    const double r = residual(x, f).cwiseAbs().maxCoeff();
+    return r <= 1e-11 * (norm_B * x.cwiseAbs().maxCoeff() + f.cwiseAbs().maxCoeff());
+  };
   bool solved = false;
   {
     const BorderedBandLU lu(P, bs, cs, d);
     if (lu.ok()) {
-      lu.solve(rhs);
-      solved = true;
+      MatrixXcd x = f;
+      lu.solve(x);
+      for (int step = 0; step < 2 && x.allFinite() && !accurate(x); ++step) {
+        MatrixXcd dx = residual(x, f);  // one step of iterative refinement
+        lu.solve(dx);
+        x -= dx;
+      }
+      if (accurate(x)) {
+        rhs = x;
+        solved = true;
+      }
     }
   }
   if (!solved) {
+    if (n > kMaxDenseBordered) {
+      throw NumericalError(
+          "bordered band solve is inaccurate (the eigenvector's last entry is "
+          "negligible) and the model is too large for the dense fallback");
+    }
     MatrixXcd dense = MatrixXcd::Zero(n + 1, n + 1);
     dense.topLeftCorner(n, n) = P.dense();
     dense.topRightCorner(n, 1) = bs;
     dense.bottomLeftCorner(1, n) = cs.transpose();
     dense(n, n) = d;
-    rhs = dense.partialPivLu().solve(MatrixXcd(rhs));
+    rhs = dense.partialPivLu().solve(f);
   }
   if (!rhs.allFinite()) {
     throw NumericalError("bordered system is singular (non-finite solution)");

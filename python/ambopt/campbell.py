@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ambopt.modal import mode_labels
+from ambopt.modal import damped_frequency_hz, damping_ratio, mode_labels
 
 __all__ = ["CampbellDiagram"]
 
@@ -38,14 +37,11 @@ class CampbellDiagram:
     @property
     def frequencies_hz(self) -> np.ndarray:
         """Damped frequencies |Im lambda| / 2 pi [Hz], shape (n_speeds, n_modes)."""
-        return np.abs(self.eigenvalues.imag) / (2 * math.pi)
+        return damped_frequency_hz(self.eigenvalues)
 
     @property
     def damping_ratios(self) -> np.ndarray:
-        mod = np.abs(self.eigenvalues)
-        return np.divide(
-            -self.eigenvalues.real, mod, out=np.zeros_like(mod), where=mod > 0
-        )
+        return damping_ratio(self.eigenvalues)
 
     def labels(self, speed_index: int = 0) -> list[str]:
         """Mode labels at one speed."""

@@ -19,6 +19,18 @@ def _count(n: Any, total: int) -> int:
     return min(int(n), total)
 
 
+def damped_frequency_hz(values: np.ndarray) -> np.ndarray:
+    """|Im lambda| / 2 pi [Hz] of eigenvalues lambda [rad/s]."""
+    return np.abs(np.asarray(values).imag) / (2 * math.pi)
+
+
+def damping_ratio(values: np.ndarray) -> np.ndarray:
+    """-Re lambda / |lambda| (0 for lambda = 0; negative: unstable)."""
+    values = np.asarray(values)
+    mod = np.abs(values)
+    return np.divide(-values.real, mod, out=np.zeros_like(mod), where=mod > 0)
+
+
 def mode_labels(whirl: np.ndarray, number: np.ndarray) -> list[str]:
     """Labels such as '1B', '1F' from whirl codes (-1 B, +1 F, 0 R) and numbers."""
     return [f"{int(n)}{_WHIRL[int(w)]}" for w, n in zip(whirl, number)]
@@ -72,15 +84,12 @@ class Modes:
     @property
     def frequency_hz(self) -> np.ndarray:
         """Damped natural frequency |Im lambda| / 2 pi [Hz]."""
-        return np.abs(self.eigenvalues.imag) / (2 * math.pi)
+        return damped_frequency_hz(self.eigenvalues)
 
     @property
     def damping_ratio(self) -> np.ndarray:
         """Damping ratio -Re lambda / |lambda| (negative: unstable mode)."""
-        mod = np.abs(self.eigenvalues)
-        return np.divide(
-            -self.eigenvalues.real, mod, out=np.zeros_like(mod), where=mod > 0
-        )
+        return damping_ratio(self.eigenvalues)
 
     @property
     def is_stable(self) -> bool:

@@ -60,9 +60,12 @@ class BorderedBandLU {
   bool m_ok = true;
 };
 
-// Solves B X = rhs in place ((n + 1) x k) with BorderedBandLU, falling back to a
-// dense LU of B when the band factorization reports an unreliable pivot.
-// Throws NumericalError if the result is not finite (B singular).
+// Solves B X = rhs in place ((n + 1) x k) with BorderedBandLU after a symmetric
+// diagonal scaling, checks the residual (up to two steps of iterative refinement),
+// and falls back to a dense LU of B when the band solve stays inaccurate (only for
+// n <= kMaxDenseBordered; larger models get NumericalError). Throws NumericalError
+// if the result is not finite (B singular).
+constexpr Index kMaxDenseBordered = 2000;
 void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                     const Eigen::Ref<const VectorXcd>& c, Complex d,
                     Eigen::Ref<MatrixXcd> rhs);

@@ -4,6 +4,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 class NumericalError(RuntimeError): ...
+class UnstableSystemError(ValueError): ...
 
 class Rotor:
     def __init__(
@@ -89,3 +90,41 @@ def refine_mode(
     u: NDArray[np.complex128],
     max_iter: int = 8,
 ) -> tuple[complex, NDArray[np.complex128], bool, int, float]: ...
+def lyapunov_diagonal(
+    lam: NDArray[np.complex128], Q: NDArray[np.complex128]
+) -> NDArray[np.complex128]: ...
+def lyapunov_schur(
+    A: NDArray[np.complex128], Q: NDArray[np.complex128]
+) -> NDArray[np.complex128]: ...
+def modal_input_matrix(
+    rotor: Rotor, U: NDArray[np.complex128]
+) -> NDArray[np.complex128]: ...
+def h2_norm(
+    lam: NDArray[np.complex128], B: NDArray[np.complex128], C: NDArray[np.complex128]
+) -> float: ...
+def h2_error(
+    lam: NDArray[np.complex128],
+    B: NDArray[np.complex128],
+    lam_r: NDArray[np.complex128],
+    B_r: NDArray[np.complex128],
+) -> float: ...
+def eigenpair_sensitivities(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    values: NDArray[np.complex128],
+    U: NDArray[np.complex128],
+    with_speed: bool = False,
+) -> tuple[NDArray[np.complex128], list[NDArray[np.complex128]]]: ...
+def continue_modes(
+    rotor: Rotor,
+    omega0: float,
+    gains0: NDArray[np.float64],
+    values0: NDArray[np.complex128],
+    U0: NDArray[np.complex128],
+    omega1: float,
+    gains1: NDArray[np.float64],
+    max_halvings: int = 4,
+) -> tuple[
+    NDArray[np.complex128], NDArray[np.complex128], NDArray[np.int32], NDArray[np.int32]
+]: ...

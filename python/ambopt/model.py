@@ -307,10 +307,10 @@ class RotorModel:
         Nominal gains {"kp": [...], "kd": [...]}, one per bearing; used as defaults.
     """
 
-    sections: tuple[ShaftSection, ...]
-    disks: tuple[Disk, ...] = ()
-    rings: tuple[Ring, ...] = ()
-    bearings: tuple[MagneticBearing, ...] = ()
+    sections: Sequence[ShaftSection]
+    disks: Sequence[Disk] = ()
+    rings: Sequence[Ring] = ()
+    bearings: Sequence[MagneticBearing] = ()
     name: str = "rotor"
     rotary_inertia: bool = True
     shear: bool = False

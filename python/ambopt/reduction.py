@@ -168,13 +168,3 @@ def pair_counts(n_total: int, max_modes: int) -> list[int]:
     top = min(max_modes, n_total)
     counts = list(range(2, top + 1, 2))
     return counts if counts else [top]
-
-
-def _check_count(name: str, value: Any, high: int) -> int:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, np.integer))
-        or not 1 <= value <= high
-    ):
-        raise ValueError(f"{name} must be an integer in [1, {high}], got {value!r}")
-    return int(value)

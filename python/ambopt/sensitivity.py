@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -74,7 +74,10 @@ class EigenSensitivities:
         return self.modes.labels
 
     def predict(
-        self, kp: Sequence[float], kd: Sequence[float], speed_rpm: float | None = None
+        self,
+        kp: Sequence[float] | np.ndarray,
+        kd: Sequence[float] | np.ndarray,
+        speed_rpm: float | None = None,
     ) -> np.ndarray:
         """First-order eigenvalues at other gains (eq. 2-19, with the increments
         Delta k_m that the paper's typo writes as k_m) and, optionally, speed."""
@@ -170,14 +173,15 @@ def continue_modes(
             for k, v in enumerate(values)
             if status[k] == 0
         }
+        assert full.vectors is not None
         for k in failed:
             order = np.argsort(np.abs(full.eigenvalues - pred[k]))
             j = next(int(i) for i in order if int(i) not in taken)
             taken.add(j)
             values[k] = full.eigenvalues[j]
             vectors[:, k] = full.vectors[:, j]
-    whirl, number, order = _core.label_modes(values)
-    order = np.asarray(order)
+    whirl, number, order_ = _core.label_modes(values)
+    order = np.asarray(order_)
     out = Modes(
         float(speed_rpm),
         gains,
@@ -258,7 +262,9 @@ def gain_scan(
     sens = EigenSensitivities.compute(system, nominal.retained(n_modes=k + 1))
     nb = system.n_bearings
     vals = np.asarray(values, float)
-    first = np.array([sens.predict(*np.split(_with(gains, m, v), 2))[k] for v in vals])
+    first = np.array(
+        [sens.predict(g[:nb], g[nb:])[k] for g in (_with(gains, m, v) for v in vals)]
+    )
     # "Exact": the same branch followed by continuation (Newton-corrected steps) out
     # from the nominal gain in both directions; picking the mode by label at every
     # value could switch branch where modes swap order.
@@ -274,7 +280,7 @@ def gain_scan(
         modes = start
         for i in order:
             g = _with(gains, m, vals[i])
-            modes = system.continue_modes(modes, speed_rpm, g[:nb], g[nb:])
+            modes = cast(Modes, system.continue_modes(modes, speed_rpm, g[:nb], g[nb:]))
             j = int(np.argmin(np.abs(modes.eigenvalues - first[i])))
             exact[i] = modes.eigenvalues[j]
     return GainScan(label, gain, float(speed_rpm), float(gains[m]), vals, exact, first)

@@ -17,7 +17,13 @@ if TYPE_CHECKING:
     from ambopt.reduction import H2Table, ModalModel
     from ambopt.sensitivity import EigenSensitivities, GainScan
 
-__all__ = ["RotorSystem", "rpm_to_rad_s"]
+__all__ = ["Gains", "RotorSystem", "rpm_to_rad_s"]
+
+# Gains of one kind (kp or kd), one per bearing.
+Gains = Sequence[float] | np.ndarray
+
+
+RPM = math.pi / 30.0  # rad/s per rpm
 
 
 def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
@@ -92,9 +98,7 @@ class RotorSystem:
         """Half-bandwidth of the structural matrices."""
         return int(self._core.bandwidth)
 
-    def gains(
-        self, kp: Sequence[float] | None = None, kd: Sequence[float] | None = None
-    ) -> np.ndarray:
+    def gains(self, kp: Gains | None = None, kd: Gains | None = None) -> np.ndarray:
         """The gain vector [kp_1 .. kp_nb, kd_1 .. kd_nb], checked.
 
         Missing ``kp`` or ``kd`` default to the model's nominal gains.
@@ -142,12 +146,12 @@ class RotorSystem:
     def matrices(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains."""
         g = self.gains(kp, kd)
-        omega = rpm_to_rad_s(_speed(speed_rpm))
+        omega = _speed(speed_rpm) * RPM
         return self._core.M(), self._core.D(omega, g), self._core.K(g)
 
     def gyroscopic(self) -> np.ndarray:
@@ -179,8 +183,8 @@ class RotorSystem:
     def modes(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
     ) -> Modes:
         """All modes at a speed [rpm] and gains, labelled 1B, 1F, 2B, ...
 
@@ -197,31 +201,29 @@ class RotorSystem:
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
         values, vectors, whirl, number = _core.rotor_modes(
-            self._core, rpm_to_rad_s(speed), g, True
+            self._core, speed * RPM, g, True
         )
         return Modes(speed, g, values, vectors, whirl, number)
 
     def eigenvalues(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
     ) -> Modes:
         """Like :meth:`modes` without eigenvectors (works for free rotors too)."""
         from ambopt.modal import Modes
 
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
-        values, _, whirl, number = _core.rotor_modes(
-            self._core, rpm_to_rad_s(speed), g, False
-        )
+        values, _, whirl, number = _core.rotor_modes(self._core, speed * RPM, g, False)
         return Modes(speed, g, values, None, whirl, number)
 
     def campbell(
         self,
         speeds_rpm: Sequence[float] | np.ndarray,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
         n_modes: int = 10,
     ) -> CampbellDiagram:
         """Damped frequencies of the lowest ``n_modes`` modes vs speed [rpm]."""
@@ -243,7 +245,7 @@ class RotorSystem:
                 f"n_modes must be an integer in [1, {total}], got {n_modes!r}"
             )
         g = self.gains(kp, kd)
-        values, whirl, number = _core.sweep_speeds(self._core, rpm_to_rad_s(speeds), g)
+        values, whirl, number = _core.sweep_speeds(self._core, speeds * RPM, g)
         return CampbellDiagram(
             speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
         )
@@ -253,8 +255,8 @@ class RotorSystem:
     def modal_model(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
         n_modes: int | None = None,
         cutoff_hz: float | None = None,
     ) -> ModalModel:
@@ -270,8 +272,8 @@ class RotorSystem:
     def h2_table(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
         max_modes: int = 20,
     ) -> H2Table:
         """H2 norm of the full model and of the reduction error for 2, 4, ...,
@@ -293,8 +295,8 @@ class RotorSystem:
     def sensitivities(
         self,
         speed_rpm: float = 0.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
         n_modes: int = 10,
     ) -> EigenSensitivities:
         """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
@@ -307,8 +309,8 @@ class RotorSystem:
         self,
         modes: Modes,
         speed_rpm: float | None = None,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
         info: bool = False,
     ) -> Modes | tuple[Modes, dict]:
         """Continue eigenpairs to a new speed [rpm] and gains without an eigen-solve.
@@ -336,8 +338,8 @@ class RotorSystem:
         gain: str = "kp1",
         values: Sequence[float] | np.ndarray | None = None,
         speed_rpm: float = 5000.0,
-        kp: Sequence[float] | None = None,
-        kd: Sequence[float] | None = None,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
     ) -> GainScan:
         """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4).
 

@@ -74,8 +74,9 @@ def test_timoshenko_correction_converges_to_exact_pinned_beam() -> None:
     for n_el in (20, 40, 80):
         system = uniform_shaft(L, ro, ri, n_el, shear=True, shear_modulus=G).assemble()
         errors.append(np.abs(pinned_whirl(system, 0.0, 3)[1] / ref - 1).max())
-    # Observed rate is h^2 (not h^4 as for the Rayleigh element): noted in the
-    # foundation issue for a later look; the limit is the exact Timoshenko beam.
+    # The rate is h^2, not h^4 as for the Rayleigh element: the element matrices are
+    # the exact consistent ones of its Phi-dependent shape functions (next test), and
+    # Phi ~ 1 / l_e^2 grows as the mesh is refined; the limit is the exact beam.
     assert all(e2 < e1 / 3.5 for e1, e2 in zip(errors[:-1], errors[1:]))
     assert errors[-1] < 5e-4
     rayleigh = rm.rayleigh_pinned_whirl(E, RHO, ro, ri, L, 0.0, 3)[1]
@@ -112,3 +113,47 @@ def test_element_matrices_match_closed_form() -> None:
         mass[0, 0] + mass[0, 2] + mass[2, 0] + mass[2, 2], RHO * area * le
     )  # translational mass sums to the element's
     assert not gyro.any()
+
+
+def test_timoshenko_mass_is_consistent_with_its_shape_functions():
+    # Interdependent interpolation (Friedman & Kosmatka 1993), xi = x / L: deflection
+    # N (cubic) and section rotation Nr (quadratic), both depending on Phi. The
+    # consistent masses are rho A L int N^T N and rho I L int Nr^T Nr.
+    from numpy.polynomial import polynomial as P
+
+    le, ro, ri = 0.05, 0.1, 0.04
+    area, inertia = rm.section_properties(ro, ri)
+    ks = _core.hollow_shear_coefficient(ro, ri, E / (2 * G) - 1)
+    phi = 12 * E * inertia / (ks * G * area * le**2)
+    c = 1 / (1 + phi)
+    N = [
+        c * np.array([1 + phi, -phi, -3, 2]),
+        c * le * np.array([0, 1 + phi / 2, -(2 + phi / 2), 1]),
+        c * np.array([0, phi, 3, -2]),
+        c * le * np.array([0, -phi / 2, -(1 - phi / 2), 1]),
+    ]
+    Nr = [
+        6 * c / le * np.array([0, -1, 1]),
+        c * np.array([1 + phi, -(4 + phi), 3]),
+        -6 * c / le * np.array([0, -1, 1]),
+        c * np.array([0, -(2 - phi), 3]),
+    ]
+
+    def gram(funcs, scale):
+        out = np.empty((4, 4))
+        for i, a in enumerate(funcs):
+            for j, b in enumerate(funcs):
+                q = P.polyint(P.polymul(a, b))
+                out[i, j] = scale * (P.polyval(1, q) - P.polyval(0, q))
+        return out
+
+    translational = gram(N, RHO * area * le)
+    rotary = gram(Nr, RHO * inertia * le)
+    mass, gyro, _ = _core.beam_matrices(le, ro, ri, E, RHO, G, True, True)
+    np.testing.assert_allclose(
+        mass, translational + rotary, rtol=1e-12, atol=1e-14 * np.abs(mass).max()
+    )
+    np.testing.assert_allclose(
+        gyro, 2 * rotary, rtol=1e-12, atol=1e-14 * np.abs(gyro).max()
+    )
+    assert phi > 10  # a thick element: the Phi terms matter

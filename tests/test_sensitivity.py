@@ -75,7 +75,7 @@ def test_first_order_prediction_is_exact_to_first_order(flywheel_system):
     [
         ((5000.0, START_KP, START_KD), (6000.0, START_KP, START_KD), 0),
         # one call from rest to full speed, past the near-crossing of 1F and 2B
-    ((0.0, START_KP, START_KD), (20000.0, START_KP, START_KD), 2),
+        ((0.0, START_KP, START_KD), (20000.0, START_KP, START_KD), 2),
         ((5000.0, START_KP, START_KD), (5000.0, (0.55, 0.62), (0.0018, 0.0019)), 0),
         # a huge step in everything: the guard sends some modes to the full solve
         (

@@ -119,7 +119,7 @@ def test_timoshenko_mass_is_consistent_with_its_shape_functions():
     # Interdependent interpolation (Friedman & Kosmatka 1993), xi = x / L: deflection
     # N (cubic) and section rotation Nr (quadratic), both depending on Phi. The
     # consistent masses are rho A L int N^T N and rho I L int Nr^T Nr.
-    from numpy.polynomial import polynomial as P
+    from numpy.polynomial import polynomial as poly
 
     le, ro, ri = 0.05, 0.1, 0.04
     area, inertia = rm.section_properties(ro, ri)
@@ -143,8 +143,8 @@ def test_timoshenko_mass_is_consistent_with_its_shape_functions():
         out = np.empty((4, 4))
         for i, a in enumerate(funcs):
             for j, b in enumerate(funcs):
-                q = P.polyint(P.polymul(a, b))
-                out[i, j] = scale * (P.polyval(1, q) - P.polyval(0, q))
+                q = poly.polyint(poly.polymul(a, b))
+                out[i, j] = scale * (poly.polyval(1, q) - poly.polyval(0, q))
         return out
 
     translational = gram(N, RHO * area * le)

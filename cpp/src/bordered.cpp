@@ -131,19 +131,31 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                     const Eigen::Ref<const VectorXcd>& c, Complex d,
                     Eigen::Ref<MatrixXcd> rhs) {
   const Index n = P.size();
+  const auto mag = [](const Complex& z) {
+    return std::abs(z.real()) + std::abs(z.imag());
+  };
+  const auto max_mag = [&](const MatrixXcd& X) {
+    double m = 0.0;
+    for (Index j = 0; j < X.cols(); ++j)
+      for (Index i = 0; i < X.rows(); ++i) m = std::max(m, mag(X(i, j)));
+    return m;
+  };
   // Symmetric diagonal scaling S = diag(|P_ii|^-1/2) before factoring: the FE DOF
   // mix displacements [m] and slopes [rad], whose entries differ by the element
   // length squared; equilibrating them cuts the condition number by orders of
   // magnitude on fine meshes (and keeps Newton quadratic there).
   VectorXd S(n);
   double largest = 0.0;
-  for (Index i = 0; i < n; ++i) largest = std::max(largest, std::abs(P(i, i)));
+  for (Index i = 0; i < n; ++i) largest = std::max(largest, mag(P(i, i)));
   for (Index i = 0; i < n; ++i) {
-    const double a = std::abs(P(i, i));
-    S(i) = 1.0 / std::sqrt(a > 1e-30 * largest && a > 0.0 ? a : (largest > 0 ? largest : 1.0));
+    const double a = mag(P(i, i));
+    S(i) =
+        1.0 /
+        std::sqrt(a > 1e-30 * largest && a > 0.0 ? a : (largest > 0 ? largest : 1.0));
   }
   for (Index j = 0; j < n; ++j) {
-    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl()); ++i) {
+    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
+         ++i) {
       P(i, j) *= S(i) * S(j);
     }
   }
@@ -165,18 +177,19 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
     r.row(n) += cs.transpose() * x.topRows(n) + d * x.row(n);
     return r;
   };
-  double norm_B = std::abs(d);
+  double norm_B = mag(d);
   for (Index j = 0; j < n; ++j) {
-    double col = std::abs(bs(j)) + std::abs(cs(j));
-    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl()); ++i)
-      col += std::abs(P(i, j));
+    double col = mag(bs(j)) + mag(cs(j));
+    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
+         ++i)
+      col += mag(P(i, j));
     norm_B = std::max(norm_B, col);
   }
   const MatrixXcd f = rhs;
   const auto accurate = [&](const MatrixXcd& x) {
     if (!x.allFinite()) return false;
-    const double r = residual(x, f).cwiseAbs().maxCoeff();
-    return r <= 1e-11 * (norm_B * x.cwiseAbs().maxCoeff() + f.cwiseAbs().maxCoeff());
+    const double r = max_mag(residual(x, f));
+    return r <= 1e-11 * (norm_B * max_mag(x) + max_mag(f));
   };
   bool solved = false;
   {

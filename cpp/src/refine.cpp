@@ -204,7 +204,8 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     // double, so ||K|| eps |u| bounds the residual (rigid modes near the stability
     // edge; fine meshes, where ||K|| ~ EI / l_e^3 reaches 1e15). Once a step no
     // longer shrinks and is already small, the pair is as good as it gets.
-    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 && step_lambda > 0.25 * last_step) {
+    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 &&
+        step_lambda > 0.25 * last_step) {
       status.converged = true;
       break;
     }

@@ -5,9 +5,8 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 import ambopt
+import numpy as np
 
 SPEEDS = np.linspace(0.0, 20000.0, 16)
 

@@ -13,6 +13,17 @@ __all__ = ["Modes", "mode_labels"]
 _WHIRL = {-1: "B", 1: "F", 0: "R"}
 
 
+def check_count(name: str, value: Any, high: int) -> int:
+    """An integer in [1, high], or ValueError naming ``name`` and the range."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not 1 <= value <= high
+    ):
+        raise ValueError(f"{name} must be an integer in [1, {high}], got {value!r}")
+    return int(value)
+
+
 def _count(n: Any, total: int) -> int:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n_modes must be an integer >= 1, got {n!r}")
@@ -123,15 +134,7 @@ class Modes:
         if (n_modes is None) == (cutoff_hz is None):
             raise ValueError("give exactly one of n_modes and cutoff_hz")
         if n_modes is not None:
-            if (
-                isinstance(n_modes, bool)
-                or not isinstance(n_modes, (int, np.integer))
-                or not 1 <= n_modes <= len(self)
-            ):
-                raise ValueError(
-                    f"n_modes must be an integer in [1, {len(self)}], got {n_modes!r}"
-                )
-            keep = np.arange(int(n_modes))
+            keep = np.arange(check_count("n_modes", n_modes, len(self)))
         else:
             cut = float(cutoff_hz)  # type: ignore[arg-type]
             if not (math.isfinite(cut) and cut > 0):

@@ -250,11 +250,8 @@ def gain_scan(
     gain: str,
     values: np.ndarray,
 ) -> GainScan:
-    """Scan one gain; see :meth:`RotorSystem.gain_scan`."""
-    names = gain_names(system.n_bearings)
-    if gain not in names:
-        raise ValueError(f"gain must be one of {', '.join(names)}, got {gain!r}")
-    m = names.index(gain)
+    """Scan one gain (name checked by :meth:`RotorSystem.gain_scan`)."""
+    m = gain_names(system.n_bearings).index(gain)
     nominal = system.modes(
         speed_rpm, gains[: system.n_bearings], gains[system.n_bearings :]
     )

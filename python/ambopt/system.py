@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ambopt import _core
+from ambopt.modal import check_count
 
 if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
@@ -235,15 +236,7 @@ class RotorSystem:
                 f"speeds_rpm must be a non-empty list of finite speeds, "
                 f"got {speeds_rpm!r}"
             )
-        total = 2 * self.n_dof
-        if (
-            isinstance(n_modes, bool)
-            or not isinstance(n_modes, (int, np.integer))
-            or not 1 <= n_modes <= total
-        ):
-            raise ValueError(
-                f"n_modes must be an integer in [1, {total}], got {n_modes!r}"
-            )
+        n_modes = check_count("n_modes", n_modes, 2 * self.n_dof)
         g = self.gains(kp, kd)
         values, whirl, number = _core.sweep_speeds(self._core, speeds * RPM, g)
         return CampbellDiagram(
@@ -281,16 +274,9 @@ class RotorSystem:
         from ambopt.reduction import H2Table, pair_counts
 
         total = 2 * self.n_dof
-        if (
-            isinstance(max_modes, bool)
-            or not isinstance(max_modes, (int, np.integer))
-            or not 1 <= max_modes <= total
-        ):
-            raise ValueError(
-                f"max_modes must be an integer in [1, {total}], got {max_modes!r}"
-            )
+        max_modes = check_count("max_modes", max_modes, total)
         full = self.modal_model(speed_rpm, kp, kd)
-        return H2Table.compute(full, pair_counts(total, int(max_modes)))
+        return H2Table.compute(full, pair_counts(total, max_modes))
 
     def sensitivities(
         self,

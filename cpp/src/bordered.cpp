@@ -127,23 +127,23 @@ void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
   }
 }
 
-void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
-                    const Eigen::Ref<const VectorXcd>& c, Complex d,
-                    Eigen::Ref<MatrixXcd> rhs) {
+namespace {
+
+double mag(const Complex& z) { return std::abs(z.real()) + std::abs(z.imag()); }
+
+double max_mag(const MatrixXcd& X) {
+  double m = 0.0;
+  for (Index j = 0; j < X.cols(); ++j)
+    for (Index i = 0; i < X.rows(); ++i) m = std::max(m, mag(X(i, j)));
+  return m;
+}
+
+// Symmetric diagonal scaling S = diag(|P_ii|^-1/2), applied to P in place: the FE
+// DOF mix displacements [m] and slopes [rad], whose entries differ by the element
+// length squared; equilibrating them cuts the condition number by orders of
+// magnitude on fine meshes (and keeps Newton quadratic there).
+VectorXd equilibrate(ComplexBand& P) {
   const Index n = P.size();
-  const auto mag = [](const Complex& z) {
-    return std::abs(z.real()) + std::abs(z.imag());
-  };
-  const auto max_mag = [&](const MatrixXcd& X) {
-    double m = 0.0;
-    for (Index j = 0; j < X.cols(); ++j)
-      for (Index i = 0; i < X.rows(); ++i) m = std::max(m, mag(X(i, j)));
-    return m;
-  };
-  // Symmetric diagonal scaling S = diag(|P_ii|^-1/2) before factoring: the FE DOF
-  // mix displacements [m] and slopes [rad], whose entries differ by the element
-  // length squared; equilibrating them cuts the condition number by orders of
-  // magnitude on fine meshes (and keeps Newton quadratic there).
   VectorXd S(n);
   double largest = 0.0;
   for (Index i = 0; i < n; ++i) largest = std::max(largest, mag(P(i, i)));
@@ -159,53 +159,76 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
       P(i, j) *= S(i) * S(j);
     }
   }
-  const VectorXcd bs = S.cast<Complex>().cwiseProduct(b);
-  const VectorXcd cs = S.cast<Complex>().cwiseProduct(c);
-  for (Index k = 0; k < rhs.cols(); ++k) {
-    rhs.col(k).head(n) = S.cast<Complex>().cwiseProduct(rhs.col(k).head(n));
+  return S;
+}
+
+ComplexBand scaled(ComplexBand P, VectorXd& S) {
+  S = equilibrate(P);
+  return P;
+}
+
+}  // namespace
+
+BorderedSolver::BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                               const Eigen::Ref<const VectorXcd>& c, Complex d)
+    : m_P(scaled(std::move(P), m_S)),
+      m_b(m_S.cast<Complex>().cwiseProduct(b)),
+      m_c(m_S.cast<Complex>().cwiseProduct(c)),
+      m_d(d),
+      m_lu(m_P, m_b, m_c, d) {
+  const Index n = m_P.size();
+  m_norm = mag(d);
+  for (Index j = 0; j < n; ++j) {
+    double col = mag(m_b(j)) + mag(m_c(j));
+    for (Index i = std::max<Index>(0, j - m_P.ku()); i <= std::min(n - 1, j + m_P.kl());
+         ++i)
+      col += mag(m_P(i, j));
+    m_norm = std::max(m_norm, col);
   }
-  // Residual of the scaled bordered system, B x - f, column by column.
-  const auto residual = [&](const MatrixXcd& x, const MatrixXcd& f) {
-    MatrixXcd r = -f;
+}
+
+// Residual of the scaled bordered system, B x - f, column by column.
+MatrixXcd BorderedSolver::residual(const MatrixXcd& x, const MatrixXcd& f) const {
+  const Index n = m_P.size();
+  MatrixXcd r = -f;
+  for (Index k = 0; k < x.cols(); ++k) {
     for (Index j = 0; j < n; ++j) {
-      for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
-           ++i) {
-        r.row(i) += P(i, j) * x.row(j);
+      const Complex xj = x(j, k);
+      for (Index i = std::max<Index>(0, j - m_P.ku());
+           i <= std::min(n - 1, j + m_P.kl()); ++i) {
+        r(i, k) += m_P(i, j) * xj;
       }
     }
-    r.topRows(n) += bs * x.row(n);
-    r.row(n) += cs.transpose() * x.topRows(n) + d * x.row(n);
-    return r;
-  };
-  double norm_B = mag(d);
-  for (Index j = 0; j < n; ++j) {
-    double col = mag(bs(j)) + mag(cs(j));
-    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
-         ++i)
-      col += mag(P(i, j));
-    norm_B = std::max(norm_B, col);
+    r.col(k).head(n) += m_b * x(n, k);
+    r(n, k) += m_c.cwiseProduct(x.col(k).head(n)).sum() + m_d * x(n, k);
   }
-  const MatrixXcd f = rhs;
-  const auto accurate = [&](const MatrixXcd& x) {
-    if (!x.allFinite()) return false;
-    const double r = max_mag(residual(x, f));
-    return r <= 1e-11 * (norm_B * max_mag(x) + max_mag(f));
-  };
+  return r;
+}
+
+void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs) const {
+  const Index n = m_P.size();
+  if (rhs.rows() != n + 1) {
+    throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
+  }
+  MatrixXcd f = rhs;
+  f.topRows(n) = m_S.cast<Complex>().asDiagonal() * f.topRows(n);
+  const double size_f = max_mag(f);
   bool solved = false;
-  {
-    const BorderedBandLU lu(P, bs, cs, d);
-    if (lu.ok()) {
-      MatrixXcd x = f;
-      lu.solve(x);
-      for (int step = 0; step < 2 && x.allFinite() && !accurate(x); ++step) {
-        MatrixXcd dx = residual(x, f);  // one step of iterative refinement
-        lu.solve(dx);
-        x -= dx;
-      }
-      if (accurate(x)) {
+  if (m_lu.ok()) {
+    MatrixXcd x = f;
+    m_lu.solve(x);
+    // Accept a residual of 1e-11 (||B|| ||x|| + ||f||); else up to two steps of
+    // iterative refinement.
+    for (int step = 0; step <= 2 && x.allFinite(); ++step) {
+      MatrixXcd r = residual(x, f);
+      if (max_mag(r) <= 1e-11 * (m_norm * max_mag(x) + size_f)) {
         rhs = x;
         solved = true;
+        break;
       }
+      if (step == 2) break;
+      m_lu.solve(r);
+      x -= r;
     }
   }
   if (!solved) {
@@ -215,18 +238,22 @@ void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
           "negligible) and the model is too large for the dense fallback");
     }
     MatrixXcd dense = MatrixXcd::Zero(n + 1, n + 1);
-    dense.topLeftCorner(n, n) = P.dense();
-    dense.topRightCorner(n, 1) = bs;
-    dense.bottomLeftCorner(1, n) = cs.transpose();
-    dense(n, n) = d;
+    dense.topLeftCorner(n, n) = m_P.dense();
+    dense.topRightCorner(n, 1) = m_b;
+    dense.bottomLeftCorner(1, n) = m_c.transpose();
+    dense(n, n) = m_d;
     rhs = dense.partialPivLu().solve(f);
   }
   if (!rhs.allFinite()) {
     throw NumericalError("bordered system is singular (non-finite solution)");
   }
-  for (Index k = 0; k < rhs.cols(); ++k) {
-    rhs.col(k).head(n) = S.cast<Complex>().cwiseProduct(rhs.col(k).head(n));
-  }
+  rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
+}
+
+void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                    const Eigen::Ref<const VectorXcd>& c, Complex d,
+                    Eigen::Ref<MatrixXcd> rhs) {
+  BorderedSolver(std::move(P), b, c, d).solve(rhs);
 }
 
 }  // namespace ambopt

@@ -97,12 +97,16 @@ bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
   return true;
 }
 
-void fix_sign(Eigen::Ref<VectorXcd> u) {
+bool fix_sign(Eigen::Ref<VectorXcd> u) {
   Index imax = 0;
   const double amax = u.cwiseAbs().maxCoeff();
   while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
   const Complex pivot = u(imax);
-  if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) u = -u;
+  if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) {
+    u = -u;
+    return true;
+  }
+  return false;
 }
 
 void normalize_modes(const Eigen::Ref<const MatrixXd>& M,

@@ -45,27 +45,48 @@ struct Pieces {  // everything the residual needs, at one speed and gains
   double omega;
 };
 
-// r = P(lambda) u and w = (2 lambda M + D) u, both in long double.
+// y = S u in double.
+void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, VectorXcd& y) {
+  const MatrixXd& B = S.data();
+  const Index n = S.size(), bw = S.bandwidth();
+  y.setZero(n);
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) {
+      const double v = B(d, j);
+      const Index i = j + d;
+      y(i) += v * u(j);
+      if (d > 0) y(j) += v * u(i);
+    }
+  }
+}
+
+// r = P(lambda) u (long double), w = (2 lambda M + D) u and uMu = u^T M u. The
+// residual of a converged pair is a small difference of large terms; the largest by
+// far are those of Kc u (entries ~EI / l^3, 1e10 and more, against bearing
+// stiffnesses ~1e5 N/m and lambda^2 M of the low modes), so Kc u is accumulated in
+// long double and the smaller terms in double.
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
-              const Eigen::Ref<const VectorXcd>& u, LVector& r, LVector& w) {
+              const Eigen::Ref<const VectorXcd>& u, LVector& r, VectorXcd& w,
+              Complex& uMu) {
   const Index n = rotor.n_dof();
-  const LComplex lam(lambda.real(), lambda.imag());
-  const LComplex jw(0.0L, -static_cast<long double>(pc.omega));  // -j Omega
-  LVector Mu = LVector::Zero(n), Cu = LVector::Zero(n), Gu = LVector::Zero(n);
-  r = LVector::Zero(n);
+  const Complex jw(0.0, -pc.omega);  // -j Omega
+  VectorXcd Mu, Cu, Gu;
   band_apply(rotor.mass(), u, Mu);
   band_apply(rotor.structural_damping(), u, Cu);
   band_apply(rotor.gyroscopic(), u, Gu);
+  r.setZero(n);
   band_apply(rotor.structural_stiffness(), u, r);
   for (Index b = 0; b < rotor.n_bearings(); ++b) {
     const Index i = rotor.bearing_dof(b);
     const LComplex ui(u(i).real(), u(i).imag());
-    Cu(i) += static_cast<long double>(pc.cb(b)) * ui;
+    Cu(i) += pc.cb(b) * u(i);
     r(i) += static_cast<long double>(pc.kb(b)) * ui;
   }
-  const LVector Du = Cu + jw * Gu;  // D u = (Cc + Cb - j Omega G) u
-  r += lam * lam * Mu + lam * Du;
-  w = (2.0L * lam) * Mu + Du;
+  const VectorXcd Du = Cu + jw * Gu;  // D u = (Cc + Cb - j Omega G) u
+  const VectorXcd rest = (lambda * lambda) * Mu + lambda * Du;
+  for (Index i = 0; i < n; ++i) r(i) += LComplex(rest(i).real(), rest(i).imag());
+  w = (2.0 * lambda) * Mu + Du;
+  uMu = (u.transpose() * Mu)(0);
 }
 
 Pieces pieces(const Rotor& rotor, double omega,
@@ -89,12 +110,8 @@ void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
                          Complex& uMu) {
   const Pieces pc = pieces(rotor, omega, gains);
-  LVector r, wl;
-  residual(rotor, pc, lambda, u, r, wl);
-  w = to_double(wl);
-  LVector Mu = LVector::Zero(rotor.n_dof());
-  band_apply(rotor.mass(), u, Mu);
-  uMu = (u.transpose() * to_double(Mu))(0);
+  LVector r;
+  residual(rotor, pc, lambda, u, r, w, uMu);
 }
 
 ComplexBand pencil(const Rotor& rotor, double omega,
@@ -141,8 +158,10 @@ double relative_residual(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u) {
   const Pieces pc = pieces(rotor, omega, gains);
-  LVector r, w;
-  residual(rotor, pc, lambda, u, r, w);
+  LVector r;
+  VectorXcd w;
+  Complex uMu;
+  residual(rotor, pc, lambda, u, r, w, uMu);
   const double a = std::abs(lambda);
   const double normD = band_norm(rotor.structural_damping()) +
                        std::abs(omega) * band_norm(rotor.gyroscopic()) +
@@ -154,17 +173,20 @@ double relative_residual(const Rotor& rotor, double omega,
   return to_double(r).cwiseAbs().maxCoeff() / denom;
 }
 
-RefineStatus refine_mode(const Rotor& rotor, double omega,
-                         const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
-                         VectorXcd& u, int max_iter) {
+NewtonPair newton_pair(const Rotor& rotor, double omega,
+                       const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                       VectorXcd& u, int max_iter, double tol_lambda,
+                       double tol_vector) {
   const Index n = rotor.n_dof();
   require_shape("u", u.rows(), u.cols(), n, 1);
   const Pieces pc = pieces(rotor, omega, gains);
   Complex lam = lambda;
   VectorXcd x = u;
-  RefineStatus status;
-  constexpr double eps = std::numeric_limits<double>::epsilon();
-  LVector r, w;
+  NewtonPair out;
+  RefineStatus& status = out.status;
+  LVector r;
+  VectorXcd w;
+  Complex uMu;
   double last_step = std::numeric_limits<double>::infinity();
   // Steps of tiny eigenvalues are measured against a floor of the problem's own
   // frequency scale sqrt(||K|| / ||M||): their absolute accuracy is what counts.
@@ -172,31 +194,29 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
       1e-7 * std::sqrt((band_norm(rotor.structural_stiffness()) +
                         (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
                        band_norm(rotor.mass()));
+  VectorXcd F(n + 1);
   for (int it = 1; it <= max_iter; ++it) {
-    residual(rotor, pc, lam, x, r, w);
+    residual(rotor, pc, lam, x, r, w, uMu);
     // F = [P u; u^T (2 lambda M + D) u - 1]
-    VectorXcd F(n + 1);
     F.head(n) = to_double(r);
-    LComplex ql(0.0L, 0.0L);
-    for (Index i = 0; i < n; ++i) ql += LComplex(x(i).real(), x(i).imag()) * w(i);
-    F(n) =
-        Complex(static_cast<double>(ql.real() - 1.0L), static_cast<double>(ql.imag()));
+    F(n) = (x.transpose() * w)(0) - 1.0;
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
-    const VectorXcd b = to_double(w);
-    LVector Mu = LVector::Zero(n);
-    band_apply(rotor.mass(), x, Mu);
-    const Complex d = 2.0 * (x.transpose() * to_double(Mu))(0);
+    out.jacobian.reset();
     try {
-      solve_bordered(pencil(rotor, omega, gains, lam), b, 2.0 * b, d, F);
+      out.jacobian.emplace(pencil(rotor, omega, gains, lam), w, 2.0 * w, 2.0 * uMu);
+      out.jacobian->solve(F);
     } catch (const NumericalError&) {
-      return status;
+      out.jacobian.reset();
+      return out;
     }
+    out.lambda_j = lam;
+    out.u_j = x;
     x -= F.head(n);
     lam -= F(n);
     status.iterations = it;
     const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
     const double step_u = F.head(n).cwiseAbs().maxCoeff() / x.cwiseAbs().maxCoeff();
-    if (step_lambda <= 8 * eps && step_u <= 1e-12) {
+    if (step_lambda <= tol_lambda && step_u <= tol_vector) {
       status.converged = true;
       break;
     }
@@ -211,6 +231,23 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
     }
     last_step = step_lambda;
   }
+  if (!status.converged) {
+    out.jacobian.reset();
+    return out;
+  }
+  lambda = lam;
+  u = x;
+  return out;
+}
+
+RefineStatus refine_mode(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                         VectorXcd& u, int max_iter) {
+  constexpr double eps = std::numeric_limits<double>::epsilon();
+  Complex lam = lambda;
+  VectorXcd x = u;
+  RefineStatus status =
+      newton_pair(rotor, omega, gains, lam, x, max_iter, 8 * eps, 1e-12).status;
   if (!status.converged) return status;
   status.residual = relative_residual(rotor, omega, gains, lam, x);
   lambda = lam;

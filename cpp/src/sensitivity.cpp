@@ -10,27 +10,23 @@
 
 namespace ambopt {
 
-EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
-                                           const Eigen::Ref<const VectorXd>& gains,
-                                           Complex lambda,
-                                           const Eigen::Ref<const VectorXcd>& u,
-                                           bool with_speed) {
-  const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
-  require_shape("u", u.rows(), u.cols(), n, 1);
-  rotor.check_gains(gains);
-  const Index p = ng + (with_speed ? 1 : 0);
-  VectorXcd w;  // (2 lambda M + D) u
-  Complex uMu;
-  derivative_products(rotor, omega, gains, lambda, u, w, uMu);
+namespace {
 
-  // Right-hand sides of eq. 2-23: -[(lambda D_,m + K_,m) u; 0.5 u^T D_,m u].
+// Right-hand sides of eq. 2-23 for all parameters (gains, then optionally Omega):
+// -[(lambda D_,m + K_,m) u; 0.5 u^T D_,m u], with the last row times `last_row`
+// (2 for the Newton Jacobian, whose bottom row is doubled).
+MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
+                          const Eigen::Ref<const VectorXcd>& u, bool with_speed,
+                          double last_row) {
+  const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
+  const Index p = ng + (with_speed ? 1 : 0);
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
   for (Index m = 0; m < ng; ++m) {
     const Index dof = rotor.gain_dof(m);
     const double kappa = rotor.gain_derivative(m);
     const bool is_kd = m >= nb;  // D_,m = kappa e e^T for kd, K_,m for kp (eq. 2-22)
     rhs(dof, m) = -(is_kd ? lambda : Complex(1.0)) * kappa * u(dof);
-    if (is_kd) rhs(n, m) = -0.5 * kappa * u(dof) * u(dof);
+    if (is_kd) rhs(n, m) = -0.5 * last_row * kappa * u(dof) * u(dof);
   }
   if (with_speed) {
     // D_,Omega = -j G
@@ -45,8 +41,188 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
     }
     const Complex mj(0.0, -1.0);
     rhs.col(ng).head(n) = -(lambda * mj) * Gu;
-    rhs(n, ng) = -0.5 * mj * (u.transpose() * Gu)(0);
+    rhs(n, ng) = -0.5 * last_row * mj * (u.transpose() * Gu)(0);
   }
+  return rhs;
+}
+
+// Stopping rule of the corrector: relative steps below these leave the pair at
+// round-off after the step (Newton is quadratic), and the Jacobian they were solved
+// with is then within 1e-9 of the converged point, so are the sensitivities.
+constexpr double kTrackTolLambda = 1e-9;
+constexpr double kTrackTolVector = 1e-6;
+
+struct PairState {
+  Complex lambda;
+  VectorXcd u;
+  VectorXcd dlambda;  // (ng + 1)
+  MatrixXcd du;       // (n, ng + 1)
+};
+
+// Newton from (lambda, u) at (omega, gains), then the sensitivities from the same
+// Jacobian. False if Newton fails.
+bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
+                  PairState& st) {
+  const Index n = rotor.n_dof();
+  NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
+                              kTrackTolVector);
+  if (!np.status.converged) return false;
+  MatrixXcd rhs = sensitivity_rhs(rotor, np.lambda_j, np.u_j, true, 2.0);
+  try {
+    np.jacobian->solve(rhs);
+  } catch (const NumericalError&) {
+    return false;
+  }
+  st.du = rhs.topRows(n);
+  st.dlambda = rhs.row(n).transpose();
+  return true;
+}
+
+// The sign rule of a full solve (modal.hpp), applied to the derivatives too.
+void fix_sign_with(PairState& st) {
+  if (fix_sign(st.u)) st.du = -st.du;
+}
+
+void store(TrackedModes& out, Index k, const PairState& st) {
+  const Index p = out.dvalues.cols();
+  out.values(k) = st.lambda;
+  out.vectors.col(k) = st.u;
+  out.dvalues.row(k) = st.dlambda.transpose();
+  out.dvectors.middleCols(k * p, p) = st.du;
+}
+
+TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gains,
+                           Index m) {
+  const Index n = rotor.n_dof(), p = rotor.n_gains() + 1;
+  TrackedModes out;
+  out.omega = omega;
+  out.gains = gains;
+  out.values = VectorXcd::Zero(m);
+  out.vectors = MatrixXcd::Zero(n, m);
+  out.dvalues = MatrixXcd::Zero(m, p);
+  out.dvectors = MatrixXcd::Zero(n, m * p);
+  out.status = VectorXi::Zero(m);
+  out.steps = VectorXi::Zero(m);
+  return out;
+}
+
+// Two modes ending on one eigenvalue: at least one jumped branch (status 2).
+void mark_collisions(const VectorXcd& values, VectorXi& status) {
+  const Index m = values.size();
+  for (Index k = 0; k < m; ++k) {
+    for (Index l = k + 1; l < m; ++l) {
+      const double size = std::max(std::abs(values(k)), 1e-300);
+      if (status(k) == 0 && status(l) == 0 &&
+          std::abs(values(k) - values(l)) <= 1e-8 * size) {
+        status(k) = status(l) = 2;
+      }
+    }
+  }
+}
+
+void check_point(const Rotor& rotor, double omega, const VectorXd& gains) {
+  rotor.check_gains(gains);
+  if (!std::isfinite(omega)) throw InvalidArgument("speed must be finite");
+}
+
+}  // namespace
+
+TrackedModes correct_modes(const Rotor& rotor, double omega,
+                           const Eigen::Ref<const VectorXd>& gains,
+                           const Eigen::Ref<const VectorXcd>& values,
+                           const Eigen::Ref<const MatrixXcd>& U) {
+  const Index m = values.size();
+  require_shape("vectors", U.rows(), U.cols(), rotor.n_dof(), m);
+  require_finite("values", values.data(), m);
+  check_point(rotor, omega, gains);
+  TrackedModes out = empty_tracked(rotor, omega, gains, m);
+  for (Index k = 0; k < m; ++k) {
+    PairState st{values(k), U.col(k), {}, {}};
+    if (correct_pair(rotor, omega, gains, st)) {
+      fix_sign_with(st);
+      store(out, k, st);
+    } else {
+      out.values(k) = values(k);
+      out.vectors.col(k) = U.col(k);
+      out.status(k) = 1;
+    }
+  }
+  mark_collisions(out.values, out.status);
+  return out;
+}
+
+TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
+                         const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
+  const Index n = rotor.n_dof(), m = from.values.size(), p = rotor.n_gains() + 1;
+  require_shape("vectors", from.vectors.rows(), from.vectors.cols(), n, m);
+  require_shape("dvalues", from.dvalues.rows(), from.dvalues.cols(), m, p);
+  require_shape("dvectors", from.dvectors.rows(), from.dvectors.cols(), n, m * p);
+  check_point(rotor, from.omega, from.gains);
+  check_point(rotor, omega1, gains1);
+  if (max_halvings < 0 || max_halvings > 20) {
+    throw InvalidArgument("max_halvings must be in [0, 20]");
+  }
+  TrackedModes out = empty_tracked(rotor, omega1, gains1, m);
+  VectorXd delta(p);
+  for (Index k = 0; k < m; ++k) {
+    const PairState start{from.values(k), from.vectors.col(k),
+                          from.dvalues.row(k).transpose(),
+                          from.dvectors.middleCols(k * p, p)};
+    bool done = false;
+    for (int h = 0; h <= max_halvings && !done; ++h) {
+      const int steps = 1 << h;
+      PairState st = start;
+      bool ok = true;
+      for (int s = 0; s < steps && ok; ++s) {
+        const double a = static_cast<double>(s) / steps;
+        const double b = static_cast<double>(s + 1) / steps;
+        const VectorXd g1 = from.gains + b * (gains1 - from.gains);
+        const double w1 = from.omega + b * (omega1 - from.omega);
+        delta << (b - a) * (gains1 - from.gains), (b - a) * (omega1 - from.omega);
+        // Predictor: eq. 2-19 / 2-20.
+        const Complex lambda0 = st.lambda;
+        const Complex predicted =
+            lambda0 + st.dlambda.cwiseProduct(delta.cast<Complex>()).sum();
+        st.lambda = predicted;
+        st.u += st.du * delta.cast<Complex>();
+        try {
+          ok = correct_pair(rotor, w1, g1, st);
+        } catch (const NumericalError&) {
+          ok = false;
+        }
+        // Guard: the correction must be small against the predicted change.
+        ok = ok && std::abs(st.lambda - predicted) <=
+                       0.25 * std::abs(predicted - lambda0) + 1e-10 * std::abs(lambda0);
+      }
+      if (ok) {
+        fix_sign_with(st);
+        store(out, k, st);
+        out.steps(k) = steps;
+        done = true;
+      }
+    }
+    if (!done) {
+      out.values(k) = start.lambda;
+      out.vectors.col(k) = start.u;
+      out.status(k) = 1;
+    }
+  }
+  mark_collisions(out.values, out.status);
+  return out;
+}
+
+EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
+                                           const Eigen::Ref<const VectorXd>& gains,
+                                           Complex lambda,
+                                           const Eigen::Ref<const VectorXcd>& u,
+                                           bool with_speed) {
+  const Index n = rotor.n_dof();
+  require_shape("u", u.rows(), u.cols(), n, 1);
+  rotor.check_gains(gains);
+  VectorXcd w;  // (2 lambda M + D) u
+  Complex uMu;
+  derivative_products(rotor, omega, gains, lambda, u, w, uMu);
+  MatrixXcd rhs = sensitivity_rhs(rotor, lambda, u, with_speed, 1.0);
   solve_bordered(pencil(rotor, omega, gains, lambda), w, w, uMu, rhs);
   EigenpairSensitivity out;
   out.du = rhs.topRows(n);
@@ -54,93 +230,18 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   return out;
 }
 
-namespace {
-
-// One continuation step for one mode; false if the guard trips.
-bool continuation_step(const Rotor& rotor, double omega0, const VectorXd& gains0,
-                       double omega1, const VectorXd& gains1, Complex& lambda,
-                       VectorXcd& u) {
-  const EigenpairSensitivity s =
-      eigenpair_sensitivity(rotor, omega0, gains0, lambda, u, true);
-  VectorXd delta(gains0.size() + 1);
-  delta << gains1 - gains0, omega1 - omega0;
-  // Predictor: eq. 2-19 / 2-20 (with the increments Delta k_m the paper means).
-  Complex lam = lambda + (s.dlambda.transpose() * delta.cast<Complex>())(0);
-  VectorXcd x = u + s.du * delta.cast<Complex>();
-  const Complex predicted = lam;
-  const RefineStatus st = refine_mode(rotor, omega1, gains1, lam, x);
-  if (!st.converged) return false;
-  const double moved = std::abs(predicted - lambda);
-  if (std::abs(lam - predicted) > 0.25 * moved + 1e-10 * std::abs(lambda)) return false;
-  lambda = lam;
-  u = x;
-  return true;
-}
-
-}  // namespace
-
 Continuation continue_modes(const Rotor& rotor, double omega0,
                             const Eigen::Ref<const VectorXd>& gains0,
                             const Eigen::Ref<const VectorXcd>& values0,
                             const Eigen::Ref<const MatrixXcd>& U0, double omega1,
                             const Eigen::Ref<const VectorXd>& gains1,
                             int max_halvings) {
-  const Index n = rotor.n_dof(), m = values0.size();
-  require_shape("vectors", U0.rows(), U0.cols(), n, m);
-  rotor.check_gains(gains0);
-  rotor.check_gains(gains1);
-  if (!std::isfinite(omega0) || !std::isfinite(omega1)) {
-    throw InvalidArgument("speeds must be finite");
+  const TrackedModes start = correct_modes(rotor, omega0, gains0, values0, U0);
+  TrackedModes end = track_modes(rotor, start, omega1, gains1, max_halvings);
+  for (Index k = 0; k < values0.size(); ++k) {
+    if (start.status(k) != 0 && end.status(k) == 0) end.status(k) = 1;
   }
-  if (max_halvings < 0 || max_halvings > 20) {
-    throw InvalidArgument("max_halvings must be in [0, 20]");
-  }
-  Continuation out;
-  out.values = values0;
-  out.vectors = U0;
-  out.status = VectorXi::Zero(m);
-  out.steps = VectorXi::Zero(m);
-  for (Index k = 0; k < m; ++k) {
-    bool done = false;
-    for (int h = 0; h <= max_halvings && !done; ++h) {
-      const int steps = 1 << h;
-      Complex lam = values0(k);
-      VectorXcd u = U0.col(k);
-      bool ok = true;
-      for (int s = 0; s < steps && ok; ++s) {
-        const double a = static_cast<double>(s) / steps;
-        const double b = static_cast<double>(s + 1) / steps;
-        const double w0 = omega0 + a * (omega1 - omega0);
-        const double w1 = omega0 + b * (omega1 - omega0);
-        const VectorXd g0 = gains0 + a * (gains1 - gains0);
-        const VectorXd g1 = gains0 + b * (gains1 - gains0);
-        try {
-          ok = continuation_step(rotor, w0, g0, w1, g1, lam, u);
-        } catch (const NumericalError&) {
-          ok = false;
-        }
-      }
-      if (ok) {
-        out.values(k) = lam;
-        out.vectors.col(k) = u;
-        out.steps(k) = steps;
-        done = true;
-      }
-    }
-    if (!done) out.status(k) = 1;
-    fix_sign(out.vectors.col(k));  // the phase rule of a full solve
-  }
-  // Two modes ending on one eigenvalue: at least one jumped branch.
-  for (Index k = 0; k < m; ++k) {
-    for (Index l = k + 1; l < m; ++l) {
-      const double size = std::max(std::abs(out.values(k)), 1e-300);
-      if (out.status(k) == 0 && out.status(l) == 0 &&
-          std::abs(out.values(k) - out.values(l)) <= 1e-8 * size) {
-        out.status(k) = out.status(l) = 2;
-      }
-    }
-  }
-  return out;
+  return Continuation{end.values, end.vectors, end.status, end.steps};
 }
 
 }  // namespace ambopt

@@ -60,12 +60,31 @@ class BorderedBandLU {
   bool m_ok = true;
 };
 
-// Solves B X = rhs in place ((n + 1) x k) with BorderedBandLU after a symmetric
-// diagonal scaling, checks the residual (up to two steps of iterative refinement),
-// and falls back to a dense LU of B when the band solve stays inaccurate (only for
-// n <= kMaxDenseBordered; larger models get NumericalError). Throws NumericalError
-// if the result is not finite (B singular).
+// B factored once for many solves: a symmetric diagonal scaling, then
+// BorderedBandLU. Each solve() checks the residual (up to two steps of iterative
+// refinement) and falls back to a dense LU of B when the band solve stays
+// inaccurate (only for n <= kMaxDenseBordered; larger models get NumericalError).
+// solve() throws NumericalError if the result is not finite (B singular).
 constexpr Index kMaxDenseBordered = 2000;
+class BorderedSolver {
+ public:
+  BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                 const Eigen::Ref<const VectorXcd>& c, Complex d);
+  Index size() const { return m_P.size(); }  // n (B is n + 1 square)
+  // Solves B X = rhs for each column of rhs ((n + 1) x k), in place.
+  void solve(Eigen::Ref<MatrixXcd> rhs) const;
+
+ private:
+  MatrixXcd residual(const MatrixXcd& x, const MatrixXcd& f) const;
+  VectorXd m_S;     // the scaling (declared first: m_P's initializer sets it)
+  ComplexBand m_P;  // scaled, unfactored (residuals, dense fallback)
+  VectorXcd m_b, m_c;
+  Complex m_d;
+  double m_norm = 0.0;  // infinity norm of the scaled B (column sums)
+  BorderedBandLU m_lu;
+};
+
+// One-shot: BorderedSolver(P, b, c, d).solve(rhs).
 void solve_bordered(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                     const Eigen::Ref<const VectorXcd>& c, Complex d,
                     Eigen::Ref<MatrixXcd> rhs);

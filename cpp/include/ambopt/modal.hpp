@@ -32,13 +32,13 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
 
 // One mode: normalizes u in place as above and returns false if the product
 // vanishes; normM, normD are the infinity norms of M and D (infinity_norm()).
-// fix_sign() applies only the sign rule.
+// fix_sign() applies only the sign rule and returns true if it flipped u.
 bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
                     const Eigen::Ref<const MatrixXcd>& D, Complex lambda,
                     Eigen::Ref<VectorXcd> u, double normM, double normD);
 double infinity_norm(const Eigen::Ref<const MatrixXd>& A);
 double infinity_norm(const Eigen::Ref<const MatrixXcd>& A);
-void fix_sign(Eigen::Ref<VectorXcd> u);
+bool fix_sign(Eigen::Ref<VectorXcd> u);
 
 // Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
 // +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 0.02 |Re lambda|:

@@ -2,6 +2,8 @@
 // (paper eq. 2-12, 2-13, 2-18).
 #pragma once
 
+#include <optional>
+
 #include "ambopt/assembly.hpp"
 #include "ambopt/bordered.hpp"
 #include "ambopt/types.hpp"
@@ -40,6 +42,25 @@ struct RefineStatus {
 RefineStatus refine_mode(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
                          VectorXcd& u, int max_iter = 8);
+
+// The Newton iteration behind refine_mode(), with its stopping rule as a parameter
+// and the factored Jacobian of the last iteration kept: at a converged pair that is
+// the bordered matrix of the sensitivity system (eq. 2-23) with its last row
+// doubled, so the sensitivities cost one more solve, not a factorization. The
+// iteration stops when the relative steps of lambda and u are below `tol_lambda`
+// and `tol_vector` (or stagnate, see refine.cpp); the last step is applied, so the
+// Jacobian belongs to the point before it (`lambda_j`, `u_j`), which differs from
+// the returned pair by that step.
+struct NewtonPair {
+  RefineStatus status;
+  std::optional<BorderedSolver> jacobian;  // empty unless converged
+  Complex lambda_j;
+  VectorXcd u_j;
+};
+NewtonPair newton_pair(const Rotor& rotor, double omega,
+                       const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                       VectorXcd& u, int max_iter, double tol_lambda,
+                       double tol_vector);
 
 // Relative backward error ||P(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| +
 // ||K||) ||u||), residual in long double, infinity norms.

@@ -29,6 +29,38 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
                                            const Eigen::Ref<const VectorXcd>& u,
                                            bool with_speed);
 
+// Retained eigenpairs at one speed and gains together with their first derivatives:
+// what a descent or a sweep carries from one point to the next. Parameters are the
+// gains [kp_1 .. kp_nb, kd_1 .. kd_nb], then the speed Omega [rad/s].
+struct TrackedModes {
+  double omega = 0.0;
+  VectorXd gains;
+  VectorXcd values;    // lambda_k (r)
+  MatrixXcd vectors;   // u_k, normalized by eq. 2-13 (n x r)
+  MatrixXcd dvalues;   // d lambda_k / d param_m (r x (n_gains + 1))
+  MatrixXcd dvectors;  // d u_k / d param_m in column k (n_gains + 1) + m
+  VectorXi status;     // 0 ok, 1 not converged, 2 collision (see continue_modes)
+  VectorXi steps;      // substeps used per mode (track_modes)
+};
+
+// Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes
+// their sensitivities from the last Jacobian (refine.hpp: newton_pair). Modes whose
+// Newton iteration fails get status 1 and zero sensitivities.
+TrackedModes correct_modes(const Rotor& rotor, double omega,
+                           const Eigen::Ref<const VectorXd>& gains,
+                           const Eigen::Ref<const VectorXcd>& values,
+                           const Eigen::Ref<const MatrixXcd>& U);
+
+// Continues `from` to (omega1, gains1): per mode a first-order prediction from its
+// sensitivities (eq. 2-19 / 2-20, with the increments Delta k_m the paper means), a
+// Newton correction that also yields the sensitivities at the new point, and the
+// guard of continue_modes() with step halving (up to `max_halvings` times). Modes
+// that fail keep status 1 (or 2 for a collision) and their values from `from`;
+// callers fall back to a full solve for those.
+TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
+                         const Eigen::Ref<const VectorXd>& gains1,
+                         int max_halvings = 4);
+
 // Continues eigenpairs (values0, U0) known at (omega0, gains0) to (omega1, gains1)
 // without an eigen-solve: first-order prediction in speed and gains, Newton
 // correction, and a guard: a step is accepted only if Newton converged and the

@@ -49,7 +49,8 @@ add_library(ambopt_core STATIC
   cpp/src/refine.cpp
   cpp/src/lyapunov.cpp
   cpp/src/reduction.cpp
-  cpp/src/sensitivity.cpp)
+  cpp/src/sensitivity.cpp
+  cpp/src/objective.cpp)
 target_include_directories(ambopt_core PUBLIC cpp/include)
 target_link_libraries(ambopt_core PUBLIC Eigen3::Eigen)
 set_target_properties(ambopt_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
@@ -67,7 +68,8 @@ pybind11_add_module(_core
   cpp/bindings/bind_assembly.cpp
   cpp/bindings/bind_modal.cpp
   cpp/bindings/bind_reduction.cpp
-  cpp/bindings/bind_sensitivity.cpp)
+  cpp/bindings/bind_sensitivity.cpp
+  cpp/bindings/bind_objective.cpp)
 target_link_libraries(_core PRIVATE ambopt_core)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(_core PRIVATE -Wall -Wextra)

@@ -11,4 +11,5 @@ PYBIND11_MODULE(_core, m) {
   bind_modal(m);
   bind_reduction(m);
   bind_sensitivity(m);
+  bind_objective(m);
 }

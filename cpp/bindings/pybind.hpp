@@ -14,3 +14,4 @@ void bind_assembly(py::module_& m);
 void bind_modal(py::module_& m);
 void bind_reduction(py::module_& m);
 void bind_sensitivity(py::module_& m);
+void bind_objective(py::module_& m);

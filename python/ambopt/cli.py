@@ -6,6 +6,9 @@
     ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
+    ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
+                          [--kd ..] [--modes N] [--weights FILE] [--control C]
+                          [--z0 Z] [--max-iter N] [--json] [--plot DIR]
 
 MODEL is a built-in model name (``flywheel``) or a .toml/.json model file. Gains
 default to the model's nominal gains. Bad input ends with a one-line message on
@@ -24,6 +27,8 @@ import numpy as np
 
 from ambopt.errors import NumericalError
 from ambopt.model import builtin_models, load_model
+from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS, Weights
+from ambopt.optimize import METHODS, optimize
 from ambopt.system import RotorSystem
 
 __all__ = ["main"]
@@ -122,6 +127,42 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
     )
+
+    o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
+    common(o)
+    o.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
+    o.add_argument(
+        "--method",
+        choices=METHODS,
+        default="paper",
+        help="paper: the paper's steepest descent (default); armijo: with a "
+        "stability-safe line search; lbfgsb: scipy L-BFGS-B with gain bounds",
+    )
+    o.add_argument(
+        "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
+    )
+    o.add_argument(
+        "--weights",
+        metavar="FILE",
+        help=".toml/.json with S1, S2, T (diagonals or matrices; default: the "
+        "paper's S1 = diag(2e3, 1e4), S2 = diag(10, 50), T = diag(2e-5, 1e-4))",
+    )
+    o.add_argument(
+        "--control",
+        choices=CONTROL_CONVENTIONS,
+        default="kappa",
+        help="u = kappa (kp p + kd p') as eq. 3-1 (default) or as printed in 3-3",
+    )
+    o.add_argument(
+        "--z0",
+        choices=Z0_CONVENTIONS,
+        default="impulse",
+        help="Z0 = B_R B_R^* (unit impulses at the bearings, default) or I",
+    )
+    o.add_argument("--max-iter", type=int, default=1000, help="most iterations")
+    o.add_argument(
+        "--plot", metavar="DIR", help="write Figs. 5-7 (J, P and D gains) into DIR"
+    )
     return p
 
 
@@ -132,6 +173,9 @@ def _check_png(path: str | None) -> None:
 
 def _run(args: argparse.Namespace) -> None:
     system = load_model(args.model).assemble()
+    if args.command == "optimize":
+        _optimize(system, args)
+        return
     _check_png(getattr(args, "plot", None))
     if args.command == "reduce":
         _reduce(system, args)
@@ -214,6 +258,32 @@ def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
     )
     if args.plot:
         print(f"wrote {args.plot}")
+
+
+def _optimize(system: RotorSystem, args: argparse.Namespace) -> None:
+    weights = Weights.load(args.weights) if args.weights else None
+    result = optimize(
+        system,
+        args.speed,
+        args.kp,
+        args.kd,
+        method=args.method,
+        weights=weights,
+        n_modes=args.modes,
+        control=args.control,
+        z0=args.z0,
+        max_iter=args.max_iter,
+    )
+    paths = result.plot(args.plot) if args.plot else []
+    if args.json:
+        out = result.to_dict()
+        if paths:
+            out["plots"] = [str(p) for p in paths]
+        print(json.dumps(out, indent=2))
+        return
+    print(result.table())
+    for path in paths:
+        print(f"wrote {path}")
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:

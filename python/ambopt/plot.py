@@ -9,10 +9,11 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
+    from ambopt.optimize import OptimizationResult
     from ambopt.reduction import H2Table
     from ambopt.sensitivity import GainScan
 
-__all__ = ["plot_campbell", "plot_gain_scan", "plot_h2_table"]
+__all__ = ["plot_campbell", "plot_convergence", "plot_gain_scan", "plot_h2_table"]
 
 
 def _pyplot() -> Any:
@@ -149,3 +150,68 @@ def plot_gain_scan(
         if own:
             plt.close(axes[0].figure)
     return axes
+
+
+FIGURE_NAMES = (
+    "fig5_performance_index.png",
+    "fig6_p_gains.png",
+    "fig7_d_gains.png",
+)
+
+
+def plot_convergence(
+    result: OptimizationResult,
+    directory: str | Path,
+    reference: OptimizationResult | None = None,
+) -> list[Path]:
+    """Figures 5, 6, 7 of the paper: J, the P gains and the D gains vs iteration.
+
+    ``reference`` (e.g. a converged L-BFGS-B run) adds its final values as
+    horizontal lines. Returns the paths of the three PNGs written to ``directory``.
+    """
+    plt = _pyplot()
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    it = np.array([h["iteration"] for h in result.history])
+    J = np.array([h["J"] for h in result.history])
+    kp = np.array([h["kp"] for h in result.history])
+    kd = np.array([h["kd"] for h in result.history])
+    where = f"{result.method} method at {result.speed_rpm:g} rpm"
+    paths = [out / name for name in FIGURE_NAMES]
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=120)
+    ax.plot(it, J, "o-", ms=3.5, lw=1.6, label="J (eq. 3-4)")
+    if reference is not None:
+        ax.axhline(
+            reference.J, color="C3", ls="--", lw=1.2,
+            label=f"minimum ({reference.method}): {reference.J:.5g}",
+        )
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("performance index J")
+    ax.set_title(f"Performance index convergence, {where}")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    _finish(ax, paths[0], True)
+
+    for path, values, name, unit in (
+        (paths[1], kp, "P gain k_p", ""),
+        (paths[2], kd, "D gain k_d", " [s]"),
+    ):
+        fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=120)
+        for b in range(values.shape[1]):
+            ax.plot(
+                it, values[:, b], "o-", ms=3.5, lw=1.6, color=f"C{b}",
+                label=f"bearing {b + 1}",
+            )
+            if reference is not None:
+                final = (reference.kp if values is kp else reference.kd)[b]
+                ax.axhline(final, color=f"C{b}", ls="--", lw=1.0,
+                           label=f"bearing {b + 1}, minimum ({reference.method})")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(name + unit)
+        ax.set_title(f"{name.split()[0]}-gain convergence, {where}")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        _finish(ax, path, True)
+    del fig
+    return paths

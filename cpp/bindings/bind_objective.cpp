@@ -1,0 +1,57 @@
+#include "ambopt/objective.hpp"
+#include "ambopt/sensitivity.hpp"
+#include "pybind.hpp"
+
+using namespace ambopt;
+
+void bind_objective(py::module_& m) {
+  py::class_<TrackedModes>(m, "TrackedModes",
+                           "Retained eigenpairs with their sensitivities at one point "
+                           "(parameters: the gains, then Omega [rad/s])")
+      .def_readonly("omega", &TrackedModes::omega)
+      .def_readonly("gains", &TrackedModes::gains)
+      .def_readonly("values", &TrackedModes::values)
+      .def_readonly("vectors", &TrackedModes::vectors)
+      .def_readonly("dvalues", &TrackedModes::dvalues)
+      .def_readonly("dvectors", &TrackedModes::dvectors)
+      .def_readonly("status", &TrackedModes::status)
+      .def_readonly("steps", &TrackedModes::steps);
+  m.def(
+      "correct_modes",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         const Eigen::Ref<const VectorXcd>& values,
+         const Eigen::Ref<const MatrixXcd>& U) {
+        py::gil_scoped_release release;  // pure C++ on converted arguments
+        return correct_modes(rotor, omega, gains, values, U);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "U"_a,
+      "Newton-corrected eigenpairs with their sensitivities (status 0 ok)");
+  m.def(
+      "track_modes",
+      [](const Rotor& rotor, const TrackedModes& start, double omega,
+         const Eigen::Ref<const VectorXd>& gains, int max_halvings) {
+        py::gil_scoped_release release;
+        return track_modes(rotor, start, omega, gains, max_halvings);
+      },
+      "rotor"_a, "start"_a, "omega"_a, "gains"_a, "max_halvings"_a = 4,
+      "Continue TrackedModes to a new speed [rad/s] and gains (status 0 ok, 1 not "
+      "converged, 2 collision)");
+  m.def(
+      "performance_index",
+      [](const Rotor& rotor, const TrackedModes& modes,
+         const Eigen::Ref<const MatrixXd>& S1, const Eigen::Ref<const MatrixXd>& S2,
+         const Eigen::Ref<const MatrixXd>& T, bool kappa_in_control, bool impulse_z0,
+         bool gradient) {
+        const CostOptions options{S1, S2, T, kappa_in_control, impulse_z0};
+        CostValue v;
+        {
+          py::gil_scoped_release release;
+          v = performance_index(rotor, modes, options, gradient);
+        }
+        return py::make_tuple(v.J, v.gradient, v.max_real, v.unstable_mode);
+      },
+      "rotor"_a, "modes"_a, "S1"_a, "S2"_a, "T"_a, "kappa_in_control"_a = true,
+      "impulse_z0"_a = true, "gradient"_a = true,
+      "(J, dJ/dk, max Re lambda of the retained modes, unstable mode or -1); J is "
+      "inf when a retained mode is unstable (eq. 3-4 to 3-9)");
+}

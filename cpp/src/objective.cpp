@@ -1,0 +1,124 @@
+#include "ambopt/objective.hpp"
+
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+namespace ambopt {
+namespace {
+
+void check_weight(const char* name, const MatrixXd& W, Index nb) {
+  require_shape(name, W.rows(), W.cols(), nb, nb);
+  require_finite(name, W.data(), W.size());
+}
+
+// P_ij = -R_ij / (conj(lambda_i) + lambda_j): the solution of
+// A^* P + P A + R = 0 for A = diag(lambda) (eq. 3-5 and 3-9).
+MatrixXcd lyapunov_adjoint(const VectorXcd& lambda, const MatrixXcd& R) {
+  const Index r = lambda.size();
+  MatrixXcd P(r, r);
+  for (Index j = 0; j < r; ++j) {
+    for (Index i = 0; i < r; ++i)
+      P(i, j) = -R(i, j) / (std::conj(lambda(i)) + lambda(j));
+  }
+  return P;
+}
+
+// tr(X Z) without forming the product.
+Complex trace_product(const MatrixXcd& X, const MatrixXcd& Z) {
+  return X.cwiseProduct(Z.transpose()).sum();
+}
+
+}  // namespace
+
+CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
+                            const CostOptions& options, bool gradient) {
+  const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
+  const Index r = modes.values.size(), p = ng + 1;
+  check_weight("S1", options.S1, nb);
+  check_weight("S2", options.S2, nb);
+  check_weight("T", options.T, nb);
+  require_shape("vectors", modes.vectors.rows(), modes.vectors.cols(), n, r);
+  require_shape("dvalues", modes.dvalues.rows(), modes.dvalues.cols(), r, p);
+  require_shape("dvectors", modes.dvectors.rows(), modes.dvectors.cols(), n, r * p);
+  rotor.check_gains(modes.gains);
+  require_finite("values", modes.values.data(), r);
+  if (r == 0) throw InvalidArgument("performance index: no retained modes");
+
+  CostValue out;
+  const VectorXcd& lam = modes.values;
+  out.max_real = lam.real().maxCoeff(&out.unstable_mode);
+  if (!(out.max_real < 0.0)) {
+    // The integral (3-2) diverges: no Lyapunov solution (eq. 3-4 needs Hurwitz A_R).
+    out.J = std::numeric_limits<double>::infinity();
+    return out;
+  }
+  out.unstable_mode = -1;
+
+  // C_R (nb x r): eigenvectors at the bearings; Y = [C_R; C_R A_R].
+  MatrixXcd C(nb, r);
+  for (Index b = 0; b < nb; ++b) C.row(b) = modes.vectors.row(rotor.bearing_dof(b));
+  MatrixXcd Y(2 * nb, r);
+  Y.topRows(nb) = C;
+  Y.bottomRows(nb) = C * lam.asDiagonal();
+
+  // W = blockdiag(S1, S2) + G^T T G with u = G [p_b; p_b'].
+  VectorXd c(nb);  // force per unit gain and displacement
+  for (Index b = 0; b < nb; ++b) {
+    c(b) = options.kappa_in_control ? rotor.spec().bearings[b].kappa : 1.0;
+  }
+  MatrixXd G = MatrixXd::Zero(nb, 2 * nb);
+  for (Index b = 0; b < nb; ++b) {
+    G(b, b) = c(b) * modes.gains(b);
+    G(b, nb + b) = c(b) * modes.gains(nb + b);
+  }
+  MatrixXd W = G.transpose() * options.T * G;
+  W.topLeftCorner(nb, nb) += options.S1;
+  W.bottomRightCorner(nb, nb) += options.S2;
+
+  const MatrixXcd WY = W.cast<Complex>() * Y;
+  const MatrixXcd Q = Y.adjoint() * WY;          // Q_f (eq. 3-3)
+  const MatrixXcd P = lyapunov_adjoint(lam, Q);  // eq. 3-5
+  const MatrixXcd Z0 = options.impulse_z0 ? MatrixXcd(C.transpose() * C.conjugate())
+                                          : MatrixXcd::Identity(r, r);
+  out.J = trace_product(P, Z0).real();  // eq. 3-4 (P, Z0 Hermitian: tr is real)
+  if (!gradient) return out;
+
+  out.gradient.resize(ng);
+  MatrixXcd dC(nb, r), dY(2 * nb, r);
+  for (Index m = 0; m < ng; ++m) {
+    // Eigenpair sensitivities (eq. 2-23): dA_R = diag(dlambda), dC_R from du.
+    VectorXcd dlam(r);
+    for (Index k = 0; k < r; ++k) {
+      dlam(k) = modes.dvalues(k, m);
+      for (Index b = 0; b < nb; ++b) {
+        dC(b, k) = modes.dvectors(rotor.bearing_dof(b), k * p + m);
+      }
+    }
+    dY.topRows(nb) = dC;
+    dY.bottomRows(nb) = dC * lam.asDiagonal() + C * dlam.asDiagonal();
+    // dW = dG^T T G + G^T T dG; dG has one entry, c_b at (b, m).
+    const Index b = m % nb;
+    MatrixXd dG = MatrixXd::Zero(nb, 2 * nb);
+    dG(b, m) = c(b);
+    const MatrixXd TG = options.T * G;
+    const MatrixXd dW = dG.transpose() * TG + TG.transpose() * dG;
+    // dQ = dY^* W Y + Y^* W dY + Y^* dW Y
+    const MatrixXcd dYWY = dY.adjoint() * WY;
+    const MatrixXcd dQ = dYWY + dYWY.adjoint() + Y.adjoint() * dW.cast<Complex>() * Y;
+    // Eq. 3-9: A_R^* dP + dP A_R + (dA_R^* P + P dA_R + dQ) = 0.
+    const MatrixXcd R = dlam.conjugate().asDiagonal() * P + P * dlam.asDiagonal() + dQ;
+    const MatrixXcd dP = lyapunov_adjoint(lam, R);
+    // Eq. 3-7: dJ = tr(dP Z0 + P dZ0).
+    Complex dJ = trace_product(dP, Z0);
+    if (options.impulse_z0) {
+      const MatrixXcd dZ0 =
+          dC.transpose() * C.conjugate() + C.transpose() * dC.conjugate();
+      dJ += trace_product(P, dZ0);
+    }
+    out.gradient(m) = dJ.real();
+  }
+  return out;
+}
+
+}  // namespace ambopt

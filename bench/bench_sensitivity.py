@@ -3,13 +3,12 @@ and their growth with the number of elements (21, 210, 2100 of the same shaft)."
 
 from __future__ import annotations
 
+import ambopt
 import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
-
-import ambopt
 from ambopt import _core
 from ambopt.modal import Modes
 from ambopt.sensitivity import EigenSensitivities
@@ -39,8 +38,9 @@ def lowest_modes(system: ambopt.RotorSystem, n_modes: int = 10) -> Modes:
     B0 = scipy.sparse.bmat([[M, Z], [Z, -K]], format="csc")
     sigma = 1.0  # shift-invert: nu = 1 / (lambda - sigma) of (B0 - sigma A0)^-1 A0
     lu = scipy.sparse.linalg.splu((B0 - sigma * A0).tocsc())
-    op = scipy.sparse.linalg.LinearOperator(A0.shape, matvec=lambda x: lu.solve(A0 @ x),
-                                            dtype=complex)
+    op = scipy.sparse.linalg.LinearOperator(
+        A0.shape, matvec=lambda x: lu.solve(A0 @ x), dtype=complex
+    )
     nu, W = scipy.sparse.linalg.eigs(op, k=n_modes + 6)
     lam = sigma + 1.0 / nu
     n = system.n_dof
@@ -56,8 +56,9 @@ def lowest_modes(system: ambopt.RotorSystem, n_modes: int = 10) -> Modes:
     values, vectors = np.array(values), np.array(vectors).T
     whirl, number, order = (np.asarray(x) for x in _core.label_modes(values))
     order = order[:n_modes]
-    return Modes(SPEED, g, values[order], vectors[:, order], whirl[order],
-                 number[order])
+    return Modes(
+        SPEED, g, values[order], vectors[:, order], whirl[order], number[order]
+    )
 
 
 def dense_sensitivities(system, modes):
@@ -124,8 +125,10 @@ def test_ambopt_continuation(benchmark, elements):
     cont = benchmark(system.continue_modes, modes, *NEAR)
     if elements <= 210:
         full = system.modes(*NEAR).retained(n_modes=10)
-        assert np.abs(cont.eigenvalues - full.eigenvalues).max() < 1e-9 * np.abs(
-            full.eigenvalues).max()
+        assert (
+            np.abs(cont.eigenvalues - full.eigenvalues).max()
+            < 1e-9 * np.abs(full.eigenvalues).max()
+        )
 
 
 @pytest.mark.parametrize("elements", [21, 210])

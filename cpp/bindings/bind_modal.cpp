@@ -40,16 +40,17 @@ void bind_modal(py::module_& m) {
   m.def(
       "rotor_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-         bool vectors) {
+         bool vectors, Index max_modes) {
         ModalSolution s;
         {
           py::gil_scoped_release release;  // pure C++ on converted arguments
-          s = rotor_modes(rotor, omega, gains, vectors);
+          s = rotor_modes(rotor, omega, gains, vectors, max_modes);
         }
-        return py::make_tuple(s.values, s.vectors, s.whirl, s.number);
+        return py::make_tuple(s.values, s.vectors, s.whirl, s.number, s.max_real);
       },
-      "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true,
-      "(values, vectors, whirl, number) in label order at omega [rad/s]");
+      "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true, "max_modes"_a = -1,
+      "(values, vectors, whirl, number, max Re lambda of all modes) in label order "
+      "at omega [rad/s]; only the lowest max_modes when max_modes >= 0");
   m.def(
       "sweep_speeds",
       [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

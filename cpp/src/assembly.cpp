@@ -16,6 +16,19 @@ void SymBand::add(Index i, Index j, double v) {
   m_data(i - j, j) += v;
 }
 
+double SymBand::infinity_norm() const {
+  const Index n = size(), bw = bandwidth();
+  double best = 0.0;
+  for (Index i = 0; i < n; ++i) {
+    double row = 0.0;
+    for (Index j = std::max<Index>(0, i - bw); j <= std::min(n - 1, i + bw); ++j) {
+      row += std::abs((*this)(i, j));
+    }
+    best = std::max(best, row);
+  }
+  return best;
+}
+
 MatrixXd SymBand::dense() const {
   const Index n = size();
   MatrixXd A = MatrixXd::Zero(n, n);
@@ -120,6 +133,8 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
           "too large");
     }
   }
+  m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
+                      m_K.infinity_norm()};
 }
 
 void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {

@@ -28,6 +28,7 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
     throw InvalidArgument("bordered matrix: border vectors must match P's size");
   }
   m_pivot.resize(n);
+  m_inv_diag.resize(n);
   auto& ab = m_P.m_ab;
   // Pivot threshold: relative to the largest entry of P.
   // Magnitudes compared as |re| + |im| (no hypot in the inner loops).
@@ -62,16 +63,17 @@ BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>&
         std::swap(ab(kv + p - k, k), ab(kv + j - k, k));
       std::swap(m_col(p), m_col(j));
     }
-    const Complex pivot = ab(kv, j);
+    const Complex inv_pivot = 1.0 / ab(kv, j);
+    m_inv_diag(j) = inv_pivot;
     for (Index i = j + 1; i <= last_row; ++i) {
-      const Complex l = ab(kv + i - j, j) / pivot;
+      const Complex l = ab(kv + i - j, j) * inv_pivot;
       ab(kv + i - j, j) = l;
       for (Index k = j + 1; k <= last_col; ++k)
         ab(kv + i - k, k) -= l * ab(kv + j - k, k);
       m_col(i) -= l * m_col(j);
     }
     // Border row: eliminate its entry in column j with row j.
-    const Complex r = m_row(j) / pivot;
+    const Complex r = m_row(j) * inv_pivot;
     m_row(j) = r;
     for (Index k = j + 1; k <= last_col; ++k) m_row(k) -= r * ab(kv + j - k, k);
     corner -= r * m_col(j);
@@ -122,7 +124,7 @@ void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
       Complex s = f(j) - m_col(j) * y;
       const Index last_col = std::min(n - 1, j + kv);
       for (Index k = j + 1; k <= last_col; ++k) s -= ab(kv + j - k, k) * f(k);
-      f(j) = s / ab(kv, j);
+      f(j) = s * m_inv_diag(j);
     }
   }
 }

@@ -203,7 +203,8 @@ void require_dense_size(const Rotor& rotor) {
 }
 
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
-                          const Eigen::Ref<const VectorXd>& gains, bool vectors) {
+                          const Eigen::Ref<const VectorXd>& gains, bool vectors,
+                          Index max_modes) {
   require_dense_size(rotor);
   const MatrixXd M = rotor.M();
   const MatrixXcd D = rotor.D(omega, gains);
@@ -230,8 +231,16 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     refined[k] = true;
     return true;
   };
+  // The modes to refine: all, or the lowest max_modes in label order.
+  std::vector<Index> selected;
+  if (max_modes < 0 || max_modes >= m) {
+    for (Index k = 0; k < m; ++k) selected.push_back(k);
+  } else {
+    const ModeLabels first = label_modes(schur.values);
+    for (Index r = 0; r < max_modes; ++r) selected.push_back(first.order(r));
+  }
   const double zero = 1e-7 * schur.scale;
-  for (Index k = 0; k < m; ++k) {
+  for (const Index k : selected) {
     // A tiny eigenvalue is either genuine (it refines like any other) or the
     // defective double zero of a rigid-body mode (it cannot be refined).
     const bool tiny = std::abs(values(k)) <= zero;
@@ -268,8 +277,9 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   }
   // Two modes refined onto the same eigenvalue: one of them jumped branch. Keep
   // their Schur eigenvalues and dense eigenvectors instead.
-  for (Index k = 0; k < m; ++k) {
-    for (Index l = k + 1; l < m; ++l) {
+  for (const Index k : selected) {
+    for (const Index l : selected) {
+      if (l <= k) continue;
       const double size = std::max(std::abs(values(k)), 1.0);
       if (refined[k] && refined[l] && std::abs(values(k) - values(l)) < 1e-10 * size &&
           std::abs(schur.values(k) - schur.values(l)) > 1e-7 * size) {
@@ -284,7 +294,33 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       }
     }
   }
-  return in_label_order(values, vectors ? &U : nullptr);
+  ModalSolution out;
+  if (static_cast<Index>(selected.size()) == m) {
+    out = in_label_order(values, vectors ? &U : nullptr);
+  } else {
+    // Label order of the whole set (with the refined values), restricted to the
+    // selected modes.
+    std::vector<bool> chosen(m, false);
+    for (const Index k : selected) chosen[k] = true;
+    const ModeLabels labels = label_modes(values);
+    const Index r = static_cast<Index>(selected.size());
+    out.values.resize(r);
+    out.whirl.resize(r);
+    out.number.resize(r);
+    if (vectors) out.vectors.resize(n, r);
+    Index pos = 0;
+    for (Index i = 0; i < m; ++i) {
+      const Index src = labels.order(i);
+      if (!chosen[src]) continue;
+      out.values(pos) = values(src);
+      out.whirl(pos) = labels.whirl(src);
+      out.number(pos) = labels.number(src);
+      if (vectors) out.vectors.col(pos) = U.col(src);
+      ++pos;
+    }
+  }
+  out.max_real = values.real().maxCoeff();
+  return out;
 }
 
 SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

@@ -27,38 +27,16 @@ void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, LVector&
   }
 }
 
-double band_norm(const SymBand& S) {  // infinity norm
-  const Index n = S.size(), bw = S.bandwidth();
-  double best = 0.0;
-  for (Index i = 0; i < n; ++i) {
-    double row = 0.0;
-    for (Index j = std::max<Index>(0, i - bw); j <= std::min(n - 1, i + bw); ++j) {
-      row += std::abs(S(i, j));
-    }
-    best = std::max(best, row);
-  }
-  return best;
+// max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,
+// without the hypot calls.
+double max_mag(const Eigen::Ref<const VectorXcd>& z) {
+  return z.size() ? (z.real().cwiseAbs() + z.imag().cwiseAbs()).maxCoeff() : 0.0;
 }
 
 struct Pieces {  // everything the residual needs, at one speed and gains
   VectorXd kb, cb;
   double omega;
 };
-
-// y = S u in double.
-void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, VectorXcd& y) {
-  const MatrixXd& B = S.data();
-  const Index n = S.size(), bw = S.bandwidth();
-  y.setZero(n);
-  for (Index j = 0; j < n; ++j) {
-    for (Index d = 0; d <= bw && j + d < n; ++d) {
-      const double v = B(d, j);
-      const Index i = j + d;
-      y(i) += v * u(j);
-      if (d > 0) y(j) += v * u(i);
-    }
-  }
-}
 
 // r = P(lambda) u (long double), w = (2 lambda M + D) u and uMu = u^T M u. The
 // residual of a converged pair is a small difference of large terms; the largest by
@@ -68,21 +46,33 @@ void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, VectorXc
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, LVector& r, VectorXcd& w,
               Complex& uMu) {
-  const Index n = rotor.n_dof();
-  const Complex jw(0.0, -pc.omega);  // -j Omega
-  VectorXcd Mu, Cu, Gu;
-  band_apply(rotor.mass(), u, Mu);
-  band_apply(rotor.structural_damping(), u, Cu);
-  band_apply(rotor.gyroscopic(), u, Gu);
+  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
+  const MatrixXd& Mb = rotor.mass().data();
+  const MatrixXd& Cb = rotor.structural_damping().data();
+  const MatrixXd& Gb = rotor.gyroscopic().data();
+  // M u and D u = (Cc + Cb - j Omega G) u in one pass over the bands.
+  VectorXcd Mu = VectorXcd::Zero(n), Du = VectorXcd::Zero(n);
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) {
+      const Index i = j + d;
+      const double m = Mb(d, j);
+      const Complex c(Cb(d, j), -pc.omega * Gb(d, j));
+      Mu(i) += m * u(j);
+      Du(i) += c * u(j);
+      if (d > 0) {
+        Mu(j) += m * u(i);
+        Du(j) += c * u(i);
+      }
+    }
+  }
   r.setZero(n);
   band_apply(rotor.structural_stiffness(), u, r);
   for (Index b = 0; b < rotor.n_bearings(); ++b) {
     const Index i = rotor.bearing_dof(b);
     const LComplex ui(u(i).real(), u(i).imag());
-    Cu(i) += pc.cb(b) * u(i);
+    Du(i) += pc.cb(b) * u(i);
     r(i) += static_cast<long double>(pc.kb(b)) * ui;
   }
-  const VectorXcd Du = Cu + jw * Gu;  // D u = (Cc + Cb - j Omega G) u
   const VectorXcd rest = (lambda * lambda) * Mu + lambda * Du;
   for (Index i = 0; i < n; ++i) r(i) += LComplex(rest(i).real(), rest(i).imag());
   w = (2.0 * lambda) * Mu + Du;
@@ -163,13 +153,11 @@ double relative_residual(const Rotor& rotor, double omega,
   Complex uMu;
   residual(rotor, pc, lambda, u, r, w, uMu);
   const double a = std::abs(lambda);
-  const double normD = band_norm(rotor.structural_damping()) +
-                       std::abs(omega) * band_norm(rotor.gyroscopic()) +
+  const auto& nrm = rotor.norms();
+  const double normD = nrm.C + std::abs(omega) * nrm.G +
                        (pc.cb.size() ? pc.cb.cwiseAbs().maxCoeff() : 0.0);
-  const double normK = band_norm(rotor.structural_stiffness()) +
-                       (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
-  const double denom =
-      (a * a * band_norm(rotor.mass()) + a * normD + normK) * u.cwiseAbs().maxCoeff();
+  const double normK = nrm.K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
+  const double denom = (a * a * nrm.M + a * normD + normK) * u.cwiseAbs().maxCoeff();
   return to_double(r).cwiseAbs().maxCoeff() / denom;
 }
 
@@ -191,9 +179,9 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
   // Steps of tiny eigenvalues are measured against a floor of the problem's own
   // frequency scale sqrt(||K|| / ||M||): their absolute accuracy is what counts.
   const double lambda_floor =
-      1e-7 * std::sqrt((band_norm(rotor.structural_stiffness()) +
-                        (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
-                       band_norm(rotor.mass()));
+      1e-7 *
+      std::sqrt((rotor.norms().K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
+                rotor.norms().M);
   VectorXcd F(n + 1);
   for (int it = 1; it <= max_iter; ++it) {
     residual(rotor, pc, lam, x, r, w, uMu);
@@ -215,7 +203,7 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
     lam -= F(n);
     status.iterations = it;
     const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
-    const double step_u = F.head(n).cwiseAbs().maxCoeff() / x.cwiseAbs().maxCoeff();
+    const double step_u = max_mag(F.head(n)) / max_mag(x);
     if (step_lambda <= tol_lambda && step_u <= tol_vector) {
       status.converged = true;
       break;

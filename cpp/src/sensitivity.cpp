@@ -49,8 +49,8 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
 // Stopping rule of the corrector: relative steps below these leave the pair at
 // round-off after the step (Newton is quadratic), and the Jacobian they were solved
 // with is then within 1e-9 of the converged point, so are the sensitivities.
-constexpr double kTrackTolLambda = 1e-9;
-constexpr double kTrackTolVector = 1e-6;
+constexpr double kTrackTolLambda = 1e-12;
+constexpr double kTrackTolVector = 1e-9;
 
 struct PairState {
   Complex lambda;

@@ -72,9 +72,17 @@ def label_modes(
     values: NDArray[np.complex128],
 ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32]]: ...
 def rotor_modes(
-    rotor: Rotor, omega: float, gains: NDArray[np.float64], vectors: bool = True
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    vectors: bool = True,
+    max_modes: int = -1,
 ) -> tuple[
-    NDArray[np.complex128], NDArray[np.complex128], NDArray[np.int32], NDArray[np.int32]
+    NDArray[np.complex128],
+    NDArray[np.complex128],
+    NDArray[np.int32],
+    NDArray[np.int32],
+    float,
 ]: ...
 def sweep_speeds(
     rotor: Rotor, omegas: NDArray[np.float64], gains: NDArray[np.float64]

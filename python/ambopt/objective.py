@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.modal import check_count
+from ambopt.modal import check_count, mode_labels
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -41,7 +41,13 @@ if TYPE_CHECKING:
     from ambopt.modal import Modes
     from ambopt.system import Gains, RotorSystem
 
-__all__ = ["CONTROL_CONVENTIONS", "Evaluation", "PerformanceIndex", "Weights", "Z0_CONVENTIONS"]
+__all__ = [
+    "CONTROL_CONVENTIONS",
+    "Z0_CONVENTIONS",
+    "Evaluation",
+    "PerformanceIndex",
+    "Weights",
+]
 
 RPM = math.pi / 30.0  # rad/s per rpm
 CONTROL_CONVENTIONS = ("kappa", "printed")
@@ -186,19 +192,26 @@ class Evaluation:
     reason : str
         Empty for a stable point; otherwise which mode is unstable.
     modes : Modes
-        The retained modes at these gains.
+        The retained modes at these gains, in label order.
+    tracked : _core.TrackedModes
+        The same eigenpairs with their sensitivities, as the core holds them.
     """
 
+    speed_rpm: float
     gains: np.ndarray
     J: float
     gradient: np.ndarray | None
     max_real: float
     reason: str
-    modes: Modes = field(repr=False)
+    tracked: Any = field(repr=False)
 
     @property
     def stable(self) -> bool:
         return math.isfinite(self.J)
+
+    @property
+    def modes(self) -> Modes:
+        return _modes_of(self.speed_rpm, self.gains, self.tracked)
 
 
 class PerformanceIndex:
@@ -270,12 +283,14 @@ class PerformanceIndex:
         self.n_full_solves = 0  # full eigen-solves (the start and fallbacks)
         self._omega = self.speed_rpm * RPM
         start = system.gains(kp, kd)
-        modes = system.modes(self.speed_rpm, start[: system.n_bearings], start[system.n_bearings :])
+        values, vectors, _, _, max_real = _core.rotor_modes(
+            system._core, self._omega, start, True, self.n_modes
+        )
         self.n_full_solves += 1
-        modes = modes.retained(n_modes=self.n_modes)
-        assert modes.vectors is not None
+        #: largest Re lambda of all modes of the full model at the start gains
+        self.start_max_real_full = float(max_real)
         self._anchor = _core.correct_modes(
-            system._core, self._omega, start, modes.eigenvalues, modes.vectors
+            system._core, self._omega, start, values, vectors
         )
         self._cache: dict[bytes, Evaluation] = {}  # recent evaluations by gains
 
@@ -313,22 +328,24 @@ class PerformanceIndex:
             self.z0 == "impulse",
             True,
         )
-        modes = _modes_of(self.speed_rpm, g, tracked)
         self.n_evaluations += 1
         if math.isfinite(J):
             reason = ""
             self._anchor = tracked
             gradient: np.ndarray | None = np.asarray(grad)
         else:
+            whirl, number, _ = _core.label_modes(tracked.values)
             k = int(unstable)
             lam = complex(tracked.values[k])
-            label = modes.labels[int(np.argmin(np.abs(modes.eigenvalues - lam)))]
+            label = mode_labels(np.asarray(whirl), np.asarray(number))[k]
             reason = (
                 f"retained mode {label} is unstable (Re lambda = {lam.real:.6g} "
                 f"1/s >= 0) at gains {g.tolist()}"
             )
             gradient = None
-        ev = Evaluation(g, float(J), gradient, float(max_real), reason, modes)
+        ev = Evaluation(
+            self.speed_rpm, g, float(J), gradient, float(max_real), reason, tracked
+        )
         if len(self._cache) >= 16:
             self._cache.pop(next(iter(self._cache)))
         self._cache[g.tobytes()] = ev
@@ -345,7 +362,7 @@ class PerformanceIndex:
         # takes the eigenpair nearest its first-order prediction that no other
         # retained mode holds.
         nb = self.system.n_bearings
-        full = self.system.modes(self.speed_rpm, g[:nb], g[nb:])
+        full = self.system.modes(self.speed_rpm, g[:nb], g[nb:])  # all modes
         self.n_full_solves += 1
         assert full.vectors is not None
         anchor = self._anchor
@@ -400,9 +417,7 @@ class PerformanceIndex:
     def full_max_real(self, x: Sequence[float] | np.ndarray) -> float:
         """Largest Re lambda of all modes of the full FE model at gains x [1/s]."""
         g = self.check_gains(x)
-        values, _, _ = _core.sweep_speeds(
-            self.system._core, np.array([self._omega]), g
-        )
+        values, _, _ = _core.sweep_speeds(self.system._core, np.array([self._omega]), g)
         self.n_full_solves += 1
         return float(np.asarray(values).real.max())
 

@@ -243,7 +243,7 @@ def optimize(
     )
     nb = system.n_bearings
     g0 = system.gains(kp, kd)
-    full0 = objective.full_max_real(g0)
+    full0 = objective.start_max_real_full
     start = objective.evaluate(g0)
     if not start.stable:
         raise UnstableSystemError(f"start gains are unstable: {start.reason}")
@@ -358,7 +358,7 @@ def _armijo(
         t = min(2.0 * t, 1e6)  # try a longer step than the last accepted one
         for _ in range(60):
             new = f.evaluate(ev.gains + t * d)
-            if new.stable and new.J <= ev.J + 1e-4 * t * slope:
+            if new.stable and ev.J + 1e-4 * t * slope >= new.J:
                 break
             t *= 0.5
         else:

@@ -183,7 +183,10 @@ def plot_convergence(
     ax.plot(it, J, "o-", ms=3.5, lw=1.6, label="J (eq. 3-4)")
     if reference is not None:
         ax.axhline(
-            reference.J, color="C3", ls="--", lw=1.2,
+            reference.J,
+            color="C3",
+            ls="--",
+            lw=1.2,
             label=f"minimum ({reference.method}): {reference.J:.5g}",
         )
     ax.set_xlabel("iteration")
@@ -200,13 +203,23 @@ def plot_convergence(
         fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=120)
         for b in range(values.shape[1]):
             ax.plot(
-                it, values[:, b], "o-", ms=3.5, lw=1.6, color=f"C{b}",
+                it,
+                values[:, b],
+                "o-",
+                ms=3.5,
+                lw=1.6,
+                color=f"C{b}",
                 label=f"bearing {b + 1}",
             )
             if reference is not None:
                 final = (reference.kp if values is kp else reference.kd)[b]
-                ax.axhline(final, color=f"C{b}", ls="--", lw=1.0,
-                           label=f"bearing {b + 1}, minimum ({reference.method})")
+                ax.axhline(
+                    final,
+                    color=f"C{b}",
+                    ls="--",
+                    lw=1.0,
+                    label=f"bearing {b + 1}, minimum ({reference.method})",
+                )
         ax.set_xlabel("iteration")
         ax.set_ylabel(name + unit)
         ax.set_title(f"{name.split()[0]}-gain convergence, {where}")

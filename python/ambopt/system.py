@@ -186,10 +186,13 @@ class RotorSystem:
         speed_rpm: float = 0.0,
         kp: Gains | None = None,
         kd: Gains | None = None,
+        n_modes: int | None = None,
     ) -> Modes:
         """All modes at a speed [rpm] and gains, labelled 1B, 1F, 2B, ...
 
-        Eigenvectors are normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13).
+        Eigenvectors are normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13). With
+        ``n_modes`` only the lowest ``n_modes`` in label order are computed to full
+        accuracy and returned (faster; the same as ``modes().retained(n_modes)``).
 
         Raises
         ------
@@ -201,8 +204,11 @@ class RotorSystem:
 
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
-        values, vectors, whirl, number = _core.rotor_modes(
-            self._core, speed * RPM, g, True
+        count = (
+            -1 if n_modes is None else check_count("n_modes", n_modes, 2 * self.n_dof)
+        )
+        values, vectors, whirl, number, _ = _core.rotor_modes(
+            self._core, speed * RPM, g, True, count
         )
         return Modes(speed, g, values, vectors, whirl, number)
 
@@ -217,7 +223,9 @@ class RotorSystem:
 
         speed = _speed(speed_rpm)
         g = self.gains(kp, kd)
-        values, _, whirl, number = _core.rotor_modes(self._core, speed * RPM, g, False)
+        values, _, whirl, number, _ = _core.rotor_modes(
+            self._core, speed * RPM, g, False
+        )
         return Modes(speed, g, values, None, whirl, number)
 
     def campbell(

@@ -40,6 +40,7 @@ class SymBand {
   }
   const MatrixXd& data() const { return m_data; }
   MatrixXd dense() const;
+  double infinity_norm() const;
 
  private:
   MatrixXd m_data;
@@ -76,6 +77,11 @@ class Rotor {
   const SymBand& structural_damping() const { return m_C; }
   const SymBand& gyroscopic() const { return m_G; }
   const SymBand& structural_stiffness() const { return m_K; }
+  // Infinity norms of Mc, Cc, G, Kc (computed once).
+  struct BandNorms {
+    double M, C, G, K;
+  };
+  const BandNorms& norms() const { return m_norms; }
 
   // DOF index of bearing b's displacement.
   Index bearing_dof(Index b) const { return 2 * m_spec.bearings[b].node; }
@@ -96,6 +102,7 @@ class Rotor {
  private:
   RotorSpec m_spec;
   SymBand m_M, m_C, m_G, m_K;
+  BandNorms m_norms{};
 };
 
 }  // namespace ambopt

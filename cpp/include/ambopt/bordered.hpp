@@ -53,6 +53,7 @@ class BorderedBandLU {
  private:
   ComplexBand m_P;          // L multipliers below, U on and above the diagonal
   Eigen::VectorXi m_pivot;  // row swapped with row j at step j
+  VectorXcd m_inv_diag;     // 1 / U(j, j), j < n - 1
   VectorXcd m_col;          // border column, transformed
   VectorXcd m_row;          // border row multipliers (first n-1 entries)
   Eigen::Matrix2cd m_last;  // final 2x2 block

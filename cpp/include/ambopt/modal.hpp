@@ -68,14 +68,20 @@ void require_dense_size(const Rotor& rotor);
 // defective double zero of a rigid-body mode of a rotor free in some direction
 // (the Schur form resolves it only to ~sqrt(eps) s): it is returned as exactly 0,
 // and with `vectors` true it raises NumericalError (it cannot be normalized).
+// With `max_modes` >= 0 only the lowest max_modes modes in label order (chosen by
+// their Schur eigenvalues) are refined and returned; max_real is always the largest
+// Re lambda of all modes (the full model's stability margin, from the Schur
+// eigenvalues of the modes not refined).
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)
   VectorXi whirl;
   VectorXi number;
+  double max_real = 0.0;
 };
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
-                          const Eigen::Ref<const VectorXd>& gains, bool vectors);
+                          const Eigen::Ref<const VectorXd>& gains, bool vectors,
+                          Index max_modes = -1);
 
 // Eigenvalues (label order) at many speeds [rad/s] for a Campbell diagram:
 // values(s, k), whirl(s, k) and number(s, k) of mode k at speed s. These are the

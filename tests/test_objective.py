@@ -250,7 +250,7 @@ def test_weights_files(tmp_path):
         Weights.load(tmp_path / "bad2.json")
     with pytest.raises(ValueError, match="does not exist"):
         Weights.load(tmp_path / "none.toml")
-    with pytest.raises(ValueError, match=".toml or .json"):
+    with pytest.raises(ValueError, match=r"\.toml or \.json"):
         Weights.load(tmp_path / "w.txt")
 
 

@@ -92,7 +92,7 @@ def test_armijo_never_steps_into_instability(flywheel_system):
 
 
 def test_unstable_start_gains_are_a_clear_error(flywheel_system):
-    with pytest.raises(UnstableSystemError, match="start gains are unstable.*1F"):
+    with pytest.raises(UnstableSystemError, match=r"start gains are unstable.*1F"):
         optimize(flywheel_system, 5000.0, kp=[0.2, 0.4])
     assert issubclass(UnstableSystemError, ValueError)
 

@@ -15,7 +15,8 @@ void bind_objective(py::module_& m) {
       .def_readonly("dvalues", &TrackedModes::dvalues)
       .def_readonly("dvectors", &TrackedModes::dvectors)
       .def_readonly("status", &TrackedModes::status)
-      .def_readonly("steps", &TrackedModes::steps);
+      .def_readonly("steps", &TrackedModes::steps)
+      .def_readonly("iterations", &TrackedModes::iterations);
   m.def(
       "correct_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

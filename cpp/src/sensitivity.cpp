@@ -48,7 +48,7 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
 
 // Stopping rule of the corrector: relative steps below these leave the pair at
 // round-off after the step (Newton is quadratic), and the Jacobian they were solved
-// with is then within 1e-9 of the converged point, so are the sensitivities.
+// with is then within 1e-12 of the converged point, so are the sensitivities.
 constexpr double kTrackTolLambda = 1e-12;
 constexpr double kTrackTolVector = 1e-9;
 
@@ -62,10 +62,11 @@ struct PairState {
 // Newton from (lambda, u) at (omega, gains), then the sensitivities from the same
 // Jacobian. False if Newton fails.
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
-                  PairState& st) {
+                  PairState& st, int& iterations) {
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
+  iterations += np.status.iterations;
   if (!np.status.converged) return false;
   MatrixXcd rhs = sensitivity_rhs(rotor, np.lambda_j, np.u_j, true, 2.0);
   try {
@@ -103,6 +104,7 @@ TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gai
   out.dvectors = MatrixXcd::Zero(n, m * p);
   out.status = VectorXi::Zero(m);
   out.steps = VectorXi::Zero(m);
+  out.iterations = VectorXi::Zero(m);
   return out;
 }
 
@@ -138,7 +140,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
   TrackedModes out = empty_tracked(rotor, omega, gains, m);
   for (Index k = 0; k < m; ++k) {
     PairState st{values(k), U.col(k), {}, {}};
-    if (correct_pair(rotor, omega, gains, st)) {
+    if (correct_pair(rotor, omega, gains, st, out.iterations(k))) {
       fix_sign_with(st);
       store(out, k, st);
     } else {
@@ -186,7 +188,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
         st.lambda = predicted;
         st.u += st.du * delta.cast<Complex>();
         try {
-          ok = correct_pair(rotor, w1, g1, st);
+          ok = correct_pair(rotor, w1, g1, st, out.iterations(k));
         } catch (const NumericalError&) {
           ok = false;
         }

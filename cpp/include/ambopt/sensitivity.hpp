@@ -40,7 +40,8 @@ struct TrackedModes {
   MatrixXcd dvalues;   // d lambda_k / d param_m (r x (n_gains + 1))
   MatrixXcd dvectors;  // d u_k / d param_m in column k (n_gains + 1) + m
   VectorXi status;     // 0 ok, 1 not converged, 2 collision (see continue_modes)
-  VectorXi steps;      // substeps used per mode (track_modes)
+  VectorXi steps;       // substeps used per mode (track_modes)
+  VectorXi iterations;  // Newton iterations per mode, all substeps
 };
 
 // Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes

@@ -38,52 +38,6 @@ struct Pieces {  // everything the residual needs, at one speed and gains
   double omega;
 };
 
-// r = P(lambda) u (long double), w = (2 lambda M + D) u and uMu = u^T M u. The
-// residual of a converged pair is a small difference of large terms; the largest by
-// far are those of Kc u (entries ~EI / l^3, 1e10 and more, against bearing
-// stiffnesses ~1e5 N/m and lambda^2 M of the low modes), so Kc u is accumulated in
-// long double and the smaller terms in double.
-void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
-              const Eigen::Ref<const VectorXcd>& u, LVector& r, VectorXcd& w,
-              Complex& uMu) {
-  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
-  const MatrixXd& Mb = rotor.mass().data();
-  const MatrixXd& Cb = rotor.structural_damping().data();
-  const MatrixXd& Gb = rotor.gyroscopic().data();
-  // M u and D u = (Cc + Cb - j Omega G) u in one pass over the bands.
-  VectorXcd Mu = VectorXcd::Zero(n), Du = VectorXcd::Zero(n);
-  for (Index j = 0; j < n; ++j) {
-    for (Index d = 0; d <= bw && j + d < n; ++d) {
-      const Index i = j + d;
-      const double m = Mb(d, j);
-      const Complex c(Cb(d, j), -pc.omega * Gb(d, j));
-      Mu(i) += m * u(j);
-      Du(i) += c * u(j);
-      if (d > 0) {
-        Mu(j) += m * u(i);
-        Du(j) += c * u(i);
-      }
-    }
-  }
-  r.setZero(n);
-  band_apply(rotor.structural_stiffness(), u, r);
-  for (Index b = 0; b < rotor.n_bearings(); ++b) {
-    const Index i = rotor.bearing_dof(b);
-    const LComplex ui(u(i).real(), u(i).imag());
-    Du(i) += pc.cb(b) * u(i);
-    r(i) += static_cast<long double>(pc.kb(b)) * ui;
-  }
-  const VectorXcd rest = (lambda * lambda) * Mu + lambda * Du;
-  for (Index i = 0; i < n; ++i) r(i) += LComplex(rest(i).real(), rest(i).imag());
-  w = (2.0 * lambda) * Mu + Du;
-  uMu = (u.transpose() * Mu)(0);
-}
-
-Pieces pieces(const Rotor& rotor, double omega,
-              const Eigen::Ref<const VectorXd>& gains) {
-  return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega};
-}
-
 VectorXcd to_double(const LVector& v) {
   VectorXcd out(v.size());
   for (Index i = 0; i < v.size(); ++i) {
@@ -93,6 +47,68 @@ VectorXcd to_double(const LVector& v) {
   return out;
 }
 
+// r = P(lambda) u, w = (2 lambda M + D) u and uMu = u^T M u. The residual of a
+// converged pair is a small difference of large terms; the largest by far are those
+// of Kc u (entries ~EI / l^3, 1e10 and more, against bearing stiffnesses ~1e5 N/m
+// and lambda^2 M of the low modes), so with `extended` Kc u is accumulated in long
+// double (the smaller terms always in double). Without it (derivative_products(),
+// which needs only w and uMu) everything is double.
+void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
+              const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
+              VectorXcd& w, Complex& uMu) {
+  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
+  const MatrixXd& Mb = rotor.mass().data();
+  const MatrixXd& Cb = rotor.structural_damping().data();
+  const MatrixXd& Gb = rotor.gyroscopic().data();
+  const MatrixXd& Kb = rotor.structural_stiffness().data();
+  // M u, D u = (Cc + Cb - j Omega G) u (and Kc u) in one pass over the bands.
+  VectorXcd Mu = VectorXcd::Zero(n), Du = VectorXcd::Zero(n), Ku = VectorXcd::Zero(n);
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) {
+      const Index i = j + d;
+      const double m = Mb(d, j), k = extended ? 0.0 : Kb(d, j);
+      const Complex c(Cb(d, j), -pc.omega * Gb(d, j));
+      Mu(i) += m * u(j);
+      Du(i) += c * u(j);
+      Ku(i) += k * u(j);
+      if (d > 0) {
+        Mu(j) += m * u(i);
+        Du(j) += c * u(i);
+        Ku(j) += k * u(i);
+      }
+    }
+  }
+  for (Index b = 0; b < rotor.n_bearings(); ++b) {
+    const Index i = rotor.bearing_dof(b);
+    Du(i) += pc.cb(b) * u(i);
+  }
+  r = (lambda * lambda) * Mu + lambda * Du;
+  if (extended) {
+    LVector rl = LVector::Zero(n);
+    band_apply(rotor.structural_stiffness(), u, rl);
+    for (Index b = 0; b < rotor.n_bearings(); ++b) {
+      const Index i = rotor.bearing_dof(b);
+      rl(i) += static_cast<long double>(pc.kb(b)) * LComplex(u(i).real(), u(i).imag());
+    }
+    for (Index i = 0; i < n; ++i) rl(i) += LComplex(r(i).real(), r(i).imag());
+    r = to_double(rl);
+  } else {
+    for (Index b = 0; b < rotor.n_bearings(); ++b) {
+      const Index i = rotor.bearing_dof(b);
+      Ku(i) += pc.kb(b) * u(i);
+    }
+    r += Ku;
+  }
+  w = (2.0 * lambda) * Mu + Du;
+  uMu = (u.transpose() * Mu)(0);
+}
+
+Pieces pieces(const Rotor& rotor, double omega,
+              const Eigen::Ref<const VectorXd>& gains) {
+  return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega};
+}
+
+
 }  // namespace
 
 void derivative_products(const Rotor& rotor, double omega,
@@ -100,8 +116,8 @@ void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
                          Complex& uMu) {
   const Pieces pc = pieces(rotor, omega, gains);
-  LVector r;
-  residual(rotor, pc, lambda, u, r, w, uMu);
+  VectorXcd r;
+  residual(rotor, pc, lambda, u, false, r, w, uMu);
 }
 
 ComplexBand pencil(const Rotor& rotor, double omega,
@@ -148,23 +164,24 @@ double relative_residual(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u) {
   const Pieces pc = pieces(rotor, omega, gains);
-  LVector r;
-  VectorXcd w;
+  VectorXcd r, w;
   Complex uMu;
-  residual(rotor, pc, lambda, u, r, w, uMu);
+  residual(rotor, pc, lambda, u, true, r, w, uMu);
   const double a = std::abs(lambda);
   const auto& nrm = rotor.norms();
   const double normD = nrm.C + std::abs(omega) * nrm.G +
                        (pc.cb.size() ? pc.cb.cwiseAbs().maxCoeff() : 0.0);
   const double normK = nrm.K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
   const double denom = (a * a * nrm.M + a * normD + normK) * u.cwiseAbs().maxCoeff();
-  return to_double(r).cwiseAbs().maxCoeff() / denom;
+  return r.cwiseAbs().maxCoeff() / denom;
 }
 
-NewtonPair newton_pair(const Rotor& rotor, double omega,
-                       const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
-                       VectorXcd& u, int max_iter, double tol_lambda,
-                       double tol_vector) {
+namespace {
+
+NewtonPair newton_iteration(const Rotor& rotor, double omega,
+                            const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                            VectorXcd& u, int max_iter, double tol_lambda,
+                            double tol_vector, bool checked) {
   const Index n = rotor.n_dof();
   require_shape("u", u.rows(), u.cols(), n, 1);
   const Pieces pc = pieces(rotor, omega, gains);
@@ -172,8 +189,7 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
   VectorXcd x = u;
   NewtonPair out;
   RefineStatus& status = out.status;
-  LVector r;
-  VectorXcd w;
+  VectorXcd r, w;
   Complex uMu;
   double last_step = std::numeric_limits<double>::infinity();
   // Steps of tiny eigenvalues are measured against a floor of the problem's own
@@ -184,15 +200,22 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
                 rotor.norms().M);
   VectorXcd F(n + 1);
   for (int it = 1; it <= max_iter; ++it) {
-    residual(rotor, pc, lam, x, r, w, uMu);
+    // Always in extended precision: with a double residual the rigid-body modes
+    // stall near 1e-9 and take more iterations.
+    residual(rotor, pc, lam, x, true, r, w, uMu);
     // F = [P u; u^T (2 lambda M + D) u - 1]
-    F.head(n) = to_double(r);
+    F.head(n) = r;
     F(n) = (x.transpose() * w)(0) - 1.0;
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
     out.jacobian.reset();
     try {
       out.jacobian.emplace(pencil(rotor, omega, gains, lam), w, 2.0 * w, 2.0 * uMu);
-      out.jacobian->solve(F);
+      // A Newton correction needs no residual check of its own: the next
+      // residual (long double near the end) judges the iterate, and the stopping
+      // rule only accepts tiny steps. A band factorization that cannot be trusted
+      // shows up as a Newton failure; newton_pair() then runs again with checked
+      // solves.
+      out.jacobian->solve(F, checked);
     } catch (const NumericalError&) {
       out.jacobian.reset();
       return out;
@@ -225,6 +248,22 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
   }
   lambda = lam;
   u = x;
+  return out;
+}
+
+}  // namespace
+
+NewtonPair newton_pair(const Rotor& rotor, double omega,
+                       const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                       VectorXcd& u, int max_iter, double tol_lambda,
+                       double tol_vector) {
+  NewtonPair out = newton_iteration(rotor, omega, gains, lambda, u, max_iter,
+                                    tol_lambda, tol_vector, false);
+  if (out.status.converged) return out;
+  const int spent = out.status.iterations;
+  out = newton_iteration(rotor, omega, gains, lambda, u, max_iter, tol_lambda,
+                         tol_vector, true);
+  out.status.iterations += spent;
   return out;
 }
 

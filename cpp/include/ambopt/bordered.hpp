@@ -72,8 +72,10 @@ class BorderedSolver {
   BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                  const Eigen::Ref<const VectorXcd>& c, Complex d);
   Index size() const { return m_P.size(); }  // n (B is n + 1 square)
-  // Solves B X = rhs for each column of rhs ((n + 1) x k), in place.
-  void solve(Eigen::Ref<MatrixXcd> rhs) const;
+  // Solves B X = rhs for each column of rhs ((n + 1) x k), in place. With
+  // `checked` false the residual check (and with it the refinement and the dense
+  // fallback) is skipped whenever the band factorization succeeded.
+  void solve(Eigen::Ref<MatrixXcd> rhs, bool checked = true) const;
 
  private:
   MatrixXcd residual(const MatrixXcd& x, const MatrixXcd& f) const;

@@ -44,9 +44,10 @@ def test_paper_method_follows_its_update_and_stopping_rule(flywheel_system, pape
 
 
 def test_paper_method_uses_continuation_not_full_solves(paper_run):
-    # the start (which also gives the full model's stability there) and the full
-    # model's stability at the end
-    assert paper_run.full_solves == 2
+    # only the start; the full model's stability at the end is certified by the
+    # energy argument
+    assert paper_run.full_solves == 1
+    assert paper_run.stable_full and paper_run.max_real_full is None
     assert paper_run.evaluations == paper_run.iterations + 1
 
 
@@ -71,7 +72,7 @@ def test_safe_methods_decrease_J_monotonically_to_one_minimum(
     assert r.converged
     J = np.array([h["J"] for h in r.history])
     assert np.all(np.diff(J) <= 0)
-    assert r.max_real < 0 and r.max_real_full < 0
+    assert r.max_real < 0 and r.stable_full
     # a stationary point: the gradient is tiny in relative terms
     assert np.abs(r.gradient * r.gains).max() <= 1e-4 * r.J
     assert pytest.approx(minimum.J, rel=1e-7) == r.J
@@ -89,6 +90,39 @@ def test_armijo_never_steps_into_instability(flywheel_system):
     assert safe.converged
     J = np.array([h["J"] for h in safe.history])
     assert np.all(np.isfinite(J)) and np.all(np.diff(J) <= 0)
+
+
+def test_full_margin_and_the_energy_certificate(flywheel_system):
+    r = optimize(flywheel_system, 5000.0, method="paper", full_margin=True)
+    assert r.stable_full and r.max_real_full is not None
+    # all modes of the full model at the final gains, from a dense solve
+    full = flywheel_system.eigenvalues(5000.0, r.kp, r.kd).eigenvalues
+    assert r.max_real_full == pytest.approx(full.real.max(), rel=1e-6)
+    assert r.max_real_full < 0
+    # the certificate: K positive definite and kd >= 0
+    assert flywheel_system.energy_stable([0.26, 0.26], [0.0, 0.0])
+    assert not flywheel_system.energy_stable([0.24, 0.4], [0.001, 0.001])
+    assert not flywheel_system.energy_stable([0.4, 0.4], [-1e-6, 0.001])
+
+
+@pytest.mark.parametrize("speed", [0.0, 5000.0, 20000.0])
+@pytest.mark.parametrize(
+    "gains", [(0.26, 0.3, 0.0, 0.0005), (0.4, 0.4, 0.001, 0.001), (2.0, 0.5, 0.01, 0.0)]
+)
+def test_energy_certificate_holds_for_every_mode(flywheel_system, speed, gains):
+    """Re lambda <= 0 for all 88 modes whenever the certificate says so, and the
+    closed form Re lambda = -|l|^2 u^* C u / (|l|^2 u^* M u + u^* K u)."""
+    kp, kd = gains[:2], gains[2:]
+    assert flywheel_system.energy_stable(kp, kd)
+    modes = flywheel_system.modes(speed, kp, kd)
+    assert modes.eigenvalues.real.max() <= 1e-9 * np.abs(modes.eigenvalues).max()
+    M, D, K = flywheel_system.matrices(speed, kp, kd)
+    C = D.real  # Cc + Cb; the gyroscopic part is -j Omega G
+    for lam, u in list(zip(modes.eigenvalues, modes.vectors.T))[:20]:
+        uh = u.conj()
+        a2 = abs(lam) ** 2
+        sigma = -a2 * (uh @ C @ u).real / (a2 * (uh @ M @ u).real + (uh @ K @ u).real)
+        assert lam.real == pytest.approx(sigma, rel=1e-6, abs=1e-9 * abs(lam))
 
 
 def test_unstable_start_gains_are_a_clear_error(flywheel_system):

@@ -93,6 +93,8 @@ void bind_assembly(py::module_& m) {
            "D = Cc + Cb(kd) - j omega G (eq. 2-11), omega in rad/s")
       .def("K", &Rotor::K, "gains"_a, "K = Kc + Kb(kp) (eq. 2-11)")
       .def("bearing_stiffness", &Rotor::bearing_stiffness, "gains"_a)
+      .def("energy_stable", &Rotor::energy_stable, "gains"_a,
+           "K positive definite and C positive semi-definite: no mode grows")
       .def("bearing_damping", &Rotor::bearing_damping, "gains"_a)
       .def("gain_dof", &Rotor::gain_dof, "m"_a)
       .def("gain_derivative", &Rotor::gain_derivative, "m"_a);

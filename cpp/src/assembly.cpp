@@ -1,5 +1,6 @@
 #include "ambopt/assembly.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <sstream>
@@ -155,6 +156,33 @@ VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const
     k(b) = brg.position_stiffness + brg.kappa * gains(b);
   }
   return k;
+}
+
+bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
+  const VectorXd c = bearing_damping(gains);
+  if (m_spec.structural_damping < 0.0 || (c.size() && c.minCoeff() < 0.0)) return false;
+  // Band Cholesky of K = Kc + diag(k_y + kappa kp): K is positive definite iff every
+  // pivot is positive.
+  const VectorXd k = bearing_stiffness(gains);
+  const Index n = n_dof(), bw = m_K.bandwidth();
+  MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
+  for (Index b = 0; b < n_bearings(); ++b) L(0, bearing_dof(b)) += k(b);
+  const double floor = 1e-14 * m_norms.K;
+  for (Index j = 0; j < n; ++j) {
+    double pivot = L(0, j);
+    for (Index p = std::max<Index>(0, j - bw); p < j; ++p)
+      pivot -= L(j - p, p) * L(j - p, p);
+    if (!(pivot > floor)) return false;
+    pivot = std::sqrt(pivot);
+    L(0, j) = pivot;
+    for (Index i = j + 1; i <= std::min(n - 1, j + bw); ++i) {
+      double v = L(i - j, j);
+      for (Index p = std::max<Index>(0, i - bw); p < j; ++p)
+        v -= L(i - p, p) * L(j - p, p);
+      L(i - j, j) = v / pivot;
+    }
+  }
+  return true;
 }
 
 VectorXd Rotor::bearing_damping(const Eigen::Ref<const VectorXd>& gains) const {

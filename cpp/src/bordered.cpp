@@ -38,7 +38,8 @@ struct BandKernel {
     const Index kl = KL > 0 ? KL : kl_rt;
     const Index kv = KL > 0 ? KL + KU : kl_rt + ku_rt;
     for (Index j = 0; j + 1 < n; ++j) {
-      Complex* aj = a + kv + j * ld;  // aj[i - j] = A(i, j); A(j, k) = a[kv + j - k + k ld]
+      Complex* aj =
+          a + kv + j * ld;  // aj[i - j] = A(i, j); A(j, k) = a[kv + j - k + k ld]
       const Index rows = std::min(n - 1 - j, kl);  // below the diagonal
       Index p = 0;
       double best = mag1(aj[0]);
@@ -177,9 +178,10 @@ namespace {
 // number of columns solved together (groups of 4, then 2, then 1).
 template <int KL, int KU>
 void solve_columns(const BandKernel<KL, KU>&, Index n, Index kl, Index ku,
-                   const Complex* a, Index ld, const int* pivot, const Complex* inv_diag,
-                   const Complex* col, const Complex* row, const Eigen::Matrix2cd& last,
-                   bool swap_last, Eigen::Ref<MatrixXcd> rhs) {
+                   const Complex* a, Index ld, const int* pivot,
+                   const Complex* inv_diag, const Complex* col, const Complex* row,
+                   const Eigen::Matrix2cd& last, bool swap_last,
+                   Eigen::Ref<MatrixXcd> rhs) {
   using K = BandKernel<KL, KU>;
   const Index ldf = rhs.outerStride();
   Index c = 0;

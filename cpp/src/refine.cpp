@@ -108,7 +108,6 @@ Pieces pieces(const Rotor& rotor, double omega,
   return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega};
 }
 
-
 }  // namespace
 
 void derivative_products(const Rotor& rotor, double omega,

@@ -62,9 +62,16 @@ class OptimizationResult:
         Why the run stopped.
     history : list of dict
         Per iteration ``{"iteration", "J", "kp", "kd"}``, iteration 0 the start.
-    max_real, max_real_full : float
-        Largest Re lambda [1/s] of the retained modes and of all modes of the full
-        FE model at the final gains.
+    max_real : float
+        Largest Re lambda [1/s] of the retained modes at the final gains.
+    stable_full : bool
+        The full FE model has no growing mode at the final gains: certified by the
+        energy argument (:meth:`RotorSystem.energy_stable`), or else by its
+        eigenvalues.
+    max_real_full : float or None
+        Largest Re lambda [1/s] of all modes of the full model at the final gains
+        (a dense eigen-solve); computed with ``full_margin=True`` or when the energy
+        certificate does not apply, else None.
     settings : dict
         Method parameters, weights and conventions of the run.
     """
@@ -82,7 +89,8 @@ class OptimizationResult:
     reason: str
     history: list[dict[str, Any]]
     max_real: float
-    max_real_full: float
+    stable_full: bool
+    max_real_full: float | None
     settings: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -110,7 +118,10 @@ class OptimizationResult:
             "converged": bool(self.converged),
             "reason": self.reason,
             "max_real_retained": float(self.max_real),
-            "max_real_full": float(self.max_real_full),
+            "stable_full": bool(self.stable_full),
+            "max_real_full": None
+            if self.max_real_full is None
+            else float(self.max_real_full),
             "history": self.history,
             "settings": self.settings,
         }
@@ -130,9 +141,14 @@ class OptimizationResult:
                 f"  bearing {i + 1}: kp {start['kp'][i]:.4g} -> {self.kp[i]:.4g}, "
                 f"kd {start['kd'][i]:.4g} -> {self.kd[i]:.4g} s"
             )
+        full = (
+            "no growing mode (energy certificate)"
+            if self.max_real_full is None
+            else f"max Re lambda {self.max_real_full:.4g} 1/s"
+        )
         lines.append(
-            f"  max Re lambda: retained {self.max_real:.4g} 1/s, "
-            f"full model {self.max_real_full:.4g} 1/s"
+            f"  retained modes: max Re lambda {self.max_real:.4g} 1/s; full model: "
+            + (full if self.stable_full else f"UNSTABLE, {full}")
         )
         return "\n".join(lines)
 
@@ -188,6 +204,7 @@ def optimize(
     tol: float = 1e-10,
     max_iter: int = 1000,
     bounds: Sequence[tuple[float, float]] | None = None,
+    full_margin: bool = False,
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
@@ -221,6 +238,9 @@ def optimize(
         Gain bounds for ``"lbfgsb"``, in the order of the gain vector. Default:
         [0.25, 4] x the start gain, and P gains above 1.001 x the gain where the
         bearing stiffness k_y + kappa kp vanishes.
+    full_margin : bool
+        Also compute the largest Re lambda of all modes of the full model at the
+        final gains (a dense eigen-solve). Its stability is checked in any case.
     callback : callable, optional
         Called with each history record.
 
@@ -285,8 +305,13 @@ def optimize(
         best, iterations, converged, reason = _lbfgsb(
             objective, start, b, tol, max_iter, note
         )
-    full = objective.full_max_real(best.gains)
-    if not full < 0:
+    # The full model: the energy certificate (O(n)), or its eigenvalues.
+    full: float | None = None
+    stable_full = system.energy_stable(best.gains[:nb], best.gains[nb:])
+    if full_margin or not stable_full:
+        full = objective.full_max_real(best.gains)
+        stable_full = full < 0
+    if not stable_full:
         converged = False
         reason += (
             f"; but the full model is unstable at the final gains "
@@ -307,6 +332,7 @@ def optimize(
         reason=reason,
         history=history,
         max_real=best.max_real,
+        stable_full=stable_full,
         max_real_full=full,
         settings=settings,
     )

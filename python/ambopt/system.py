@@ -155,6 +155,18 @@ class RotorSystem:
         omega = _speed(speed_rpm) * RPM
         return self._core.M(), self._core.D(omega, g), self._core.K(g)
 
+    def energy_stable(self, kp: Gains | None = None, kd: Gains | None = None) -> bool:
+        """True if no mode of the full model can grow, at any speed.
+
+        Checks that K = Kc + Kb(kp) is positive definite (every bearing stiffness
+        k_y + kappa kp large enough) and C = Cc + Cb(kd) positive semi-definite
+        (kd >= 0). Then d/dt (p'^* M p' + p^* K p) = -2 p'^* C p' <= 0 (the
+        gyroscopic forces do no work), so Re lambda <= 0 for every mode. This is a
+        band Cholesky, O(n); the converse does not hold in general (gyroscopic
+        stabilization), so False means "not certified", see :meth:`eigenvalues`.
+        """
+        return bool(self._core.energy_stable(self.gains(kp, kd)))
+
     def gyroscopic(self) -> np.ndarray:
         """Gyroscopic matrix G (dense); D contains -j Omega G."""
         return np.asarray(self._core.G())

@@ -91,6 +91,17 @@ class Rotor {
   VectorXd bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const;
   VectorXd bearing_damping(const Eigen::Ref<const VectorXd>& gains) const;
 
+  // True if K = Kc + Kb(kp) is positive definite and C = Cc + Cb(kd) positive
+  // semi-definite. Then no mode grows, at any speed: for an eigenpair (lambda, u),
+  // d/dt (p'^* M p' + p^* K p) = -2 p'^* C p' (the gyroscopic term -j Omega G,
+  // G real symmetric, does no work), so
+  //   Re lambda = -|lambda|^2 u^* C u / (|lambda|^2 u^* M u + u^* K u) <= 0,
+  // with equality only for a mode that C does not damp (a node at every bearing
+  // and no structural damping). This holds for the model class of this core
+  // (symmetric M, C, G, K; collocated, decentralized PD bearings); controller states
+  // or cross-coupled bearings would need an eigenvalue test instead.
+  bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
+
   // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains.
   MatrixXd M() const;
   MatrixXcd D(double omega, const Eigen::Ref<const VectorXd>& gains) const;

@@ -35,11 +35,11 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
 struct TrackedModes {
   double omega = 0.0;
   VectorXd gains;
-  VectorXcd values;    // lambda_k (r)
-  MatrixXcd vectors;   // u_k, normalized by eq. 2-13 (n x r)
-  MatrixXcd dvalues;   // d lambda_k / d param_m (r x (n_gains + 1))
-  MatrixXcd dvectors;  // d u_k / d param_m in column k (n_gains + 1) + m
-  VectorXi status;     // 0 ok, 1 not converged, 2 collision (see continue_modes)
+  VectorXcd values;     // lambda_k (r)
+  MatrixXcd vectors;    // u_k, normalized by eq. 2-13 (n x r)
+  MatrixXcd dvalues;    // d lambda_k / d param_m (r x (n_gains + 1))
+  MatrixXcd dvectors;   // d u_k / d param_m in column k (n_gains + 1) + m
+  VectorXi status;      // 0 ok, 1 not converged, 2 collision (see continue_modes)
   VectorXi steps;       // substeps used per mode (track_modes)
   VectorXi iterations;  // Newton iterations per mode, all substeps
 };

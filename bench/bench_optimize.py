@@ -162,7 +162,7 @@ def test_numpy_scipy_paper_optimization(benchmark, system, reference):
     gains, J, iterations = benchmark.pedantic(plain.optimize, rounds=3, iterations=1)
     assert iterations == reference.iterations
     np.testing.assert_allclose(gains, reference.gains, rtol=1e-7)
-    assert J == pytest.approx(reference.J, rel=1e-9)
+    assert pytest.approx(reference.J, rel=1e-9) == J
 
 
 @pytest.mark.benchmark(group="one evaluation of J and its gradient (10 modes)")
@@ -177,5 +177,5 @@ def test_ambopt_one_evaluation(benchmark, system):
 @pytest.mark.benchmark(group="one evaluation of J and its gradient (10 modes)")
 def test_numpy_scipy_one_evaluation(benchmark, system, reference):
     plain = NumpyPaperMethod(system, SPEED)
-    J, grad = benchmark(plain.J_and_gradient, START)
-    assert J == pytest.approx(reference.J_start, rel=1e-9)
+    J, _grad = benchmark(plain.J_and_gradient, START)
+    assert pytest.approx(reference.J_start, rel=1e-9) == J

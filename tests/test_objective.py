@@ -278,3 +278,26 @@ def test_bad_gain_vectors(flywheel_system, gains):
     f = PerformanceIndex(flywheel_system, 5000.0)
     with pytest.raises(ValueError, match="gains must be 4"):
         f.evaluate(gains)
+
+
+def test_evaluations_continue_from_the_nearest_stable_point(flywheel_system):
+    """Regression: a line search that tried a far point first, then backtracked to
+    the start, continued its modes from the far point and landed on other branches
+    (J 20x too large near the start)."""
+    f = PerformanceIndex(flywheel_system, 5000.0)
+    far = np.array([1.5, 1.5, 0.004, 0.004])
+    assert f.evaluate(far).stable
+    near = START * (1 + 1e-6)
+    assert f.fun(near) == pytest.approx(exact_J(flywheel_system, 5000.0, near).J)
+
+
+def test_a_full_model_instability_is_caught_even_if_retained_modes_look_stable(
+    flywheel_system,
+):
+    """Negative bearing stiffness splits a rigid-body pair into real eigenvalues;
+    continuation can follow the stable one. The energy certificate fails there and
+    the full eigenvalues decide: J is inf."""
+    f = PerformanceIndex(flywheel_system, 5000.0)
+    ev = f.evaluate([-38.5, 10.2, 1.93, 1.36])
+    assert not ev.stable and "full model is unstable" in ev.reason
+    assert "k_y + kappa kp" in ev.reason

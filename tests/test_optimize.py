@@ -126,7 +126,7 @@ def test_energy_certificate_holds_for_every_mode(flywheel_system, speed, gains):
 
 
 def test_unstable_start_gains_are_a_clear_error(flywheel_system):
-    with pytest.raises(UnstableSystemError, match=r"start gains are unstable.*1F"):
+    with pytest.raises(UnstableSystemError, match=r"start gains are unstable.*Re lam"):
         optimize(flywheel_system, 5000.0, kp=[0.2, 0.4])
     assert issubclass(UnstableSystemError, ValueError)
 

@@ -188,12 +188,13 @@ class Evaluation:
         dJ/dk in the order of ``gains``; None when J is inf.
     max_real : float
         Largest Re lambda of the retained modes [1/s] (the stability margin is its
-        negative).
+        negative); when the full model is unstable, of all its modes.
     reason : str
         Empty for a stable point; otherwise which mode is unstable.
-    modes : Modes
-        The retained modes at these gains, in label order.
-    tracked : _core.TrackedModes
+    modes : Modes or None
+        The retained modes at these gains, in label order (None when the full
+        model is unstable: they are not computed then).
+    tracked : _core.TrackedModes or None
         The same eigenpairs with their sensitivities, as the core holds them.
     """
 
@@ -210,7 +211,9 @@ class Evaluation:
         return math.isfinite(self.J)
 
     @property
-    def modes(self) -> Modes:
+    def modes(self) -> Modes | None:
+        if self.tracked is None:
+            return None
         return _modes_of(self.speed_rpm, self.gains, self.tracked)
 
 
@@ -289,9 +292,12 @@ class PerformanceIndex:
         self.n_full_solves += 1
         #: largest Re lambda of all modes of the full model at the start gains
         self.start_max_real_full = float(max_real)
-        self._anchor = _core.correct_modes(
+        self._start = _core.correct_modes(
             system._core, self._omega, start, values, vectors
         )
+        self._scale = np.where(start != 0, np.abs(start), 1.0)
+        # Stable points whose modes new evaluations continue from (the nearest one).
+        self._anchors: list[Any] = [self._start]
         self._cache: dict[bytes, Evaluation] = {}  # recent evaluations by gains
 
     # --- evaluation ---
@@ -317,6 +323,13 @@ class PerformanceIndex:
         hit = self._cache.get(g.tobytes())
         if hit is not None:
             return hit
+        unstable_full, max_real_full = self._full_model_unstable(g)
+        if unstable_full:
+            ev = Evaluation(
+                self.speed_rpm, g, math.inf, None, max_real_full, unstable_full, None
+            )
+            self._remember(ev)
+            return ev
         tracked = self._track(g)
         J, grad, max_real, unstable = _core.performance_index(
             self.system._core,
@@ -331,7 +344,9 @@ class PerformanceIndex:
         self.n_evaluations += 1
         if math.isfinite(J):
             reason = ""
-            self._anchor = tracked
+            if len(self._anchors) >= 16:
+                del self._anchors[1]  # keep the start
+            self._anchors.append(tracked)
             gradient: np.ndarray | None = np.asarray(grad)
         else:
             whirl, number, _ = _core.label_modes(tracked.values)
@@ -346,15 +361,50 @@ class PerformanceIndex:
         ev = Evaluation(
             self.speed_rpm, g, float(J), gradient, float(max_real), reason, tracked
         )
-        if len(self._cache) >= 16:
-            self._cache.pop(next(iter(self._cache)))
-        self._cache[g.tobytes()] = ev
+        self._remember(ev)
         return ev
 
-    def _track(self, g: np.ndarray) -> Any:
-        """Retained eigenpairs at gains g, continued from the last stable point."""
+    def _remember(self, ev: Evaluation) -> None:
+        if len(self._cache) >= 16:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[ev.gains.tobytes()] = ev
+
+    def _full_model_unstable(self, g: np.ndarray) -> tuple[str, float]:
+        """("", nan) if the full model has no growing mode at g, else the reason
+        and the largest Re lambda of all its modes.
+
+        The energy certificate (K positive definite, C positive semi-definite) is
+        O(n); only where it does not apply are all eigenvalues computed. This also
+        catches instabilities of modes that are not retained, or that the
+        continuation of the retained ones could miss (a pair of real eigenvalues
+        splitting off a rigid-body mode)."""
         core = self.system._core
-        tracked = _core.track_modes(core, self._anchor, self._omega, g)
+        if core.energy_stable(g):
+            return "", math.nan
+        *_, max_real = _core.rotor_modes(core, self._omega, g, False, 0)
+        self.n_full_solves += 1
+        if max_real < 0:
+            return "", math.nan
+        k = core.bearing_stiffness(g)
+        return (
+            f"the full model is unstable (a mode has Re lambda = {max_real:.6g} 1/s "
+            f">= 0) at gains {g.tolist()}; bearing stiffnesses k_y + kappa kp = "
+            f"{[float(x) for x in k]} N/m"
+        ), float(max_real)
+
+    def _anchor_for(self, g: np.ndarray) -> Any:
+        """The stable point nearest to g (in gains relative to the start's)."""
+        dist = [
+            float(np.sum(((g - np.asarray(a.gains)) / self._scale) ** 2))
+            for a in self._anchors
+        ]
+        return self._anchors[int(np.argmin(dist))]
+
+    def _track(self, g: np.ndarray) -> Any:
+        """Retained eigenpairs at gains g, continued from the nearest stable point."""
+        core = self.system._core
+        anchor = self._anchor_for(g)
+        tracked = _core.track_modes(core, anchor, self._omega, g)
         status = np.asarray(tracked.status)
         if not np.any(status):
             return tracked
@@ -365,7 +415,6 @@ class PerformanceIndex:
         full = self.system.modes(self.speed_rpm, g[:nb], g[nb:])  # all modes
         self.n_full_solves += 1
         assert full.vectors is not None
-        anchor = self._anchor
         delta = np.concatenate([g - np.asarray(anchor.gains), [0.0]])
         predicted = np.asarray(anchor.values) + np.asarray(anchor.dvalues) @ delta
         values = np.array(tracked.values)
@@ -390,7 +439,7 @@ class PerformanceIndex:
         return tracked
 
     def fun(self, x: Sequence[float] | np.ndarray) -> float:
-        """J at gains x (``inf`` where a retained mode is unstable)."""
+        """J at gains x (``inf`` where the system is unstable)."""
         return self.evaluate(x).J
 
     __call__ = fun

@@ -263,15 +263,9 @@ def optimize(
     )
     nb = system.n_bearings
     g0 = system.gains(kp, kd)
-    full0 = objective.start_max_real_full
     start = objective.evaluate(g0)
     if not start.stable:
         raise UnstableSystemError(f"start gains are unstable: {start.reason}")
-    if not full0 < 0:
-        raise UnstableSystemError(
-            f"start gains {g0.tolist()} are unstable: a mode of the full model has "
-            f"Re lambda = {full0:.6g} 1/s >= 0"
-        )
     scale = np.concatenate([np.full(nb, alpha_p), np.full(nb, alpha_d)])
     history = [_record(0, start, nb)]
     if callback is not None:

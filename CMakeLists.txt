@@ -46,6 +46,7 @@ add_library(ambopt_core STATIC
   cpp/src/assembly.cpp
   cpp/src/bordered.cpp
   cpp/src/modal.cpp
+  cpp/src/arnoldi.cpp
   cpp/src/refine.cpp
   cpp/src/lyapunov.cpp
   cpp/src/reduction.cpp

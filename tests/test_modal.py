@@ -140,3 +140,52 @@ def test_critical_speeds_mirror_at_negative_speed(flywheel_system):
     a = sorted(v for vs in plus.values() for v in vs)
     b = sorted(-v for vs in minus.values() for v in vs)
     np.testing.assert_allclose(a, b, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("speed", "kp", "kd"),
+    [
+        (0.0, (0.4, 0.4), (0.001, 0.001)),
+        (5000.0, (0.4, 0.4), (0.001, 0.001)),
+        (20000.0, (0.3, 0.6), (0.003, 0.0005)),
+        (5000.0, (2.0, 2.0), (0.02, 0.02)),  # stiff and heavily damped bearings
+        (-8000.0, (0.26, 0.9), (0.0001, 0.004)),
+    ],
+)
+def test_lowest_modes_by_arnoldi_equal_the_dense_solve(flywheel_system, speed, kp, kd):
+    """modes(n_modes=10) takes the Krylov path (shift-invert Arnoldi, then Newton);
+    it must give exactly the lowest 10 of the dense solve, labels included."""
+    few = flywheel_system.modes(speed, kp, kd, n_modes=10)
+    full = flywheel_system.modes(speed, kp, kd).retained(n_modes=10)
+    assert few.labels == full.labels
+    np.testing.assert_allclose(few.eigenvalues, full.eigenvalues, rtol=1e-12)
+    np.testing.assert_allclose(few.vectors, full.vectors, atol=1e-9)
+
+
+def test_lowest_modes_of_a_model_beyond_the_dense_limit():
+    """2100 elements (4202 DOF, beyond the dense solve's 1000): the Krylov path gives
+    the lowest modes, refined to a tiny residual, converged in the mesh against the
+    21-element model (the flywheel's elements split 100 times)."""
+    import ambopt
+    from ambopt import _core
+
+    def split(factor):
+        data = ambopt.load_model("flywheel").to_dict()
+        data["sections"][0]["elements"] *= factor
+        for key in ("disks", "rings", "bearings"):
+            for part in data[key]:
+                part["node"] *= factor
+        return ambopt.RotorModel.from_dict(data).assemble()
+
+    fine, coarse = split(100), split(1)
+    assert fine.n_dof > 1000
+    modes = fine.modes(5000.0, n_modes=10)
+    ref = coarse.modes(5000.0, n_modes=10)
+    assert modes.labels == ref.labels
+    np.testing.assert_allclose(modes.frequency_hz, ref.frequency_hz, rtol=2e-5)
+    g = fine.gains()
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        res = _core.refine_mode(fine._core, 5000.0 * np.pi / 30, g, lam, u)[4]
+        assert res < 1e-12
+    with pytest.raises(ValueError, match="dense"):
+        fine.modes(5000.0)  # all 8404 modes: still refused

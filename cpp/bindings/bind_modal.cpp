@@ -1,3 +1,4 @@
+#include "ambopt/arnoldi.hpp"
 #include "ambopt/modal.hpp"
 #include "ambopt/refine.hpp"
 #include "pybind.hpp"
@@ -51,6 +52,20 @@ void bind_modal(py::module_& m) {
       "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true, "max_modes"_a = -1,
       "(values, vectors, whirl, number, max Re lambda of all modes) in label order "
       "at omega [rad/s]; only the lowest max_modes when max_modes >= 0");
+  m.def(
+      "arnoldi_modes",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         Index n_modes) {
+        rotor.check_gains(gains);
+        LowModes low;
+        {
+          py::gil_scoped_release release;
+          low = lowest_modes_arnoldi(rotor, omega, gains, n_modes);
+        }
+        return py::make_tuple(low.values, low.vectors, low.ok);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "n_modes"_a,
+      "(values, vectors, ok): unrefined lowest modes by shift-invert Arnoldi");
   m.def(
       "sweep_speeds",
       [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

@@ -16,16 +16,17 @@ void bind_objective(py::module_& m) {
       .def_readonly("dvectors", &TrackedModes::dvectors)
       .def_readonly("status", &TrackedModes::status)
       .def_readonly("steps", &TrackedModes::steps)
-      .def_readonly("iterations", &TrackedModes::iterations);
+      .def_readonly("iterations", &TrackedModes::iterations)
+      .def_readonly("with_speed", &TrackedModes::with_speed);
   m.def(
       "correct_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
          const Eigen::Ref<const VectorXcd>& values,
-         const Eigen::Ref<const MatrixXcd>& U) {
+         const Eigen::Ref<const MatrixXcd>& U, bool with_speed) {
         py::gil_scoped_release release;  // pure C++ on converted arguments
-        return correct_modes(rotor, omega, gains, values, U);
+        return correct_modes(rotor, omega, gains, values, U, with_speed);
       },
-      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "U"_a,
+      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "U"_a, "with_speed"_a = true,
       "Newton-corrected eigenpairs with their sensitivities (status 0 ok)");
   m.def(
       "track_modes",

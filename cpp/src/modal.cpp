@@ -4,10 +4,12 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 #include <sstream>
 #include <vector>
 
+#include "ambopt/arnoldi.hpp"
 #include "ambopt/refine.hpp"
 
 namespace ambopt {
@@ -202,9 +204,77 @@ void require_dense_size(const Rotor& rotor) {
   }
 }
 
+namespace {
+
+// The lowest max_modes modes from shift-invert Arnoldi (arnoldi.hpp), each
+// normalized and refined by Newton. False if Arnoldi cannot certify its selection or
+// a refinement fails (the caller then solves densely).
+bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
+                  Index max_modes, bool vectors, ModalSolution& out) {
+  const LowModes low = lowest_modes_arnoldi(rotor, omega, gains, max_modes);
+  if (!low.ok) return false;
+  VectorXcd values = low.values;
+  MatrixXcd U = low.vectors;
+  for (Index k = 0; k < max_modes; ++k) {
+    VectorXcd u = U.col(k);
+    VectorXcd w;
+    Complex uMu;
+    derivative_products(rotor, omega, gains, values(k), u, w, uMu);
+    const Complex q = u.transpose() * w;
+    if (!(std::abs(q) > 0.0)) return false;
+    u /= std::sqrt(q);
+    Complex lam = values(k);
+    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u);
+    // Ritz values of ill-conditioned modes (the rigid-body ones on fine meshes) are
+    // off by up to ~1e-3: accept a refined value near its own Ritz value and
+    // clearly nearer to it than to any other selected one.
+    double gap = std::abs(values(k));
+    for (Index l = 0; l < max_modes; ++l) {
+      if (l != k) gap = std::min(gap, std::abs(low.values(l) - low.values(k)));
+    }
+    if (!st.converged || std::abs(lam - low.values(k)) > 0.3 * gap ||
+        std::abs(lam - low.values(k)) > 1e-2 * std::abs(low.values(k))) {
+      return false;
+    }
+    fix_sign(u);
+    values(k) = lam;
+    U.col(k) = u;
+  }
+  for (Index k = 0; k < max_modes; ++k) {
+    for (Index l = k + 1; l < max_modes; ++l) {
+      if (std::abs(values(k) - values(l)) < 1e-10 * std::max(std::abs(values(k)), 1.0))
+        return false;  // two Ritz values refined onto one eigenvalue
+    }
+  }
+  out = in_label_order(values, vectors ? &U : nullptr);
+  out.max_real = std::numeric_limits<double>::quiet_NaN();
+  return true;
+}
+
+}  // namespace
+
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors,
                           Index max_modes) {
+  const Index all = 2 * rotor.n_dof();
+  // A few of many modes: Krylov (and the only way for models beyond the dense
+  // limit); the dense solve if it cannot certify its selection.
+  if (max_modes > 0 && max_modes < all &&
+      (rotor.n_dof() > kMaxDenseDof || 2 * max_modes + 20 < all)) {
+    ModalSolution s;
+    if (krylov_modes(rotor, omega, gains, max_modes, vectors, s)) return s;
+    if (rotor.n_dof() > kMaxDenseDof) {
+      std::ostringstream msg;
+      msg << "the " << max_modes << " lowest modes of this model (" << rotor.n_dof()
+          << " DOF) could not be computed: shift-invert Arnoldi did not converge or "
+             "its eigenpairs did not refine, and the model is beyond the dense "
+             "eigen-solve's limit of "
+          << kMaxDenseDof
+          << " DOF (a mesh this fine is ill-conditioned: use fewer "
+             "elements)";
+      throw NumericalError(msg.str());
+    }
+  }
   require_dense_size(rotor);
   const MatrixXd M = rotor.M();
   const MatrixXcd D = rotor.D(omega, gains);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <sstream>
 
 #include "ambopt/bordered.hpp"
@@ -62,20 +63,27 @@ struct PairState {
 // Newton from (lambda, u) at (omega, gains), then the sensitivities from the same
 // Jacobian. False if Newton fails.
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
-                  PairState& st, int& iterations) {
+                  bool with_speed, PairState& st, int& iterations) {
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
   iterations += np.status.iterations;
   if (!np.status.converged) return false;
-  MatrixXcd rhs = sensitivity_rhs(rotor, np.lambda_j, np.u_j, true, 2.0);
+  MatrixXcd rhs = sensitivity_rhs(rotor, np.lambda_j, np.u_j, with_speed, 2.0);
   try {
     np.jacobian->solve(rhs);
   } catch (const NumericalError&) {
     return false;
   }
-  st.du = rhs.topRows(n);
-  st.dlambda = rhs.row(n).transpose();
+  const Index ng = rotor.n_gains();
+  st.du.resize(n, ng + 1);
+  st.dlambda.resize(ng + 1);
+  st.du.leftCols(rhs.cols()) = rhs.topRows(n);
+  st.dlambda.head(rhs.cols()) = rhs.row(n).transpose();
+  if (!with_speed) {  // not computed
+    st.du.col(ng).setConstant(std::numeric_limits<double>::quiet_NaN());
+    st.dlambda(ng) = std::numeric_limits<double>::quiet_NaN();
+  }
   return true;
 }
 
@@ -93,11 +101,12 @@ void store(TrackedModes& out, Index k, const PairState& st) {
 }
 
 TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gains,
-                           Index m) {
+                           Index m, bool with_speed) {
   const Index n = rotor.n_dof(), p = rotor.n_gains() + 1;
   TrackedModes out;
   out.omega = omega;
   out.gains = gains;
+  out.with_speed = with_speed;
   out.values = VectorXcd::Zero(m);
   out.vectors = MatrixXcd::Zero(n, m);
   out.dvalues = MatrixXcd::Zero(m, p);
@@ -132,15 +141,15 @@ void check_point(const Rotor& rotor, double omega, const VectorXd& gains) {
 TrackedModes correct_modes(const Rotor& rotor, double omega,
                            const Eigen::Ref<const VectorXd>& gains,
                            const Eigen::Ref<const VectorXcd>& values,
-                           const Eigen::Ref<const MatrixXcd>& U) {
+                           const Eigen::Ref<const MatrixXcd>& U, bool with_speed) {
   const Index m = values.size();
   require_shape("vectors", U.rows(), U.cols(), rotor.n_dof(), m);
   require_finite("values", values.data(), m);
   check_point(rotor, omega, gains);
-  TrackedModes out = empty_tracked(rotor, omega, gains, m);
+  TrackedModes out = empty_tracked(rotor, omega, gains, m, with_speed);
   for (Index k = 0; k < m; ++k) {
     PairState st{values(k), U.col(k), {}, {}};
-    if (correct_pair(rotor, omega, gains, st, out.iterations(k))) {
+    if (correct_pair(rotor, omega, gains, with_speed, st, out.iterations(k))) {
       fix_sign_with(st);
       store(out, k, st);
     } else {
@@ -164,7 +173,12 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
   if (max_halvings < 0 || max_halvings > 20) {
     throw InvalidArgument("max_halvings must be in [0, 20]");
   }
-  TrackedModes out = empty_tracked(rotor, omega1, gains1, m);
+  if (omega1 != from.omega && !from.with_speed) {
+    throw InvalidArgument(
+        "these modes carry no speed sensitivities (with_speed = false): they can be "
+        "continued to new gains only, not to a new speed");
+  }
+  TrackedModes out = empty_tracked(rotor, omega1, gains1, m, from.with_speed);
   VectorXd delta(p);
   for (Index k = 0; k < m; ++k) {
     const PairState start{from.values(k), from.vectors.col(k),
@@ -180,15 +194,19 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
         const double b = static_cast<double>(s + 1) / steps;
         const VectorXd g1 = from.gains + b * (gains1 - from.gains);
         const double w1 = from.omega + b * (omega1 - from.omega);
-        delta << (b - a) * (gains1 - from.gains), (b - a) * (omega1 - from.omega);
-        // Predictor: eq. 2-19 / 2-20.
+        delta.head(p - 1) = (b - a) * (gains1 - from.gains);
+        delta(p - 1) = (b - a) * (omega1 - from.omega);
+        // Predictor: eq. 2-19 / 2-20 (the speed column only when the speed
+        // changes: without speed sensitivities it is NaN).
+        const Index q = omega1 != from.omega ? p : p - 1;
         const Complex lambda0 = st.lambda;
         const Complex predicted =
-            lambda0 + st.dlambda.cwiseProduct(delta.cast<Complex>()).sum();
+            lambda0 +
+            st.dlambda.head(q).cwiseProduct(delta.head(q).cast<Complex>()).sum();
         st.lambda = predicted;
-        st.u += st.du * delta.cast<Complex>();
+        st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
         try {
-          ok = correct_pair(rotor, w1, g1, st, out.iterations(k));
+          ok = correct_pair(rotor, w1, g1, from.with_speed, st, out.iterations(k));
         } catch (const NumericalError&) {
           ok = false;
         }

@@ -286,18 +286,19 @@ class PerformanceIndex:
         self.n_full_solves = 0  # full eigen-solves (the start and fallbacks)
         self._omega = self.speed_rpm * RPM
         start = system.gains(kp, kd)
-        values, vectors, _, _, max_real = _core.rotor_modes(
+        values, vectors, _, _, _ = _core.rotor_modes(
             system._core, self._omega, start, True, self.n_modes
         )
         self.n_full_solves += 1
-        #: largest Re lambda of all modes of the full model at the start gains
-        self.start_max_real_full = float(max_real)
+        # one speed: no speed sensitivities needed
         self._start = _core.correct_modes(
-            system._core, self._omega, start, values, vectors
+            system._core, self._omega, start, values, vectors, False
         )
         self._scale = np.where(start != 0, np.abs(start), 1.0)
-        # Stable points whose modes new evaluations continue from (the nearest one).
+        # Stable points whose modes new evaluations continue from (the nearest one),
+        # with their gains scaled by the start's.
         self._anchors: list[Any] = [self._start]
+        self._anchor_gains: list[np.ndarray] = [start / self._scale]
         self._cache: dict[bytes, Evaluation] = {}  # recent evaluations by gains
 
     # --- evaluation ---
@@ -346,7 +347,9 @@ class PerformanceIndex:
             reason = ""
             if len(self._anchors) >= 16:
                 del self._anchors[1]  # keep the start
+                del self._anchor_gains[1]
             self._anchors.append(tracked)
+            self._anchor_gains.append(g / self._scale)
             gradient: np.ndarray | None = np.asarray(grad)
         else:
             whirl, number, _ = _core.label_modes(tracked.values)
@@ -392,18 +395,17 @@ class PerformanceIndex:
             f"{[float(x) for x in k]} N/m"
         ), float(max_real)
 
-    def _anchor_for(self, g: np.ndarray) -> Any:
+    def _anchor_for(self, g: np.ndarray) -> tuple[Any, float]:
         """The stable point nearest to g (in gains relative to the start's)."""
-        dist = [
-            float(np.sum(((g - np.asarray(a.gains)) / self._scale) ** 2))
-            for a in self._anchors
-        ]
-        return self._anchors[int(np.argmin(dist))]
+        dist = np.sum((np.array(self._anchor_gains) - g / self._scale) ** 2, axis=1)
+        return self._anchors[int(np.argmin(dist))], float(dist.min())
 
     def _track(self, g: np.ndarray) -> Any:
         """Retained eigenpairs at gains g, continued from the nearest stable point."""
         core = self.system._core
-        anchor = self._anchor_for(g)
+        anchor, distance = self._anchor_for(g)
+        if distance == 0.0:  # the start itself
+            return anchor
         tracked = _core.track_modes(core, anchor, self._omega, g)
         status = np.asarray(tracked.status)
         if not np.any(status):
@@ -415,8 +417,10 @@ class PerformanceIndex:
         full = self.system.modes(self.speed_rpm, g[:nb], g[nb:])  # all modes
         self.n_full_solves += 1
         assert full.vectors is not None
-        delta = np.concatenate([g - np.asarray(anchor.gains), [0.0]])
-        predicted = np.asarray(anchor.values) + np.asarray(anchor.dvalues) @ delta
+        delta = g - np.asarray(anchor.gains)
+        predicted = (
+            np.asarray(anchor.values) + np.asarray(anchor.dvalues)[:, :-1] @ delta
+        )
         values = np.array(tracked.values)
         vectors = np.array(tracked.vectors)
         taken = {
@@ -429,7 +433,7 @@ class PerformanceIndex:
             taken.add(j)
             values[k] = full.eigenvalues[j]
             vectors[:, k] = full.vectors[:, j]
-        tracked = _core.correct_modes(core, self._omega, g, values, vectors)
+        tracked = _core.correct_modes(core, self._omega, g, values, vectors, False)
         if np.any(np.asarray(tracked.status)):
             from ambopt.errors import NumericalError
 

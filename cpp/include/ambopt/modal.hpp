@@ -68,10 +68,12 @@ void require_dense_size(const Rotor& rotor);
 // defective double zero of a rigid-body mode of a rotor free in some direction
 // (the Schur form resolves it only to ~sqrt(eps) s): it is returned as exactly 0,
 // and with `vectors` true it raises NumericalError (it cannot be normalized).
-// With `max_modes` >= 0 only the lowest max_modes modes in label order (chosen by
-// their Schur eigenvalues) are refined and returned; max_real is always the largest
-// Re lambda of all modes (the full model's stability margin, from the Schur
-// eigenvalues of the modes not refined).
+// With `max_modes` >= 0 only the lowest max_modes modes in label order are refined
+// and returned. When they are few against all 2n (2 max_modes + 20 < 2n), or the
+// model is beyond the dense limit, they come from shift-invert Arnoldi
+// (arnoldi.hpp) and max_real is NaN; otherwise (or when Arnoldi cannot certify
+// its selection) from the dense Schur form, and max_real is the largest Re lambda
+// of all modes (the full model's stability margin).
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)

@@ -35,22 +35,26 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
 struct TrackedModes {
   double omega = 0.0;
   VectorXd gains;
-  VectorXcd values;     // lambda_k (r)
-  MatrixXcd vectors;    // u_k, normalized by eq. 2-13 (n x r)
-  MatrixXcd dvalues;    // d lambda_k / d param_m (r x (n_gains + 1))
-  MatrixXcd dvectors;   // d u_k / d param_m in column k (n_gains + 1) + m
-  VectorXi status;      // 0 ok, 1 not converged, 2 collision (see continue_modes)
-  VectorXi steps;       // substeps used per mode (track_modes)
-  VectorXi iterations;  // Newton iterations per mode, all substeps
+  VectorXcd values;        // lambda_k (r)
+  MatrixXcd vectors;       // u_k, normalized by eq. 2-13 (n x r)
+  MatrixXcd dvalues;       // d lambda_k / d param_m (r x (n_gains + 1))
+  MatrixXcd dvectors;      // d u_k / d param_m in column k (n_gains + 1) + m
+  VectorXi status;         // 0 ok, 1 not converged, 2 collision (see continue_modes)
+  VectorXi steps;          // substeps used per mode (track_modes)
+  VectorXi iterations;     // Newton iterations per mode, all substeps
+  bool with_speed = true;  // false: the d/dOmega column is NaN (not computed)
 };
 
 // Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes
 // their sensitivities from the last Jacobian (refine.hpp: newton_pair). Modes whose
-// Newton iteration fails get status 1 and zero sensitivities.
+// Newton iteration fails get status 1 and zero sensitivities. Without `with_speed`
+// the speed sensitivities are skipped (a descent at one speed), and the result can
+// be continued to new gains only; track_modes() keeps the choice.
 TrackedModes correct_modes(const Rotor& rotor, double omega,
                            const Eigen::Ref<const VectorXd>& gains,
                            const Eigen::Ref<const VectorXcd>& values,
-                           const Eigen::Ref<const MatrixXcd>& U);
+                           const Eigen::Ref<const MatrixXcd>& U,
+                           bool with_speed = true);
 
 // Continues `from` to (omega1, gains1): per mode a first-order prediction from its
 // sensitivities (eq. 2-19 / 2-20, with the increments Delta k_m the paper means), a

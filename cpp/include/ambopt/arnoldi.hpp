@@ -1,0 +1,33 @@
+// The lowest modes of the rotor without a dense eigen-solve: shift-invert Arnoldi
+// on the first-order form of (lambda^2 M + lambda D + K) u = 0 (eq. 2-2), with one
+// band solve per Krylov vector. O(n m^2) for m Krylov vectors instead of the dense
+// solve's O(n^3): the start of a descent or a sweep, and models far larger than the
+// dense limit (kMaxDenseDof).
+#pragma once
+
+#include "ambopt/assembly.hpp"
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+// Approximate eigenpairs (to be refined by Newton, refine.hpp) of the modes of
+// smallest |lambda|, enough of them to contain the lowest `n_modes` in label order
+// (1B, 1F, 2B, ...) with a margin: every Ritz value below twice the largest
+// selected |lambda| has converged. `ok` is false when that cannot be certified
+// within the Krylov space allowed (then the caller uses the dense solve).
+//
+// With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D];
+// Arnoldi runs on (A - sigma I)^-1, whose action is
+//   w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1),  w2 = z1 + sigma w1,
+// with P(sigma) = sigma^2 M + sigma D + K factored once in band form. The shift is
+// sigma = 0 (K nonsingular: a rotor on bearings) or, for a rotor free in some
+// direction, a small positive real shift.
+struct LowModes {
+  VectorXcd values;   // lambda, approximate
+  MatrixXcd vectors;  // u, not normalized
+  bool ok = false;
+};
+LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
+                              const Eigen::Ref<const VectorXd>& gains, Index n_modes);
+
+}  // namespace ambopt

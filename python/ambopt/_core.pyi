@@ -137,3 +137,54 @@ def continue_modes(
 ) -> tuple[
     NDArray[np.complex128], NDArray[np.complex128], NDArray[np.int32], NDArray[np.int32]
 ]: ...
+def arnoldi_modes(
+    rotor: Rotor, omega: float, gains: NDArray[np.float64], n_modes: int
+) -> tuple[NDArray[np.complex128], NDArray[np.complex128], bool]: ...
+
+class TrackedModes:
+    @property
+    def omega(self) -> float: ...
+    @property
+    def gains(self) -> NDArray[np.float64]: ...
+    @property
+    def values(self) -> NDArray[np.complex128]: ...
+    @property
+    def vectors(self) -> NDArray[np.complex128]: ...
+    @property
+    def dvalues(self) -> NDArray[np.complex128]: ...
+    @property
+    def dvectors(self) -> NDArray[np.complex128]: ...
+    @property
+    def status(self) -> NDArray[np.int32]: ...
+    @property
+    def steps(self) -> NDArray[np.int32]: ...
+    @property
+    def iterations(self) -> NDArray[np.int32]: ...
+    @property
+    def with_speed(self) -> bool: ...
+
+def correct_modes(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    values: NDArray[np.complex128],
+    U: NDArray[np.complex128],
+    with_speed: bool = True,
+) -> TrackedModes: ...
+def track_modes(
+    rotor: Rotor,
+    start: TrackedModes,
+    omega: float,
+    gains: NDArray[np.float64],
+    max_halvings: int = 4,
+) -> TrackedModes: ...
+def performance_index(
+    rotor: Rotor,
+    modes: TrackedModes,
+    S1: NDArray[np.float64],
+    S2: NDArray[np.float64],
+    T: NDArray[np.float64],
+    kappa_in_control: bool = True,
+    impulse_z0: bool = True,
+    gradient: bool = True,
+) -> tuple[float, NDArray[np.float64], float, int]: ...

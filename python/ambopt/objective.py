@@ -124,7 +124,7 @@ class Weights:
     def paper(cls) -> Weights:
         """The weights of the paper's Section 4: S1 = diag(2, 10) x 1e3,
         S2 = diag(10, 50), T = diag(0.2, 1) x 1e-4."""
-        return cls([2e3, 1e4], [10.0, 50.0], [0.2e-4, 1e-4])
+        return cls(np.diag([2e3, 1e4]), np.diag([10.0, 50.0]), np.diag([0.2e-4, 1e-4]))
 
     @property
     def n_bearings(self) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -12,8 +13,15 @@ if TYPE_CHECKING:
     from ambopt.optimize import OptimizationResult
     from ambopt.reduction import H2Table
     from ambopt.sensitivity import GainScan
+    from ambopt.simulate import TimeResponse
 
-__all__ = ["plot_campbell", "plot_convergence", "plot_gain_scan", "plot_h2_table"]
+__all__ = [
+    "plot_campbell",
+    "plot_convergence",
+    "plot_gain_scan",
+    "plot_h2_table",
+    "plot_responses",
+]
 
 
 def _pyplot() -> Any:
@@ -228,3 +236,54 @@ def plot_convergence(
         _finish(ax, path, True)
     del fig
     return paths
+
+
+def plot_responses(
+    cases: Sequence[tuple[str, Sequence[TimeResponse]]],
+    bearing: int,
+    path: str | Path | None = None,
+    title: str | None = None,
+) -> Any:
+    """One bearing's y displacement [um] vs time [ms] for several gain sets
+    (``cases``: (label, [responses, one per scenario])), a panel per scenario:
+    the paper's Figs. 8 (bearing 1) and 9 (bearing 2)."""
+    plt = _pyplot()
+    n_rows = len(cases[0][1])
+    fig, axes = plt.subplots(
+        n_rows, 1, figsize=(7.0, 3.2 * n_rows), dpi=120, squeeze=False
+    )
+    names = {
+        "levitation": "levitation from an offset",
+        "impulse": "impulse disturbance",
+        "step": "step force",
+        "custom": "response",
+    }
+    for row in range(n_rows):
+        ax = axes[row, 0]
+        for i, (label, responses) in enumerate(cases):
+            r = responses[row]
+            m = r.metrics()[bearing - 1]
+            settle = m["settling_time_s"]
+            extra = (
+                f", 2 % settling {1e3 * settle:.0f} ms" if np.isfinite(settle) else ""
+            )
+            ax.plot(
+                1e3 * r.t,
+                1e6 * r.displacement[bearing - 1].real,
+                lw=1.5,
+                color=f"C{i}",
+                label=f"{label}{extra}",
+            )
+        r0 = cases[0][1][row]
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(f"y at bearing {bearing} [um]")
+        ax.set_title(f"{names.get(r0.scenario, r0.scenario)} at {r0.speed_rpm:g} rpm")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("time [ms]")
+    fig.suptitle(title or f"Control response at bearing {bearing}")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path)
+        plt.close(fig)
+    return axes

@@ -1,0 +1,340 @@
+"""Closed-loop time responses of the full FE model (paper Figs. 8-9).
+
+The response is the exact solution of M p'' + D p' + K p = g (eq. 2-1) by modal
+superposition of the first-order form (eq. 2-2, 2-3): with the eigenpairs normalized
+by u^T (2 lambda M + D) u = 1,
+
+    p(t) = sum_k u_k zeta_k(t),   p'(t) = sum_k lambda_k u_k zeta_k(t),
+    zeta_k(t) = exp(lambda_k t) zeta_k(0),
+    zeta_k(0) = u_k^T ((lambda_k M + D) p(0) + M p'(0)),
+
+and a constant force F adds the static solution K^-1 F (starting from p(0) - K^-1 F).
+Every time sample is exact (no time step); with all modes this is the full model,
+with ``n_modes`` the reduced modal model of eq. 2-5.
+
+Scenarios:
+
+- :func:`levitation`: the rotor at rest, offset by ``offset`` [m] in y at every
+  node (both bearings), released under control.
+- :func:`impulse`: a force impulse [N s] in y at one bearing of the centred rotor.
+- :func:`step`: a constant force [N] in y at one bearing from t = 0 (its steady
+  state is the static deflection K^-1 F).
+
+Outputs per bearing: the displacement p = y + jz [m], the control current
+i = k_c k_s (kp p + kd p') [A] and the AMB force k_i i + k_y p [N].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ambopt.modal import check_count
+
+if TYPE_CHECKING:
+    from ambopt.modal import Modes
+    from ambopt.system import Gains, RotorSystem
+
+__all__ = ["TimeResponse", "impulse", "levitation", "response", "step"]
+
+SCENARIOS = ("levitation", "impulse", "step")
+
+
+@dataclass(frozen=True)
+class TimeResponse:
+    """A closed-loop time response at the bearings.
+
+    Attributes
+    ----------
+    scenario : str
+        "levitation", "impulse", "step" or "custom".
+    speed_rpm : float
+    gains : ndarray
+        [kp_1 .. kp_nb, kd_1 .. kd_nb].
+    n_modes : int or None
+        Modes superposed (None: all, the full FE model).
+    t : ndarray, (T,)
+        Time [s].
+    displacement, velocity : ndarray of complex, (nb, T)
+        p = y + jz [m] and p' [m/s] at each bearing.
+    current : ndarray of complex, (nb, T)
+        Control current i = k_c k_s (kp p + kd p') [A] (y + jz components).
+    force : ndarray of complex, (nb, T)
+        AMB force k_i i + k_y p [N].
+    reference : ndarray, (nb,)
+        Size the metrics of each bearing are relative to [m]: the initial offset
+        (levitation), the peak displacement (impulse) or the static deflection
+        (step, the largest over the bearings).
+    final : ndarray of complex, (nb,)
+        The steady state the response tends to [m].
+    """
+
+    scenario: str
+    speed_rpm: float
+    gains: np.ndarray
+    n_modes: int | None
+    t: np.ndarray
+    displacement: np.ndarray
+    velocity: np.ndarray
+    current: np.ndarray
+    force: np.ndarray
+    reference: np.ndarray
+    final: np.ndarray
+
+    def metrics(self) -> list[dict[str, float]]:
+        """Per bearing: ``peak_displacement_m`` (max |p|), ``overshoot_percent``
+        (levitation: the largest excursion past the centre against the offset;
+        step: past the static deflection against it; impulse: NaN),
+        ``settling_time_s`` (the last time |p - final| exceeds 2 % of the reference;
+        NaN if that is the end of the window), ``peak_current_A`` and
+        ``peak_force_N`` (max of the moduli)."""
+        out = []
+        for b in range(self.displacement.shape[0]):
+            p, final, ref = self.displacement[b], self.final[b], self.reference[b]
+            dev = p - final
+            if self.scenario == "levitation":
+                direction = dev[0] / abs(dev[0])
+                overshoot = max(0.0, -float((dev * np.conj(direction)).real.min()))
+            elif self.scenario == "step" and abs(final) > 0:
+                along = (p * np.conj(final / abs(final))).real
+                overshoot = max(0.0, float(along.max()) - abs(final))
+            else:
+                overshoot = math.nan
+            outside = np.nonzero(np.abs(dev) > 0.02 * ref)[0]
+            if outside.size == 0:
+                settling = 0.0
+            elif outside[-1] == len(self.t) - 1:
+                settling = math.nan  # still outside the band at the end
+            else:
+                settling = float(self.t[outside[-1] + 1])
+            out.append(
+                {
+                    "bearing": b + 1,
+                    "peak_displacement_m": float(np.abs(p).max()),
+                    "overshoot_percent": 100.0 * overshoot / ref,
+                    "settling_time_s": settling,
+                    "peak_current_A": float(np.abs(self.current[b]).max()),
+                    "peak_force_N": float(np.abs(self.force[b]).max()),
+                }
+            )
+        return out
+
+    def to_dict(self, samples: bool = False) -> dict[str, Any]:
+        nb = len(self.gains) // 2
+        out: dict[str, Any] = {
+            "scenario": self.scenario,
+            "speed_rpm": self.speed_rpm,
+            "kp": [float(x) for x in self.gains[:nb]],
+            "kd": [float(x) for x in self.gains[nb:]],
+            "n_modes": self.n_modes,
+            "duration_s": float(self.t[-1]),
+            "reference_m": [float(x) for x in self.reference],
+            "metrics": _json_floats(self.metrics()),
+        }
+        if samples:
+            out["t"] = self.t.tolist()
+            out["y"] = self.displacement.real.tolist()
+            out["z"] = self.displacement.imag.tolist()
+        return out
+
+
+def _json_floats(rows: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """NaN (not settled) as None, which JSON can hold."""
+    return [
+        {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in row.items()
+        }
+        for row in rows
+    ]
+
+
+def _times(duration: float, samples: int) -> np.ndarray:
+    d = float(duration)
+    if not (math.isfinite(d) and d > 0):
+        raise ValueError(f"duration must be finite and > 0 [s], got {duration!r}")
+    samples = check_count("samples", samples, 10_000_000)
+    if samples < 2:
+        raise ValueError(f"samples must be >= 2, got {samples}")
+    return np.linspace(0.0, d, samples)
+
+
+def response(
+    system: RotorSystem,
+    speed_rpm: float,
+    kp: Gains | None,
+    kd: Gains | None,
+    p0: np.ndarray,
+    v0: np.ndarray,
+    t: np.ndarray,
+    force: np.ndarray | None = None,
+    n_modes: int | None = None,
+    scenario: str = "custom",
+    reference: float | None = None,
+) -> TimeResponse:
+    """Response to initial conditions p(0) = p0, p'(0) = v0 (complex, one per DOF
+    [m], [m/s]) and an optional constant force (complex, one per DOF [N]), at times
+    t [s], by modal superposition of all modes or the lowest ``n_modes``. The
+    metrics are relative to ``reference`` [m] (default: each bearing's peak
+    displacement).
+
+    Raises
+    ------
+    UnstableSystemError
+        If a superposed mode is unstable (the response grows without bound).
+    """
+    from ambopt.errors import UnstableSystemError
+
+    n = system.n_dof
+    g = system.gains(kp, kd)
+    nb = system.n_bearings
+    arrays = {}
+    for name, a in (("p0", p0), ("v0", v0), ("force", force)):
+        if a is None:
+            arrays[name] = np.zeros(n, complex)
+            continue
+        a = np.asarray(a)
+        if a.shape != (n,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be {n} finite numbers (one per DOF)")
+        arrays[name] = a.astype(complex)
+    modes: Modes = system.modes(speed_rpm, g[:nb], g[nb:])
+    if n_modes is not None:
+        modes = modes.retained(n_modes=n_modes)
+    if not modes.is_stable:
+        k = int(np.argmax(modes.eigenvalues.real))
+        raise UnstableSystemError(
+            f"mode {modes.labels[k]} is unstable (Re lambda = "
+            f"{modes.eigenvalues[k].real:.6g} 1/s >= 0) at gains {g.tolist()}"
+        )
+    assert modes.vectors is not None
+    M, D, K = system.matrices(speed_rpm, g[:nb], g[nb:])
+    static = np.linalg.solve(K, arrays["force"])  # K^-1 F
+    q0 = arrays["p0"] - static
+    U, lam = modes.vectors, modes.eigenvalues
+    # zeta_k(0) = u_k^T ((lambda_k M + D) q0 + M v0)
+    Mq, rest = M @ q0, D @ q0 + M @ arrays["v0"]
+    zeta0 = lam * (U.T @ Mq) + U.T @ rest
+    dofs = system.bearing_dofs
+    E = np.exp(np.outer(lam, t)) * zeta0[:, None]  # modes x time
+    Ub = U[dofs, :]
+    p = Ub @ E + static[dofs, None]
+    v = (Ub * lam) @ E
+    bearings = system.model.bearings
+    sensor_amp = np.array([b.sensor_gain * b.amplifier_gain for b in bearings])
+    ki = np.array([b.current_stiffness for b in bearings])
+    ky = np.array([b.position_stiffness for b in bearings])
+    current = sensor_amp[:, None] * (g[:nb, None] * p + g[nb:, None] * v)
+    amb_force = ki[:, None] * current + ky[:, None] * p
+    peak = np.abs(p).max(axis=1)
+    ref = (
+        np.where(peak > 0, peak, 1.0)
+        if reference is None
+        else np.full(nb, float(reference))
+    )
+    return TimeResponse(
+        scenario,
+        float(speed_rpm),
+        g,
+        None if n_modes is None else int(n_modes),
+        np.asarray(t, float),
+        p,
+        v,
+        current,
+        amb_force,
+        ref,
+        static[dofs],
+    )
+
+
+def _bearing(system: RotorSystem, bearing: int) -> int:
+    nb = system.n_bearings
+    if isinstance(bearing, bool) or not isinstance(bearing, (int, np.integer)):
+        raise ValueError(f"bearing must be an integer in [1, {nb}], got {bearing!r}")
+    if not 1 <= int(bearing) <= nb:
+        raise ValueError(f"bearing must be in [1, {nb}], got {bearing}")
+    return int(system.bearing_dofs[int(bearing) - 1])
+
+
+def _size(name: str, value: float, unit: str) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v != 0):
+        raise ValueError(f"{name} must be finite and nonzero [{unit}], got {value!r}")
+    return v
+
+
+def levitation(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    offset: float = 0.2e-3,
+    duration: float = 0.3,
+    samples: int = 6001,
+    n_modes: int | None = None,
+) -> TimeResponse:
+    """Levitation: the rotor at rest, offset by ``offset`` [m] in y (a rigid
+    translation: every node, both bearings), released under control at t = 0."""
+    off = _size("offset", offset, "m")
+    n = system.n_dof
+    p0 = np.zeros(n, complex)
+    p0[0::2] = off  # displacement DOF of every node; slopes stay 0
+    return response(
+        system, speed_rpm, kp, kd, p0, np.zeros(n), _times(duration, samples),
+        n_modes=n_modes, scenario="levitation", reference=abs(off),
+    )  # fmt: skip
+
+
+def impulse(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    bearing: int = 1,
+    impulse: float = 0.1,
+    duration: float = 0.3,
+    samples: int = 6001,
+    n_modes: int | None = None,
+) -> TimeResponse:
+    """An impulse ``impulse`` [N s] in y at ``bearing`` (1-based) of the centred
+    rotor at rest: p'(0+) = M^-1 e_b I."""
+    J = _size("impulse", impulse, "N s")
+    dof = _bearing(system, bearing)
+    n = system.n_dof
+    e = np.zeros(n)
+    e[dof] = J
+    v0 = np.linalg.solve(system.matrices(speed_rpm)[0], e)
+    return response(
+        system, speed_rpm, kp, kd, np.zeros(n), v0, _times(duration, samples),
+        n_modes=n_modes, scenario="impulse",
+    )  # fmt: skip
+
+
+def step(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    bearing: int = 1,
+    force: float = 10.0,
+    duration: float = 0.3,
+    samples: int = 6001,
+    n_modes: int | None = None,
+) -> TimeResponse:
+    """A constant force ``force`` [N] in y at ``bearing`` from t = 0, the rotor
+    centred and at rest; it settles at the static deflection K^-1 F."""
+    F = _size("force", force, "N")
+    dof = _bearing(system, bearing)
+    n = system.n_dof
+    f = np.zeros(n)
+    f[dof] = F
+    out = response(
+        system, speed_rpm, kp, kd, np.zeros(n), np.zeros(n),
+        _times(duration, samples), force=f, n_modes=n_modes, scenario="step",
+    )  # fmt: skip
+    # every bearing against the largest static deflection (a force at one bearing
+    # leaves the other's static deflection at zero: statics of two supports)
+    largest = float(np.abs(out.final).max())
+    return replace(out, reference=np.full(len(out.final), largest or 1.0))

@@ -189,3 +189,31 @@ def test_lowest_modes_of_a_model_beyond_the_dense_limit():
         assert res < 1e-12
     with pytest.raises(ValueError, match="dense"):
         fine.modes(5000.0)  # all 8404 modes: still refused
+
+
+def test_lowest_modes_are_the_smallest_moduli_with_structural_damping():
+    """Regression (review): with structural damping a heavily damped mode can come
+    early in label order though its |lambda| is large; the lowest modes are those
+    of smallest |lambda|, and the Krylov and dense paths must agree on them."""
+    import ambopt
+
+    data = ambopt.load_model("flywheel").to_dict()
+    data["structural_damping"] = 1e-4
+    system = ambopt.RotorModel.from_dict(data).assemble()
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        speed = float(rng.uniform(-20000, 20000))
+        kp = rng.uniform(0.26, 40.0, 2)
+        kd = 10 ** rng.uniform(-5, -0.5, 2)
+        every = system.modes(speed, kp, kd)
+        moduli = np.sort(np.abs(every.eigenvalues))
+        for n_modes in (3, 10):
+            # Cc = eta Kc makes the high modes overdamped with one eigenvalue near
+            # -1/eta each: a cluster in which "the lowest n" is ambiguous. Compare
+            # only where the n-th and the next are clearly apart.
+            if moduli[n_modes] < (1 + 1e-4) * moduli[n_modes - 1]:
+                continue
+            few = system.modes(speed, kp, kd, n_modes=n_modes)
+            full = every.retained(n_modes=n_modes)
+            np.testing.assert_allclose(few.eigenvalues, full.eigenvalues, rtol=1e-9)
+            assert np.abs(few.eigenvalues).max() < moduli[n_modes]

@@ -276,7 +276,7 @@ def test_bad_objective_arguments(flywheel_system, kwargs, match):
 )
 def test_bad_gain_vectors(flywheel_system, gains):
     f = PerformanceIndex(flywheel_system, 5000.0)
-    with pytest.raises(ValueError, match="gains must be 4"):
+    with pytest.raises(ValueError, match=r"gains must be (a flat list of )?4"):
         f.evaluate(gains)
 
 

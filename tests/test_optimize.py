@@ -44,9 +44,10 @@ def test_paper_method_follows_its_update_and_stopping_rule(flywheel_system, pape
 
 
 def test_paper_method_uses_continuation_not_full_solves(paper_run):
-    # only the start; the full model's stability at the end is certified by the
-    # energy argument
-    assert paper_run.full_solves == 1
+    # the start (Krylov) and the check that the continued modes are still the
+    # lowest at the end; the full model's stability is certified by the energy
+    # argument
+    assert paper_run.full_solves == 2 and paper_run.settings["restarts"] == 0
     assert paper_run.stable_full and paper_run.max_real_full is None
     assert paper_run.evaluations == paper_run.iterations + 1
 
@@ -125,6 +126,24 @@ def test_energy_certificate_holds_for_every_mode(flywheel_system, speed, gains):
         assert lam.real == pytest.approx(sigma, rel=1e-6, abs=1e-9 * abs(lam))
 
 
+def test_heavily_damped_gains_give_one_J_whatever_the_path(flywheel_system):
+    """Regression (review): with kd >= 0.003 a rigid-body pair turns into two real
+    modes; "the first 10 labels" then dropped them from a fresh solve but not from
+    a continued one, so J depended on the path and a descent from kd = 0.004
+    reported a false optimum. The retained set is now the 10 of smallest |lambda|."""
+    g = np.array([0.4, 0.4, 0.003, 0.003])
+    continued = PerformanceIndex(flywheel_system, 5000.0)(g)
+    fresh = PerformanceIndex(flywheel_system, 5000.0, kp=g[:2], kd=g[2:])(g)
+    assert continued == pytest.approx(fresh, rel=1e-10)
+    modes = flywheel_system.modes(5000.0, [0.4, 0.4], [0.004, 0.004])
+    assert "1R" in modes.labels  # the region really has overdamped modes
+    r = optimize(flywheel_system, 5000.0, kd=[0.004, 0.004], method="armijo")
+    again = PerformanceIndex(flywheel_system, 5000.0, kp=r.kp, kd=r.kd)(r.gains)
+    assert pytest.approx(again, rel=1e-10) == r.J
+    ref = optimize(flywheel_system, 5000.0, method="armijo")
+    assert pytest.approx(ref.J, rel=1e-7) == r.J
+
+
 def test_unstable_start_gains_are_a_clear_error(flywheel_system):
     with pytest.raises(UnstableSystemError, match=r"start gains are unstable.*Re lam"):
         optimize(flywheel_system, 5000.0, kp=[0.2, 0.4])
@@ -142,7 +161,7 @@ def test_result_is_json_serializable_with_the_documented_keys(paper_run):
         "kp": [0.4, 0.4],
         "kd": [0.001, 0.001],
     }
-    assert "iterations 30" in paper_run.table() or "iterations" in paper_run.table()
+    assert f"iterations {paper_run.iterations}," in paper_run.table()
 
 
 @pytest.mark.parametrize(
@@ -208,3 +227,25 @@ def test_cli_optimize_errors(capsys, args, match):
     code = main(["optimize", "flywheel", "--speed", "5000", *args])
     err = capsys.readouterr().err
     assert code == 2 and match in err and "Traceback" not in err
+
+
+def test_lbfgsb_from_a_zero_start_gain(flywheel_system):
+    """Regression (review): a zero start gain divided the scaling by zero."""
+    r = optimize(flywheel_system, 5000.0, kd=[0.002, 0.0], method="lbfgsb")
+    assert r.converged and r.J < r.J_start
+    lo, hi = np.array(r.settings["bounds"]).T
+    assert lo[3] == 0.0 and hi[3] > 0.0
+
+
+def test_cli_usage_errors_are_one_line(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["optimize", "flywheel", "--speed", "abc"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert "--speed" in err and "--help" in err
+
+
+def test_absurd_gains_are_bad_input(capsys):
+    code = main(["optimize", "flywheel", "--speed", "5000", "--kp", "1e300", "0.4"])
+    err = capsys.readouterr().err
+    assert code == 2 and "allowed range" in err

@@ -144,33 +144,21 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
     while (prefix < static_cast<Index>(ritz.size()) && ritz[prefix].converged) ++prefix;
     const bool complete = prefix == static_cast<Index>(ritz.size()) &&
                           static_cast<Index>(ritz.size()) == N;
-    const double edge = prefix < static_cast<Index>(ritz.size())
-                            ? std::abs(ritz[prefix].lambda)
-                            : (complete ? INFINITY : std::abs(ritz.back().lambda));
-    if (prefix >= n_modes) {
-      VectorXcd values(prefix);
-      for (Index k = 0; k < prefix; ++k) values(k) = ritz[k].lambda;
-      const ModeLabels labels = label_modes(values);
-      double largest = 0.0;
+    // The n_modes of smallest |lambda|, with two more converged beyond them (or
+    // the whole spectrum) as a margin.
+    if (prefix >= n_modes + 2 || (complete && prefix >= n_modes)) {
+      out.values.resize(n_modes);
+      out.vectors.resize(n, n_modes);
       for (Index r = 0; r < n_modes; ++r) {
-        largest = std::max(largest, std::abs(values(labels.order(r))));
+        const Ritz& p = ritz[r];
+        out.values(r) = p.lambda;
+        // u from the better conditioned half of z = [u; lambda u]
+        out.vectors.col(r) = std::abs(p.lambda) <= 1.0
+                                 ? VectorXcd(p.z.head(n))
+                                 : VectorXcd(p.z.tail(n) / p.lambda);
       }
-      // Margin: a mode missed beyond the edge would need a damping ratio above
-      // sqrt(3)/2 to come before a selected one in label order.
-      if (complete || 2.0 * largest <= edge) {
-        out.values.resize(n_modes);
-        out.vectors.resize(n, n_modes);
-        for (Index r = 0; r < n_modes; ++r) {
-          const Ritz& p = ritz[labels.order(r)];
-          out.values(r) = p.lambda;
-          // u from the better conditioned half of z = [u; lambda u]
-          out.vectors.col(r) = std::abs(p.lambda) <= 1.0
-                                   ? VectorXcd(p.z.head(n))
-                                   : VectorXcd(p.z.tail(n) / p.lambda);
-        }
-        out.ok = true;
-        return out;
-      }
+      out.ok = true;
+      return out;
     }
     if (m == N) return out;
   }

@@ -172,6 +172,25 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
   return out;
 }
 
+std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values,
+                                Index count) {
+  const Index m = values.size();
+  if (count < 0 || count > m) throw InvalidArgument("count out of range");
+  // rank in label order, the tie-break of equal moduli (B and F at rest)
+  const ModeLabels labels = label_modes(values);
+  std::vector<Index> rank(m);
+  for (Index r = 0; r < m; ++r) rank[labels.order(r)] = r;
+  std::vector<Index> idx(m);
+  std::iota(idx.begin(), idx.end(), Index(0));
+  std::stable_sort(idx.begin(), idx.end(), [&](Index a, Index b) {
+    const double ma = std::abs(values(a)), mb = std::abs(values(b));
+    if (ma != mb) return ma < mb;
+    return rank[a] < rank[b];
+  });
+  idx.resize(count);
+  return idx;
+}
+
 namespace {
 
 ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors) {
@@ -301,13 +320,12 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     refined[k] = true;
     return true;
   };
-  // The modes to refine: all, or the lowest max_modes in label order.
+  // The modes to refine: all, or the lowest max_modes (smallest |lambda|).
   std::vector<Index> selected;
   if (max_modes < 0 || max_modes >= m) {
     for (Index k = 0; k < m; ++k) selected.push_back(k);
   } else {
-    const ModeLabels first = label_modes(schur.values);
-    for (Index r = 0; r < max_modes; ++r) selected.push_back(first.order(r));
+    selected = lowest_modes(schur.values, max_modes);
   }
   const double zero = 1e-7 * schur.scale;
   for (const Index k : selected) {

@@ -22,6 +22,8 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -58,8 +60,15 @@ def parse_speed_range(text: str) -> np.ndarray:
     return np.linspace(start, stop, count)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (exit status 2), like every other error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="ambopt",
         description="Flexible rotors on active magnetic bearings: FE model, complex "
         "modes, Campbell diagrams.",
@@ -262,6 +271,8 @@ def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
 
 def _optimize(system: RotorSystem, args: argparse.Namespace) -> None:
     weights = Weights.load(args.weights) if args.weights else None
+    if args.plot:
+        Path(args.plot).mkdir(parents=True, exist_ok=True)  # fail before the work
     result = optimize(
         system,
         args.speed,

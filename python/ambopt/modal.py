@@ -125,8 +125,11 @@ class Modes:
         Parameters
         ----------
         n_modes : int, optional
-            Keep the lowest ``n_modes`` in label order (10 keeps 1B .. 5F, as the
-            paper does).
+            Keep the lowest ``n_modes``: those of smallest |lambda| (undamped
+            natural frequency), ties in label order, listed in label order. For the
+            flywheel 10 keeps 1B .. 5F, as the paper does; unlike "the first 10
+            labels" the set does not jump when a heavily damped rigid-body pair
+            becomes two real (R) modes, which label order lists last.
         cutoff_hz : float, optional
             Keep every mode whose damped frequency |Im lambda| / 2 pi is at most
             this 'cutting frequency' [Hz] (non-oscillating modes by |lambda| / 2 pi).
@@ -134,7 +137,9 @@ class Modes:
         if (n_modes is None) == (cutoff_hz is None):
             raise ValueError("give exactly one of n_modes and cutoff_hz")
         if n_modes is not None:
-            keep = np.arange(check_count("n_modes", n_modes, len(self)))
+            count = check_count("n_modes", n_modes, len(self))
+            # stable: equal moduli (B and F at rest) keep their label order
+            keep = np.sort(np.argsort(np.abs(self.eigenvalues), kind="stable")[:count])
         else:
             cut = float(cutoff_hz)  # type: ignore[arg-type]
             if not (math.isfinite(cut) and cut > 0):

@@ -307,14 +307,18 @@ class PerformanceIndex:
         """The gain vector as a float array of the right length, checked."""
         nb = self.system.n_bearings
         try:
-            g = np.array(x, dtype=float).reshape(-1)
+            g = np.array(x, dtype=float)
+            if g.ndim != 1:
+                raise ValueError
         except (TypeError, ValueError):
             raise ValueError(
-                f"gains must be {2 * nb} numbers [kp1 .. kd{nb}], got {x!r}"
+                f"gains must be a flat list of {2 * nb} numbers [kp1 .. kd{nb}], "
+                f"got {x!r}"
             ) from None
         if g.size != 2 * nb or not np.all(np.isfinite(g)):
             raise ValueError(
-                f"gains must be {2 * nb} finite numbers [kp1 .. kd{nb}], got {x!r}"
+                f"gains must be {2 * nb} finite numbers [kp1 .. kd{nb}], got "
+                f"{[float(v) for v in g]}"
             )
         return g
 
@@ -466,6 +470,23 @@ class PerformanceIndex:
     def fun_and_jac(self, x: Sequence[float] | np.ndarray) -> tuple[float, np.ndarray]:
         """(J, dJ/dk), for ``scipy.optimize.minimize(..., jac=True)``."""
         return self.fun(x), self.jac(x)
+
+    def retained_set_is_current(self, ev: Evaluation) -> bool:
+        """Whether the continued retained modes of ``ev`` are still the lowest
+        ``n_modes`` (smallest |lambda|) at its gains: a fresh Krylov solve of the
+        eigenvalues (no refinement), compared by |lambda| to 1e-2."""
+        if ev.tracked is None:
+            return True
+        core = self.system._core
+        values, _, ok = _core.arnoldi_modes(core, self._omega, ev.gains, self.n_modes)
+        if not ok:
+            values, *_ = _core.rotor_modes(
+                core, self._omega, ev.gains, False, self.n_modes
+            )
+        self.n_full_solves += 1
+        fresh = np.sort(np.abs(np.asarray(values)))
+        tracked = np.sort(np.abs(np.asarray(ev.tracked.values)))
+        return bool(np.allclose(fresh, tracked, rtol=1e-2, atol=0.0))
 
     def full_max_real(self, x: Sequence[float] | np.ndarray) -> float:
         """Largest Re lambda of all modes of the full FE model at gains x [1/s]."""

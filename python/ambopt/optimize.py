@@ -173,9 +173,12 @@ def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
 
 
 def _positive(name: str, value: Any) -> float:
-    v = float(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        raise ValueError(f"{name} must be finite and > 0, got {v}")
     return v
 
 
@@ -285,20 +288,41 @@ def optimize(
     }
     if method == "paper":
         settings.update(alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r)
-        best, iterations, converged, reason = _paper(
-            objective, start, scale, eps_r, max_iter, note
-        )
     elif method == "armijo":
         settings.update(alpha_p=alpha_p, alpha_d=alpha_d, tol=tol)
-        best, iterations, converged, reason = _armijo(
-            objective, start, scale, tol, max_iter, note
-        )
     else:
         b = _bounds(system, g0, bounds)
         settings.update(tol=tol, bounds=b.tolist())
-        best, iterations, converged, reason = _lbfgsb(
-            objective, start, b, tol, max_iter, note
-        )
+    iterations, restarts = 0, 0
+    while True:
+        left = max_iter - iterations
+        if method == "paper":
+            best, its, converged, reason = _paper(
+                objective, start, scale, eps_r, left, note, iterations
+            )
+        elif method == "armijo":
+            best, its, converged, reason = _armijo(
+                objective, start, scale, tol, left, note, iterations
+            )
+        else:
+            best, its, converged, reason = _lbfgsb(
+                objective, start, b, tol, left, note, iterations
+            )
+        iterations += its
+        # The retained modes were continued from iterate to iterate: check that
+        # they are still the lowest at the end (a mode may have crossed into the
+        # lowest n_modes). If not, go on from here with the new set.
+        if objective.retained_set_is_current(best) or restarts >= 3 or its == 0:
+            break
+        restarts += 1
+        objective = PerformanceIndex(
+            system, speed_rpm, weights, n_modes, control, z0,
+            kp=best.gains[:nb], kd=best.gains[nb:],
+        )  # fmt: skip
+        start = objective.evaluate(best.gains)
+        if not start.stable or iterations >= max_iter:
+            break
+    settings["restarts"] = restarts
     # The full model: the energy certificate (O(n)), or its eigenvalues.
     full: float | None = None
     stable_full = system.energy_stable(best.gains[:nb], best.gains[nb:])
@@ -342,6 +366,7 @@ def _paper(
     eps_r: float,
     max_iter: int,
     note: Note,
+    offset: int = 0,
 ) -> tuple[Evaluation, int, bool, str]:
     """Section 3.2: k(i+1) = k(i) - alpha grad J(k(i)) until the relative change
     of J is at most eps_R."""
@@ -350,8 +375,13 @@ def _paper(
         assert ev.gradient is not None
         new = f.evaluate(ev.gains - scale * ev.gradient)
         if not new.stable:
-            return ev, i - 1, False, f"step {i} left the stable region ({new.reason})"
-        note(i, new)
+            return (
+                ev,
+                i - 1,
+                False,
+                f"step {offset + i} left the stable region ({new.reason})",
+            )
+        note(offset + i, new)
         if abs(new.J - ev.J) <= eps_r * abs(ev.J):
             return new, i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}"
         ev = new
@@ -365,6 +395,7 @@ def _armijo(
     tol: float,
     max_iter: int,
     note: Note,
+    offset: int = 0,
 ) -> tuple[Evaluation, int, bool, str]:
     """Scaled steepest descent with backtracking: a step is accepted only at a stable
     point with J(k + t d) <= J(k) + 1e-4 t grad J . d."""
@@ -385,7 +416,7 @@ def _armijo(
             return ev, i - 1, False, "line search found no decrease"
         if new.J == ev.J:
             return ev, i - 1, True, "no further decrease (round-off)"
-        note(i, new)
+        note(offset + i, new)
         change = abs(new.J - ev.J) / abs(ev.J)
         ev = new
         if change <= tol:
@@ -400,7 +431,16 @@ def _bounds(
 ) -> np.ndarray:
     nb = system.n_bearings
     if bounds is None:
-        low, high = 0.25 * np.abs(g0), 4.0 * np.abs(g0)
+        # [0.25, 4] x the start gain; a zero start gain gets [0, 4 x] the largest
+        # start gain of its kind (P or D)
+        size = np.abs(g0).copy()
+        for part in (slice(0, nb), slice(nb, 2 * nb)):
+            zero = size[part] == 0
+            size[part][zero] = np.abs(g0[part]).max() or (
+                1.0 if part.start == 0 else 1e-3
+            )
+        low = np.where(g0 == 0, 0.0, 0.25 * size)
+        high = 4.0 * size
         for b, bearing in enumerate(system.model.bearings):
             if bearing.position_stiffness < 0:
                 kp_zero = -bearing.position_stiffness / bearing.kappa
@@ -431,13 +471,17 @@ def _lbfgsb(
     tol: float,
     max_iter: int,
     note: Note,
+    offset: int = 0,
 ) -> tuple[Evaluation, int, bool, str]:
     """scipy's L-BFGS-B on x = k / |k0|. An unstable trial point (J = inf) is
     answered with a steep quadratic wall around the last stable point, which makes
     the line search backtrack; the result is the best stable point evaluated."""
     from scipy.optimize import minimize
 
-    s = np.abs(start.gains)
+    # scaled variables x = k / s: the start gains, or the bound widths for zeros
+    s = np.where(
+        start.gains != 0, np.abs(start.gains), (bounds[:, 1] - bounds[:, 0]) / 4
+    )
     best = [start]
     stable = [start]
 
@@ -460,7 +504,7 @@ def _lbfgsb(
     def record(x: np.ndarray) -> None:
         iterations[0] += 1
         ev = f.evaluate(x * s)
-        note(iterations[0], ev)
+        note(offset + iterations[0], ev)
 
     res = minimize(
         fun,

@@ -26,6 +26,10 @@ Gains = Sequence[float] | np.ndarray
 
 RPM = math.pi / 30.0  # rad/s per rpm
 
+# Largest |kappa kp| [N/m] and |kappa kd| [N s/m] accepted: far above any AMB
+# (1e5..1e8 N/m), below where the bearing terms swamp the FE matrices.
+MAX_BEARING_COEFFICIENT = 1e14
+
 
 def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
     """Convert a rotor speed from rpm to rad/s (scalar in, float out)."""
@@ -138,9 +142,27 @@ class RotorSystem:
                     f"bearing) in a flat list, got shape {arr.shape}"
                 )
             if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be finite, got {list(arr)}")
+                raise ValueError(
+                    f"{name} must be finite, got {[float(x) for x in arr]}"
+                )
             out.append(arr)
-        return np.concatenate(out)
+        g = np.concatenate(out)
+        # Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
+        # double-precision eigen-solvers can resolve next to the FE matrices.
+        nb = self.n_bearings
+        for b, bearing in enumerate(self.model.bearings):
+            for name, value, unit in (
+                ("kp", bearing.kappa * g[b], "N/m"),
+                ("kd", bearing.kappa * g[nb + b], "N s/m"),
+            ):
+                if abs(value) > MAX_BEARING_COEFFICIENT:
+                    raise ValueError(
+                        f"{name}{b + 1} = {float(g[b if name == 'kp' else nb + b]):g} "
+                        f"gives a bearing coefficient kappa * {name} = {value:.3g} "
+                        f"{unit}; the allowed range is |kappa * {name}| <= "
+                        f"{MAX_BEARING_COEFFICIENT:g}"
+                    )
+        return g
 
     # --- matrices ---
 

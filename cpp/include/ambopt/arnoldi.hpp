@@ -10,11 +10,11 @@
 
 namespace ambopt {
 
-// Approximate eigenpairs (to be refined by Newton, refine.hpp) of the modes of
-// smallest |lambda|, enough of them to contain the lowest `n_modes` in label order
-// (1B, 1F, 2B, ...) with a margin: every Ritz value below twice the largest
-// selected |lambda| has converged. `ok` is false when that cannot be certified
-// within the Krylov space allowed (then the caller uses the dense solve).
+// Approximate eigenpairs (to be refined by Newton, refine.hpp) of the `n_modes`
+// modes of smallest |lambda| (modal.hpp: lowest_modes), in that order. They are
+// accepted when every Ritz value up to two beyond them has converged; `ok` is false
+// when that does not happen within the Krylov space allowed (then the caller uses
+// the dense solve).
 //
 // With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D];
 // Arnoldi runs on (A - sigma I)^-1, whose action is

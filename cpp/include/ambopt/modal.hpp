@@ -2,6 +2,8 @@
 // backward/forward labelling of its modes.
 #pragma once
 
+#include <vector>
+
 #include "ambopt/assembly.hpp"
 #include "ambopt/types.hpp"
 
@@ -53,6 +55,13 @@ struct ModeLabels {
 };
 ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
 
+// The "lowest" `count` modes, the ones a reduced model retains: the smallest
+// |lambda| (undamped natural frequency), ties broken by label order. For the
+// flywheel's 10 this is 1B .. 5F, as in the paper; unlike the first 10 in label
+// order it stays the same set when a heavily damped rigid-body pair turns into
+// two real (R) modes, which label order would list last.
+std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values, Index count);
+
 // Largest model for the dense full eigen-solve (a 2000 x 2000 complex Schur form:
 // a few minutes on one core); rotor_modes() and sweep_speeds() refuse larger ones.
 constexpr Index kMaxDenseDof = 1000;
@@ -68,12 +77,12 @@ void require_dense_size(const Rotor& rotor);
 // defective double zero of a rigid-body mode of a rotor free in some direction
 // (the Schur form resolves it only to ~sqrt(eps) s): it is returned as exactly 0,
 // and with `vectors` true it raises NumericalError (it cannot be normalized).
-// With `max_modes` >= 0 only the lowest max_modes modes in label order are refined
-// and returned. When they are few against all 2n (2 max_modes + 20 < 2n), or the
-// model is beyond the dense limit, they come from shift-invert Arnoldi
-// (arnoldi.hpp) and max_real is NaN; otherwise (or when Arnoldi cannot certify
-// its selection) from the dense Schur form, and max_real is the largest Re lambda
-// of all modes (the full model's stability margin).
+// With `max_modes` >= 0 only the lowest max_modes modes (lowest_modes(): smallest
+// |lambda|) are refined and returned, in label order. When they are few against all 2n
+// (2 max_modes + 20 < 2n), or the model is beyond the dense limit, they come from
+// shift-invert Arnoldi (arnoldi.hpp) and max_real is NaN; otherwise (or when Arnoldi
+// cannot certify its selection) from the dense Schur form, and max_real is the largest
+// Re lambda of all modes (the full model's stability margin).
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)

@@ -42,8 +42,9 @@ struct CostValue {
 //   dA_R = diag(dlambda), dC_R = du at the bearings, dQ from dY and dW,
 //   A_R^* dP + dP A_R + (dA_R^* P + P dA_R + dQ) = 0,
 //   dJ = tr(dP Z0 + P dZ0),  dZ0 = dB_R B_R^* + B_R dB_R^*.
-// Throws InvalidArgument for weights of the wrong shape or non-finite entries, or
-// modes that do not belong to `rotor`.
+// Throws InvalidArgument for weights of the wrong shape or with non-finite entries
+// (their symmetry and definiteness are checked in Python, ambopt.objective.Weights),
+// or modes whose arrays do not match the rotor's size.
 CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
                             const CostOptions& options, bool gradient);
 

@@ -232,7 +232,7 @@ def test_cli_optimize_errors(capsys, args, match):
 def test_lbfgsb_from_a_zero_start_gain(flywheel_system):
     """Regression (review): a zero start gain divided the scaling by zero."""
     r = optimize(flywheel_system, 5000.0, kd=[0.002, 0.0], method="lbfgsb")
-    assert r.converged and r.J < r.J_start
+    assert r.converged and r.J_start > r.J
     lo, hi = np.array(r.settings["bounds"]).T
     assert lo[3] == 0.0 and hi[3] > 0.0
 

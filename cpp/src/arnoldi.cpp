@@ -136,7 +136,7 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
   }
   ShiftInvert op(rotor, omega, gains);
   if (!op.ok()) return out;  // K singular: a free rotor (the dense solve handles it)
-  for (Index m = std::min(N, std::max<Index>(2 * n_modes + 20, 40));;
+  for (Index m = std::min(N, std::max<Index>(2 * n_modes + 8, 24));;
        m = std::min(N, 2 * m)) {
     const std::vector<Ritz> ritz = arnoldi(op, N, m);
     // The converged Ritz values from |lambda| = 0 up to the first unconverged one.

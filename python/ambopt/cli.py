@@ -6,6 +6,7 @@
     ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
+    ambopt reproduce [--out DIR]
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
                           [--z0 Z] [--max-iter N] [--json] [--plot DIR]
@@ -71,9 +72,19 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="ambopt",
         description="Flexible rotors on active magnetic bearings: FE model, complex "
-        "modes, Campbell diagrams.",
+        "modes, Campbell diagrams, PD-gain optimization, time responses. "
+        "'ambopt reproduce' runs the whole paper.",
     )
     sub = p.add_subparsers(dest="command", required=True)
+    rp = sub.add_parser(
+        "reproduce",
+        help="the whole paper on the built-in flywheel: Figs. 3-9, a Campbell "
+        "diagram, report.md and results.json",
+    )
+    rp.add_argument(
+        "--out", default="ambopt-paper", metavar="DIR",
+        help="output folder (default: ambopt-paper)",
+    )  # fmt: skip
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
@@ -181,6 +192,11 @@ def _check_png(path: str | None) -> None:
 
 
 def _run(args: argparse.Namespace) -> None:
+    if args.command == "reproduce":
+        from ambopt.reproduce import reproduce
+
+        reproduce(args.out)
+        return
     system = load_model(args.model).assemble()
     if args.command == "optimize":
         _optimize(system, args)

@@ -53,7 +53,8 @@ add_library(ambopt_core STATIC
   cpp/src/sensitivity.cpp
   cpp/src/objective.cpp)
 target_include_directories(ambopt_core PUBLIC cpp/include)
-target_link_libraries(ambopt_core PUBLIC Eigen3::Eigen)
+find_package(Threads REQUIRED)
+target_link_libraries(ambopt_core PUBLIC Eigen3::Eigen Threads::Threads)
 set_target_properties(ambopt_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(ambopt_core PRIVATE -Wall -Wextra -Wpedantic -Wshadow)

@@ -56,4 +56,37 @@ void bind_objective(py::module_& m) {
       "impulse_z0"_a = true, "gradient"_a = true,
       "(J, dJ/dk, max Re lambda of the retained modes, unstable mode or -1); J is "
       "inf when a retained mode is unstable (eq. 3-4 to 3-9)");
+  m.def(
+      "evaluate_batch",
+      [](const Rotor& rotor, const std::vector<const TrackedModes*>& starts,
+         const Eigen::Ref<const VectorXd>& omegas,
+         const Eigen::Ref<const MatrixXd>& gains, const std::vector<MatrixXd>& S1,
+         const std::vector<MatrixXd>& S2, const std::vector<MatrixXd>& T,
+         bool kappa_in_control, bool impulse_z0, int threads) {
+        const std::size_t n = starts.size();
+        if (S1.size() != n || S2.size() != n || T.size() != n) {
+          throw InvalidArgument("S1, S2 and T need one matrix per point");
+        }
+        std::vector<CostOptions> options(n);
+        std::vector<const CostOptions*> ptrs(n);
+        for (std::size_t i = 0; i < n; ++i) {
+          options[i] = CostOptions{S1[i], S2[i], T[i], kappa_in_control, impulse_z0};
+          ptrs[i] = &options[i];
+        }
+        std::vector<BatchResult> r;
+        {
+          py::gil_scoped_release release;
+          r = evaluate_batch(rotor, starts, omegas, gains, ptrs, threads);
+        }
+        py::list out;
+        for (auto& b : r) {
+          out.append(py::make_tuple(std::move(b.modes), b.cost.J, b.cost.gradient,
+                                    b.cost.max_real, b.cost.unstable_mode, b.error));
+        }
+        return out;
+      },
+      "rotor"_a, "starts"_a, "omegas"_a, "gains"_a, "S1"_a, "S2"_a, "T"_a,
+      "kappa_in_control"_a = true, "impulse_z0"_a = true, "threads"_a = 0,
+      "[(modes, J, dJ/dk, max Re lambda, unstable mode, error)] per point, on C++ "
+      "threads (0: all cores); see objective.hpp");
 }

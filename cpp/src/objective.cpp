@@ -1,8 +1,11 @@
 #include "ambopt/objective.hpp"
 
+#include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <limits>
 #include <sstream>
+#include <thread>
 
 namespace ambopt {
 namespace {
@@ -117,6 +120,57 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
       dJ += trace_product(P, dZ0);
     }
     out.gradient(m) = dJ.real();
+  }
+  return out;
+}
+
+std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
+                                        const std::vector<const TrackedModes*>& starts,
+                                        const Eigen::Ref<const VectorXd>& omegas,
+                                        const Eigen::Ref<const MatrixXd>& gains,
+                                        const std::vector<const CostOptions*>& options,
+                                        int threads) {
+  const Index n = static_cast<Index>(starts.size());
+  require_shape("omegas", omegas.size(), 1, n, 1);
+  require_shape("gains", gains.rows(), gains.cols(), n, rotor.n_gains());
+  if (static_cast<Index>(options.size()) != n) {
+    throw InvalidArgument("options must have one entry per point");
+  }
+  for (Index i = 0; i < n; ++i) {
+    if (starts[i] == nullptr || options[i] == nullptr) {
+      throw InvalidArgument("every point needs start modes and options");
+    }
+  }
+  if (threads < 0 || threads > 1024)
+    throw InvalidArgument("threads must be in [0, 1024]");
+  const int hardware =
+      static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int workers = static_cast<int>(
+      std::min<Index>(threads == 0 ? hardware : threads, std::max<Index>(n, 1)));
+  std::vector<BatchResult> out(static_cast<std::size_t>(n));
+  std::atomic<Index> next{0};
+  const auto work = [&]() {
+    for (Index i = next++; i < n; i = next++) {
+      BatchResult& r = out[static_cast<std::size_t>(i)];
+      try {
+        const VectorXd g = gains.row(i).transpose();
+        r.modes = track_modes(rotor, *starts[i], omegas(i), g);
+        if (r.modes.status.size() && r.modes.status.maxCoeff() != 0) {
+          r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
+          continue;
+        }
+        r.cost = performance_index(rotor, r.modes, *options[i], true);
+      } catch (const std::exception& e) {
+        r.error = e.what();
+      }
+    }
+  };
+  if (workers <= 1) {
+    work();
+  } else {
+    std::vector<std::thread> pool;
+    for (int w = 0; w < workers; ++w) pool.emplace_back(work);
+    for (auto& t : pool) t.join();
   }
   return out;
 }

@@ -188,3 +188,15 @@ def performance_index(
     impulse_z0: bool = True,
     gradient: bool = True,
 ) -> tuple[float, NDArray[np.float64], float, int]: ...
+def evaluate_batch(
+    rotor: Rotor,
+    starts: list[TrackedModes],
+    omegas: NDArray[np.float64],
+    gains: NDArray[np.float64],
+    S1: list[NDArray[np.float64]],
+    S2: list[NDArray[np.float64]],
+    T: list[NDArray[np.float64]],
+    kappa_in_control: bool = True,
+    impulse_z0: bool = True,
+    threads: int = 0,
+) -> list[tuple[TrackedModes, float, NDArray[np.float64], float, int, str]]: ...

@@ -16,6 +16,9 @@
 // an option (`kappa_in_control = false`).
 #pragma once
 
+#include <string>
+#include <vector>
+
 #include "ambopt/assembly.hpp"
 #include "ambopt/sensitivity.hpp"
 #include "ambopt/types.hpp"
@@ -47,5 +50,24 @@ struct CostValue {
 // or modes whose arrays do not match the rotor's size.
 CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
                             const CostOptions& options, bool gradient);
+
+// A batch of evaluations, the step of a sweep: point i continues starts[i] to
+// (omegas[i], gains.row(i)) (track_modes) and evaluates J and its gradient with
+// options[i] there. The points run on `threads` threads (0: one per hardware
+// thread); each point is computed alone, so the results do not depend on the
+// thread count, bit for bit. A point that throws carries the message in `error`;
+// one whose continuation failed (modes.status != 0) is not evaluated (J is NaN):
+// the caller falls back to a full solve there.
+struct BatchResult {
+  TrackedModes modes;
+  CostValue cost;
+  std::string error;
+};
+std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
+                                        const std::vector<const TrackedModes*>& starts,
+                                        const Eigen::Ref<const VectorXd>& omegas,
+                                        const Eigen::Ref<const MatrixXd>& gains,
+                                        const std::vector<const CostOptions*>& options,
+                                        int threads);
 
 }  // namespace ambopt

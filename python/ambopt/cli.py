@@ -7,6 +7,10 @@
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
     ambopt reproduce [--out DIR]
+    ambopt sweep MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--weights FILE]
+                       [--scale S1|S2|T:F1,F2,..] [--modes N] [--threads N]
+                       [--out FILE.csv|.json|.parquet] [--checkpoint FILE] [--resume]
+                       [--plot FILE.png] [--json]
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
                           [--z0 Z] [--max-iter N] [--json] [--plot DIR]
@@ -148,6 +152,33 @@ def _parser() -> argparse.ArgumentParser:
         "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
     )
 
+    w = sub.add_parser(
+        "sweep", help="gain schedule: the paper's descent at many speeds x weight sets"
+    )
+    common(w)
+    w.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
+                   help="speed range [rpm], e.g. 0:20000:21")  # fmt: skip
+    w.add_argument(
+        "--weights", metavar="FILE", help=".toml/.json with S1, S2, T (default: paper)"
+    )
+    w.add_argument(
+        "--scale", action="append", default=[], metavar="W:F1,F2,..",
+        help="weight sets: scale S1, S2 or T of the base weights by each factor "
+        "(repeat for a grid), e.g. --scale T:0.1,1,10",
+    )  # fmt: skip
+    w.add_argument("--modes", type=int, default=10, help="retained modes (default 10)")
+    w.add_argument("--threads", type=int, default=0,
+                   help="C++ threads (default 0: all cores)")  # fmt: skip
+    w.add_argument("--max-iter", type=int, default=1000, help="most iterations")
+    w.add_argument(
+        "--out", metavar="FILE", help="write the table (.csv, .json, .parquet)"
+    )
+    w.add_argument("--checkpoint", metavar="FILE",
+                   help="append finished points to FILE (JSON lines)")  # fmt: skip
+    w.add_argument("--resume", action="store_true",
+                   help="skip the points already in --checkpoint")  # fmt: skip
+    w.add_argument("--plot", metavar="FILE.png", help="gains and J vs speed")
+
     o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
     common(o)
     o.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
@@ -200,6 +231,9 @@ def _run(args: argparse.Namespace) -> None:
     system = load_model(args.model).assemble()
     if args.command == "optimize":
         _optimize(system, args)
+        return
+    if args.command == "sweep":
+        _sweep(system, args)
         return
     _check_png(getattr(args, "plot", None))
     if args.command == "reduce":
@@ -311,6 +345,75 @@ def _optimize(system: RotorSystem, args: argparse.Namespace) -> None:
     print(result.table())
     for path in paths:
         print(f"wrote {path}")
+
+
+def weight_sets(base: Weights, scales: Sequence[str]) -> list[Weights]:
+    """The grid of weight sets from '--scale W:F1,F2,..' options (W one of S1, S2,
+    T): every combination of the factors, applied to ``base``."""
+    factors = {"S1": [1.0], "S2": [1.0], "T": [1.0]}
+    for text in scales:
+        name, _, values = text.partition(":")
+        if name not in factors or not values:
+            raise ValueError(f"--scale must be S1, S2 or T:F1,F2,.., got '{text}'")
+        try:
+            fs = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise ValueError(f"--scale factors must be numbers, got '{text}'") from None
+        if not all(math.isfinite(f) and f > 0 for f in fs):
+            raise ValueError(f"--scale factors must be finite and > 0, got '{text}'")
+        factors[name] = fs
+    return [
+        base.scaled(s1, s2, t)
+        for s1 in factors["S1"]
+        for s2 in factors["S2"]
+        for t in factors["T"]
+    ]
+
+
+def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
+    from ambopt.sweep import sweep
+
+    speeds = parse_speed_range(args.speeds)
+    base = Weights.load(args.weights) if args.weights else Weights.paper()
+    sets = weight_sets(base, args.scale)
+    _check_png(args.plot)
+    if args.resume and not args.checkpoint:
+        raise ValueError("--resume needs --checkpoint FILE")
+    if args.out and Path(args.out).suffix.lower() not in (".csv", ".json", ".parquet"):
+        raise ValueError(f"--out must end in .csv, .json or .parquet, got '{args.out}'")
+
+    def progress(finished: int, total: int) -> None:
+        if not args.json:
+            print(f"\r  {finished}/{total} points", end="", file=sys.stderr, flush=True)
+
+    schedule = sweep(
+        system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
+        max_iter=args.max_iter, threads=args.threads, checkpoint=args.checkpoint,
+        resume=args.resume, progress=progress,
+    )  # fmt: skip
+    if not args.json:
+        print(file=sys.stderr)
+    if args.out:
+        schedule.save(args.out)
+    if args.plot:
+        schedule.plot(args.plot)
+    if args.json:
+        print(json.dumps(schedule.to_dict(), indent=2))
+        return
+    nb = system.n_bearings
+    for w in range(len(sets)):
+        print(f"weight set {w}: {sets[w].to_dict()}")
+        head = ["speed_rpm"] + [f"kp{b + 1}" for b in range(nb)]
+        head += [f"kd{b + 1}" for b in range(nb)] + ["J", "iterations", "converged"]
+        print("  " + " ".join(f"{h:>10}" for h in head))
+        for r in schedule.table(w):
+            print("  " + " ".join(
+                f"{r[h]:>10.4g}" if isinstance(r[h], float) else f"{r[h]!s:>10}"
+                for h in head
+            ))  # fmt: skip
+    for path in (args.out, args.plot):
+        if path:
+            print(f"wrote {path}")
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:

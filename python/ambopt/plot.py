@@ -14,6 +14,7 @@ if TYPE_CHECKING:
     from ambopt.reduction import H2Table
     from ambopt.sensitivity import GainScan
     from ambopt.simulate import TimeResponse
+    from ambopt.sweep import GainSchedule
 
 __all__ = [
     "plot_campbell",
@@ -21,6 +22,7 @@ __all__ = [
     "plot_gain_scan",
     "plot_h2_table",
     "plot_responses",
+    "plot_schedule",
 ]
 
 
@@ -282,6 +284,56 @@ def plot_responses(
         ax.legend(fontsize=8)
     axes[-1, 0].set_xlabel("time [ms]")
     fig.suptitle(title or f"Control response at bearing {bearing}")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path)
+        plt.close(fig)
+    return axes
+
+
+def plot_schedule(schedule: GainSchedule, path: str | Path | None = None) -> Any:
+    """Gain schedule: P gains, D gains and J vs speed [rpm], per weight set."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(7.0, 8.5), dpi=120, sharex=True)
+    rows = schedule.rows
+    nb = sum(1 for k in rows[0] if k.startswith("kp"))
+    sets = sorted({r["weight_set"] for r in rows})
+    styles = ["-", "--", ":", "-."]
+    for w in sets:
+        table = [r for r in rows if r["weight_set"] == w]
+        speed = np.array([r["speed_rpm"] for r in table])
+        tag = f"set {w}" if len(sets) > 1 else ""
+        for b in range(nb):
+            style = styles[w % len(styles)]
+            axes[0].plot(
+                speed,
+                [r[f"kp{b + 1}"] for r in table],
+                style,
+                color=f"C{b}",
+                label=f"bearing {b + 1} {tag}".strip(),
+            )
+            axes[1].plot(
+                speed,
+                [r[f"kd{b + 1}"] for r in table],
+                style,
+                color=f"C{b}",
+                label=f"bearing {b + 1} {tag}".strip(),
+            )
+        axes[2].plot(
+            speed,
+            [r["J"] for r in table],
+            styles[w % len(styles)],
+            color="k",
+            label=tag or "J",
+        )
+    axes[0].set_ylabel("P gain k_p")
+    axes[1].set_ylabel("D gain k_d [s]")
+    axes[2].set_ylabel("performance index J")
+    axes[2].set_xlabel("rotor speed [rpm]")
+    axes[0].set_title("Optimized PD gain schedule")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path)

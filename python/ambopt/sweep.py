@@ -1,0 +1,352 @@
+"""Gain schedules: PD-gain optimizations over many speeds x weight sets.
+
+Every point (speed, weight set) runs the paper's steepest descent (Section 3.2,
+:func:`ambopt.optimize.optimize` with ``method="paper"``); all points of a sweep
+descend in lockstep, each iteration one batched call of the compiled core
+(``_core.evaluate_batch``: mode continuation, J and its gradient for every active
+point, on C++ threads). The start modes at each speed are continued along the speed
+list from one Krylov solve at the first speed.
+
+Finished points are appended to a checkpoint file (JSON lines) as they finish;
+``resume=True`` skips the points already there, so a killed sweep loses at most the
+points that were still descending, and gives the same table as an uninterrupted one
+(each point's descent does not depend on the others).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ambopt import _core
+from ambopt.objective import PerformanceIndex, Weights
+from ambopt.optimize import _count, _positive
+
+if TYPE_CHECKING:
+    from ambopt.system import Gains, RotorSystem
+
+__all__ = ["COLUMNS", "GainSchedule", "sweep"]
+
+RPM = math.pi / 30.0
+COLUMNS = (
+    "weight_set", "speed_rpm", "kp1", "kp2", "kd1", "kd2", "J", "iterations",
+    "converged", "reason",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """The optimized gains of a sweep, one row per (weight set, speed).
+
+    Attributes
+    ----------
+    rows : list of dict
+        Keys ``weight_set`` (index into ``weights``), ``speed_rpm``, ``kp1``..``kdN``,
+        ``J``, ``iterations``, ``converged``, ``reason``; sorted by weight set, then
+        speed.
+    weights : list of Weights
+    """
+
+    rows: list[dict[str, Any]]
+    weights: list[Weights]
+
+    def table(self, weight_set: int = 0) -> list[dict[str, Any]]:
+        return [r for r in self.rows if r["weight_set"] == weight_set]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "weights": [w.to_dict() for w in self.weights],
+            "rows": self.rows,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``.csv``, ``.json`` or (with pyarrow) ``.parquet`` by the suffix."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        elif suffix == ".csv":
+            with path.open("w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+                writer.writeheader()
+                writer.writerows(self.rows)
+        elif suffix == ".parquet":
+            try:
+                import pyarrow as pa
+                import pyarrow.parquet as pq
+            except ImportError:
+                raise ValueError(
+                    "writing .parquet needs pyarrow (pip install pyarrow); use .csv "
+                    "or .json"
+                ) from None
+            cols = {k: [r[k] for r in self.rows] for k in self.rows[0]}
+            pq.write_table(pa.table(cols), path)
+        else:
+            raise ValueError(
+                f"output must end in .csv, .json or .parquet, got '{path}'"
+            )
+        return path
+
+    def plot(self, path: str | Path | None = None) -> Any:
+        """P gains, D gains and J vs speed, a line per bearing and weight set."""
+        from ambopt.plot import plot_schedule
+
+        return plot_schedule(self, path)
+
+
+def _key(row: dict[str, Any]) -> tuple[int, float]:
+    return (int(row["weight_set"]), float(row["speed_rpm"]))
+
+
+def _start_modes(
+    system: RotorSystem, speeds: np.ndarray, g0: np.ndarray, n_modes: int
+) -> list[Any]:
+    """The retained modes at g0 at every speed: one Krylov solve at the first
+    speed, then continuation along the speeds (a fresh solve where it fails or the
+    retained set changes)."""
+    core = system._core
+    out = []
+    prev = None
+    for speed in speeds:
+        omega = float(speed) * RPM
+        tracked = None
+        if prev is not None:
+            tracked = _core.track_modes(core, prev, omega, g0)
+            if np.any(np.asarray(tracked.status)):
+                tracked = None
+        if tracked is None or not _is_lowest(core, tracked, n_modes):
+            values, vectors, *_ = _core.rotor_modes(core, omega, g0, True, n_modes)
+            tracked = _core.correct_modes(core, omega, g0, values, vectors, True)
+        out.append(tracked)
+        prev = tracked
+    return out
+
+
+def _is_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
+    values, _, ok = _core.arnoldi_modes(core, tracked.omega, tracked.gains, n_modes)
+    if not ok:
+        return False
+    fresh = np.sort(np.abs(np.asarray(values)))
+    return bool(np.allclose(fresh, np.sort(np.abs(tracked.values)), rtol=1e-2))
+
+
+def sweep(
+    system: RotorSystem,
+    speeds_rpm: Sequence[float] | np.ndarray,
+    weights: Weights | Sequence[Weights] | None = None,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    *,
+    n_modes: int = 10,
+    control: str = "kappa",
+    z0: str = "impulse",
+    alpha_p: float = 0.7,
+    alpha_d: float = 5e-6,
+    eps_r: float = 1e-3,
+    max_iter: int = 1000,
+    threads: int = 0,
+    checkpoint: str | Path | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> GainSchedule:
+    """Optimize the PD gains at every speed [rpm] for every weight set.
+
+    Each point runs the paper's method from the start gains ``kp``, ``kd`` (default:
+    the model's), with the same stopping rule as :func:`ambopt.optimize.optimize`
+    (``method="paper"``) and the same result at each point. ``threads`` C++ threads
+    evaluate the points of each iteration (0: all cores); the table does not
+    depend on it. With ``checkpoint`` finished rows are appended to that file (JSON
+    lines); ``resume`` reads it first and skips those points. ``progress`` is
+    called with (finished points, all points).
+    """
+    speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
+    if speeds.size == 0 or not np.all(np.isfinite(speeds)):
+        raise ValueError("speeds_rpm must be a non-empty list of finite speeds [rpm]")
+    sets = [Weights.paper()] if weights is None else (
+        [weights] if isinstance(weights, Weights) else list(weights)
+    )  # fmt: skip
+    if not sets or not all(isinstance(w, Weights) for w in sets):
+        raise ValueError("weights must be a Weights or a non-empty list of Weights")
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
+        raise ValueError(f"threads must be an integer >= 0, got {threads!r}")
+    if not 0 <= int(threads) <= 1024:
+        raise ValueError(f"threads must be in [0, 1024] (0: all cores), got {threads}")
+    alpha = np.concatenate(
+        [
+            np.full(system.n_bearings, _positive("alpha_p", alpha_p)),
+            np.full(system.n_bearings, _positive("alpha_d", alpha_d)),
+        ]
+    )
+    eps_r = _positive("eps_r", eps_r)
+    max_iter = _count("max_iter", max_iter)
+    g0 = system.gains(kp, kd)
+    nb = system.n_bearings
+    # checks the conventions, n_modes and the weights' size once
+    PerformanceIndex(
+        system, float(speeds[0]), sets[0], n_modes, control, z0, g0[:nb], g0[nb:]
+    )
+
+    done: dict[tuple[int, float], dict[str, Any]] = {}
+    path = None if checkpoint is None else Path(checkpoint)
+    if path is not None and resume and path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                done[_key(row)] = row
+    elif path is not None:
+        path.write_text("")  # a new sweep
+    points = [
+        (w, float(s))
+        for w in range(len(sets))
+        for s in speeds
+        if (w, float(s)) not in done
+    ]
+    total = len(sets) * speeds.size
+    if progress:
+        progress(len(done), total)
+    if points:
+        starts = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
+        _descend(
+            system, points, sets, starts, g0, alpha, eps_r, max_iter, int(threads),
+            n_modes, control, z0, path, done, progress, total,
+        )  # fmt: skip
+    rows = sorted(done.values(), key=_key)
+    return GainSchedule(rows, sets)
+
+
+def _row(w: int, speed: float, g: np.ndarray, J: float, iterations: int,
+         converged: bool, reason: str, nb: int) -> dict[str, Any]:  # fmt: skip
+    row: dict[str, Any] = {"weight_set": w, "speed_rpm": speed}
+    for b in range(nb):
+        row[f"kp{b + 1}"] = float(g[b])
+    for b in range(nb):
+        row[f"kd{b + 1}"] = float(g[nb + b])
+    row.update(
+        J=float(J) if math.isfinite(J) else None,  # None: never evaluated (JSON)
+        iterations=int(iterations),
+        converged=bool(converged),
+        reason=reason,
+    )
+    return row
+
+
+def _descend(
+    system: RotorSystem,
+    points: list[tuple[int, float]],
+    sets: list[Weights],
+    starts: dict[float, Any],
+    g0: np.ndarray,
+    alpha: np.ndarray,
+    eps_r: float,
+    max_iter: int,
+    threads: int,
+    n_modes: int,
+    control: str,
+    z0: str,
+    path: Path | None,
+    done: dict[tuple[int, float], dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
+    """The lockstep steepest descent of all points (see :func:`sweep`)."""
+    core = system._core
+    nb = system.n_bearings
+    kappa, impulse_z0 = control == "kappa", z0 == "impulse"
+    P = len(points)
+    anchor = [starts[s] for _, s in points]
+    gains = np.tile(g0, (P, 1))
+    J = np.full(P, math.nan)
+    grad = np.zeros((P, 2 * nb))
+    iters = np.zeros(P, int)
+    restarts = np.zeros(P, int)
+    active = np.ones(P, bool)
+
+    def evaluate(idx: np.ndarray, g: np.ndarray) -> list[tuple[Any, float, Any, str]]:
+        """(modes, J, gradient, reason) at gains g[i] for the points idx."""
+        res = _core.evaluate_batch(
+            core,
+            [anchor[i] for i in idx],
+            np.array([points[i][1] * RPM for i in idx]),
+            g,
+            [sets[points[i][0]].S1 for i in idx],
+            [sets[points[i][0]].S2 for i in idx],
+            [sets[points[i][0]].T for i in idx],
+            kappa,
+            impulse_z0,
+            threads,
+        )
+        out = []
+        for k, i in enumerate(idx):
+            modes, Jk, gk, _, _, error = res[k]
+            if error:
+                raise ValueError(f"point {points[i]}: {error}")
+            if math.isnan(Jk) or not core.energy_stable(g[k]):
+                # the continuation failed, or the full model's stability is not
+                # certified: the careful path of a single optimization
+                ev = fresh(i, g[k])
+                if not ev.stable:
+                    out.append((None, math.inf, None, ev.reason))
+                    continue
+                modes, Jk, gk = ev.tracked, ev.J, ev.gradient
+            elif not math.isfinite(Jk):
+                out.append((None, math.inf, None, "a retained mode is unstable"))
+                continue
+            out.append((modes, float(Jk), np.asarray(gk), ""))
+        return out
+
+    def fresh(i: int, g: np.ndarray) -> Any:
+        w, speed = points[i]
+        f = PerformanceIndex(
+            system, speed, sets[w], n_modes, control, z0, kp=g[:nb], kd=g[nb:]
+        )
+        return f.evaluate(g)
+
+    def finish(i: int, converged: bool, reason: str) -> None:
+        active[i] = False
+        w, s = points[i]
+        row = _row(w, s, gains[i], J[i], iters[i], converged, reason, nb)
+        done[(w, s)] = row
+        if path is not None:
+            with path.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+        if progress:
+            progress(len(done), total)
+
+    idx = np.arange(P)
+    for i, (modes, Jk, gk, reason) in zip(idx, evaluate(idx, gains)):
+        if modes is None:
+            finish(i, False, f"start gains are unstable: {reason}")
+            continue
+        anchor[i], J[i], grad[i] = modes, Jk, gk
+    while np.any(active):
+        idx = np.nonzero(active)[0]
+        trial = gains[idx] - alpha * grad[idx]
+        for k, (i, (modes, Jk, gk, reason)) in enumerate(
+            zip(idx, evaluate(idx, trial))
+        ):
+            iters[i] += 1
+            if modes is None:
+                iters[i] -= 1
+                finish(
+                    i, False, f"step {iters[i] + 1} left the stable region ({reason})"
+                )
+                continue
+            change = abs(Jk - J[i]) / abs(J[i])
+            anchor[i], gains[i], J[i], grad[i] = modes, trial[k], Jk, gk
+            if change <= eps_r:
+                if restarts[i] < 3 and not _is_lowest(core, modes, n_modes):
+                    # a mode crossed into the lowest n_modes: go on with the new set
+                    restarts[i] += 1
+                    ev = fresh(i, gains[i])
+                    anchor[i], J[i], grad[i] = ev.tracked, ev.J, ev.gradient
+                    continue
+                finish(i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}")
+            elif iters[i] >= max_iter:
+                finish(i, False, f"max_iter = {max_iter} reached")

@@ -1,0 +1,122 @@
+"""Gain schedules over speeds x weight sets (lockstep descents, batched core)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from ambopt.cli import main, weight_sets
+from ambopt.objective import Weights
+from ambopt.optimize import optimize
+from ambopt.sweep import COLUMNS, sweep
+
+SPEEDS = [0.0, 8000.0, 20000.0]
+SETS = [Weights.paper(), Weights.paper().scaled(t=10.0)]
+
+
+@pytest.fixture(scope="module")
+def schedule(flywheel_system):
+    return sweep(flywheel_system, SPEEDS, SETS, threads=2)
+
+
+def test_every_point_equals_a_single_optimization(flywheel_system, schedule):
+    assert len(schedule.rows) == len(SPEEDS) * len(SETS)
+    for row in schedule.rows:
+        single = optimize(
+            flywheel_system, row["speed_rpm"], weights=SETS[row["weight_set"]]
+        )
+        assert row["iterations"] == single.iterations
+        assert row["converged"] == single.converged
+        np.testing.assert_allclose(
+            [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], single.gains, rtol=1e-8
+        )
+        assert row["J"] == pytest.approx(single.J, rel=1e-10)
+    assert list(schedule.rows[0]) == list(COLUMNS)
+
+
+def test_the_table_does_not_depend_on_the_thread_count(flywheel_system, schedule):
+    one = sweep(flywheel_system, SPEEDS, SETS, threads=1)
+    assert one.rows == schedule.rows  # bit for bit
+
+
+def test_an_interrupted_sweep_resumes_to_the_same_table(
+    flywheel_system, schedule, tmp_path
+):
+    ckpt = tmp_path / "sweep.jsonl"
+
+    def stop_after_two(finished, total):
+        if finished >= 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after_two)
+    saved = [json.loads(x) for x in ckpt.read_text().splitlines()]
+    assert len(saved) == 2  # the finished points survived the interruption
+    seen = []
+    resumed = sweep(
+        flywheel_system, SPEEDS, SETS, checkpoint=ckpt, resume=True,
+        progress=lambda f, t: seen.append(f),
+    )  # fmt: skip
+    assert seen[0] == 2  # resumed from the checkpoint, not recomputed
+    assert resumed.rows == schedule.rows
+    assert len(ckpt.read_text().splitlines()) == len(schedule.rows)
+
+
+def test_outputs(schedule, tmp_path):
+    schedule.save(tmp_path / "s.json")
+    data = json.loads((tmp_path / "s.json").read_text())
+    assert data["rows"] == schedule.rows and len(data["weights"]) == 2
+    schedule.save(tmp_path / "s.csv")
+    lines = (tmp_path / "s.csv").read_text().splitlines()
+    assert lines[0] == ",".join(COLUMNS) and len(lines) == 1 + len(schedule.rows)
+    with pytest.raises(ValueError, match=r"\.csv, \.json or \.parquet"):
+        schedule.save(tmp_path / "s.txt")
+    schedule.plot(tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 20_000
+
+
+def test_weight_grid_from_the_command_line():
+    sets = weight_sets(Weights.paper(), ["T:0.1,1", "S1:1,2,4"])
+    assert len(sets) == 6
+    np.testing.assert_allclose(sets[-1].S1, 4 * Weights.paper().S1)
+    np.testing.assert_allclose(sets[-1].T, Weights.paper().T)
+    with pytest.raises(ValueError, match="--scale"):
+        weight_sets(Weights.paper(), ["Q:1"])
+    with pytest.raises(ValueError, match="finite and > 0"):
+        weight_sets(Weights.paper(), ["T:0"])
+
+
+def test_cli_sweep(capsys, tmp_path):
+    out = tmp_path / "s.csv"
+    code = main(
+        ["sweep", "flywheel", "--speeds", "0:10000:2", "--scale", "T:1,10",
+         "--json", "--out", str(out), "--threads", "1"]
+    )  # fmt: skip
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    assert len(data["rows"]) == 4 and out.is_file()
+    code = main(["sweep", "flywheel", "--speeds", "0:1000:2", "--resume"])
+    assert code == 2 and "--checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"speeds_rpm": []}, "speeds_rpm"),
+        ({"speeds_rpm": [0.0, float("nan")]}, "speeds_rpm"),
+        ({"threads": -1}, "threads"),
+        ({"threads": 1.5}, "threads"),
+        ({"weights": ["paper"]}, "weights"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"kp": [0.2, 0.4]}, None),  # unstable start: a row that says so
+    ],
+)
+def test_bad_input(flywheel_system, kwargs, match):
+    args = {"speeds_rpm": [5000.0], **kwargs}
+    if match is None:
+        rows = sweep(flywheel_system, **args).rows
+        assert not rows[0]["converged"] and "unstable" in rows[0]["reason"]
+        return
+    with pytest.raises(ValueError, match=match):
+        sweep(flywheel_system, **args)

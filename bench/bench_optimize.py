@@ -58,10 +58,8 @@ class NumpyPaperMethod:
         U = V[:n]
         # eq. 2-13: u^T (2 lambda M + D) u = 1
         U = U / np.sqrt(np.einsum("ik,ik->k", U, (2 * M) @ U * lam + D @ U))
-        osc = np.abs(lam.imag) > 0.02 * np.abs(lam.real)
-        back = sorted(np.nonzero(osc & (lam.imag < 0))[0], key=lambda k: -lam[k].imag)
-        fwd = sorted(np.nonzero(osc & (lam.imag > 0))[0], key=lambda k: lam[k].imag)
-        order = [k for pair in zip(back, fwd) for k in pair][: self.n_modes]
+        # the retained modes: the n_modes of smallest |lambda|
+        order = np.argsort(np.abs(lam), kind="stable")[: self.n_modes]
         return lam[order], U[:, order], D, K
 
     def sensitivities(self, lam, U, D, K):

@@ -120,3 +120,17 @@ def test_bad_input(flywheel_system, kwargs, match):
         return
     with pytest.raises(ValueError, match=match):
         sweep(flywheel_system, **args)
+
+
+def test_a_dask_cluster_gives_the_local_table(flywheel_system, schedule):
+    """A LocalCluster of 2 worker processes, started here: chunks of points are
+    Dask tasks; the table equals the local one, bit for bit."""
+    distributed = pytest.importorskip("dask.distributed")
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        remote = sweep(flywheel_system, SPEEDS, SETS, client=client, chunk_size=2)
+    assert remote.rows == schedule.rows

@@ -17,7 +17,28 @@ void bind_objective(py::module_& m) {
       .def_readonly("status", &TrackedModes::status)
       .def_readonly("steps", &TrackedModes::steps)
       .def_readonly("iterations", &TrackedModes::iterations)
-      .def_readonly("with_speed", &TrackedModes::with_speed);
+      .def_readonly("with_speed", &TrackedModes::with_speed)
+      .def(py::pickle(  // to ship start modes to the workers of a distributed sweep
+          [](const TrackedModes& t) {
+            return py::make_tuple(t.omega, t.gains, t.values, t.vectors, t.dvalues,
+                                  t.dvectors, t.status, t.steps, t.iterations,
+                                  t.with_speed);
+          },
+          [](const py::tuple& s) {
+            if (s.size() != 10) throw InvalidArgument("TrackedModes: bad pickle state");
+            TrackedModes t;
+            t.omega = s[0].cast<double>();
+            t.gains = s[1].cast<VectorXd>();
+            t.values = s[2].cast<VectorXcd>();
+            t.vectors = s[3].cast<MatrixXcd>();
+            t.dvalues = s[4].cast<MatrixXcd>();
+            t.dvectors = s[5].cast<MatrixXcd>();
+            t.status = s[6].cast<VectorXi>();
+            t.steps = s[7].cast<VectorXi>();
+            t.iterations = s[8].cast<VectorXi>();
+            t.with_speed = s[9].cast<bool>();
+            return t;
+          }));
   m.def(
       "correct_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

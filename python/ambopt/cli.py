@@ -2,7 +2,7 @@
 
     ambopt modes MODEL --speed RPM [--kp KP1 KP2] [--kd KD1 KD2] [--modes N] [--json]
     ambopt campbell MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--modes N]
-                          [--plot FILE.png] [--json]
+                          [--plot FILE.png] [--scheduler ADDRESS] [--json]
     ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
@@ -178,6 +178,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--resume", action="store_true",
                    help="skip the points already in --checkpoint")  # fmt: skip
     w.add_argument("--plot", metavar="FILE.png", help="gains and J vs speed")
+    w.add_argument(
+        "--scheduler", metavar="ADDRESS",
+        help="run the points as tasks on this Dask cluster (needs ambopt[dist])",
+    )  # fmt: skip
 
     o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
     common(o)
@@ -386,11 +390,24 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
         if not args.json:
             print(f"\r  {finished}/{total} points", end="", file=sys.stderr, flush=True)
 
-    schedule = sweep(
-        system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
-        max_iter=args.max_iter, threads=args.threads, checkpoint=args.checkpoint,
-        resume=args.resume, progress=progress,
-    )  # fmt: skip
+    client = None
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ValueError(
+                "--scheduler needs Dask: pip install 'ambopt[dist]'"
+            ) from None
+        client = Client(args.scheduler)
+    try:
+        schedule = sweep(
+            system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
+            max_iter=args.max_iter, threads=args.threads, checkpoint=args.checkpoint,
+            resume=args.resume, progress=progress, client=client,
+        )  # fmt: skip
+    finally:
+        if client is not None:
+            client.close()
     if not args.json:
         print(file=sys.stderr)
     if args.out:

@@ -11,6 +11,12 @@ Finished points are appended to a checkpoint file (JSON lines) as they finish;
 ``resume=True`` skips the points already there, so a killed sweep loses at most the
 points that were still descending, and gives the same table as an uninterrupted one
 (each point's descent does not depend on the others).
+
+Beyond one machine: with ``client=`` (a ``dask.distributed.Client``) the points are
+split into chunks, each a Dask task that rebuilds the model from its description
+and runs the same lockstep descent on its worker; the start modes are computed
+once, here, and shipped with the chunks, so the table is the local one, bit for
+bit. Dask is optional (``pip install ambopt[dist]``).
 """
 
 from __future__ import annotations
@@ -155,6 +161,8 @@ def sweep(
     checkpoint: str | Path | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    client: Any = None,
+    chunk_size: int | None = None,
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
 
@@ -164,7 +172,9 @@ def sweep(
     evaluate the points of each iteration (0: all cores); the table does not
     depend on it. With ``checkpoint`` finished rows are appended to that file (JSON
     lines); ``resume`` reads it first and skips those points. ``progress`` is
-    called with (finished points, all points).
+    called with (finished points, all points). With ``client`` (a Dask client) the
+    points run as Dask tasks of ``chunk_size`` points (default: a quarter of the
+    points per worker).
     """
     speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
     if speeds.size == 0 or not np.all(np.isfinite(speeds)):
@@ -213,12 +223,78 @@ def sweep(
         progress(len(done), total)
     if points:
         starts = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
-        _descend(
-            system, points, sets, starts, g0, alpha, eps_r, max_iter, int(threads),
-            n_modes, control, z0, path, done, progress, total,
-        )  # fmt: skip
+        params = (g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0)
+        if client is None:
+            _descend(system, points, sets, starts, *params, path, done, progress, total)
+        else:
+            _distributed(
+                client, system, points, sets, starts, params, chunk_size, path, done,
+                progress, total,
+            )  # fmt: skip
     rows = sorted(done.values(), key=_key)
     return GainSchedule(rows, sets)
+
+
+def _chunk_task(
+    model: dict[str, Any],
+    points: list[tuple[int, float]],
+    sets: list[dict[str, Any]],
+    starts: dict[float, Any],
+    params: tuple[Any, ...],
+) -> list[dict[str, Any]]:
+    """One Dask task: the lockstep descent of a chunk of points on a worker."""
+    from ambopt.model import RotorModel
+
+    system = RotorModel.from_dict(model).assemble()
+    weights = [Weights.from_dict(w) for w in sets]
+    done: dict[tuple[int, float], dict[str, Any]] = {}
+    _descend(system, points, weights, starts, *params, None, done, None, 0)
+    return list(done.values())
+
+
+def _distributed(
+    client: Any,
+    system: RotorSystem,
+    points: list[tuple[int, float]],
+    sets: list[Weights],
+    starts: dict[float, Any],
+    params: tuple[Any, ...],
+    chunk_size: int | None,
+    path: Path | None,
+    done: dict[tuple[int, float], dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
+    try:
+        from dask.distributed import as_completed
+    except ImportError:  # pragma: no cover
+        raise ValueError(
+            "a distributed sweep needs Dask: pip install 'ambopt[dist]'"
+        ) from None
+    if chunk_size is None:
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+        chunk_size = max(1, math.ceil(len(points) / (4 * workers)))
+    chunk_size = _count("chunk_size", chunk_size)
+    model = system.model.to_dict()
+    weight_dicts = [w.to_dict() for w in sets]
+    futures = []
+    for k in range(0, len(points), chunk_size):
+        chunk = points[k : k + chunk_size]
+        chunk_starts = {s: starts[s] for _, s in chunk}
+        futures.append(
+            client.submit(
+                _chunk_task, model, chunk, weight_dicts, chunk_starts, params,
+                pure=False,
+            )
+        )  # fmt: skip
+    for future in as_completed(futures):
+        for row in future.result():
+            done[_key(row)] = row
+            if path is not None:
+                with path.open("a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+        if progress:
+            progress(len(done), total)
 
 
 def _row(w: int, speed: float, g: np.ndarray, J: float, iterations: int,

@@ -1,0 +1,64 @@
+"""Gain schedules: a 20-speed schedule against one numpy/scipy optimization per
+speed; throughput on 1 and 2 C++ threads; a 101-speed x 10-weight-set sweep."""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import ambopt
+import numpy as np
+import pytest
+from ambopt.objective import Weights
+from ambopt.sweep import sweep
+from bench_optimize import NumpyPaperMethod
+
+SPEEDS = np.linspace(0.0, 20000.0, 20)
+
+
+@pytest.fixture(scope="module")
+def system():
+    return ambopt.load_model("flywheel").assemble()
+
+
+@pytest.fixture(scope="module")
+def reference(system):
+    return sweep(system, SPEEDS, threads=1)
+
+
+@pytest.mark.benchmark(group="20-speed gain schedule (paper's method, paper weights)")
+def test_ambopt_schedule(benchmark, system, reference):
+    schedule = benchmark(sweep, system, SPEEDS)
+    assert schedule.rows == reference.rows
+
+
+@pytest.mark.benchmark(group="20-speed gain schedule (paper's method, paper weights)")
+def test_numpy_scipy_schedule(benchmark, system, reference):
+    def per_speed():
+        return [NumpyPaperMethod(system, s).optimize() for s in SPEEDS]
+
+    results = benchmark.pedantic(per_speed, rounds=1, iterations=1)
+    for row, (gains, J, iterations) in zip(reference.rows, results):
+        assert iterations == row["iterations"]
+        assert J == pytest.approx(row["J"], rel=1e-9)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.benchmark(group="throughput: 40 optimizations (20 speeds x 2 weight sets)")
+def test_ambopt_threads(benchmark, system, threads):
+    sets = [Weights.paper(), Weights.paper().scaled(t=3.0)]
+    schedule = benchmark(sweep, system, SPEEDS, sets, threads=threads)
+    benchmark.extra_info["optimizations_per_s"] = 40 / benchmark.stats["median"]
+    assert all(r["converged"] for r in schedule.rows)
+
+
+def test_large_sweep_wall_time_and_memory(system):
+    """101 speeds x 10 weight sets (T scaled 0.1 .. 10): wall time and peak RSS."""
+    sets = [Weights.paper().scaled(t=f) for f in np.geomspace(0.1, 10.0, 10)]
+    t0 = time.perf_counter()
+    schedule = sweep(system, np.linspace(0.0, 20000.0, 101), sets)
+    wall = time.perf_counter() - t0
+    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\n101 x 10 sweep: {wall:.2f} s, peak RSS {peak_mib:.0f} MiB")
+    assert len(schedule.rows) == 1010
+    assert sum(r["converged"] for r in schedule.rows) >= 1000

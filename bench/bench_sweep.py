@@ -40,15 +40,17 @@ def test_numpy_scipy_schedule(benchmark, system, reference):
     results = benchmark.pedantic(per_speed, rounds=1, iterations=1)
     for row, (gains, J, iterations) in zip(reference.rows, results):
         assert iterations == row["iterations"]
-        assert J == pytest.approx(row["J"], rel=1e-9)
+        assert J == pytest.approx(row["J"], rel=1e-8)  # LAPACK: ~1e-9 for rigid modes
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.benchmark(group="throughput: 40 optimizations (20 speeds x 2 weight sets)")
+@pytest.mark.benchmark(group="throughput: 202 optimizations (101 speeds x 2 weight sets)")
 def test_ambopt_threads(benchmark, system, threads):
     sets = [Weights.paper(), Weights.paper().scaled(t=3.0)]
-    schedule = benchmark(sweep, system, SPEEDS, sets, threads=threads)
-    benchmark.extra_info["optimizations_per_s"] = 40 / benchmark.stats["median"]
+    speeds = np.linspace(0.0, 20000.0, 101)
+    schedule = benchmark.pedantic(
+        sweep, (system, speeds, sets), {"threads": threads}, rounds=3, iterations=1
+    )
     assert all(r["converged"] for r in schedule.rows)
 
 

@@ -52,11 +52,12 @@ void bind_objective(py::module_& m) {
   m.def(
       "track_modes",
       [](const Rotor& rotor, const TrackedModes& start, double omega,
-         const Eigen::Ref<const VectorXd>& gains, int max_halvings) {
+         const Eigen::Ref<const VectorXd>& gains, int max_halvings, bool keep_speed) {
         py::gil_scoped_release release;
-        return track_modes(rotor, start, omega, gains, max_halvings);
+        return track_modes(rotor, start, omega, gains, max_halvings, keep_speed);
       },
       "rotor"_a, "start"_a, "omega"_a, "gains"_a, "max_halvings"_a = 4,
+      "keep_speed"_a = true,
       "Continue TrackedModes to a new speed [rad/s] and gains (status 0 ok, 1 not "
       "converged, 2 collision)");
   m.def(
@@ -102,12 +103,14 @@ void bind_objective(py::module_& m) {
         py::list out;
         for (auto& b : r) {
           out.append(py::make_tuple(std::move(b.modes), b.cost.J, b.cost.gradient,
-                                    b.cost.max_real, b.cost.unstable_mode, b.error));
+                                    b.cost.max_real, b.cost.unstable_mode, b.certified,
+                                    b.error));
         }
         return out;
       },
       "rotor"_a, "starts"_a, "omegas"_a, "gains"_a, "S1"_a, "S2"_a, "T"_a,
       "kappa_in_control"_a = true, "impulse_z0"_a = true, "threads"_a = 0,
-      "[(modes, J, dJ/dk, max Re lambda, unstable mode, error)] per point, on C++ "
+      "[(modes, J, dJ/dk, max Re lambda, unstable mode, energy certificate, error)] "
+      "per point, on C++ "
       "threads (0: all cores); see objective.hpp");
 }

@@ -154,7 +154,9 @@ std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
       BatchResult& r = out[static_cast<std::size_t>(i)];
       try {
         const VectorXd g = gains.row(i).transpose();
-        r.modes = track_modes(rotor, *starts[i], omegas(i), g);
+        r.certified = rotor.energy_stable(g);
+        // a step of a descent: the speed sensitivities are not needed any more
+        r.modes = track_modes(rotor, *starts[i], omegas(i), g, 4, false);
         if (r.modes.status.size() && r.modes.status.maxCoeff() != 0) {
           r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
           continue;

@@ -163,7 +163,8 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
 }
 
 TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
-                         const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
+                         const Eigen::Ref<const VectorXd>& gains1, int max_halvings,
+                         bool keep_speed) {
   const Index n = rotor.n_dof(), m = from.values.size(), p = rotor.n_gains() + 1;
   require_shape("vectors", from.vectors.rows(), from.vectors.cols(), n, m);
   require_shape("dvalues", from.dvalues.rows(), from.dvalues.cols(), m, p);
@@ -178,7 +179,9 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
         "these modes carry no speed sensitivities (with_speed = false): they can be "
         "continued to new gains only, not to a new speed");
   }
-  TrackedModes out = empty_tracked(rotor, omega1, gains1, m, from.with_speed);
+  // speed sensitivities: needed while the speed moves, kept on request
+  const bool with_speed = from.with_speed && (keep_speed || omega1 != from.omega);
+  TrackedModes out = empty_tracked(rotor, omega1, gains1, m, with_speed);
   VectorXd delta(p);
   for (Index k = 0; k < m; ++k) {
     const PairState start{from.values(k), from.vectors.col(k),
@@ -206,7 +209,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
         st.lambda = predicted;
         st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
         try {
-          ok = correct_pair(rotor, w1, g1, from.with_speed, st, out.iterations(k));
+          ok = correct_pair(rotor, w1, g1, with_speed, st, out.iterations(k));
         } catch (const NumericalError&) {
           ok = false;
         }

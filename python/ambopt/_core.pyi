@@ -177,6 +177,7 @@ def track_modes(
     omega: float,
     gains: NDArray[np.float64],
     max_halvings: int = 4,
+    keep_speed: bool = True,
 ) -> TrackedModes: ...
 def performance_index(
     rotor: Rotor,
@@ -199,4 +200,4 @@ def evaluate_batch(
     kappa_in_control: bool = True,
     impulse_z0: bool = True,
     threads: int = 0,
-) -> list[tuple[TrackedModes, float, NDArray[np.float64], float, int, str]]: ...
+) -> list[tuple[TrackedModes, float, NDArray[np.float64], float, int, bool, str]]: ...

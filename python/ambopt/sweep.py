@@ -360,10 +360,10 @@ def _descend(
         )
         out = []
         for k, i in enumerate(idx):
-            modes, Jk, gk, _, _, error = res[k]
+            modes, Jk, gk, _, _, certified, error = res[k]
             if error:
                 raise ValueError(f"point {points[i]}: {error}")
-            if math.isnan(Jk) or not core.energy_stable(g[k]):
+            if math.isnan(Jk) or not certified:
                 # the continuation failed, or the full model's stability is not
                 # certified: the careful path of a single optimization
                 ev = fresh(i, g[k])

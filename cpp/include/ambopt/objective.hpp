@@ -52,7 +52,8 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
                             const CostOptions& options, bool gradient);
 
 // A batch of evaluations, the step of a sweep: point i continues starts[i] to
-// (omegas[i], gains.row(i)) (track_modes) and evaluates J and its gradient with
+// (omegas[i], gains.row(i)) (track_modes, without keeping speed sensitivities
+// unless the speed moves) and evaluates J and its gradient with
 // options[i] there. The points run on `threads` threads (0: one per hardware
 // thread); each point is computed alone, so the results do not depend on the
 // thread count, bit for bit. A point that throws carries the message in `error`;
@@ -61,6 +62,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
 struct BatchResult {
   TrackedModes modes;
   CostValue cost;
+  bool certified = false;  // Rotor::energy_stable at the point's gains
   std::string error;
 };
 std::vector<BatchResult> evaluate_batch(const Rotor& rotor,

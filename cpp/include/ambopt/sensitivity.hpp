@@ -62,9 +62,11 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
 // guard of continue_modes() with step halving (up to `max_halvings` times). Modes
 // that fail keep status 1 (or 2 for a collision) and their values from `from`;
 // callers fall back to a full solve for those.
+// Without `keep_speed` a continuation in the gains alone drops the speed
+// sensitivities (a descent at one speed needs none; one column less to solve).
 TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
-                         const Eigen::Ref<const VectorXd>& gains1,
-                         int max_halvings = 4);
+                         const Eigen::Ref<const VectorXd>& gains1, int max_halvings = 4,
+                         bool keep_speed = true);
 
 // Continues eigenpairs (values0, U0) known at (omega0, gains0) to (omega1, gains1)
 // without an eigen-solve: first-order prediction in speed and gains, Newton

@@ -76,3 +76,16 @@ def test_reproduce_into_an_unwritable_place_is_a_clear_error(capsys, tmp_path):
     code = main(["reproduce", "--out", str(blocker / "sub")])
     err = capsys.readouterr().err
     assert code == 2 and "ambopt: error" in err and "Traceback" not in err
+
+
+def test_report_survives_a_response_that_has_not_settled(run):
+    """Regression (review): a NaN settling time (None in results.json) crashed
+    the report."""
+    import copy
+
+    from ambopt.reproduce import report
+
+    _, res = run
+    res = copy.deepcopy(res)
+    res["responses"]["start"]["levitation"]["metrics"][0]["settling_time_s"] = None
+    assert "not settled" in report(res)

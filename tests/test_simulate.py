@@ -177,3 +177,79 @@ def test_bad_input(flywheel_system, scenario, kwargs, match):
     with pytest.raises(ValueError, match=match):
         getattr(simulate, scenario)(flywheel_system, SPEED, **args)
     assert issubclass(UnstableSystemError, ValueError)
+
+
+def test_responses_of_a_model_without_nominal_gains():
+    """Regression (review): impulse() built M with the model's nominal gains."""
+    import ambopt
+
+    data = ambopt.load_model("flywheel").to_dict()
+    data.pop("gains")
+    system = ambopt.RotorModel.from_dict(data).assemble()
+    for call in (simulate.levitation, simulate.impulse, simulate.step):
+        r = call(system, SPEED, KP, KD, duration=0.05, samples=501)
+        assert np.all(np.isfinite(r.displacement))
+
+
+def test_step_overshoot_at_the_unloaded_bearing_is_not_a_rounding_residue(
+    flywheel_system,
+):
+    """Regression (review): the other bearing's static deflection is ~1e-15 (a
+    rounding residue of zero); its overshoot is undefined, not a percentage."""
+    m = simulate.step(flywheel_system, SPEED, KP, KD, 1, 10.0).metrics()
+    assert math.isfinite(m[0]["overshoot_percent"])
+    assert math.isnan(m[1]["overshoot_percent"])
+
+
+def test_an_unstable_mode_outside_a_reduced_response_is_still_an_error(
+    flywheel_system,
+):
+    """Regression (review): with n_modes the stability check saw only the
+    retained modes."""
+    with pytest.raises(UnstableSystemError):
+        simulate.levitation(flywheel_system, 0.0, KP, (0.003, -2e-5), n_modes=10)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"t": [0.0, math.nan]}, "t must be finite"),
+        ({"t": [0.0, -1.0]}, "increasing"),
+        ({"t": [[0.0, 1.0]]}, "1-D"),
+        ({"t": 1.0}, "1-D"),
+        ({"reference": 0.0}, "reference must be > 0"),
+        ({"scenario": "wobble"}, "scenario must be one of"),
+    ],
+)
+def test_response_checks_its_arguments(flywheel_system, kwargs, match):
+    n = flywheel_system.n_dof
+    args = {"t": np.linspace(0, 0.01, 11), **kwargs}
+    with pytest.raises(ValueError, match=match):
+        simulate.response(
+            flywheel_system, SPEED, KP, KD, np.zeros(n), np.zeros(n), **args
+        )
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"duration": None}, "duration must be a real number"),
+        ({"duration": "0.1"}, "duration must be a real number"),
+        ({"offset": True}, "offset must be a real number"),
+        ({"offset": 1e-320}, "offset must be nonzero"),
+        ({"samples": 10**7}, r"samples must be in \[2, 200000\]"),
+        ({"samples": 2.0}, "samples must be an integer"),
+    ],
+)
+def test_scalars_are_checked(flywheel_system, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        simulate.levitation(flywheel_system, SPEED, KP, KD, **kwargs)
+
+
+def test_plot_checks_the_bearing(flywheel_system):
+    from ambopt.plot import plot_responses
+
+    r = simulate.levitation(flywheel_system, SPEED, KP, KD, duration=0.01, samples=11)
+    for bad in (0, 3, True, 1.0):
+        with pytest.raises(ValueError, match="bearing"):
+            plot_responses([("start", [r])], bad)

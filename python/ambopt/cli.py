@@ -230,6 +230,15 @@ def _run(args: argparse.Namespace) -> None:
     if args.command == "reproduce":
         from ambopt.reproduce import reproduce
 
+        if not args.out:
+            raise ValueError("--out must name a folder")
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise ValueError(
+                "reproduce draws figures and needs matplotlib: "
+                "pip install 'ambopt[plot]'"
+            ) from None
         reproduce(args.out)
         return
     system = load_model(args.model).assemble()

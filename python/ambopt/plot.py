@@ -250,6 +250,13 @@ def plot_responses(
     (``cases``: (label, [responses, one per scenario])), a panel per scenario:
     the paper's Figs. 8 (bearing 1) and 9 (bearing 2)."""
     plt = _pyplot()
+    if not cases or not cases[0][1]:
+        raise ValueError("cases must hold at least one (label, [responses]) pair")
+    nb = cases[0][1][0].displacement.shape[0]
+    if isinstance(bearing, bool) or not isinstance(bearing, (int, np.integer)):
+        raise ValueError(f"bearing must be an integer in [1, {nb}], got {bearing!r}")
+    if not 1 <= bearing <= nb:
+        raise ValueError(f"bearing must be in [1, {nb}], got {bearing}")
     n_rows = len(cases[0][1])
     fig, axes = plt.subplots(
         n_rows, 1, figsize=(7.0, 3.2 * n_rows), dpi=120, squeeze=False

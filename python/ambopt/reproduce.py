@@ -170,7 +170,7 @@ def reproduce(
     results["responses"] = responses
     s0 = responses["start"]["levitation"]["metrics"][0]["settling_time_s"]
     s1 = responses["optimized"]["levitation"]["metrics"][0]["settling_time_s"]
-    done(t0, f"levitation, bearing 1: 2 % settling {1e3 * s0:.0f} -> {1e3 * s1:.0f} ms")
+    done(t0, f"levitation, bearing 1: 2 % settling {_ms(s0)} -> {_ms(s1)} ms")
 
     t0 = step(5, "Campbell diagrams, start and optimized gains")
     plt = _pyplot()
@@ -203,6 +203,12 @@ def reproduce(
     return results
 
 
+def _ms(seconds: float | None) -> str:
+    """A settling time in ms, or "not settled" (None: still outside the band at the
+    end of the window)."""
+    return "not settled" if seconds is None else f"{1e3 * seconds:.0f}"
+
+
 def comparison_table(results: dict[str, Any]) -> str:
     """The headline numbers next to the paper's, as a Markdown table."""
     opt = results["optimization"]["paper_method"]
@@ -233,8 +239,8 @@ def comparison_table(results: dict[str, Any]) -> str:
             m1 = lev["optimized"][scenario]["metrics"][b]
             rows.append(
                 f"| {name}, bearing {b + 1}: 2 % settling [ms], start -> optimized "
-                f"(Figs. 8-9) | faster | {1e3 * m0['settling_time_s']:.0f} -> "
-                f"{1e3 * m1['settling_time_s']:.0f} |"
+                f"(Figs. 8-9) | faster | {_ms(m0['settling_time_s'])} -> "
+                f"{_ms(m1['settling_time_s'])} |"
             )
             if scenario == "levitation":
                 rows.append(
@@ -243,12 +249,12 @@ def comparison_table(results: dict[str, Any]) -> str:
                     f"{m1['overshoot_percent']:.1f} |"
                 )
             else:
+                # (no peak current: right after an impulse it is the kick
+                # kappa kd p'(0+), set by kd and the mesh, not by the response)
                 rows.append(
-                    f"| {name}, bearing {b + 1}: peak [um], peak current [A], "
-                    f"start -> optimized | | {1e6 * m0['peak_displacement_m']:.1f}, "
-                    f"{m0['peak_current_A']:.2f} -> "
-                    f"{1e6 * m1['peak_displacement_m']:.1f}, "
-                    f"{m1['peak_current_A']:.2f} |"
+                    f"| {name}, bearing {b + 1}: peak displacement [um], start -> "
+                    f"optimized | | {1e6 * m0['peak_displacement_m']:.1f} -> "
+                    f"{1e6 * m1['peak_displacement_m']:.1f} |"
                 )
     return "\n".join(rows) + "\n"
 

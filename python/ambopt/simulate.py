@@ -32,8 +32,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt.modal import check_count
-
 if TYPE_CHECKING:
     from ambopt.modal import Modes
     from ambopt.system import Gains, RotorSystem
@@ -87,7 +85,8 @@ class TimeResponse:
     def metrics(self) -> list[dict[str, float]]:
         """Per bearing: ``peak_displacement_m`` (max |p|), ``overshoot_percent``
         (levitation: the largest excursion past the centre against the offset;
-        step: past the static deflection against it; impulse: NaN),
+        step: past the static deflection against it, NaN at a bearing the
+        force does not deflect statically; impulse: NaN),
         ``settling_time_s`` (the last time |p - final| exceeds 2 % of the reference;
         NaN if that is the end of the window), ``peak_current_A`` and
         ``peak_force_N`` (max of the moduli)."""
@@ -98,7 +97,11 @@ class TimeResponse:
             if self.scenario == "levitation":
                 direction = dev[0] / abs(dev[0])
                 overshoot = max(0.0, -float((dev * np.conj(direction)).real.min()))
-            elif self.scenario == "step" and abs(final) > 0:
+                if not math.isfinite(overshoot):
+                    overshoot = math.nan
+            elif (
+                self.scenario == "step" and abs(final) > 1e-9 * np.abs(self.final).max()
+            ):
                 along = (p * np.conj(final / abs(final))).real
                 overshoot = max(0.0, float(along.max()) - abs(final))
             else:
@@ -152,14 +155,43 @@ def _json_floats(rows: list[dict[str, float]]) -> list[dict[str, Any]]:
     ]
 
 
+MAX_SAMPLES = 200_000  # per response: modes x samples complex exponentials
+
+
+def _real(name: str, value: Any, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
+        raise ValueError(f"{name} must be a real number [{unit}], got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite [{unit}], got {v}")
+    return v
+
+
 def _times(duration: float, samples: int) -> np.ndarray:
-    d = float(duration)
-    if not (math.isfinite(d) and d > 0):
-        raise ValueError(f"duration must be finite and > 0 [s], got {duration!r}")
-    samples = check_count("samples", samples, 10_000_000)
-    if samples < 2:
-        raise ValueError(f"samples must be >= 2, got {samples}")
-    return np.linspace(0.0, d, samples)
+    d = _real("duration", duration, "s")
+    if not d > 0:
+        raise ValueError(f"duration must be > 0 [s], got {d}")
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+        raise ValueError(
+            f"samples must be an integer in [2, {MAX_SAMPLES}], got {samples!r}"
+        )
+    if not 2 <= int(samples) <= MAX_SAMPLES:
+        raise ValueError(f"samples must be in [2, {MAX_SAMPLES}], got {samples}")
+    return np.linspace(0.0, d, int(samples))
+
+
+def _check_t(t: Any) -> np.ndarray:
+    try:
+        a = np.asarray(t, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("t must be a list of times [s]") from None
+    if a.ndim != 1 or not 2 <= a.size <= MAX_SAMPLES:
+        raise ValueError(f"t must be a 1-D list of 2 to {MAX_SAMPLES} times [s]")
+    if not np.all(np.isfinite(a)) or a[0] < 0 or np.any(np.diff(a) <= 0):
+        raise ValueError("t must be finite, increasing and start at >= 0 [s]")
+    return a
 
 
 def response(
@@ -191,6 +223,13 @@ def response(
     n = system.n_dof
     g = system.gains(kp, kd)
     nb = system.n_bearings
+    t = _check_t(t)
+    if scenario not in (*SCENARIOS, "custom"):
+        raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, custom")
+    if reference is not None:
+        reference = _real("reference", reference, "m")
+        if not reference > 0:
+            raise ValueError(f"reference must be > 0 [m], got {reference}")
     arrays = {}
     for name, a in (("p0", p0), ("v0", v0), ("force", force)):
         if a is None:
@@ -201,14 +240,14 @@ def response(
             raise ValueError(f"{name} must be {n} finite numbers (one per DOF)")
         arrays[name] = a.astype(complex)
     modes: Modes = system.modes(speed_rpm, g[:nb], g[nb:])
-    if n_modes is not None:
-        modes = modes.retained(n_modes=n_modes)
-    if not modes.is_stable:
+    if not modes.is_stable:  # every mode, even those a reduced response leaves out
         k = int(np.argmax(modes.eigenvalues.real))
         raise UnstableSystemError(
             f"mode {modes.labels[k]} is unstable (Re lambda = "
             f"{modes.eigenvalues[k].real:.6g} 1/s >= 0) at gains {g.tolist()}"
         )
+    if n_modes is not None:
+        modes = modes.retained(n_modes=n_modes)
     assert modes.vectors is not None
     M, D, K = system.matrices(speed_rpm, g[:nb], g[nb:])
     static = np.linalg.solve(K, arrays["force"])  # K^-1 F
@@ -259,9 +298,11 @@ def _bearing(system: RotorSystem, bearing: int) -> int:
 
 
 def _size(name: str, value: float, unit: str) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v != 0):
-        raise ValueError(f"{name} must be finite and nonzero [{unit}], got {value!r}")
+    v = _real(name, value, unit)
+    if not abs(v) >= 1e-100:
+        raise ValueError(
+            f"{name} must be nonzero (|{name}| >= 1e-100) [{unit}], got {v}"
+        )
     return v
 
 
@@ -305,7 +346,7 @@ def impulse(
     n = system.n_dof
     e = np.zeros(n)
     e[dof] = J
-    v0 = np.linalg.solve(system.matrices(speed_rpm)[0], e)
+    v0 = np.linalg.solve(system._core.M(), e)  # p'(0+) = M^-1 e_b I
     return response(
         system, speed_rpm, kp, kd, np.zeros(n), v0, _times(duration, samples),
         n_modes=n_modes, scenario="impulse",

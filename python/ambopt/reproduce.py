@@ -151,10 +151,11 @@ def reproduce(
     t0 = step(4, "time responses of the full FE model (Figs. 8-9)")
     cases = []
     responses: dict[str, Any] = {}
-    for label, kp, kd in (
+    runs: list[tuple[str, Any, Any]] = [
         ("start", START_KP, START_KD),
         ("optimized", paper.kp, paper.kd),
-    ):
+    ]
+    for label, kp, kd in runs:
         lev = levitation(system, SPEED, kp, kd, OFFSET, DURATION, 8001)
         imp = impulse(system, SPEED, kp, kd, 1, IMPULSE, DURATION, 8001)
         cases.append((f"{label} gains", [lev, imp]))
@@ -177,9 +178,11 @@ def reproduce(
     fig, axes = plt.subplots(1, 2, figsize=(13.0, 5.0), dpi=110, sharey=True)
     speeds = np.linspace(0.0, 20000.0, 81)
     crit: dict[str, Any] = {}
-    for ax, (label, kp, kd) in zip(
-        axes, (("start", START_KP, START_KD), ("optimized", paper.kp, paper.kd))
-    ):
+    gain_sets: list[tuple[str, Any, Any]] = [
+        ("start", START_KP, START_KD),
+        ("optimized", paper.kp, paper.kd),
+    ]
+    for ax, (label, kp, kd) in zip(axes, gain_sets):
         diagram = system.campbell(speeds, kp, kd, n_modes=N_MODES)
         plot_campbell(
             diagram,

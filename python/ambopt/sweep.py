@@ -225,7 +225,7 @@ def sweep(
         starts = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
         params = (g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0)
         if client is None:
-            _descend(system, points, sets, starts, *params, path, done, progress, total)
+            _descend(system, points, sets, starts, params, path, done, progress, total)
         else:
             _distributed(
                 client, system, points, sets, starts, params, chunk_size, path, done,
@@ -248,7 +248,7 @@ def _chunk_task(
     system = RotorModel.from_dict(model).assemble()
     weights = [Weights.from_dict(w) for w in sets]
     done: dict[tuple[int, float], dict[str, Any]] = {}
-    _descend(system, points, weights, starts, *params, None, done, None, 0)
+    _descend(system, points, weights, starts, params, None, done, None, 0)
     return list(done.values())
 
 
@@ -318,20 +318,15 @@ def _descend(
     points: list[tuple[int, float]],
     sets: list[Weights],
     starts: dict[float, Any],
-    g0: np.ndarray,
-    alpha: np.ndarray,
-    eps_r: float,
-    max_iter: int,
-    threads: int,
-    n_modes: int,
-    control: str,
-    z0: str,
+    params: tuple[Any, ...],
     path: Path | None,
     done: dict[tuple[int, float], dict[str, Any]],
     progress: Callable[[int, int], None] | None,
     total: int,
 ) -> None:
-    """The lockstep steepest descent of all points (see :func:`sweep`)."""
+    """The lockstep steepest descent of all points (see :func:`sweep`); params are
+    (g0, alpha, eps_r, max_iter, threads, n_modes, control, z0)."""
+    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0 = params
     core = system._core
     nb = system.n_bearings
     kappa, impulse_z0 = control == "kappa", z0 == "impulse"
@@ -344,7 +339,7 @@ def _descend(
     restarts = np.zeros(P, int)
     active = np.ones(P, bool)
 
-    def evaluate(idx: np.ndarray, g: np.ndarray) -> list[tuple[Any, float, Any, str]]:
+    def evaluate(idx: list[int], g: np.ndarray) -> list[tuple[Any, float, Any, str]]:
         """(modes, J, gradient, reason) at gains g[i] for the points idx."""
         res = _core.evaluate_batch(
             core,
@@ -358,7 +353,7 @@ def _descend(
             impulse_z0,
             threads,
         )
-        out = []
+        out: list[tuple[Any, float, Any, str]] = []
         for k, i in enumerate(idx):
             modes, Jk, gk, _, _, certified, error = res[k]
             if error:
@@ -395,14 +390,14 @@ def _descend(
         if progress:
             progress(len(done), total)
 
-    idx = np.arange(P)
+    idx = list(range(P))
     for i, (modes, Jk, gk, reason) in zip(idx, evaluate(idx, gains)):
         if modes is None:
             finish(i, False, f"start gains are unstable: {reason}")
             continue
         anchor[i], J[i], grad[i] = modes, Jk, gk
     while np.any(active):
-        idx = np.nonzero(active)[0]
+        idx = np.nonzero(active)[0].tolist()
         trial = gains[idx] - alpha * grad[idx]
         for k, (i, (modes, Jk, gk, reason)) in enumerate(
             zip(idx, evaluate(idx, trial))

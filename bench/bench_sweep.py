@@ -40,7 +40,11 @@ def test_numpy_scipy_schedule(benchmark, system, reference):
     results = benchmark.pedantic(per_speed, rounds=1, iterations=1)
     for row, (gains, J, iterations) in zip(reference.rows, results):
         assert iterations == row["iterations"]
-        assert J == pytest.approx(row["J"], rel=1e-8)  # LAPACK: ~1e-9 for rigid modes
+        # LAPACK's rigid-mode eigenvalues are good to ~1e-9 only
+        assert pytest.approx(row["J"], rel=1e-8) == J
+        np.testing.assert_allclose(
+            gains, [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], rtol=1e-6
+        )
 
 
 @pytest.mark.parametrize("threads", [1, 2])

@@ -24,7 +24,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -337,6 +339,7 @@ def _descend(
     grad = np.zeros((P, 2 * nb))
     iters = np.zeros(P, int)
     restarts = np.zeros(P, int)
+    workers = threads or (os.cpu_count() or 1)
     active = np.ones(P, bool)
 
     def evaluate(idx: list[int], g: np.ndarray) -> list[tuple[Any, float, Any, str]]:
@@ -399,6 +402,7 @@ def _descend(
     while np.any(active):
         idx = np.nonzero(active)[0].tolist()
         trial = gains[idx] - alpha * grad[idx]
+        converging = []
         for k, (i, (modes, Jk, gk, reason)) in enumerate(
             zip(idx, evaluate(idx, trial))
         ):
@@ -412,12 +416,20 @@ def _descend(
             change = abs(Jk - J[i]) / abs(J[i])
             anchor[i], gains[i], J[i], grad[i] = modes, trial[k], Jk, gk
             if change <= eps_r:
-                if restarts[i] < 3 and not _is_lowest(core, modes, n_modes):
-                    # a mode crossed into the lowest n_modes: go on with the new set
-                    restarts[i] += 1
-                    ev = fresh(i, gains[i])
-                    anchor[i], J[i], grad[i] = ev.tracked, ev.J, ev.gradient
-                    continue
-                finish(i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}")
+                converging.append(i)
             elif iters[i] >= max_iter:
                 finish(i, False, f"max_iter = {max_iter} reached")
+        # Are the converged points' modes still the lowest? (Krylov solves that
+        # release the GIL: in parallel on the sweep's threads.)
+        with ThreadPoolExecutor(workers) as pool:
+            lowest = list(
+                pool.map(lambda i: _is_lowest(core, anchor[i], n_modes), converging)
+            )
+        for i, ok in zip(converging, lowest):
+            if not ok and restarts[i] < 3:
+                # a mode crossed into the lowest n_modes: go on with the new set
+                restarts[i] += 1
+                ev = fresh(i, gains[i])
+                anchor[i], J[i], grad[i] = ev.tracked, ev.J, ev.gradient
+                continue
+            finish(i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}")

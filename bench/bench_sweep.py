@@ -48,7 +48,9 @@ def test_numpy_scipy_schedule(benchmark, system, reference):
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.benchmark(group="throughput: 202 optimizations (101 speeds x 2 weight sets)")
+@pytest.mark.benchmark(
+    group="throughput: 202 optimizations (101 speeds x 2 weight sets)"
+)
 def test_ambopt_threads(benchmark, system, threads):
     sets = [Weights.paper(), Weights.paper().scaled(t=3.0)]
     speeds = np.linspace(0.0, 20000.0, 101)

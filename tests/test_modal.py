@@ -217,3 +217,31 @@ def test_lowest_modes_are_the_smallest_moduli_with_structural_damping():
             full = every.retained(n_modes=n_modes)
             np.testing.assert_allclose(few.eigenvalues, full.eigenvalues, rtol=1e-9)
             assert np.abs(few.eigenvalues).max() < moduli[n_modes]
+
+
+def test_a_slow_overdamped_mode_is_not_taken_for_a_rigid_body_zero():
+    """Regression (property tests): soft, heavily damped bearings give two slow
+    real eigenvalues (~ -0.24 rad/s, against ~1e6 for the highest mode); below
+    1e-7 of that scale they were taken for the defective zero of a free rotor and
+    modes() raised. With K positive definite there is no zero eigenvalue."""
+    import ambopt
+
+    data = {
+        "name": "soft",
+        "sections": [
+            {"length": 0.5, "outer_radius": 0.03125, "elements": 2,
+             "youngs_modulus": 7e10, "density": 2500.0}
+        ],
+        "bearings": [
+            {"node": n, "current_stiffness": 52.3, "position_stiffness": -1000.0,
+             "sensor_gain": 5000.0, "amplifier_gain": 2.0}
+            for n in (0, 1)
+        ],
+    }  # fmt: skip
+    system = ambopt.RotorModel.from_dict(data).assemble()
+    kp, kd = np.array([0.0038240917782026767] * 2), np.array([0.0078125] * 2)
+    for f in (1.0, 1 + 1e-5, 1 - 1e-5):  # also the differences' neighbours
+        modes = system.modes(0.0, kp * f, kd)
+        slow = modes.eigenvalues[np.abs(modes.eigenvalues) < 1.0]
+        assert len(slow) == 2 and np.all(slow.real < 0)
+        assert np.abs(slow.imag).max() < 1e-9

@@ -12,8 +12,9 @@ long one.
 The rotors are kept in a typical range: bearings at least a quarter of the shaft
 apart, net bearing stiffness k_y + kappa kp >= 1e4 N/m. Outside it (both bearings
 at one end, ~1e3 N/m, heavy damping: two slow overdamped modes nearly equal) a long
-run finds open defects: a slow real eigenvalue taken for a rigid-body zero, and
-inaccurate sensitivities there (see the issue notes).
+run found a slow real eigenvalue taken for a rigid-body zero (fixed, see
+test_modal.py), and central differences too noisy to check the sensitivities of
+tiny kd and of near-double eigenvalues (a better check is still to be written).
 """
 
 from __future__ import annotations

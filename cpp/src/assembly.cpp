@@ -161,6 +161,10 @@ VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
   const VectorXd c = bearing_damping(gains);
   if (m_spec.structural_damping < 0.0 || (c.size() && c.minCoeff() < 0.0)) return false;
+  return stiffness_positive_definite(gains);
+}
+
+bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const {
   // Band Cholesky of K = Kc + diag(k_y + kappa kp): K is positive definite iff every
   // pivot is positive.
   const VectorXd k = bearing_stiffness(gains);

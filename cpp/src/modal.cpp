@@ -328,10 +328,14 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     selected = lowest_modes(schur.values, max_modes);
   }
   const double zero = 1e-7 * schur.scale;
+  // With K positive definite there is no zero eigenvalue: a tiny one is genuine
+  // (e.g. a slow overdamped mode on soft, heavily damped bearings), whether it
+  // refines or not.
+  const bool can_be_zero = !rotor.stiffness_positive_definite(gains);
   for (const Index k : selected) {
     // A tiny eigenvalue is either genuine (it refines like any other) or the
     // defective double zero of a rigid-body mode (it cannot be refined).
-    const bool tiny = std::abs(values(k)) <= zero;
+    const bool tiny = can_be_zero && std::abs(values(k)) <= zero;
     VectorXcd u;
     if (null_vector(rotor, omega, gains, values(k), u) &&
         normalize_mode(M, D, values(k), u, normM, normD) && accept(k, values(k), u)) {

@@ -101,6 +101,9 @@ class Rotor {
   // (symmetric M, C, G, K; collocated, decentralized PD bearings); controller states
   // or cross-coupled bearings would need an eigenvalue test instead.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
+  // K = Kc + Kb(kp) positive definite (band Cholesky): then lambda = 0 is no
+  // eigenvalue (the rotor is held in every direction).
+  bool stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const;
 
   // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains.
   MatrixXd M() const;

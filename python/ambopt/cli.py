@@ -28,7 +28,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -395,8 +395,21 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
     if args.out and Path(args.out).suffix.lower() not in (".csv", ".json", ".parquet"):
         raise ValueError(f"--out must end in .csv, .json or .parquet, got '{args.out}'")
 
+    bar: Any = None
+    try:
+        from tqdm import tqdm  # a bar when tqdm is there, else a counter
+    except ImportError:
+        tqdm = None
+
     def progress(finished: int, total: int) -> None:
-        if not args.json:
+        nonlocal bar
+        if args.json:
+            return
+        if tqdm is not None:
+            if bar is None:
+                bar = tqdm(total=total, unit="point", desc="sweep", file=sys.stderr)
+            bar.update(finished - bar.n)
+        else:
             print(f"\r  {finished}/{total} points", end="", file=sys.stderr, flush=True)
 
     client = None
@@ -417,7 +430,9 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
     finally:
         if client is not None:
             client.close()
-    if not args.json:
+    if bar is not None:
+        bar.close()
+    elif not args.json:
         print(file=sys.stderr)
     if args.out:
         schedule.save(args.out)

@@ -134,3 +134,16 @@ def test_a_dask_cluster_gives_the_local_table(flywheel_system, schedule):
     ):
         remote = sweep(flywheel_system, SPEEDS, SETS, client=client, chunk_size=2)
     assert remote.rows == schedule.rows
+
+
+def test_armijo_sweep_equals_single_armijo_optimizations(flywheel_system):
+    schedule = sweep(flywheel_system, [0.0, 20000.0], method="armijo")
+    for row in schedule.rows:
+        single = optimize(flywheel_system, row["speed_rpm"], method="armijo")
+        assert row["iterations"] == single.iterations and row["converged"]
+        assert row["J"] == pytest.approx(single.J, rel=1e-12)
+        np.testing.assert_allclose(
+            [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], single.gains, rtol=1e-5
+        )
+    with pytest.raises(ValueError, match="method must be paper or armijo"):
+        sweep(flywheel_system, [0.0], method="lbfgsb")

@@ -7,7 +7,8 @@
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
     ambopt reproduce [--out DIR]
-    ambopt sweep MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--weights FILE]
+    ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo] [--kp ..]
+                       [--kd ..] [--weights FILE]
                        [--scale S1|S2|T:F1,F2,..] [--modes N] [--threads N]
                        [--out FILE.csv|.json|.parquet] [--checkpoint FILE] [--resume]
                        [--plot FILE.png] [--json]
@@ -167,6 +168,11 @@ def _parser() -> argparse.ArgumentParser:
         "(repeat for a grid), e.g. --scale T:0.1,1,10",
     )  # fmt: skip
     w.add_argument("--modes", type=int, default=10, help="retained modes (default 10)")
+    w.add_argument(
+        "--method", choices=("paper", "armijo"), default="paper",
+        help="paper: the paper's steepest descent (default); armijo: with the "
+        "stability-safe line search",
+    )  # fmt: skip
     w.add_argument("--threads", type=int, default=0,
                    help="C++ threads (default 0: all cores)")  # fmt: skip
     w.add_argument("--max-iter", type=int, default=1000, help="most iterations")
@@ -424,8 +430,9 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
     try:
         schedule = sweep(
             system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
-            max_iter=args.max_iter, threads=args.threads, checkpoint=args.checkpoint,
-            resume=args.resume, progress=progress, client=client,
+            method=args.method, max_iter=args.max_iter, threads=args.threads,
+            checkpoint=args.checkpoint, resume=args.resume, progress=progress,
+            client=client,
         )  # fmt: skip
     finally:
         if client is not None:

@@ -1,7 +1,8 @@
 """Gain schedules: PD-gain optimizations over many speeds x weight sets.
 
-Every point (speed, weight set) runs the paper's steepest descent (Section 3.2,
-:func:`ambopt.optimize.optimize` with ``method="paper"``); all points of a sweep
+Every point (speed, weight set) runs the paper's steepest descent (Section 3.2) or
+its stability-safe Armijo variant, as :func:`ambopt.optimize.optimize`; all points
+of a sweep
 descend in lockstep, each iteration one batched call of the compiled core
 (``_core.evaluate_batch``: mode continuation, J and its gradient for every active
 point, on C++ threads). The start modes at each speed are continued along the speed
@@ -155,9 +156,11 @@ def sweep(
     n_modes: int = 10,
     control: str = "kappa",
     z0: str = "impulse",
+    method: str = "paper",
     alpha_p: float = 0.7,
     alpha_d: float = 5e-6,
     eps_r: float = 1e-3,
+    tol: float = 1e-10,
     max_iter: int = 1000,
     threads: int = 0,
     checkpoint: str | Path | None = None,
@@ -168,10 +171,12 @@ def sweep(
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
 
-    Each point runs the paper's method from the start gains ``kp``, ``kd`` (default:
-    the model's), with the same stopping rule as :func:`ambopt.optimize.optimize`
-    (``method="paper"``) and the same result at each point. ``threads`` C++ threads
-    evaluate the points of each iteration (0: all cores); the table does not
+    Each point runs ``method`` ("paper": the paper's steepest descent, or "armijo":
+    the same direction with the stability-safe backtracking line search) from the
+    start gains ``kp``, ``kd`` (default: the model's), with the same stopping rules
+    as :func:`ambopt.optimize.optimize` and the same result at each point.
+    ``threads`` C++ threads evaluate the points of each iteration (0: all cores);
+    the table does not
     depend on it. With ``checkpoint`` finished rows are appended to that file (JSON
     lines); ``resume`` reads it first and skips those points. ``progress`` is
     called with (finished points, all points). With ``client`` (a Dask client) the
@@ -197,7 +202,13 @@ def sweep(
         ]
     )
     eps_r = _positive("eps_r", eps_r)
+    tol = _positive("tol", tol)
     max_iter = _count("max_iter", max_iter)
+    if method not in ("paper", "armijo"):
+        raise ValueError(
+            f"method must be paper or armijo for a sweep, got {method!r} (L-BFGS-B "
+            "runs per point: ambopt.optimize.optimize)"
+        )
     g0 = system.gains(kp, kd)
     nb = system.n_bearings
     # checks the conventions, n_modes and the weights' size once
@@ -225,7 +236,9 @@ def sweep(
         progress(len(done), total)
     if points:
         starts = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
-        params = (g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0)
+        params = (
+            g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0, method, tol
+        )  # fmt: skip
         if client is None:
             _descend(system, points, sets, starts, params, path, done, progress, total)
         else:
@@ -326,9 +339,9 @@ def _descend(
     progress: Callable[[int, int], None] | None,
     total: int,
 ) -> None:
-    """The lockstep steepest descent of all points (see :func:`sweep`); params are
-    (g0, alpha, eps_r, max_iter, threads, n_modes, control, z0)."""
-    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0 = params
+    """The lockstep descent of all points (see :func:`sweep`); params are
+    (g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol)."""
+    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
     core = system._core
     nb = system.n_bearings
     kappa, impulse_z0 = control == "kappa", z0 == "impulse"
@@ -399,13 +412,47 @@ def _descend(
             finish(i, False, f"start gains are unstable: {reason}")
             continue
         anchor[i], J[i], grad[i] = modes, Jk, gk
+    step = np.ones(P)  # Armijo: the step length t of each point
+    halvings = np.zeros(P, int)
+    fresh_iteration = np.ones(P, bool)
     while np.any(active):
         idx = np.nonzero(active)[0].tolist()
-        trial = gains[idx] - alpha * grad[idx]
         converging = []
+        if method == "paper":
+            trial = gains[idx] - alpha * grad[idx]
+        else:
+            for i in idx:
+                if fresh_iteration[i]:
+                    step[i] = min(2.0 * step[i], 1e6)  # try longer than last time
+                    halvings[i] = 0
+                    fresh_iteration[i] = False
+            trial = gains[idx] - step[idx, None] * alpha * grad[idx]
         for k, (i, (modes, Jk, gk, reason)) in enumerate(
             zip(idx, evaluate(idx, trial))
         ):
+            if method == "armijo":
+                slope = -float(grad[i] @ (alpha * grad[i]))
+                if not slope < 0:
+                    finish(i, True, "the gradient vanishes")
+                    continue
+                if modes is None or not Jk <= J[i] + 1e-4 * step[i] * slope:
+                    step[i] *= 0.5  # backtrack
+                    halvings[i] += 1
+                    if halvings[i] >= 60:
+                        finish(i, False, "line search found no decrease")
+                    continue
+                if Jk == J[i]:
+                    finish(i, True, "no further decrease (round-off)")
+                    continue
+                iters[i] += 1
+                fresh_iteration[i] = True
+                change = abs(Jk - J[i]) / abs(J[i])
+                anchor[i], gains[i], J[i], grad[i] = modes, trial[k], Jk, gk
+                if change <= tol:
+                    converging.append(i)
+                elif iters[i] >= max_iter:
+                    finish(i, False, f"max_iter = {max_iter} reached")
+                continue
             iters[i] += 1
             if modes is None:
                 iters[i] -= 1
@@ -432,4 +479,10 @@ def _descend(
                 ev = fresh(i, gains[i])
                 anchor[i], J[i], grad[i] = ev.tracked, ev.J, ev.gradient
                 continue
-            finish(i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}")
+            finish(
+                i,
+                True,
+                f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}"
+                if method == "paper"
+                else f"relative change of J <= tol = {tol:g}",
+            )

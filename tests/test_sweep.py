@@ -147,3 +147,26 @@ def test_armijo_sweep_equals_single_armijo_optimizations(flywheel_system):
         )
     with pytest.raises(ValueError, match="method must be paper or armijo"):
         sweep(flywheel_system, [0.0], method="lbfgsb")
+
+
+def test_weight_sets_from_files(tmp_path):
+    csv_file = tmp_path / "w.csv"
+    csv_file.write_text(
+        "S1_1,S1_2,S2_1,S2_2,T_1,T_2\n2e3,1e4,10,50,2e-5,1e-4\n2e3,1e4,10,50,2e-4,1e-3\n"
+    )
+    sets = Weights.load_sets(csv_file)
+    assert len(sets) == 2
+    np.testing.assert_allclose(sets[0].T, Weights.paper().T)
+    np.testing.assert_allclose(sets[1].T, 10 * Weights.paper().T)
+    toml_file = tmp_path / "w.toml"
+    toml_file.write_text(
+        "[[sets]]\nS1 = [2e3, 1e4]\nS2 = [10, 50]\nT = [2e-5, 1e-4]\n"
+        "[[sets]]\nS1 = [1, 1]\nS2 = [1, 1]\nT = [1, 1]\n"
+    )
+    assert len(Weights.load_sets(toml_file)) == 2
+    (tmp_path / "bad.csv").write_text("S1_1,S2_1\n1,1\n")
+    with pytest.raises(ValueError, match="T_1"):
+        Weights.load_sets(tmp_path / "bad.csv")
+    (tmp_path / "bad2.csv").write_text("S1_1,S1_2,S2_1,S2_2,T_1,T_2\n1,x,1,1,1,1\n")
+    with pytest.raises(ValueError, match="S1_2 must be a number"):
+        Weights.load_sets(tmp_path / "bad2.csv")

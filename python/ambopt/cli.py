@@ -160,8 +160,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
                    help="speed range [rpm], e.g. 0:20000:21")  # fmt: skip
     w.add_argument(
-        "--weights", metavar="FILE", help=".toml/.json with S1, S2, T (default: paper)"
-    )
+        "--weights", metavar="FILE",
+        help="weight sets: .toml/.json (S1, S2, T, or sets = [...]) or .csv (columns "
+        "S1_1, S1_2, S2_1, .., T_2); default: the paper's",
+    )  # fmt: skip
     w.add_argument(
         "--scale", action="append", default=[], metavar="W:F1,F2,..",
         help="weight sets: scale S1, S2 or T of the base weights by each factor "
@@ -393,8 +395,8 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
     from ambopt.sweep import sweep
 
     speeds = parse_speed_range(args.speeds)
-    base = Weights.load(args.weights) if args.weights else Weights.paper()
-    sets = weight_sets(base, args.scale)
+    bases = Weights.load_sets(args.weights) if args.weights else [Weights.paper()]
+    sets = [w for base in bases for w in weight_sets(base, args.scale)]
     _check_png(args.plot)
     if args.resume and not args.checkpoint:
         raise ValueError("--resume needs --checkpoint FILE")

@@ -165,6 +165,67 @@ class Weights:
             raise ValueError(f"cannot parse weights file '{path}': {exc}") from None
         return cls.from_dict(data)
 
+    @classmethod
+    def load_sets(cls, path: str | Path) -> list[Weights]:
+        """Weight sets for a sweep from a file.
+
+        - ``.toml`` / ``.json``: one set (keys S1, S2, T) or ``sets = [{S1, S2, T},
+          ...]``.
+        - ``.csv``: one set per row; columns ``S1_1 .. S1_nb``, ``S2_1 ..``,
+          ``T_1 ..`` hold the diagonals.
+        """
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix == ".csv":
+            import csv
+
+            if not path.is_file():
+                raise ValueError(f"weights file '{path}' does not exist")
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+            if not rows:
+                raise ValueError(f"weights file '{path}' has no rows")
+            out = []
+            for r, row in enumerate(rows, start=2):
+                diag: dict[str, list[float]] = {"S1": [], "S2": [], "T": []}
+                for name in diag:
+                    b = 1
+                    while f"{name}_{b}" in row:
+                        try:
+                            diag[name].append(float(row[f"{name}_{b}"]))
+                        except (TypeError, ValueError):
+                            raise ValueError(
+                                f"weights file '{path}', line {r}: {name}_{b} must "
+                                f"be a number, got {row[f'{name}_{b}']!r}"
+                            ) from None
+                        b += 1
+                    if not diag[name]:
+                        raise ValueError(
+                            f"weights file '{path}' needs columns {name}_1, "
+                            f"{name}_2, ... (the diagonal of {name})"
+                        )
+                out.append(
+                    cls(np.diag(diag["S1"]), np.diag(diag["S2"]), np.diag(diag["T"]))
+                )
+            return out
+        if suffix not in (".toml", ".json"):
+            raise ValueError(
+                f"weights file must end in .toml, .json or .csv, got '{path}'"
+            )
+        if not path.is_file():
+            raise ValueError(f"weights file '{path}' does not exist")
+        text = path.read_text(encoding="utf-8")
+        try:
+            data = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot parse weights file '{path}': {exc}") from None
+        if isinstance(data, Mapping) and set(data) == {"sets"}:
+            sets = data["sets"]
+            if not isinstance(sets, list) or not sets:
+                raise ValueError(f"'sets' in '{path}' must be a non-empty list")
+            return [cls.from_dict(d) for d in sets]
+        return [cls.from_dict(data)]
+
     def to_dict(self) -> dict[str, Any]:
         def out(a: np.ndarray) -> list[Any]:
             if np.count_nonzero(a - np.diag(np.diag(a))) == 0:

@@ -87,7 +87,8 @@ endif()
 
 if(AMBOPT_SANITIZE)
   foreach(_t ambopt_core _core)
-    target_compile_options(${_t} PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer)
+    target_compile_options(${_t} PRIVATE -fsanitize=address,undefined
+                                         -fno-sanitize-recover=all -fno-omit-frame-pointer)
     target_link_options(${_t} PRIVATE -fsanitize=address,undefined)
   endforeach()
 endif()

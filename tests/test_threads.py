@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import ambopt
 import numpy as np
+import pytest
 
 SPEEDS = np.linspace(0.0, 20000.0, 16)
 
@@ -40,6 +42,10 @@ def resident_mib() -> float:
     return pages * 4096 / 2**20
 
 
+@pytest.mark.skipif(
+    "libasan" in os.environ.get("LD_PRELOAD", ""),
+    reason="AddressSanitizer keeps freed memory in quarantine",
+)
 def test_repeated_calls_do_not_grow_memory(flywheel_system):
     modes = flywheel_system.modes(5000.0).retained(n_modes=10)
     for _ in range(200):  # warm up allocators and caches

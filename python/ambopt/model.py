@@ -47,6 +47,26 @@ __all__ = [
 
 MAX_ELEMENTS = 100_000  # per model; band storage keeps even this small
 
+
+def read_table(
+    path: str | Path, what: str, error: type[ValueError] = ValueError
+) -> Any:
+    """The contents of a ``.toml`` or ``.json`` file (``what``: "model", "weights",
+    for the messages); ``error`` is raised for a wrong suffix, a missing file or
+    a parse error."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".json"):
+        raise error(f"{what} file must end in .toml or .json, got '{path}'")
+    if not path.is_file():
+        raise error(f"{what} file '{path}' does not exist")
+    text = path.read_text(encoding="utf-8")
+    try:
+        return tomllib.loads(text) if suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise error(f"cannot parse {what} file '{path}': {exc}") from None
+
+
 # --- validation helpers ------------------------------------------------------------
 
 
@@ -569,18 +589,7 @@ class RotorModel:
     @classmethod
     def load(cls, path: str | Path) -> RotorModel:
         """Load a model from a ``.toml`` or ``.json`` file."""
-        path = Path(path)
-        suffix = path.suffix.lower()
-        if suffix not in (".toml", ".json"):
-            raise ModelError(f"model file must end in .toml or .json, got '{path}'")
-        if not path.is_file():
-            raise ModelError(f"model file '{path}' does not exist")
-        text = path.read_text(encoding="utf-8")
-        try:
-            data = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise ModelError(f"cannot parse model file '{path}': {exc}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_table(path, "model", ModelError))
 
     def save(self, path: str | Path) -> None:
         """Save to a ``.toml`` or ``.json`` file (by its suffix)."""

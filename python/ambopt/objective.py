@@ -19,9 +19,7 @@ Conventions (the paper is ambiguous; these are the defaults):
 
 from __future__ import annotations
 
-import json
 import math
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,11 +29,7 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.modal import check_count, mode_labels
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from ambopt.model import read_table
 
 if TYPE_CHECKING:
     from ambopt.modal import Modes
@@ -152,18 +146,7 @@ class Weights:
     @classmethod
     def load(cls, path: str | Path) -> Weights:
         """From a ``.toml`` or ``.json`` file with keys S1, S2, T."""
-        path = Path(path)
-        suffix = path.suffix.lower()
-        if suffix not in (".toml", ".json"):
-            raise ValueError(f"weights file must end in .toml or .json, got '{path}'")
-        if not path.is_file():
-            raise ValueError(f"weights file '{path}' does not exist")
-        text = path.read_text(encoding="utf-8")
-        try:
-            data = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot parse weights file '{path}': {exc}") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_table(path, "weights"))
 
     @classmethod
     def load_sets(cls, path: str | Path) -> list[Weights]:
@@ -212,13 +195,7 @@ class Weights:
             raise ValueError(
                 f"weights file must end in .toml, .json or .csv, got '{path}'"
             )
-        if not path.is_file():
-            raise ValueError(f"weights file '{path}' does not exist")
-        text = path.read_text(encoding="utf-8")
-        try:
-            data = tomllib.loads(text) if suffix == ".toml" else json.loads(text)
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot parse weights file '{path}': {exc}") from None
+        data = read_table(path, "weights")
         if isinstance(data, Mapping) and set(data) == {"sets"}:
             sets = data["sets"]
             if not isinstance(sets, list) or not sets:
@@ -538,16 +515,8 @@ class PerformanceIndex:
         eigenvalues (no refinement), compared by |lambda| to 1e-2."""
         if ev.tracked is None:
             return True
-        core = self.system._core
-        values, _, ok = _core.arnoldi_modes(core, self._omega, ev.gains, self.n_modes)
-        if not ok:
-            values, *_ = _core.rotor_modes(
-                core, self._omega, ev.gains, False, self.n_modes
-            )
         self.n_full_solves += 1
-        fresh = np.sort(np.abs(np.asarray(values)))
-        tracked = np.sort(np.abs(np.asarray(ev.tracked.values)))
-        return bool(np.allclose(fresh, tracked, rtol=1e-2, atol=0.0))
+        return tracked_are_lowest(self.system._core, ev.tracked, self.n_modes)
 
     def full_max_real(self, x: Sequence[float] | np.ndarray) -> float:
         """Largest Re lambda of all modes of the full FE model at gains x [1/s]."""
@@ -555,6 +524,20 @@ class PerformanceIndex:
         values, _, _ = _core.sweep_speeds(self.system._core, np.array([self._omega]), g)
         self.n_full_solves += 1
         return float(np.asarray(values).real.max())
+
+
+def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
+    """Whether continued modes (a ``_core.TrackedModes``) are still the lowest
+    ``n_modes`` (smallest |lambda|) at their speed and gains: a fresh Krylov solve
+    of the eigenvalues (the dense one if it fails), compared by |lambda| to 1e-2."""
+    values, _, ok = _core.arnoldi_modes(core, tracked.omega, tracked.gains, n_modes)
+    if not ok:
+        values, *_ = _core.rotor_modes(
+            core, tracked.omega, tracked.gains, False, n_modes
+        )
+    fresh = np.sort(np.abs(np.asarray(values)))
+    current = np.sort(np.abs(np.asarray(tracked.values)))
+    return bool(np.allclose(fresh, current, rtol=1e-2, atol=0.0))
 
 
 def _modes_of(speed_rpm: float, gains: np.ndarray, tracked: Any) -> Modes:

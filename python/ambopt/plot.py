@@ -310,29 +310,17 @@ def plot_schedule(schedule: GainSchedule, path: str | Path | None = None) -> Any
         table = [r for r in rows if r["weight_set"] == w]
         speed = np.array([r["speed_rpm"] for r in table])
         tag = f"set {w}" if len(sets) > 1 else ""
+        style = styles[w % len(styles)]
         for b in range(nb):
-            style = styles[w % len(styles)]
-            axes[0].plot(
-                speed,
-                [r[f"kp{b + 1}"] for r in table],
-                style,
-                color=f"C{b}",
-                label=f"bearing {b + 1} {tag}".strip(),
-            )
-            axes[1].plot(
-                speed,
-                [r[f"kd{b + 1}"] for r in table],
-                style,
-                color=f"C{b}",
-                label=f"bearing {b + 1} {tag}".strip(),
-            )
-        axes[2].plot(
-            speed,
-            [r["J"] for r in table],
-            styles[w % len(styles)],
-            color="k",
-            label=tag or "J",
-        )
+            for ax, kind in ((axes[0], "kp"), (axes[1], "kd")):
+                ax.plot(
+                    speed,
+                    [r[f"{kind}{b + 1}"] for r in table],
+                    style,
+                    color=f"C{b}",
+                    label=f"bearing {b + 1} {tag}".strip(),
+                )
+        axes[2].plot(speed, [r["J"] for r in table], style, color="k", label=tag or "J")
     axes[0].set_ylabel("P gain k_p")
     axes[1].set_ylabel("D gain k_d [s]")
     axes[2].set_ylabel("performance index J")

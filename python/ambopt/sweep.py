@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.objective import PerformanceIndex, Weights
+from ambopt.objective import PerformanceIndex, Weights, tracked_are_lowest
 from ambopt.optimize import _count, _positive
 
 if TYPE_CHECKING:
@@ -114,6 +114,18 @@ def _key(row: dict[str, Any]) -> tuple[int, float]:
     return (int(row["weight_set"]), float(row["speed_rpm"]))
 
 
+def _record(
+    row: dict[str, Any],
+    done: dict[tuple[int, float], dict[str, Any]],
+    path: Path | None,
+) -> None:
+    """A finished point: into the table, and appended to the checkpoint file."""
+    done[_key(row)] = row
+    if path is not None:
+        with path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+
+
 def _start_modes(
     system: RotorSystem, speeds: np.ndarray, g0: np.ndarray, n_modes: int
 ) -> list[Any]:
@@ -130,20 +142,12 @@ def _start_modes(
             tracked = _core.track_modes(core, prev, omega, g0)
             if np.any(np.asarray(tracked.status)):
                 tracked = None
-        if tracked is None or not _is_lowest(core, tracked, n_modes):
+        if tracked is None or not tracked_are_lowest(core, tracked, n_modes):
             values, vectors, *_ = _core.rotor_modes(core, omega, g0, True, n_modes)
             tracked = _core.correct_modes(core, omega, g0, values, vectors, True)
         out.append(tracked)
         prev = tracked
     return out
-
-
-def _is_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
-    values, _, ok = _core.arnoldi_modes(core, tracked.omega, tracked.gains, n_modes)
-    if not ok:
-        return False
-    fresh = np.sort(np.abs(np.asarray(values)))
-    return bool(np.allclose(fresh, np.sort(np.abs(tracked.values)), rtol=1e-2))
 
 
 def sweep(
@@ -304,10 +308,7 @@ def _distributed(
         )  # fmt: skip
     for future in as_completed(futures):
         for row in future.result():
-            done[_key(row)] = row
-            if path is not None:
-                with path.open("a") as fh:
-                    fh.write(json.dumps(row) + "\n")
+            _record(row, done, path)
         if progress:
             progress(len(done), total)
 
@@ -398,11 +399,7 @@ def _descend(
     def finish(i: int, converged: bool, reason: str) -> None:
         active[i] = False
         w, s = points[i]
-        row = _row(w, s, gains[i], J[i], iters[i], converged, reason, nb)
-        done[(w, s)] = row
-        if path is not None:
-            with path.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
+        _record(_row(w, s, gains[i], J[i], iters[i], converged, reason, nb), done, path)
         if progress:
             progress(len(done), total)
 
@@ -470,7 +467,9 @@ def _descend(
         # release the GIL: in parallel on the sweep's threads.)
         with ThreadPoolExecutor(workers) as pool:
             lowest = list(
-                pool.map(lambda i: _is_lowest(core, anchor[i], n_modes), converging)
+                pool.map(
+                    lambda i: tracked_are_lowest(core, anchor[i], n_modes), converging
+                )
             )
         for i, ok in zip(converging, lowest):
             if not ok and restarts[i] < 3:

@@ -145,8 +145,49 @@ def test_armijo_sweep_equals_single_armijo_optimizations(flywheel_system):
         np.testing.assert_allclose(
             [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], single.gains, rtol=1e-5
         )
-    with pytest.raises(ValueError, match="method must be paper or armijo"):
-        sweep(flywheel_system, [0.0], method="lbfgsb")
+    with pytest.raises(ValueError, match="method must be one of paper, armijo"):
+        sweep(flywheel_system, [0.0], method="newton")
+
+
+def test_lbfgsb_sweep_equals_single_lbfgsb_optimizations(flywheel_system, tmp_path):
+    """L-BFGS-B keeps scipy's control flow: each point is optimize() on a thread,
+    its evaluations batched with the others' (ambopt.lockstep)."""
+    speeds, sets = [0.0, 20000.0], [Weights.paper(), Weights.paper().scaled(t=10.0)]
+    schedule = sweep(flywheel_system, speeds, sets, method="lbfgsb", threads=2)
+    for row in schedule.rows:
+        single = optimize(
+            flywheel_system, row["speed_rpm"], method="lbfgsb",
+            weights=sets[row["weight_set"]],
+        )  # fmt: skip
+        assert row["iterations"] == single.iterations and row["converged"]
+        assert row["reason"] == single.reason
+        assert row["J"] == pytest.approx(single.J, rel=1e-12)
+        np.testing.assert_allclose(
+            [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], single.gains, rtol=1e-6
+        )
+    one = sweep(flywheel_system, speeds, sets, method="lbfgsb", threads=1)
+    assert one.rows == schedule.rows  # bit for bit
+    ckpt = tmp_path / "lbfgsb.jsonl"
+
+    def stop_after_one(finished, total):
+        if finished >= 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep(
+            flywheel_system, speeds, sets, method="lbfgsb", checkpoint=ckpt,
+            progress=stop_after_one,
+        )  # fmt: skip
+    assert len(ckpt.read_text().splitlines()) == 1
+    resumed = sweep(
+        flywheel_system, speeds, sets, method="lbfgsb", checkpoint=ckpt, resume=True
+    )
+    assert resumed.rows == schedule.rows
+
+
+def test_lbfgsb_sweep_reports_an_unstable_start(flywheel_system):
+    rows = sweep(flywheel_system, [5000.0], kp=[0.2, 0.4], method="lbfgsb").rows
+    assert not rows[0]["converged"] and "start gains are unstable" in rows[0]["reason"]
 
 
 def test_weight_sets_from_files(tmp_path):

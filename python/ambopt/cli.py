@@ -7,7 +7,7 @@
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
     ambopt reproduce [--out DIR]
-    ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo] [--kp ..]
+    ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo|lbfgsb] [--kp ..]
                        [--kd ..] [--weights FILE]
                        [--scale S1|S2|T:F1,F2,..] [--modes N] [--threads N]
                        [--out FILE.csv|.json|.parquet] [--checkpoint FILE] [--resume]
@@ -171,9 +171,9 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     w.add_argument("--modes", type=int, default=10, help="retained modes (default 10)")
     w.add_argument(
-        "--method", choices=("paper", "armijo"), default="paper",
+        "--method", choices=("paper", "armijo", "lbfgsb"), default="paper",
         help="paper: the paper's steepest descent (default); armijo: with the "
-        "stability-safe line search",
+        "stability-safe line search; lbfgsb: scipy's L-BFGS-B with gain bounds",
     )  # fmt: skip
     w.add_argument("--threads", type=int, default=0,
                    help="C++ threads (default 0: all cores)")  # fmt: skip

@@ -20,7 +20,7 @@ Conventions (the paper is ambiguous; these are the defaults):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -283,6 +283,15 @@ class PerformanceIndex:
     kp, kd : sequences, optional
         Gains at which the retained modes are first computed (default: the
         model's nominal gains).
+    start_modes : _core.TrackedModes, optional
+        The retained modes at this speed and the start gains, e.g. continued from
+        a neighbouring speed (:func:`ambopt.sweep.sweep`); skips the start's
+        eigen-solve.
+    batch : callable, optional
+        Where the continuation and J of each evaluation are computed, for many
+        objectives at once: ``batch(anchor, omega, gains, weights, kappa, impulse)``
+        returns one row of ``_core.evaluate_batch``. Sweeps use it to gather the
+        evaluations of concurrent optimizations into one call of the core.
     """
 
     def __init__(
@@ -295,6 +304,9 @@ class PerformanceIndex:
         z0: str = "impulse",
         kp: Gains | None = None,
         kd: Gains | None = None,
+        *,
+        start_modes: Any = None,
+        batch: Callable[..., Any] | None = None,
     ) -> None:
         from ambopt.system import _speed
 
@@ -324,14 +336,26 @@ class PerformanceIndex:
         self.n_full_solves = 0  # full eigen-solves (the start and fallbacks)
         self._omega = self.speed_rpm * RPM
         start = system.gains(kp, kd)
-        values, vectors, _, _, _ = _core.rotor_modes(
-            system._core, self._omega, start, True, self.n_modes
-        )
-        self.n_full_solves += 1
-        # one speed: no speed sensitivities needed
-        self._start = _core.correct_modes(
-            system._core, self._omega, start, values, vectors, False
-        )
+        if start_modes is None:
+            values, vectors, _, _, _ = _core.rotor_modes(
+                system._core, self._omega, start, True, self.n_modes
+            )
+            self.n_full_solves += 1
+            # one speed: no speed sensitivities needed
+            start_modes = _core.correct_modes(
+                system._core, self._omega, start, values, vectors, False
+            )
+        elif (
+            len(start_modes.values) != self.n_modes
+            or start_modes.omega != self._omega
+            or not np.array_equal(np.asarray(start_modes.gains), start)
+        ):
+            raise ValueError(
+                f"start_modes must hold {self.n_modes} modes at {self.speed_rpm} rpm "
+                f"and the start gains {start.tolist()}"
+            )
+        self._start = start_modes
+        self.batch = batch
         self._scale = np.where(start != 0, np.abs(start), 1.0)
         # Stable points whose modes new evaluations continue from (the nearest one),
         # with their gains scaled by the start's.
@@ -366,24 +390,29 @@ class PerformanceIndex:
         hit = self._cache.get(g.tobytes())
         if hit is not None:
             return hit
-        unstable_full, max_real_full = self._full_model_unstable(g)
-        if unstable_full:
-            ev = Evaluation(
-                self.speed_rpm, g, math.inf, None, max_real_full, unstable_full, None
+        batched = None if self.batch is None else self._batched(g)
+        if batched is not None:
+            tracked, J, grad, max_real, unstable = batched
+        else:
+            unstable_full, max_real_full = self._full_model_unstable(g)
+            if unstable_full:
+                ev = Evaluation(
+                    self.speed_rpm, g, math.inf, None, max_real_full, unstable_full,
+                    None,
+                )  # fmt: skip
+                self._remember(ev)
+                return ev
+            tracked = self._track(g)
+            J, grad, max_real, unstable = _core.performance_index(
+                self.system._core,
+                tracked,
+                self.weights.S1,
+                self.weights.S2,
+                self.weights.T,
+                self.control == "kappa",
+                self.z0 == "impulse",
+                True,
             )
-            self._remember(ev)
-            return ev
-        tracked = self._track(g)
-        J, grad, max_real, unstable = _core.performance_index(
-            self.system._core,
-            tracked,
-            self.weights.S1,
-            self.weights.S2,
-            self.weights.T,
-            self.control == "kappa",
-            self.z0 == "impulse",
-            True,
-        )
         self.n_evaluations += 1
         if math.isfinite(J):
             reason = ""
@@ -408,6 +437,22 @@ class PerformanceIndex:
         )
         self._remember(ev)
         return ev
+
+    def _batched(self, g: np.ndarray) -> tuple[Any, float, Any, float, int] | None:
+        """The evaluation at g by ``self.batch`` (the same continuation, energy
+        certificate and J as the serial path, computed with other objectives'), or
+        None where the serial path must decide: the start itself, a failed
+        continuation, an uncertified full model, or an error."""
+        anchor, distance = self._anchor_for(g)
+        if distance == 0.0 or self.batch is None:
+            return None
+        tracked, J, grad, max_real, unstable, certified, error = self.batch(
+            anchor, self._omega, g, self.weights, self.control == "kappa",
+            self.z0 == "impulse",
+        )  # fmt: skip
+        if error or not certified or math.isnan(J):
+            return None
+        return tracked, J, grad, max_real, unstable
 
     def _remember(self, ev: Evaluation) -> None:
         if len(self._cache) >= 16:

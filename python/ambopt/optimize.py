@@ -209,6 +209,8 @@ def optimize(
     bounds: Sequence[tuple[float, float]] | None = None,
     full_margin: bool = False,
     callback: Callable[[dict[str, Any]], None] | None = None,
+    start_modes: Any = None,
+    _batch: Callable[..., Any] | None = None,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
 
@@ -246,6 +248,8 @@ def optimize(
         final gains (a dense eigen-solve). Its stability is checked in any case.
     callback : callable, optional
         Called with each history record.
+    start_modes : _core.TrackedModes, optional
+        The retained modes at the start gains (see :class:`PerformanceIndex`).
 
     Raises
     ------
@@ -262,8 +266,9 @@ def optimize(
     tol = _positive("tol", tol)
     max_iter = _count("max_iter", max_iter)
     objective = PerformanceIndex(
-        system, speed_rpm, weights, n_modes, control, z0, kp=kp, kd=kd
-    )
+        system, speed_rpm, weights, n_modes, control, z0, kp=kp, kd=kd,
+        start_modes=start_modes, batch=_batch,
+    )  # fmt: skip
     nb = system.n_bearings
     g0 = system.gains(kp, kd)
     start = objective.evaluate(g0)
@@ -317,7 +322,7 @@ def optimize(
         restarts += 1
         objective = PerformanceIndex(
             system, speed_rpm, weights, n_modes, control, z0,
-            kp=best.gains[:nb], kd=best.gains[nb:],
+            kp=best.gains[:nb], kd=best.gains[nb:], batch=_batch,
         )  # fmt: skip
         start = objective.evaluate(best.gains)
         if not start.stable or iterations >= max_iter:
@@ -424,6 +429,23 @@ def _armijo(
     return ev, max_iter, False, f"max_iter = {max_iter} reached"
 
 
+def one_blas_thread() -> Any:
+    """A context with BLAS on one thread. scipy's L-BFGS-B makes many tiny BLAS
+    calls, each ~6x slower with a multi-threaded OpenBLAS on a 2-core machine
+    (thread wake-ups): 112 ms against 18 ms for one optimization here. The BLAS
+    libraries are looked up once (the first call, after scipy.optimize is loaded)."""
+    global _BLAS
+    if _BLAS is None:
+        import scipy.optimize  # noqa: F401  (loads scipy's BLAS first)
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
+_BLAS: Any = None  # threadpoolctl's controller, made on first use
+
+
 def _bounds(
     system: RotorSystem,
     g0: np.ndarray,
@@ -506,13 +528,14 @@ def _lbfgsb(
         ev = f.evaluate(x * s)
         note(offset + iterations[0], ev)
 
-    res = minimize(
-        fun,
-        start.gains / s,
-        jac=True,
-        method="L-BFGS-B",
-        bounds=bounds / s[:, None],
-        callback=record,
-        options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-12},
-    )
+    with one_blas_thread():
+        res = minimize(
+            fun,
+            start.gains / s,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds / s[:, None],
+            callback=record,
+            options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-12},
+        )
     return best[0], iterations[0], bool(res.success), f"scipy: {res.message}"

@@ -36,7 +36,7 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.objective import PerformanceIndex, Weights, tracked_are_lowest
-from ambopt.optimize import _count, _positive
+from ambopt.optimize import METHODS, _count, _positive, one_blas_thread, optimize
 
 if TYPE_CHECKING:
     from ambopt.system import Gains, RotorSystem
@@ -208,10 +208,9 @@ def sweep(
     eps_r = _positive("eps_r", eps_r)
     tol = _positive("tol", tol)
     max_iter = _count("max_iter", max_iter)
-    if method not in ("paper", "armijo"):
+    if method not in METHODS:
         raise ValueError(
-            f"method must be paper or armijo for a sweep, got {method!r} (L-BFGS-B "
-            "runs per point: ambopt.optimize.optimize)"
+            f"method must be one of {', '.join(METHODS)}, got {method!r}"
         )
     g0 = system.gains(kp, kd)
     nb = system.n_bearings
@@ -244,7 +243,7 @@ def sweep(
             g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0, method, tol
         )  # fmt: skip
         if client is None:
-            _descend(system, points, sets, starts, params, path, done, progress, total)
+            _run(system, points, sets, starts, params, path, done, progress, total)
         else:
             _distributed(
                 client, system, points, sets, starts, params, chunk_size, path, done,
@@ -267,7 +266,7 @@ def _chunk_task(
     system = RotorModel.from_dict(model).assemble()
     weights = [Weights.from_dict(w) for w in sets]
     done: dict[tuple[int, float], dict[str, Any]] = {}
-    _descend(system, points, weights, starts, params, None, done, None, 0)
+    _run(system, points, weights, starts, params, None, done, None, 0)
     return list(done.values())
 
 
@@ -327,6 +326,73 @@ def _row(w: int, speed: float, g: np.ndarray, J: float, iterations: int,
         reason=reason,
     )
     return row
+
+
+def _run(
+    system: RotorSystem,
+    points: list[tuple[int, float]],
+    sets: list[Weights],
+    starts: dict[float, Any],
+    params: tuple[Any, ...],
+    path: Path | None,
+    done: dict[tuple[int, float], dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
+    """The points' optimizations, each finished point recorded as it finishes."""
+    if params[8] == "lbfgsb":
+        _optimize_each(system, points, sets, starts, params, path, done, progress, total)
+    else:
+        _descend(system, points, sets, starts, params, path, done, progress, total)
+
+
+def _optimize_each(
+    system: RotorSystem,
+    points: list[tuple[int, float]],
+    sets: list[Weights],
+    starts: dict[float, Any],
+    params: tuple[Any, ...],
+    path: Path | None,
+    done: dict[tuple[int, float], dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
+    """Each point by :func:`ambopt.optimize.optimize` on a thread of its own, the
+    evaluations of all of them gathered into batched core calls
+    (:class:`ambopt.lockstep.Lockstep`): for methods whose control flow is not
+    ours (scipy's L-BFGS-B)."""
+    from ambopt.errors import UnstableSystemError
+    from ambopt.lockstep import Lockstep
+
+    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
+    nb = system.n_bearings
+    lockstep = Lockstep(system._core, threads)
+
+    def task(w: int, speed: float) -> Callable[[], Any]:
+        return lambda: optimize(
+            system, speed, g0[:nb], g0[nb:], method=method, weights=sets[w],
+            n_modes=n_modes, control=control, z0=z0, alpha_p=float(alpha[0]),
+            alpha_d=float(alpha[nb]), eps_r=eps_r, tol=tol, max_iter=max_iter,
+            start_modes=starts[speed], _batch=lockstep.evaluate,
+        )  # fmt: skip
+
+    def on_done(k: int, result: Any) -> None:
+        w, speed = points[k]
+        if isinstance(result, UnstableSystemError):
+            row = _row(w, speed, g0, math.inf, 0, False, str(result), nb)
+        elif isinstance(result, BaseException):
+            raise result
+        else:
+            row = _row(
+                w, speed, result.gains, result.J, result.iterations,
+                result.converged, result.reason, nb,
+            )  # fmt: skip
+        _record(row, done, path)
+        if progress:
+            progress(len(done), total)
+
+    with one_blas_thread():  # once here: the context is process-wide
+        lockstep.run([task(w, s) for w, s in points], on_done)
 
 
 def _descend(

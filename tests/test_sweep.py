@@ -96,6 +96,14 @@ def test_cli_sweep(capsys, tmp_path):
     assert code == 0
     data = json.loads(capsys.readouterr().out)
     assert len(data["rows"]) == 4 and out.is_file()
+    code = main(
+        ["sweep", "flywheel", "--speeds", "0:10000:2", "--method", "lbfgsb",
+         "--warm-start", "--json"]
+    )  # fmt: skip
+    rows = json.loads(capsys.readouterr().out)["rows"]
+    assert (
+        code == 0 and len(rows) == 2 and rows[1]["iterations"] < rows[0]["iterations"]
+    )
     code = main(["sweep", "flywheel", "--speeds", "0:1000:2", "--resume"])
     assert code == 2 and "--checkpoint" in capsys.readouterr().err
 
@@ -211,3 +219,59 @@ def test_weight_sets_from_files(tmp_path):
     (tmp_path / "bad2.csv").write_text("S1_1,S1_2,S2_1,S2_2,T_1,T_2\n1,x,1,1,1,1\n")
     with pytest.raises(ValueError, match="S1_2 must be a number"):
         Weights.load_sets(tmp_path / "bad2.csv")
+
+
+def gains_of(row):
+    return [row["kp1"], row["kp2"], row["kd1"], row["kd2"]]
+
+
+@pytest.mark.parametrize("method", ["paper", "lbfgsb"])
+def test_a_warm_started_point_is_an_optimization_from_its_neighbour(
+    flywheel_system, method
+):
+    speeds = [0.0, 6000.0, 12000.0]
+    warm = sweep(flywheel_system, speeds, SETS, method=method, warm_start=True)
+    for row in warm.rows:
+        k = speeds.index(row["speed_rpm"])
+        if k == 0:
+            start = [0.4, 0.4, 0.001, 0.001]  # the model's gains
+        else:
+            start = gains_of(warm.table(row["weight_set"])[k - 1])
+        single = optimize(
+            flywheel_system, row["speed_rpm"], start[:2], start[2:], method=method,
+            weights=SETS[row["weight_set"]],
+        )  # fmt: skip
+        assert row["iterations"] == single.iterations and row["converged"]
+        assert row["J"] == pytest.approx(single.J, rel=1e-10)
+        np.testing.assert_allclose(gains_of(row), single.gains, rtol=1e-6)
+    # from the neighbour's optimum fewer iterations are needed
+    cold = sweep(flywheel_system, speeds, SETS, method=method).rows
+    assert sum(r["iterations"] for r in warm.rows) < sum(r["iterations"] for r in cold)
+
+
+def test_an_interrupted_warm_sweep_resumes_to_the_same_table(flywheel_system, tmp_path):
+    speeds = [0.0, 6000.0, 12000.0]
+    whole = sweep(flywheel_system, speeds, SETS, warm_start=True)
+    ckpt = tmp_path / "warm.jsonl"
+
+    def stop_after_three(finished, total):
+        if finished >= 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep(
+            flywheel_system, speeds, SETS, warm_start=True, checkpoint=ckpt,
+            progress=stop_after_three,
+        )  # fmt: skip
+    assert len(ckpt.read_text().splitlines()) == 3
+    resumed = sweep(
+        flywheel_system, speeds, SETS, warm_start=True, checkpoint=ckpt, resume=True
+    )
+    assert resumed.rows == whole.rows  # bit for bit
+
+
+def test_warm_start_arguments(flywheel_system):
+    with pytest.raises(ValueError, match="warm_start must be True or False"):
+        sweep(flywheel_system, [0.0], warm_start="yes")
+    with pytest.raises(ValueError, match="cannot be combined with client"):
+        sweep(flywheel_system, [0.0], warm_start=True, client=object())

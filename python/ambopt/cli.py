@@ -7,10 +7,11 @@
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
     ambopt reproduce [--out DIR]
-    ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo|lbfgsb] [--kp ..]
-                       [--kd ..] [--weights FILE]
+    ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo|lbfgsb]
+                       [--kp ..] [--kd ..] [--weights FILE]
                        [--scale S1|S2|T:F1,F2,..] [--modes N] [--threads N]
-                       [--out FILE.csv|.json|.parquet] [--checkpoint FILE] [--resume]
+                       [--warm-start] [--out FILE.csv|.json|.parquet]
+                       [--checkpoint FILE] [--resume]
                        [--plot FILE.png] [--json]
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
@@ -185,6 +186,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="append finished points to FILE (JSON lines)")  # fmt: skip
     w.add_argument("--resume", action="store_true",
                    help="skip the points already in --checkpoint")  # fmt: skip
+    w.add_argument(
+        "--warm-start", action="store_true",
+        help="speeds in order, each point from the previous speed's optimum",
+    )  # fmt: skip
     w.add_argument("--plot", metavar="FILE.png", help="gains and J vs speed")
     w.add_argument(
         "--scheduler", metavar="ADDRESS",
@@ -434,7 +439,7 @@ def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
             system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
             method=args.method, max_iter=args.max_iter, threads=args.threads,
             checkpoint=args.checkpoint, resume=args.resume, progress=progress,
-            client=client,
+            client=client, warm_start=args.warm_start,
         )  # fmt: skip
     finally:
         if client is not None:

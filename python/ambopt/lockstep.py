@@ -33,7 +33,7 @@ __all__ = ["Lockstep"]
 T = TypeVar("T")
 
 
-class _Stopped(Exception):
+class _StoppedError(Exception):
     """Raised in the optimizations' threads when the lockstep is stopped."""
 
 
@@ -77,14 +77,14 @@ class Lockstep:
         event = threading.Event()
         with self._cv:
             if self._stop:
-                raise _Stopped
+                raise _StoppedError
             self._requests[me] = (event, anchor, omega, gains, weights, kappa, impulse)
             if len(self._requests) == self._live:
                 self._cv.notify()  # the main thread: a round is complete
         event.wait()  # only this thread's answer (or the stop) sets it
         with self._cv:
             if self._stop:
-                raise _Stopped
+                raise _StoppedError
             return self._answers.pop(me)  # type: ignore[no-any-return]
 
     def run(
@@ -101,7 +101,7 @@ class Lockstep:
             out: Any
             try:
                 out = tasks[k]()
-            except _Stopped:
+            except _StoppedError:
                 out = None
             except BaseException as error:  # handed to on_done on the main thread
                 out = error
@@ -125,8 +125,9 @@ class Lockstep:
             while True:
                 with self._cv:
                     self._cv.wait_for(
-                        lambda: bool(self._finished)
-                        or len(self._requests) == self._live
+                        lambda: (
+                            bool(self._finished) or len(self._requests) == self._live
+                        )
                     )
                     finished, self._finished = self._finished, []
                     start()

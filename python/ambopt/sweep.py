@@ -30,7 +30,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -126,6 +126,24 @@ def _record(
             fh.write(json.dumps(row) + "\n")
 
 
+class _Settings(NamedTuple):
+    """A sweep's settings, the same for every point (see :func:`sweep`)."""
+
+    alpha: np.ndarray  # alpha_p per bearing, then alpha_d per bearing
+    eps_r: float
+    max_iter: int
+    threads: int
+    n_modes: int
+    control: str
+    z0: str
+    method: str
+    tol: float
+
+
+# Each point's start: its gains and the retained modes there (_core.TrackedModes).
+Starts = dict[tuple[int, float], tuple[np.ndarray, Any]]
+
+
 def _start_modes(
     system: RotorSystem, speeds: np.ndarray, g0: np.ndarray, n_modes: int
 ) -> list[Any]:
@@ -172,6 +190,7 @@ def sweep(
     progress: Callable[[int, int], None] | None = None,
     client: Any = None,
     chunk_size: int | None = None,
+    warm_start: bool = False,
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
 
@@ -186,6 +205,14 @@ def sweep(
     called with (finished points, all points). With ``client`` (a Dask client) the
     points run as Dask tasks of ``chunk_size`` points (default: a quarter of the
     points per worker).
+
+    With ``warm_start`` the speeds run in the order given, and each point starts
+    from the converged gains of the same weight set at the previous speed, with
+    that point's eigenpairs (a fresh solve at its speed and final gains, Newton-
+    corrected) continued to the new speed. The points of one speed (one per weight
+    set) descend in lockstep; the table depends only on the rows before, so a
+    resumed sweep gives the same table. Without it, every point starts from
+    ``kp``, ``kd`` and the points are independent (all in lockstep, or on Dask).
     """
     speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
     if speeds.size == 0 or not np.all(np.isfinite(speeds)):
@@ -209,8 +236,13 @@ def sweep(
     tol = _positive("tol", tol)
     max_iter = _count("max_iter", max_iter)
     if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not isinstance(warm_start, bool):
+        raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+    if warm_start and client is not None:
         raise ValueError(
-            f"method must be one of {', '.join(METHODS)}, got {method!r}"
+            "warm_start runs the speeds one after another: it cannot be combined "
+            "with client (run the weight sets as separate sweeps instead)"
         )
     g0 = system.gains(kp, kd)
     nb = system.n_bearings
@@ -238,13 +270,18 @@ def sweep(
     if progress:
         progress(len(done), total)
     if points:
-        starts = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
-        params = (
-            g0, alpha, eps_r, max_iter, int(threads), n_modes, control, z0, method, tol
-        )  # fmt: skip
-        if client is None:
+        params = _Settings(
+            alpha, eps_r, max_iter, int(threads), n_modes, control, z0, method, tol
+        )
+        if warm_start:
+            _warm(system, speeds, points, sets, g0, params, path, done, progress, total)
+        elif client is None:
+            modes = _start_modes(system, speeds, g0, n_modes)
+            starts = {p: (g0, modes[speeds.tolist().index(p[1])]) for p in points}
             _run(system, points, sets, starts, params, path, done, progress, total)
         else:
+            modes = _start_modes(system, speeds, g0, n_modes)
+            starts = {p: (g0, modes[speeds.tolist().index(p[1])]) for p in points}
             _distributed(
                 client, system, points, sets, starts, params, chunk_size, path, done,
                 progress, total,
@@ -253,12 +290,50 @@ def sweep(
     return GainSchedule(rows, sets)
 
 
+def _warm(
+    system: RotorSystem,
+    speeds: np.ndarray,
+    points: list[tuple[int, float]],
+    sets: list[Weights],
+    g0: np.ndarray,
+    params: _Settings,
+    path: Path | None,
+    done: dict[tuple[int, float], dict[str, Any]],
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
+    """Warm-started sweep (see :func:`sweep`): speed by speed, each weight set's
+    point from the previous speed's converged gains and eigenpairs."""
+    n_modes, nb = params.n_modes, system.n_bearings
+    todo = set(points)
+    order = speeds.tolist()
+    for k, speed in enumerate(order):
+        wave = [(w, speed) for w in range(len(sets)) if (w, speed) in todo]
+        if not wave:
+            continue
+        starts: Starts = {}
+        cache: dict[bytes, Any] = {}  # weight sets that start from the same gains
+        for w, _ in wave:
+            if k == 0:
+                g, around = g0, [speed]
+            else:
+                row = done[(w, order[k - 1])]
+                g = np.array([row[f"kp{b + 1}"] for b in range(nb)]
+                             + [row[f"kd{b + 1}"] for b in range(nb)])  # fmt: skip
+                around = [order[k - 1], speed]
+            key = g.tobytes()
+            if key not in cache:
+                cache[key] = _start_modes(system, np.array(around), g, n_modes)[-1]
+            starts[(w, speed)] = (g, cache[key])
+        _run(system, wave, sets, starts, params, path, done, progress, total)
+
+
 def _chunk_task(
     model: dict[str, Any],
     points: list[tuple[int, float]],
     sets: list[dict[str, Any]],
-    starts: dict[float, Any],
-    params: tuple[Any, ...],
+    starts: Starts,
+    params: _Settings,
 ) -> list[dict[str, Any]]:
     """One Dask task: the lockstep descent of a chunk of points on a worker."""
     from ambopt.model import RotorModel
@@ -275,8 +350,8 @@ def _distributed(
     system: RotorSystem,
     points: list[tuple[int, float]],
     sets: list[Weights],
-    starts: dict[float, Any],
-    params: tuple[Any, ...],
+    starts: Starts,
+    params: _Settings,
     chunk_size: int | None,
     path: Path | None,
     done: dict[tuple[int, float], dict[str, Any]],
@@ -298,7 +373,7 @@ def _distributed(
     futures = []
     for k in range(0, len(points), chunk_size):
         chunk = points[k : k + chunk_size]
-        chunk_starts = {s: starts[s] for _, s in chunk}
+        chunk_starts = {p: starts[p] for p in chunk}
         futures.append(
             client.submit(
                 _chunk_task, model, chunk, weight_dicts, chunk_starts, params,
@@ -332,16 +407,18 @@ def _run(
     system: RotorSystem,
     points: list[tuple[int, float]],
     sets: list[Weights],
-    starts: dict[float, Any],
-    params: tuple[Any, ...],
+    starts: Starts,
+    params: _Settings,
     path: Path | None,
     done: dict[tuple[int, float], dict[str, Any]],
     progress: Callable[[int, int], None] | None,
     total: int,
 ) -> None:
     """The points' optimizations, each finished point recorded as it finishes."""
-    if params[8] == "lbfgsb":
-        _optimize_each(system, points, sets, starts, params, path, done, progress, total)
+    if params.method == "lbfgsb":
+        _optimize_each(
+            system, points, sets, starts, params, path, done, progress, total
+        )
     else:
         _descend(system, points, sets, starts, params, path, done, progress, total)
 
@@ -350,8 +427,8 @@ def _optimize_each(
     system: RotorSystem,
     points: list[tuple[int, float]],
     sets: list[Weights],
-    starts: dict[float, Any],
-    params: tuple[Any, ...],
+    starts: Starts,
+    params: _Settings,
     path: Path | None,
     done: dict[tuple[int, float], dict[str, Any]],
     progress: Callable[[int, int], None] | None,
@@ -364,22 +441,24 @@ def _optimize_each(
     from ambopt.errors import UnstableSystemError
     from ambopt.lockstep import Lockstep
 
-    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
+    alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
     nb = system.n_bearings
     lockstep = Lockstep(system._core, threads)
 
     def task(w: int, speed: float) -> Callable[[], Any]:
+        g0, modes = starts[(w, speed)]
         return lambda: optimize(
             system, speed, g0[:nb], g0[nb:], method=method, weights=sets[w],
             n_modes=n_modes, control=control, z0=z0, alpha_p=float(alpha[0]),
             alpha_d=float(alpha[nb]), eps_r=eps_r, tol=tol, max_iter=max_iter,
-            start_modes=starts[speed], _batch=lockstep.evaluate,
+            start_modes=modes, _batch=lockstep.evaluate,
         )  # fmt: skip
 
     def on_done(k: int, result: Any) -> None:
         w, speed = points[k]
         if isinstance(result, UnstableSystemError):
-            row = _row(w, speed, g0, math.inf, 0, False, str(result), nb)
+            row = _row(w, speed, starts[points[k]][0], math.inf, 0, False,
+                       str(result), nb)  # fmt: skip
         elif isinstance(result, BaseException):
             raise result
         else:
@@ -399,22 +478,21 @@ def _descend(
     system: RotorSystem,
     points: list[tuple[int, float]],
     sets: list[Weights],
-    starts: dict[float, Any],
-    params: tuple[Any, ...],
+    starts: Starts,
+    params: _Settings,
     path: Path | None,
     done: dict[tuple[int, float], dict[str, Any]],
     progress: Callable[[int, int], None] | None,
     total: int,
 ) -> None:
-    """The lockstep descent of all points (see :func:`sweep`); params are
-    (g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol)."""
-    g0, alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
+    """The lockstep descent of all points (see :func:`sweep`)."""
+    alpha, eps_r, max_iter, threads, n_modes, control, z0, method, tol = params
     core = system._core
     nb = system.n_bearings
     kappa, impulse_z0 = control == "kappa", z0 == "impulse"
     P = len(points)
-    anchor = [starts[s] for _, s in points]
-    gains = np.tile(g0, (P, 1))
+    anchor = [starts[p][1] for p in points]
+    gains = np.array([starts[p][0] for p in points], dtype=float)
     J = np.full(P, math.nan)
     grad = np.zeros((P, 2 * nb))
     iters = np.zeros(P, int)

@@ -3,8 +3,10 @@ speed; throughput on 1 and 2 C++ threads; a 101-speed x 10-weight-set sweep."""
 
 from __future__ import annotations
 
+import multiprocessing
 import resource
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import ambopt
 import numpy as np
@@ -52,12 +54,48 @@ def test_numpy_scipy_schedule(benchmark, system, reference):
     group="throughput: 202 optimizations (101 speeds x 2 weight sets)"
 )
 def test_ambopt_threads(benchmark, system, threads):
-    sets = [Weights.paper(), Weights.paper().scaled(t=3.0)]
     speeds = np.linspace(0.0, 20000.0, 101)
     schedule = benchmark.pedantic(
-        sweep, (system, speeds, sets), {"threads": threads}, rounds=3, iterations=1
-    )
+        sweep, (system, speeds, THROUGHPUT), {"threads": threads}, rounds=3,
+        iterations=1,
+    )  # fmt: skip
     assert all(r["converged"] for r in schedule.rows)
+
+
+def _half(task):
+    """A worker process: one weight set's 101-speed sweep on one C++ thread."""
+    t = task
+    return len(sweep(_SYSTEM, np.linspace(0.0, 20000.0, 101), [THROUGHPUT[t]],
+                     threads=1).rows)  # fmt: skip
+
+
+THROUGHPUT = [Weights.paper(), Weights.paper().scaled(t=3.0)]
+_SYSTEM = None
+
+
+def _load():
+    global _SYSTEM
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    _SYSTEM = ambopt.load_model("flywheel").assemble()
+    _half(0)  # warm up
+
+
+@pytest.mark.benchmark(
+    group="throughput: 202 optimizations (101 speeds x 2 weight sets)"
+)
+def test_ceiling_two_independent_processes(benchmark):
+    """The same 202 optimizations as two independent processes, one weight set
+    each: what this machine's two cores give with nothing shared, the ceiling of
+    the 2-thread run."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(2, mp_context=ctx, initializer=_load) as pool:
+        list(pool.map(_half, [0, 1]))  # both workers started and warm
+        rows = benchmark.pedantic(
+            lambda: sum(pool.map(_half, [0, 1])), rounds=3, iterations=1
+        )
+    assert rows == 202
 
 
 def test_large_sweep_wall_time_and_memory(system):

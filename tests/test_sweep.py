@@ -275,3 +275,46 @@ def test_warm_start_arguments(flywheel_system):
         sweep(flywheel_system, [0.0], warm_start="yes")
     with pytest.raises(ValueError, match="cannot be combined with client"):
         sweep(flywheel_system, [0.0], warm_start=True, client=object())
+
+
+@pytest.mark.parametrize("method", ["paper", "lbfgsb"])
+def test_a_numerical_failure_at_one_point_is_a_row_and_the_sweep_goes_on(
+    flywheel_system, monkeypatch, method
+):
+    """A NumericalError at one point (forced here: its continuation 'fails' and the
+    careful path raises) ends that point with the reason; the others finish."""
+    import ambopt.lockstep
+    import ambopt.sweep as sweep_module
+    from ambopt import _core
+    from ambopt.errors import NumericalError
+    from ambopt.objective import PerformanceIndex
+
+    bad = 8000.0
+    real_batch = sweep_module._core.evaluate_batch
+    real_evaluate = PerformanceIndex.evaluate
+
+    class Core:  # the core, with the batch rows of the bad speed marked failed
+        def __getattr__(self, name):
+            return getattr(_core, name)
+
+        @staticmethod
+        def evaluate_batch(rotor, starts, omegas, *args):
+            rows = real_batch(rotor, starts, omegas, *args)
+            return [
+                (r[0], float("nan"), *r[2:]) if abs(w - bad * np.pi / 30) < 1e-9 else r
+                for r, w in zip(rows, omegas)
+            ]
+
+    def evaluate(self, x):
+        if self.speed_rpm == bad:
+            raise NumericalError("forced failure")
+        return real_evaluate(self, x)
+
+    monkeypatch.setattr(sweep_module, "_core", Core())
+    monkeypatch.setattr(ambopt.lockstep, "_core", Core())
+    monkeypatch.setattr(PerformanceIndex, "evaluate", evaluate)
+    rows = sweep(flywheel_system, SPEEDS, method=method).rows
+    failed = [r for r in rows if r["speed_rpm"] == bad]
+    assert len(failed) == 1 and not failed[0]["converged"]
+    assert "NumericalError: forced failure" in failed[0]["reason"]
+    assert all(r["converged"] for r in rows if r["speed_rpm"] != bad)

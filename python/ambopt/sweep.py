@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from ambopt import _core
+from ambopt.errors import NumericalError
 from ambopt.objective import PerformanceIndex, Weights, tracked_are_lowest
 from ambopt.optimize import METHODS, _count, _positive, one_blas_thread, optimize
 
@@ -456,9 +457,11 @@ def _optimize_each(
 
     def on_done(k: int, result: Any) -> None:
         w, speed = points[k]
-        if isinstance(result, UnstableSystemError):
+        if isinstance(result, (UnstableSystemError, NumericalError)):
+            # this point failed (its start is unstable, or a solve failed): a row
+            # that says so, and the sweep goes on
             row = _row(w, speed, starts[points[k]][0], math.inf, 0, False,
-                       str(result), nb)  # fmt: skip
+                       f"{type(result).__name__}: {result}", nb)  # fmt: skip
         elif isinstance(result, BaseException):
             raise result
         else:
@@ -522,23 +525,27 @@ def _descend(
             if math.isnan(Jk) or not certified:
                 # the continuation failed, or the full model's stability is not
                 # certified: the careful path of a single optimization
-                ev = fresh(i, g[k])
-                if not ev.stable:
-                    out.append((None, math.inf, None, ev.reason))
-                    continue
-                modes, Jk, gk = ev.tracked, ev.J, ev.gradient
-            elif not math.isfinite(Jk):
+                out.append(careful(i, g[k]))
+                continue
+            if not math.isfinite(Jk):
                 out.append((None, math.inf, None, "a retained mode is unstable"))
                 continue
             out.append((modes, float(Jk), np.asarray(gk), ""))
         return out
 
-    def fresh(i: int, g: np.ndarray) -> Any:
+    def careful(i: int, g: np.ndarray) -> tuple[Any, float, Any, str]:
+        """(modes, J, gradient, reason) at point i by the serial path of a single
+        optimization (a fresh objective there); a numerical failure is a reason."""
         w, speed = points[i]
-        f = PerformanceIndex(
-            system, speed, sets[w], n_modes, control, z0, kp=g[:nb], kd=g[nb:]
-        )
-        return f.evaluate(g)
+        try:
+            ev = PerformanceIndex(
+                system, speed, sets[w], n_modes, control, z0, kp=g[:nb], kd=g[nb:]
+            ).evaluate(g)
+        except NumericalError as error:
+            return None, math.inf, None, f"NumericalError: {error}"
+        if not ev.stable:
+            return None, math.inf, None, ev.reason
+        return ev.tracked, ev.J, ev.gradient, ""
 
     def finish(i: int, converged: bool, reason: str) -> None:
         active[i] = False
@@ -550,7 +557,8 @@ def _descend(
     idx = list(range(P))
     for i, (modes, Jk, gk, reason) in zip(idx, evaluate(idx, gains)):
         if modes is None:
-            finish(i, False, f"start gains are unstable: {reason}")
+            start = "start failed" if "Error:" in reason else "start gains are unstable"
+            finish(i, False, f"{start}: {reason}")
             continue
         anchor[i], J[i], grad[i] = modes, Jk, gk
     step = np.ones(P)  # Armijo: the step length t of each point
@@ -619,8 +627,11 @@ def _descend(
             if not ok and restarts[i] < 3:
                 # a mode crossed into the lowest n_modes: go on with the new set
                 restarts[i] += 1
-                ev = fresh(i, gains[i])
-                anchor[i], J[i], grad[i] = ev.tracked, ev.J, ev.gradient
+                modes, Jk, gk, reason = careful(i, gains[i])
+                if modes is None:
+                    finish(i, False, f"restart with the new modes failed: {reason}")
+                else:
+                    anchor[i], J[i], grad[i] = modes, Jk, gk
                 continue
             finish(
                 i,

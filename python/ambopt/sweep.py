@@ -1,12 +1,17 @@
 """Gain schedules: PD-gain optimizations over many speeds x weight sets.
 
-Every point (speed, weight set) runs the paper's steepest descent (Section 3.2) or
-its stability-safe Armijo variant, as :func:`ambopt.optimize.optimize`; all points
-of a sweep
-descend in lockstep, each iteration one batched call of the compiled core
-(``_core.evaluate_batch``: mode continuation, J and its gradient for every active
-point, on C++ threads). The start modes at each speed are continued along the speed
-list from one Krylov solve at the first speed.
+Every point (speed, weight set) runs one of the methods of
+:func:`ambopt.optimize.optimize` ("paper", "armijo" or "lbfgsb") with its stopping
+rules, and gets the result of a single optimization. All points of a sweep advance
+in lockstep, each round one batched call of the compiled core
+(``_core.evaluate_batch``: mode continuation, energy certificate, J and its
+gradient for every active point, on C++ threads). The paper's method and Armijo are
+lockstep loops here (:func:`_descend`); L-BFGS-B keeps scipy's control flow, so each
+of its points is an ``optimize()`` on a thread of its own whose evaluations are
+gathered into the same batched calls (:mod:`ambopt.lockstep`). The start modes at
+each speed are continued along the speed list from one Krylov solve at the first
+speed; with ``warm_start`` each point starts instead from the previous speed's
+optimum (:func:`_warm`).
 
 Finished points are appended to a checkpoint file (JSON lines) as they finish;
 ``resume=True`` skips the points already there, so a killed sweep loses at most the
@@ -195,10 +200,13 @@ def sweep(
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
 
-    Each point runs ``method`` ("paper": the paper's steepest descent, or "armijo":
-    the same direction with the stability-safe backtracking line search) from the
-    start gains ``kp``, ``kd`` (default: the model's), with the same stopping rules
-    as :func:`ambopt.optimize.optimize` and the same result at each point.
+    Each point runs ``method`` ("paper": the paper's steepest descent; "armijo":
+    the same direction with the stability-safe backtracking line search; "lbfgsb":
+    scipy's L-BFGS-B within the default gain bounds) from the start gains ``kp``,
+    ``kd`` (default: the model's), with the same stopping rules as
+    :func:`ambopt.optimize.optimize` and the same result at each point. A point
+    whose start is unstable, or where a solve fails (NumericalError), is a row with
+    ``converged`` False and the reason; the others go on.
     ``threads`` C++ threads evaluate the points of each iteration (0: all cores);
     the table does not
     depend on it. With ``checkpoint`` finished rows are appended to that file (JSON

@@ -18,6 +18,19 @@ void require_hurwitz(const Eigen::Ref<const VectorXcd>& lambda) {
   }
 }
 
+// A finite A and Q can still give an infinite or NaN X: Re lambda of a stable A
+// so close to 0 (e.g. -1e-310) that lambda_i + conj(lambda_j) underflows, or Q so
+// large that X overflows. Raise instead of returning it.
+void require_finite_solution(const MatrixXcd& X, const char* solver) {
+  if (!X.allFinite()) {
+    std::ostringstream msg;
+    msg << solver
+        << ": the Lyapunov solution is not finite (A is Hurwitz but too close to "
+           "marginal stability, or Q too large, for double precision)";
+    throw NumericalError(msg.str());
+  }
+}
+
 }  // namespace
 
 MatrixXcd lyapunov_diagonal(const Eigen::Ref<const VectorXcd>& lambda,
@@ -32,6 +45,7 @@ MatrixXcd lyapunov_diagonal(const Eigen::Ref<const VectorXcd>& lambda,
     for (Index i = 0; i < n; ++i)
       X(i, j) = -Q(i, j) / (lambda(i) + std::conj(lambda(j)));
   }
+  require_finite_solution(X, "lyapunov_diagonal");
   return X;
 }
 
@@ -69,7 +83,9 @@ MatrixXcd lyapunov_schur(const Eigen::Ref<const MatrixXcd>& A,
       Y(i, j) = s / (T(i, i) + shift);
     }
   }
-  return U * Y * U.adjoint();
+  MatrixXcd X = U * Y * U.adjoint();
+  require_finite_solution(X, "lyapunov_schur");
+  return X;
 }
 
 }  // namespace ambopt

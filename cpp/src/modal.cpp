@@ -116,6 +116,8 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
                      const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U) {
   const Index n = M.rows();
   require_shape("U", U.rows(), U.cols(), n, values.size());
+  require_finite("values", values.data(), values.size());
+  require_finite("U", U.data(), U.size());
   const double normM = infinity_norm(M), normD = infinity_norm(D);
   for (Index k = 0; k < U.cols(); ++k) {
     if (!normalize_mode(M, D, values(k), U.col(k), normM, normD)) {
@@ -131,6 +133,7 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
 
 ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
   const Index m = values.size();
+  require_finite("values", values.data(), m);  // NaN has no whirl direction
   ModeLabels out;
   out.whirl.resize(m);
   out.number.resize(m);

@@ -85,6 +85,16 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   const MatrixXcd Z0 = options.impulse_z0 ? MatrixXcd(C.transpose() * C.conjugate())
                                           : MatrixXcd::Identity(r, r);
   out.J = trace_product(P, Z0).real();  // eq. 3-4 (P, Z0 Hermitian: tr is real)
+  if (!std::isfinite(out.J)) {
+    // Hurwitz, but a Re lambda so close to 0 (or weights so large) that P
+    // overflows: not a number to return silently.
+    std::ostringstream msg;
+    msg << "performance index: J is not finite although every retained mode is "
+           "stable (largest Re lambda = "
+        << out.max_real << " 1/s): too close to marginal stability for double "
+        << "precision";
+    throw NumericalError(msg.str());
+  }
   if (!gradient) return out;
 
   out.gradient.resize(ng);
@@ -120,6 +130,11 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
       dJ += trace_product(P, dZ0);
     }
     out.gradient(m) = dJ.real();
+  }
+  if (!out.gradient.allFinite()) {
+    throw NumericalError(
+        "performance index: the gradient is not finite (a retained mode too close "
+        "to marginal stability, or sensitivities that overflow)");
   }
   return out;
 }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -9,6 +10,8 @@ from pathlib import Path
 import ambopt
 import numpy as np
 import pytest
+from ambopt import _core
+from ambopt.objective import Weights
 
 SPEEDS = np.linspace(0.0, 20000.0, 16)
 
@@ -42,19 +45,86 @@ def resident_mib() -> float:
     return pages * 4096 / 2**20
 
 
+def tiny_system() -> ambopt.RotorSystem:
+    """One steel shaft element on two AMBs (4 DOF, 8 modes): cheap calls."""
+    bearing = {"current_stiffness": 52.3, "position_stiffness": -1e5,
+               "sensor_gain": 5000.0, "amplifier_gain": 2.0}  # fmt: skip
+    return ambopt.RotorModel.from_dict(
+        {
+            "name": "tiny",
+            "sections": [
+                {
+                    "length": 0.3,
+                    "outer_radius": 0.02,
+                    "elements": 1,
+                    "youngs_modulus": 2.1e11,
+                    "density": 7850.0,
+                }
+            ],
+            "bearings": [{"node": 0, **bearing}, {"node": 1, **bearing}],
+        }
+    ).assemble()
+
+
+def core_calls(system: ambopt.RotorSystem) -> list:
+    """One call of each main entry point of the core, and three that raise from
+    C++ (exception paths are where leaks hide)."""
+    core = system._core
+    g = np.array([0.4, 0.4, 1e-3, 1e-3])
+    w = 5000.0 * math.pi / 30
+    values, vectors, *_ = _core.rotor_modes(core, w, g, True, -1)
+    tracked = _core.correct_modes(core, w, g, values, vectors, True)
+    weights = Weights.paper()
+    S1, S2, T = weights.S1, weights.S2, weights.T
+
+    def raises(f, *args):
+        def call():
+            try:
+                f(*args)
+            except (ValueError, RuntimeError):
+                return
+            raise AssertionError(f"{f.__name__} did not raise")
+
+        return call
+
+    return [
+        lambda: ambopt.RotorSystem(system.model),  # assembly
+        lambda: (core.M(), core.D(w, g), core.K(g)),
+        lambda: _core.rotor_modes(core, w, g, True, -1),
+        lambda: _core.eigenpair_sensitivities(core, w, g, values, vectors, True),
+        lambda: _core.continue_modes(core, w, g, values, vectors, 1.01 * w, g),
+        lambda: _core.track_modes(core, tracked, w, 1.001 * g),
+        lambda: _core.performance_index(core, tracked, S1, S2, T, True, True, True),
+        lambda: _core.evaluate_batch(
+            core,
+            [tracked],
+            np.array([w]),
+            1.001 * g[None, :],
+            [S1],
+            [S2],
+            [T],
+            True,
+            True,
+            1,
+        ),
+        raises(_core.rotor_modes, core, w, np.ones(3)),  # ValueError
+        raises(_core.lyapunov_diagonal, np.array([0.5 + 1j]), np.eye(1) + 0j),
+        raises(_core.solve_quadratic, -np.eye(2), np.eye(2) + 0j, np.eye(2) + 0j),
+    ]
+
+
 @pytest.mark.skipif(
     "libasan" in os.environ.get("LD_PRELOAD", ""),
     reason="AddressSanitizer keeps freed memory in quarantine",
 )
-def test_repeated_calls_do_not_grow_memory(flywheel_system):
-    modes = flywheel_system.modes(5000.0).retained(n_modes=10)
-    for _ in range(200):  # warm up allocators and caches
-        flywheel_system.sensitivities(5000.0, n_modes=2)
+def test_repeated_calls_do_not_grow_memory():
+    """10^5 calls cycling through the core's entry points (~3 s): the resident set
+    must not grow by more than 16 MiB (a leak of 200 bytes per call would)."""
+    calls = core_calls(tiny_system())
+    for _ in range(300):  # warm up allocators and caches
+        for call in calls:
+            call()
     before = resident_mib()
-    for _ in range(800):
-        flywheel_system.continue_modes(modes, 5000.0)
-        flywheel_system.matrices(5000.0)
-    for _ in range(100):
-        flywheel_system.modes(5000.0)
-    assert resident_mib() - before < 30.0
-    assert isinstance(modes, ambopt.Modes)
+    for i in range(100_000):
+        calls[i % len(calls)]()
+    assert resident_mib() - before < 16.0

@@ -245,3 +245,48 @@ def test_a_slow_overdamped_mode_is_not_taken_for_a_rigid_body_zero():
         slow = modes.eigenvalues[np.abs(modes.eigenvalues) < 1.0]
         assert len(slow) == 2 and np.all(slow.real < 0)
         assert np.abs(slow.imag).max() < 1e-9
+
+
+@pytest.mark.parametrize("n_modes", [None, 4])
+def test_a_nearly_double_eigenvalue_gives_two_distinct_modes(n_modes):
+    """Regression (property tests): a stiff shaft on identical soft, heavily damped
+    bearings at both ends has two slow overdamped modes, translation and tilt,
+    both at ~ -k/c (3.7e-7 apart). Their null vectors both found the same
+    direction and modes() returned the tilt twice. Now: two modes that span the
+    eigenspace of a dense LAPACK solve, bi-orthogonal (eq. 2-13)."""
+    import ambopt
+
+    data = {
+        "name": "symmetric",
+        "sections": [
+            {"length": 0.0625, "outer_radius": 0.03, "elements": 2,
+             "youngs_modulus": 2e11, "density": 7800.0}
+        ],
+        "bearings": [
+            {"node": n, "current_stiffness": 52.3, "position_stiffness": -2e4,
+             "sensor_gain": 5000.0, "amplifier_gain": 2.0}
+            for n in (0, 2)
+        ],
+    }  # fmt: skip
+    system = ambopt.RotorModel.from_dict(data).assemble()
+    kp, kd = [(2e4 + 1e3) / 523e3] * 2, [0.01] * 2  # net 1e3 N/m, c = 5230 N s/m
+    modes = system.modes(0.0, kp, kd, n_modes=n_modes)
+    lam, U = modes.eigenvalues, modes.vectors
+    slow = np.argsort(np.abs(lam))[:2]
+    assert np.allclose(lam[slow], -1e3 / 5230, rtol=1e-3)
+    M, D, K = system.matrices(0.0, kp, kd)
+    a, b = U[:, slow[0]], U[:, slow[1]]
+    assert abs(a @ ((lam[slow[0]] + lam[slow[1]]) * M + D) @ b) < 1e-8
+    for k in slow:
+        u = U[:, k]
+        assert abs(u @ ((2 * lam[k] * M + D) @ u) - 1) < 1e-10
+        P = lam[k] ** 2 * M + lam[k] * D + K
+        assert np.linalg.norm(P @ u) < 1e-12 * np.linalg.norm(K, 2) * np.linalg.norm(u)
+    # the eigenspace of the dense first-order solve (numpy/LAPACK)
+    n = M.shape[0]
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-np.linalg.solve(M, K), -np.linalg.solve(M, D)]])  # fmt: skip
+    w, V = np.linalg.eig(A)
+    ref = V[:n, np.argsort(np.abs(w))[:2]]
+    assert np.linalg.matrix_rank(np.column_stack([ref, a, b]), tol=1e-6) == 2
+    assert np.linalg.matrix_rank(np.column_stack([a, b]), tol=1e-6) == 2

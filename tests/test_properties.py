@@ -44,7 +44,6 @@ import os
 import ambopt
 import numpy as np
 from ambopt import _core
-from conftest import match_error
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -74,8 +73,11 @@ def rotors(draw):
             }
         )
     n_nodes = sum(s["elements"] for s in sections) + 1
-    b1 = draw(st.integers(0, n_nodes - 1))
-    b2 = draw(st.sampled_from([i for i in range(n_nodes) if abs(i - b1) >= 2]))
+    # two bearings at least 2 nodes apart (n_nodes >= 3), either one first
+    b1 = draw(st.integers(0, n_nodes - 3))
+    b2 = draw(st.integers(b1 + 2, n_nodes - 1))
+    if draw(st.booleans()):
+        b1, b2 = b2, b1
     disks = [
         {
             "node": draw(st.integers(0, n_nodes - 1)),
@@ -153,43 +155,81 @@ def test_sensitivities_and_krylov_path_of_random_rotors(case):
         # compared as sets: the Krylov path labels (and orders) the retained modes
         # among themselves, the dense one within all modes; a heavily damped mode
         # of lower frequency but larger |lambda| (not retained) shifts the dense
-        # numbering (a long run found 2B/3F swapped so). Values agree.
-        assert (
-            match_error(few.eigenvalues, every.retained(n_modes=n_modes).eigenvalues)
-            < 1e-9
-        )
+        # numbering (a long run found 2B/3F swapped so). Values agree, each to
+        # eps times its condition number (slow modes of stiff shafts on soft
+        # bearings: 3e-9 relative seen, well within it).
+        dense = every.retained(n_modes=n_modes).eigenvalues
+        M, D, K = system.matrices(speed, kp, kd)
+        for lam, u in zip(few.eigenvalues, few.vectors.T):
+            nearest = dense[np.argmin(np.abs(dense - lam))]
+            assert abs(nearest - lam) <= 1e-12 * abs(lam) + 1e1 * 2.2e-16 * (
+                condition(M, D, K, lam, u)
+            )
     g = system.gains(kp, kd)
     sens = system.sensitivities(speed, kp, kd, n_modes=4)
     check_sensitivities(system, speed, g, sens, every.eigenvalues)
 
 
+def condition(M, D, K, lam, u):
+    """Absolute condition number of the eigenvalue lambda with eigenvector u
+    (Tisseur 2000, with the left eigenvector conj(u): M, D, K are complex
+    symmetric): (|lambda|^2 ||M|| + |lambda| ||D|| + ||K||) |u|^2 / |u^T P' u|."""
+    sizes = [np.linalg.norm(A, 2) for A in (M, D, K)]
+    a = abs(lam)
+    return (a**2 * sizes[0] + a * sizes[1] + sizes[2]) * (
+        np.linalg.norm(u) ** 2 / abs(u @ ((2 * lam * M + D) @ u))
+    )
+
+
+def exact_pair(M, D, K, lam, u):
+    """(lambda, u) of P(lambda) u = 0, u^T P'(lambda) u = 1 (eq. 2-13) to extended
+    precision, independently of the library: Newton from the SVD's null vector with
+    the residuals in numpy's long double (64-bit mantissa) and the corrections
+    solved in double (mixed-precision refinement: each step gains a factor
+    ~ eps kappa)."""
+    L = np.clongdouble
+    Ml, Dl, Kl = M.astype(L), D.astype(L), K.astype(L)
+    lam, u = L(lam), u.astype(L)
+    u = u / np.sqrt(u @ ((2 * lam * Ml + Dl) @ u))
+    n = len(u)
+    for _ in range(8):
+        P = lam * lam * Ml + lam * Dl + Kl
+        dP = 2 * lam * Ml + Dl
+        r = np.concatenate([P @ u, [u @ (dP @ u) - 1]])
+        J = np.zeros((n + 1, n + 1), complex)
+        J[:n, :n], J[:n, n] = P, dP @ u
+        J[n, :n], J[n, n] = 2 * (u @ dP), u @ ((2 * Ml) @ u)
+        dx = np.linalg.solve(J, -r.astype(complex))
+        u, lam = u + dx[:n], lam + dx[n]
+    return lam, u
+
+
 def check_sensitivities(system, speed, g, sens, spectrum):
     nb = system.n_bearings
     M, D, K = system.matrices(speed, g[:nb], g[nb:])
-    size = {k: np.linalg.norm(A, 2) for k, A in (("M", M), ("D", D), ("K", K))}
     derivatives = system.gain_derivatives()
-    conds = []
+    kappas = []
     for k, lam in enumerate(sens.modes.eigenvalues):
         P = lam**2 * M + lam * D + K
         dP = 2 * lam * M + D  # P'(lambda)
         _, sigma, vh = np.linalg.svd(P)
         assert sigma[-1] <= 1e-11 * sigma[0]  # lambda is an eigenvalue
-        u = vh[-1].conj()  # null vector, ||u|| = 1
-        norm = u @ dP @ u
-        # relative condition number of lambda (Tisseur): |y^H| = |u| = 1
-        cond = (abs(lam) ** 2 * size["M"] + abs(lam) * size["D"] + size["K"]) / (
-            abs(lam) * abs(norm)
-        )
-        conds.append(cond)
+        # how much the null vector moves under a perturbation of P
+        kappas.append(sigma[0] / sigma[-2])
+        exact, u = exact_pair(M, D, K, lam, vh[-1].conj())
+        norm = complex(u @ ((2 * exact * M + D) @ u))  # 1 (refined so)
+        # a backward-stable solve has |error| <~ eps cond (0.04 eps cond the
+        # worst of 600 random rotors)
+        cond = condition(M, D, K, lam, u.astype(complex))
+        assert abs(complex(exact) - lam) <= 2.2e-16 * cond
         ref = np.array(
             [
-                -(1.0 if which == "K" else lam) * kappa * u[dof] ** 2 / norm
+                -(1.0 if which == "K" else exact) * kappa * u[dof] ** 2 / norm
                 for which, dof, kappa in derivatives
             ]
-        )
-        # the SVD's u (and so ref) is exact to ~ eps * cond (0.1-0.3 eps cond seen
-        # on the flywheel, up to 60 eps cond on a long run)
-        tol = (1e-12 + 100 * 2.2e-16 * cond) * np.abs(ref).max()
+        ).astype(complex)
+        # dlambda to ~ eps cond / |lambda| relative (the worst of 600: 1.3 x that)
+        tol = (1e-12 + 1e2 * 2.2e-16 * cond / abs(lam)) * np.abs(ref).max()
         assert np.abs(sens.dlambda[k] - ref).max() <= tol
         # du from both rows of the bordered system (eq. 2-23)
         v = sens.modes.vectors[:, k]
@@ -237,8 +277,7 @@ def check_sensitivities(system, speed, g, sens, spectrum):
                 out.append(w if np.abs(w - base).max() < np.abs(w + base).max() else -w)
             fd = (out[0] - out[1]) / (2 * h)
             du = sens.dvectors[:, k, m]
-            tol = (
-                1e-4 * np.abs(du).max()
-                + 1e2 * 2.2e-16 * conds[k] * np.abs(base).max() / h
-            )
-            assert np.abs(du - fd).max() <= tol
+            round_off = 1e2 * 2.2e-16 * kappas[k] * np.abs(base).max() / h
+            if round_off > 1e-2 * np.abs(du).max():
+                continue  # differences cannot resolve du here (the rows above do)
+            assert np.abs(du - fd).max() <= 1e-4 * np.abs(du).max() + round_off

@@ -370,23 +370,40 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     }
     if (tiny) values(k) = 0.0;
   }
-  // Two modes refined onto the same eigenvalue: one of them jumped branch. Keep
-  // their Schur eigenvalues and dense eigenvectors instead.
+  // Two modes refined onto the same eigenpair: one of them jumped branch (the
+  // Schur values were apart), or the two are a (nearly) double eigenvalue whose
+  // null vectors both found the same dominant direction (e.g. the translation and
+  // tilt of a stiff shaft on identical soft, heavily damped bearings, both at
+  // -k/c). The same eigenvector twice is told by its bi-orthogonality product,
+  // u_k^T ((lambda_k + lambda_l) M + D) u_l: 0 for two modes, 1 for one. Keep their
+  // Schur eigenvalues and distinct dense eigenvectors instead, the second made
+  // bi-orthogonal to the first (exact for a double eigenvalue, eq. 2-13).
   for (const Index k : selected) {
     for (const Index l : selected) {
-      if (l <= k) continue;
+      if (l <= k || !refined[k] || !refined[l]) continue;
       const double size = std::max(std::abs(values(k)), 1.0);
-      if (refined[k] && refined[l] && std::abs(values(k) - values(l)) < 1e-10 * size &&
-          std::abs(schur.values(k) - schur.values(l)) > 1e-7 * size) {
-        if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
-        for (Index j : {k, l}) {
-          Index src = 0;
-          (dense.values.array() - schur.values(j)).abs().minCoeff(&src);
-          values(j) = schur.values(j);
-          U.col(j) = dense.vectors.col(src);
-          normalize_mode(M, D, values(j), U.col(j), normM, normD);
-        }
-      }
+      if (std::abs(values(k) - values(l)) >= 1e-10 * size) continue;
+      const Complex overlap =
+          U.col(k).transpose() * (((values(k) + values(l)) * M + D) * U.col(l));
+      if (std::abs(schur.values(k) - schur.values(l)) <= 1e-7 * size &&
+          std::abs(overlap) < 0.5)
+        continue;  // two modes of one double eigenvalue, already apart
+      if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
+      Index src_k = 0, src_l = 0;
+      (dense.values.array() - schur.values(k)).abs().minCoeff(&src_k);
+      VectorXd distance = (dense.values.array() - schur.values(l)).abs();
+      distance(src_k) = std::numeric_limits<double>::infinity();
+      distance.minCoeff(&src_l);
+      values(k) = schur.values(k);
+      values(l) = schur.values(l);
+      U.col(k) = dense.vectors.col(src_k);
+      U.col(l) = dense.vectors.col(src_l);
+      normalize_mode(M, D, values(k), U.col(k), normM, normD);
+      const Complex c =
+          U.col(k).transpose() * (((values(k) + values(l)) * M + D) * U.col(l));
+      U.col(l) -= c * U.col(k);
+      normalize_mode(M, D, values(l), U.col(l), normM, normD);
+      refined[k] = refined[l] = false;
     }
   }
   ModalSolution out;

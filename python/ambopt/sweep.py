@@ -528,11 +528,11 @@ def _descend(
         out: list[tuple[Any, float, Any, str]] = []
         for k, i in enumerate(idx):
             modes, Jk, gk, _, _, certified, error = res[k]
-            if error:
-                raise ValueError(f"point {points[i]}: {error}")
-            if math.isnan(Jk) or not certified:
-                # the continuation failed, or the full model's stability is not
-                # certified: the careful path of a single optimization
+            if error or math.isnan(Jk) or not certified:
+                # the core raised, the continuation failed, or the full model's
+                # stability is not certified: the careful path of a single
+                # optimization (which raises bad arguments, and gives a numerical
+                # failure as the point's reason)
                 out.append(careful(i, g[k]))
                 continue
             if not math.isfinite(Jk):

@@ -1,39 +1,37 @@
 """Property-based tests over random but valid rotors (hypothesis).
 
-Random shafts (1-3 sections), disks, two bearings at random distinct nodes, speeds
-and gains with positive bearing stiffness. For every one: no crash; eigenpairs with
-a tiny residual and the normalization of eq. 2-13; B/F labels matching the sign of
-Im lambda; no growing mode (the energy certificate); eigenvalue sensitivities
-against central differences; the Krylov path equal to the dense one.
+Random shafts (1-3 sections of 2-6 elements), up to two disks, two bearings at
+any two distinct nodes (adjacent, or at an end), net bearing stiffness
+k_y + kappa kp from 1e3 N/m to 20 |k_y|, kd from 1e-6 to 5e-2 s (up to 26 kN s/m:
+heavily overdamped modes), any speed in +-20000 rpm. For every one: no crash;
+eigenpairs with a tiny residual and the normalization of eq. 2-13; B/F labels
+matching the sign of Im lambda; no growing mode (the energy argument); the Krylov
+path equal to the dense one; the sensitivities of eq. 2-23.
 
-The default run is small for CI; set AMBOPT_HYPOTHESIS_EXAMPLES (e.g. 500) for a
-long one.
+The references are independent of the library and exact to a stated accuracy:
+- eigenvalues and eigenvectors to extended precision by Newton from the SVD's null
+  vector of P(lambda) = lambda^2 M + lambda D + K, residuals in long double
+  (:func:`exact_pair`); each computed eigenvalue must be within eps times its
+  condition number (Tisseur 2000, :func:`condition`) of it;
+- dlambda/dk by the analytic formula for complex symmetric M, D, K (the left
+  eigenvector is u itself): dlambda/dk = -u^T (lambda dD/dk + dK/dk) u /
+  u^T (2 lambda M + D) u, dK/dkp_b = dD/dkd_b = kappa_b e_b e_b^T (eq. 2-22),
+  to eps cond / |lambda| relative, over the relative gap for nearly double
+  eigenvalues;
+- du through both rows of the bordered system (eq. 2-23) as backward errors, and
+  by Richardson-extrapolated central differences of full solves where the
+  eigenvalue is separated and the differences can resolve du.
 
-The sensitivities are checked analytically, which holds for any rotor: M, D, K
-are complex symmetric, so the left eigenvector is u itself and (eq. 2-15 corrected)
-dlambda/dk = -u^T (lambda dD/dk + dK/dk) u / u^T (2 lambda M + D) u, with
-dK/dkp_b = dD/dkd_b = kappa_b e_b e_b^T (eq. 2-22); u is taken from an SVD of
-P(lambda) = lambda^2 M + lambda D + K (not from the library), the tolerance scales
-with the eigenvalue's condition number. The eigenvector sensitivities must satisfy
-both rows of the bordered system (eq. 2-23): P du + (dlambda P' + dP) u = 0 and the
-derivative of the normalization eq. 2-13; central differences check them where the
-eigenvalue is well separated.
+The default run (12 examples, derandomized) is for CI; set
+AMBOPT_HYPOTHESIS_EXAMPLES for a long one (1000 and 3000 pass, ~1 and ~3 min).
 
-The rotors range over bearings at any two distinct nodes (adjacent, or one at an
-end), net bearing stiffness k_y + kappa kp from 1e3 N/m and kd from 1e-6 to 5e-2 s
-(up to 26 kN s/m: heavily overdamped modes). Earlier, with central differences
-for the eigenvalue sensitivities, they had to be kept far narrower (bearings a
-quarter of the shaft apart, >= 1e4 N/m); a long run also found a slow real
-eigenvalue taken for a rigid-body zero (fixed, see test_modal.py).
-
-Open (long run, AMBOPT_HYPOTHESIS_EXAMPLES=400, this version): with bearings
-adjacent and ~1e3 N/m the energy certificate's Cholesky fails (handled above) and
-the checks fail by 1e2-1e3 x their tolerance, so bearings are kept >= 2 nodes
-apart. Even so the long run still finds (a) an eigenvalue sensitivity off the
-SVD reference by 1e-7 relative where eps * cond allows 1e-9 and (b) a central
-difference of du 3e-5 over its 1e-4 bound: not yet analysed (which side is
-inaccurate is unknown).
-
+Found by long runs and fixed (regression tests in test_modal.py): a slow
+overdamped eigenvalue taken for a rigid-body zero; the two slow overdamped modes
+of a stiff symmetric shaft on identical soft bearings (translation and tilt, both
+at ~ -k/c) returned as the same eigenvector twice; the energy certificate's band
+Cholesky failing for a stiff shaft on soft bearings close together (tilt
+stiffness k d^2 ~ 1e-12 of the shaft's; K is now scaled to a unit diagonal
+first), after which modes() took the slow tilt pair for a free rotor's zero.
 """
 
 from __future__ import annotations
@@ -73,9 +71,9 @@ def rotors(draw):
             }
         )
     n_nodes = sum(s["elements"] for s in sections) + 1
-    # two bearings at least 2 nodes apart (n_nodes >= 3), either one first
-    b1 = draw(st.integers(0, n_nodes - 3))
-    b2 = draw(st.integers(b1 + 2, n_nodes - 1))
+    # two bearings at any two distinct nodes, either one first
+    b1 = draw(st.integers(0, n_nodes - 2))
+    b2 = draw(st.integers(b1 + 1, n_nodes - 1))
     if draw(st.booleans()):
         b1, b2 = b2, b1
     disks = [
@@ -114,11 +112,8 @@ def rotors(draw):
 def test_modes_of_random_rotors(case):
     model, speed, kp, kd = case
     system = model.assemble()
-    # K > 0 and C >= 0 hold mathematically, but the band Cholesky of K may not
-    # certify it in double precision (both bearings at adjacent nodes of a short,
-    # stiff shaft at ~1e3 N/m: the tilt stiffness k d^2 is ~1e-12 of the shaft's,
-    # long run): then no growing mode must hold all the same.
-    system.energy_stable(kp, kd)
+    # K > 0 and C >= 0: the band Cholesky certifies it
+    assert system.energy_stable(kp, kd)
     modes = system.modes(speed, kp, kd)
     lam, U = modes.eigenvalues, modes.vectors
     assert np.all(np.isfinite(lam)) and np.all(np.isfinite(U))
@@ -204,6 +199,20 @@ def exact_pair(M, D, K, lam, u):
     return lam, u
 
 
+def central_difference(system, speed, g, m, h, lam, base):
+    """(u(g + h e_m) - u(g - h e_m)) / 2h for the mode nearest lambda, by full
+    solves (the sign rule of a full solve may flip: aligned with base)."""
+    nb = system.n_bearings
+    out = []
+    for sign in (1, -1):
+        x = g.copy()
+        x[m] += sign * h
+        modes = system.modes(speed, x[:nb], x[nb:])
+        w = modes.vectors[:, int(np.argmin(np.abs(modes.eigenvalues - lam)))]
+        out.append(w if np.abs(w - base).max() < np.abs(w + base).max() else -w)
+    return (out[0] - out[1]) / (2 * h)
+
+
 def check_sensitivities(system, speed, g, sens, spectrum):
     nb = system.n_bearings
     M, D, K = system.matrices(speed, g[:nb], g[nb:])
@@ -228,8 +237,15 @@ def check_sensitivities(system, speed, g, sens, spectrum):
                 for which, dof, kappa in derivatives
             ]
         ).astype(complex)
-        # dlambda to ~ eps cond / |lambda| relative (the worst of 600: 1.3 x that)
-        tol = (1e-12 + 1e2 * 2.2e-16 * cond / abs(lam)) * np.abs(ref).max()
+        # dlambda to ~ eps cond / |lambda| relative (the worst of 600: 1.3 x that),
+        # times 1 / gap for a nearly double eigenvalue, whose eigenvector (and so
+        # dlambda, through u at the bearings) moves as 1 / gap (2.7e-8 seen at a
+        # relative gap of 4.6e-5)
+        others = spectrum[np.abs(spectrum - lam) > 0]
+        gap = np.abs(others - lam).min() / abs(lam)
+        tol = (1e-12 + 1e2 * 2.2e-16 * cond / abs(lam) / min(gap, 1.0)) * np.abs(
+            ref
+        ).max()
         assert np.abs(sens.dlambda[k] - ref).max() <= tol
         # du from both rows of the bordered system (eq. 2-23)
         v = sens.modes.vectors[:, k]
@@ -254,30 +270,30 @@ def check_sensitivities(system, speed, g, sens, spectrum):
                 2 * abs(dlam) * np.abs(M) @ np.abs(v) + np.abs(dD_v)
             )
             assert abs(n1) <= 1e-8 * n_scale  # 1.3e-10 seen on a long run
-    # central differences of du where lambda is well separated: a relative step
-    # of 1e-5 leaves a truncation error ~1e-10 |du| (a gap of 1e-1 amplifies the
-    # third derivative by ~1e2; 1e-5 |du| seen, 1e-4 allowed) and a round-off
-    # error ~ eps cond |u| / h
+    # central differences of du where lambda is well separated, with Richardson
+    # extrapolation from the relative steps 1e-5 and 5e-6: the difference of the
+    # two estimates bounds the truncation error of the extrapolated one (it is
+    # O(h^4), theirs O(h^2)); the round-off is ~ eps kappa_u |u| / h
     for k, lam in enumerate(sens.modes.eigenvalues):
         others = spectrum[np.abs(spectrum - lam) > 1e-9 * abs(lam)]
         gap = np.abs(others - lam).min() / abs(lam)
         if gap < 1e-1:
             continue
         base = sens.modes.vectors[:, k]
+        du_all = sens.dvectors[:, k, :]
         for m in range(len(g)):
             h = 1e-5 * g[m]
-            out = []
-            for sign in (1, -1):
-                x = g.copy()
-                x[m] += sign * h
-                modes = system.modes(speed, x[:nb], x[nb:])
-                j = int(np.argmin(np.abs(modes.eigenvalues - lam)))
-                w = modes.vectors[:, j]
-                # the sign rule of a full solve may flip between the two points
-                out.append(w if np.abs(w - base).max() < np.abs(w + base).max() else -w)
-            fd = (out[0] - out[1]) / (2 * h)
-            du = sens.dvectors[:, k, m]
             round_off = 1e2 * 2.2e-16 * kappas[k] * np.abs(base).max() / h
+            du = du_all[:, m]
             if round_off > 1e-2 * np.abs(du).max():
                 continue  # differences cannot resolve du here (the rows above do)
-            assert np.abs(du - fd).max() <= 1e-4 * np.abs(du).max() + round_off
+            coarse, fine = (
+                central_difference(system, speed, g, m, step, lam, base)
+                for step in (h, h / 2)
+            )
+            extrapolated = (4 * fine - coarse) / 3
+            truncation = np.abs(fine - coarse).max()
+            assert (
+                np.abs(du - extrapolated).max()
+                <= 1e-6 * np.abs(du).max() + truncation + 2 * round_off
+            )

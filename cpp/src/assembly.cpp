@@ -166,12 +166,23 @@ bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
 
 bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const {
   // Band Cholesky of K = Kc + diag(k_y + kappa kp): K is positive definite iff every
-  // pivot is positive.
+  // pivot is positive. K is first scaled to a unit diagonal, S K S with S =
+  // diag(K_jj)^(-1/2), which keeps its definiteness and takes out the units of
+  // displacement and slope DOFs (a stiff shaft on soft bearings is otherwise
+  // beyond the floor); a pivot must then exceed 1e-12 (round-off is ~ bw eps).
   const VectorXd k = bearing_stiffness(gains);
   const Index n = n_dof(), bw = m_K.bandwidth();
   MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
   for (Index b = 0; b < n_bearings(); ++b) L(0, bearing_dof(b)) += k(b);
-  const double floor = 1e-14 * m_norms.K;
+  VectorXd scale(n);
+  for (Index j = 0; j < n; ++j) {
+    if (!(L(0, j) > 0.0)) return false;  // a diagonal entry <= 0: not definite
+    scale(j) = 1.0 / std::sqrt(L(0, j));
+  }
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) L(d, j) *= scale(j) * scale(j + d);
+  }
+  const double floor = 1e-12;
   for (Index j = 0; j < n; ++j) {
     double pivot = L(0, j);
     for (Index p = std::max<Index>(0, j - bw); p < j; ++p)

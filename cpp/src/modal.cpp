@@ -404,6 +404,23 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       U.col(l) -= c * U.col(k);
       normalize_mode(M, D, values(l), U.col(l), normM, normD);
       refined[k] = refined[l] = false;
+      // Newton from these distinct starts; kept only if the two stay apart
+      Complex lk = values(k), ll = values(l);
+      VectorXcd uk = U.col(k), ul = U.col(l);
+      const RefineStatus sk = refine_mode(rotor, omega, gains, lk, uk);
+      const RefineStatus sl = refine_mode(rotor, omega, gains, ll, ul);
+      const double moved = 1e-6 * std::abs(values(k)) + 1e-9 * schur.scale;
+      if (sk.converged && sl.converged && std::abs(lk - values(k)) <= moved &&
+          std::abs(ll - values(l)) <= moved &&
+          std::abs(Complex(uk.transpose() * (((lk + ll) * M + D) * ul))) < 1e-6) {
+        fix_sign(uk);
+        fix_sign(ul);
+        values(k) = lk;
+        values(l) = ll;
+        U.col(k) = uk;
+        U.col(l) = ul;
+        refined[k] = refined[l] = true;
+      }
     }
   }
   ModalSolution out;

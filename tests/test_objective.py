@@ -301,3 +301,18 @@ def test_a_full_model_instability_is_caught_even_if_retained_modes_look_stable(
     ev = f.evaluate([-38.5, 10.2, 1.93, 1.36])
     assert not ev.stable and "full model is unstable" in ev.reason
     assert "k_y + kappa kp" in ev.reason
+
+
+def test_start_modes_must_belong_to_the_speed_and_gains(flywheel_system):
+    """start_modes (e.g. continued from a neighbouring speed) skip the start's
+    eigen-solve; modes of another speed, other gains or another count are refused,
+    and matching ones give the same J as the objective's own start."""
+    own = PerformanceIndex(flywheel_system, 5000.0)
+    start = own._start
+    again = PerformanceIndex(flywheel_system, 5000.0, start_modes=start)
+    x = [0.45, 0.5, 0.0012, 0.0016]
+    assert again.fun(x) == pytest.approx(own.fun(x), rel=1e-12)
+    for kwargs in ({"speed_rpm": 6000.0}, {"kp": [0.5, 0.4]}, {"n_modes": 8}):
+        args = {"speed_rpm": 5000.0, **kwargs}
+        with pytest.raises(ValueError, match="start_modes must hold"):
+            PerformanceIndex(flywheel_system, start_modes=start, **args)

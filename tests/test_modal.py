@@ -338,3 +338,62 @@ def test_soft_bearings_close_together_on_a_stiff_shaft_are_certified():
         )
         assert np.abs(reference - lam).min() <= 10 * 2.2e-16 * cond
     assert modes.eigenvalues.real.max() < 0
+
+
+@pytest.mark.parametrize(
+    ("sections", "nodes"),
+    [
+        # 1.0 m shaft of 3 sections on 3 bearings, each of zero net stiffness
+        ([(1.4365, 0.0998, 18, 2.54e10), (0.6472, 0.0461, 29, 1.06e11),
+          (0.7113, 0.00622, 28, 1.49e10)], [10, 48, 67]),
+        # one bearing of zero net stiffness: free in translation and tilt
+        ([(0.1271, 0.1515, 10, 6.03e10), (0.6625, 0.00457, 23, 7.76e10)], [0]),
+    ],
+)  # fmt: skip
+def test_a_singular_stiffness_is_never_certified(sections, nodes):
+    """Regression (independent review): with K scaled to a unit diagonal, positive
+    Cholesky pivots alone certified these singular K (scaled condition ~1e16), and
+    modes() then returned the rigid-body zeros as genuine modes. The certificate
+    now also needs the smallest eigenvalue (inverse iteration) well above the
+    factor's backward error."""
+    import ambopt
+
+    data = {
+        "name": "free",
+        "sections": [
+            {"length": L, "outer_radius": r, "elements": e, "youngs_modulus": E,
+             "density": 7800.0}
+            for L, r, e, E in sections
+        ],
+        "bearings": [
+            {"node": n, "current_stiffness": 52.3, "position_stiffness": -2e4,
+             "sensor_gain": 5000.0, "amplifier_gain": 2.0}
+            for n in nodes
+        ],
+    }  # fmt: skip
+    system = ambopt.RotorModel.from_dict(data).assemble()
+    kp, kd = [2e4 / 523e3] * len(nodes), [1e-3] * len(nodes)  # net ~0 N/m
+    K = system.matrices(0.0, kp, kd)[2].real
+    s = 1 / np.sqrt(np.diag(K))
+    assert abs(np.linalg.eigvalsh((K * s).T * s).min()) < 1e-14  # singular (LAPACK)
+    assert not system.energy_stable(kp, kd)
+    with pytest.raises(ambopt.NumericalError, match="rigid-body"):
+        system.modes(0.0, kp, kd)
+
+
+def test_the_flywheel_is_certified_down_to_its_critical_gain(flywheel_system):
+    """The certificate is given wherever K > 0 by a margin that double precision can
+    tell: at the nominal gains, and 1e-3 above the kp where a bearing's net
+    stiffness k_y + kappa kp vanishes; refused below it (numpy eigvalsh agrees)."""
+    bearing = flywheel_system.model.bearings[0]
+    critical = -bearing.position_stiffness / bearing.kappa
+    for kp1, expected in (
+        (0.4, True),
+        (critical * 1.001, True),
+        (critical * 0.999, False),
+    ):
+        kp, kd = [kp1, 0.4], [0.001, 0.001]
+        K = flywheel_system.matrices(0.0, kp, kd)[2].real
+        s = 1 / np.sqrt(np.diag(K))
+        assert (np.linalg.eigvalsh((K * s).T * s).min() > 0) == expected
+        assert flywheel_system.energy_stable(kp, kd) == expected

@@ -112,13 +112,20 @@ def rotors(draw):
 def test_modes_of_random_rotors(case):
     model, speed, kp, kd = case
     system = model.assemble()
-    # K > 0 and C >= 0: the band Cholesky certifies it
-    assert system.energy_stable(kp, kd)
+    # K > 0 and C >= 0 hold, but the certificate may be withheld when K is too
+    # close to singular in double precision to tell (a stiff shaft on 1e3 N/m
+    # bearings: scaled lambda_min ~1e-13); it must never be given wrongly, which
+    # the eigenvalues check below (and test_modal.py against eigvalsh) covers
+    certified = system.energy_stable(kp, kd)
     modes = system.modes(speed, kp, kd)
     lam, U = modes.eigenvalues, modes.vectors
     assert np.all(np.isfinite(lam)) and np.all(np.isfinite(U))
     # no growing mode: K > 0 and C >= 0 (the energy argument)
     assert lam.real.max() <= 1e-9 * np.abs(lam).max()
+    if certified:  # never given wrongly: K > 0 by LAPACK too (scaled, eigvalsh)
+        K = system.matrices(speed, kp, kd)[2].real
+        s = 1 / np.sqrt(np.diag(K))
+        assert np.linalg.eigvalsh((K * s).T * s).min() > 0
     M, D, _ = system.matrices(speed, kp, kd)
     g = system.gains(kp, kd)
     for k in range(0, len(lam), 7):

@@ -113,6 +113,7 @@ def test_cli_sweep(capsys, tmp_path):
     [
         ({"speeds_rpm": []}, "speeds_rpm"),
         ({"speeds_rpm": [0.0, float("nan")]}, "speeds_rpm"),
+        ({"speeds_rpm": [0.0, 6000.0, 6000.0]}, r"not repeat a speed.*\[6000.0\]"),
         ({"threads": -1}, "threads"),
         ({"threads": 1.5}, "threads"),
         ({"weights": ["paper"]}, "weights"),

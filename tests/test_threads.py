@@ -118,8 +118,10 @@ def core_calls(system: ambopt.RotorSystem) -> list:
     reason="AddressSanitizer keeps freed memory in quarantine",
 )
 def test_repeated_calls_do_not_grow_memory():
-    """10^5 calls cycling through the core's entry points (~3 s): the resident set
-    must not grow by more than 16 MiB (a leak of 200 bytes per call would)."""
+    """10^5 calls cycling through the core's entry points (~5 s): the resident set
+    must not grow by more than 16 MiB. A leak in every call of more than ~170
+    bytes fails it; a leak in one of the 11 entry points only above ~1.8 kB per
+    call (a loose bound, as the issue asks: RSS is noisy)."""
     calls = core_calls(tiny_system())
     for _ in range(300):  # warm up allocators and caches
         for call in calls:
@@ -128,3 +130,23 @@ def test_repeated_calls_do_not_grow_memory():
     for i in range(100_000):
         calls[i % len(calls)]()
     assert resident_mib() - before < 16.0
+
+
+def test_concurrent_lbfgsb_optimizations_restore_the_blas_threads(flywheel_system):
+    """Regression (independent review): each L-BFGS-B run limits BLAS to one thread
+    (process-wide); runs on several Python threads that entered and left
+    interleaved left BLAS at one thread for good. The limit is now counted."""
+    from ambopt.optimize import optimize
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = [lib["num_threads"] for lib in threadpool_info()]
+        with ThreadPoolExecutor(max_workers=4) as pool:
+            results = list(
+                pool.map(
+                    lambda s: optimize(flywheel_system, s, method="lbfgsb"),
+                    [0.0, 5000.0, 10000.0, 15000.0, 20000.0, 2500.0],
+                )
+            )
+        assert all(r.converged for r in results)
+        assert [lib["num_threads"] for lib in threadpool_info()] == before

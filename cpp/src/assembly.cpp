@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <sstream>
 #include <string>
 #include <utility>
@@ -165,11 +166,14 @@ bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
 }
 
 bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const {
-  // Band Cholesky of K = Kc + diag(k_y + kappa kp): K is positive definite iff every
-  // pivot is positive. K is first scaled to a unit diagonal, S K S with S =
-  // diag(K_jj)^(-1/2), which keeps its definiteness and takes out the units of
-  // displacement and slope DOFs (a stiff shaft on soft bearings is otherwise
-  // beyond the floor); a pivot must then exceed 1e-12 (round-off is ~ bw eps).
+  // K = Kc + diag(k_y + kappa kp), scaled to a unit diagonal (S K S, S =
+  // diag(K_jj)^(-1/2): the same definiteness, without the units of displacement
+  // and slope DOFs), factored by band Cholesky S K S = L L^T. A factor that runs to
+  // completion is exact for S K S + E with ||E||_2 <= (bw + 1)(2 bw + 1) eps
+  // (Higham, Thm 10.3, |L||L^T| <= 1 entrywise in a band), so positive pivots
+  // alone do not certify K: a singular K (a free rotor) can factor. K is certified
+  // only if its smallest eigenvalue, estimated by inverse iteration with the
+  // factor, exceeds that bound 100-fold.
   const VectorXd k = bearing_stiffness(gains);
   const Index n = n_dof(), bw = m_K.bandwidth();
   MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
@@ -182,12 +186,11 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
   for (Index j = 0; j < n; ++j) {
     for (Index d = 0; d <= bw && j + d < n; ++d) L(d, j) *= scale(j) * scale(j + d);
   }
-  const double floor = 1e-12;
   for (Index j = 0; j < n; ++j) {
     double pivot = L(0, j);
     for (Index p = std::max<Index>(0, j - bw); p < j; ++p)
       pivot -= L(j - p, p) * L(j - p, p);
-    if (!(pivot > floor)) return false;
+    if (!(pivot > 0.0)) return false;
     pivot = std::sqrt(pivot);
     L(0, j) = pivot;
     for (Index i = j + 1; i <= std::min(n - 1, j + bw); ++i) {
@@ -197,7 +200,30 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
       L(i - j, j) = v / pivot;
     }
   }
-  return true;
+  // Inverse iteration x <- (L L^T)^-1 x / ||.||: ||(L L^T)^-1 x|| -> 1 / lambda_min
+  // (from below, so the estimate of lambda_min errs high: hence the margin).
+  VectorXd x(n);
+  for (Index j = 0; j < n; ++j) x(j) = 1.3 + std::sin(0.7 * static_cast<double>(j));
+  x.normalize();
+  double growth = 0.0;
+  for (int it = 0; it < 8; ++it) {
+    for (Index j = 0; j < n; ++j) {  // L y = x
+      double v = x(j);
+      for (Index p = std::max<Index>(0, j - bw); p < j; ++p) v -= L(j - p, p) * x(p);
+      x(j) = v / L(0, j);
+    }
+    for (Index j = n - 1; j >= 0; --j) {  // L^T z = y
+      double v = x(j);
+      for (Index i = j + 1; i <= std::min(n - 1, j + bw); ++i) v -= L(i - j, j) * x(i);
+      x(j) = v / L(0, j);
+    }
+    growth = x.norm();
+    if (!std::isfinite(growth)) return false;
+    x /= growth;
+  }
+  constexpr double eps = std::numeric_limits<double>::epsilon();
+  const double bound = static_cast<double>((bw + 1) * (2 * bw + 1)) * eps;
+  return 1.0 / growth > 100.0 * bound;
 }
 
 VectorXd Rotor::bearing_damping(const Eigen::Ref<const VectorXd>& gains) const {

@@ -18,6 +18,7 @@ whose retained modes are continued from iterate to iterate):
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -429,21 +430,41 @@ def _armijo(
     return ev, max_iter, False, f"max_iter = {max_iter} reached"
 
 
-def one_blas_thread() -> Any:
+class _OneBlasThread:
+    """BLAS on one thread while any holder is inside (process-wide, so counted: the
+    first to enter sets the limit, the last to leave restores what was there, also
+    when optimizations on several Python threads enter and leave interleaved)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._holders = 0
+        self._limiter: Any = None
+
+    def __enter__(self) -> None:
+        with self._lock:
+            if self._holders == 0:
+                import scipy.optimize  # noqa: F401  (loads scipy's BLAS first)
+                from threadpoolctl import threadpool_limits
+
+                self._limiter = threadpool_limits(limits=1, user_api="blas")
+            self._holders += 1
+
+    def __exit__(self, *exc: object) -> None:
+        with self._lock:
+            self._holders -= 1
+            if self._holders == 0:
+                self._limiter.restore_original_limits()
+                self._limiter = None
+
+
+_ONE_BLAS_THREAD = _OneBlasThread()
+
+
+def one_blas_thread() -> _OneBlasThread:
     """A context with BLAS on one thread. scipy's L-BFGS-B makes many tiny BLAS
     calls, each ~6x slower with a multi-threaded OpenBLAS on a 2-core machine
-    (thread wake-ups): 112 ms against 18 ms for one optimization here. The BLAS
-    libraries are looked up once (the first call, after scipy.optimize is loaded)."""
-    global _BLAS
-    if _BLAS is None:
-        import scipy.optimize  # noqa: F401  (loads scipy's BLAS first)
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
-
-
-_BLAS: Any = None  # threadpoolctl's controller, made on first use
+    (thread wake-ups): 112 ms against 18 ms for one optimization here."""
+    return _ONE_BLAS_THREAD
 
 
 def _bounds(

@@ -226,6 +226,12 @@ def sweep(
     speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
     if speeds.size == 0 or not np.all(np.isfinite(speeds)):
         raise ValueError("speeds_rpm must be a non-empty list of finite speeds [rpm]")
+    if np.unique(speeds).size != speeds.size:
+        repeated = sorted({float(v) for v in speeds if np.sum(speeds == v) > 1})
+        raise ValueError(
+            f"speeds_rpm must not repeat a speed (a point is one speed and weight "
+            f"set), got {repeated} more than once"
+        )
     sets = [Weights.paper()] if weights is None else (
         [weights] if isinstance(weights, Weights) else list(weights)
     )  # fmt: skip

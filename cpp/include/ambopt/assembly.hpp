@@ -101,8 +101,11 @@ class Rotor {
   // (symmetric M, C, G, K; collocated, decentralized PD bearings); controller states
   // or cross-coupled bearings would need an eigenvalue test instead.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
-  // K = Kc + Kb(kp) positive definite (band Cholesky): then lambda = 0 is no
-  // eigenvalue (the rotor is held in every direction).
+  // K = Kc + Kb(kp) positive definite, certified in floating point (band Cholesky
+  // of K scaled to a unit diagonal, and its smallest eigenvalue by inverse
+  // iteration 100x above the factor's backward error): then lambda = 0 is no
+  // eigenvalue (the rotor is held in every direction). False also when K is too
+  // close to singular to tell.
   bool stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const;
 
   // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains.

@@ -309,6 +309,15 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   QuadraticEigen dense;  // companion eigenvectors, computed only if needed
   const double normM = infinity_norm(M), normD = infinity_norm(D);
 
+  // The dense eigenvector of Schur eigenvalue j: column j when the solve with
+  // vectors ordered its eigenvalues alike (the same QR iteration), so that the
+  // modes of a repeated eigenvalue get distinct columns; else the nearest value.
+  const auto dense_column = [&](const QuadraticEigen& dense, Index j) {
+    const VectorXd distance = (dense.values.array() - schur.values(j)).abs();
+    Index nearest = 0;
+    const double best = distance.minCoeff(&nearest);
+    return distance(j) <= best ? j : nearest;
+  };
   const auto accept = [&](Index k, Complex lam, VectorXcd u) {
     // Newton from (lam, u); keep it unless it failed or wandered off.
     Complex lam0 = lam;
@@ -345,9 +354,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       continue;
     }
     if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
-    Index src = 0;
-    (dense.values.array() - schur.values(k)).abs().minCoeff(&src);
-    u = dense.vectors.col(src);
+    u = dense.vectors.col(dense_column(dense, k));
     const bool normalized = normalize_mode(M, D, schur.values(k), u, normM, normD);
     if (normalized && accept(k, schur.values(k), u)) continue;
     if (normalized && !tiny) {
@@ -389,11 +396,13 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
           std::abs(overlap) < 0.5)
         continue;  // two modes of one double eigenvalue, already apart
       if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
-      Index src_k = 0, src_l = 0;
-      (dense.values.array() - schur.values(k)).abs().minCoeff(&src_k);
-      VectorXd distance = (dense.values.array() - schur.values(l)).abs();
-      distance(src_k) = std::numeric_limits<double>::infinity();
-      distance.minCoeff(&src_l);
+      const Index src_k = dense_column(dense, k);
+      Index src_l = dense_column(dense, l);
+      if (src_l == src_k) {
+        VectorXd distance = (dense.values.array() - schur.values(l)).abs();
+        distance(src_k) = std::numeric_limits<double>::infinity();
+        distance.minCoeff(&src_l);
+      }
       values(k) = schur.values(k);
       values(l) = schur.values(l);
       U.col(k) = dense.vectors.col(src_k);

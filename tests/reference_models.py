@@ -825,3 +825,45 @@ def refine_eigenvalues(
                 break
         out[k] = lam
     return out
+
+
+def condition(M, D, K, lam, u):
+    """Absolute condition number of the eigenvalue lambda with eigenvector u
+    (Tisseur 2000, with the left eigenvector conj(u): M, D, K are complex
+    symmetric): (|lambda|^2 ||M|| + |lambda| ||D|| + ||K||) |u|^2 / |u^T P' u|."""
+    sizes = [np.linalg.norm(A, 2) for A in (M, D, K)]
+    a = abs(lam)
+    return (a**2 * sizes[0] + a * sizes[1] + sizes[2]) * (
+        np.linalg.norm(u) ** 2 / abs(u @ ((2 * lam * M + D) @ u))
+    )
+
+
+def exact_pair(M, D, K, lam, u):
+    """(lambda, u) of P(lambda) u = 0, u^T P'(lambda) u = 1 (eq. 2-13) to extended
+    precision, independently of the library: Newton from the SVD's null vector with
+    the residuals in numpy's long double (64-bit mantissa) and the corrections
+    solved in double (mixed-precision refinement: each step gains a factor
+    ~ eps kappa)."""
+    L = np.clongdouble
+    Ml, Dl, Kl = M.astype(L), D.astype(L), K.astype(L)
+    lam, u = L(lam), u.astype(L)
+    u = u / np.sqrt(u @ ((2 * lam * Ml + Dl) @ u))
+    n = len(u)
+    for _ in range(8):
+        P = lam * lam * Ml + lam * Dl + Kl
+        dP = 2 * lam * Ml + Dl
+        r = np.concatenate([P @ u, [u @ (dP @ u) - 1]])
+        J = np.zeros((n + 1, n + 1), complex)
+        J[:n, :n], J[:n, n] = P, dP @ u
+        J[n, :n], J[n, n] = 2 * (u @ dP), u @ ((2 * Ml) @ u)
+        dx = np.linalg.solve(J, -r.astype(complex))
+        u, lam = u + dx[:n], lam + dx[n]
+    return lam, u
+
+
+def scaled_min_eigenvalue(K: np.ndarray) -> float:
+    """Smallest eigenvalue of the real stiffness K scaled to a unit diagonal
+    (S K S, S = diag(K_jj)^(-1/2)), by LAPACK's eigvalsh: > 0 iff K > 0."""
+    K = np.asarray(K).real
+    s = 1 / np.sqrt(np.diag(K))
+    return float(np.linalg.eigvalsh((K * s).T * s).min())

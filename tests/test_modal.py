@@ -7,6 +7,12 @@ import pytest
 import scipy.linalg
 from ambopt import _core
 from conftest import START_KD, START_KP, match_error
+from reference_models import (
+    condition,
+    quadratic_eigenpairs,
+    quadratic_eigenvalues,
+    scaled_min_eigenvalue,
+)
 
 SPEEDS = [0.0, 5000.0, 20000.0, -7000.0]
 
@@ -284,12 +290,10 @@ def test_a_nearly_double_eigenvalue_gives_two_distinct_modes(n_modes):
         assert abs(u @ ((2 * lam[k] * M + D) @ u) - 1) < 1e-10
         P = lam[k] ** 2 * M + lam[k] * D + K
         assert np.linalg.norm(P @ u) < 1e-12 * np.linalg.norm(K, 2) * np.linalg.norm(u)
-    # the eigenspace of the dense first-order solve (numpy/LAPACK)
-    n = M.shape[0]
-    A = np.block([[np.zeros((n, n)), np.eye(n)],
-                  [-np.linalg.solve(M, K), -np.linalg.solve(M, D)]])  # fmt: skip
-    w, V = np.linalg.eig(A)
-    ref = V[:n, np.argsort(np.abs(w))[:2]]
+    # the eigenspace of the dense first-order solve (scipy/LAPACK QZ)
+    w, V = quadratic_eigenpairs(M, D, K)
+    ref = V[:, np.argsort(np.abs(w))[:2]]
+    ref = ref / np.linalg.norm(ref, axis=0)
     assert np.linalg.matrix_rank(np.column_stack([ref, a, b]), tol=1e-6) == 2
     assert np.linalg.matrix_rank(np.column_stack([a, b]), tol=1e-6) == 2
 
@@ -320,22 +324,15 @@ def test_soft_bearings_close_together_on_a_stiff_shaft_are_certified():
     system = ambopt.RotorModel.from_dict(data).assemble()
     kp, kd = [(2e4 + 1e3) / 523e3] * 2, [0.01] * 2  # net 1e3 N/m
     M, D, K = system.matrices(0.0, kp, kd)
-    s = 1 / np.sqrt(np.diag(K).real)
-    assert np.linalg.eigvalsh((K.real * s).T * s).min() > 1e-12  # K > 0, scaled
+    assert scaled_min_eigenvalue(K) > 1e-12  # K > 0, scaled
     assert system.energy_stable(kp, kd)
     modes = system.modes(0.0, kp, kd)  # raised NumericalError ("rigid-body")
-    n = M.shape[0]
-    A = np.block([[np.zeros((n, n)), np.eye(n)],
-                  [-np.linalg.solve(M, K), -np.linalg.solve(M, D)]])  # fmt: skip
-    reference = np.linalg.eigvals(A)
-    norms = [np.linalg.norm(X, 2) for X in (M, D, K)]
+    reference = quadratic_eigenvalues(M, D, K)
     for k in np.argsort(np.abs(modes.eigenvalues))[:3]:  # the slow tilt pair, a real
         lam, u = modes.eigenvalues[k], modes.vectors[:, k]
         # both solves are good to eps times the condition number (Tisseur); the
         # slow tilt pair's is ~20 % of it here, the real mode's ~1e-4
-        cond = (abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]) * (
-            np.linalg.norm(u) ** 2 / abs(u @ ((2 * lam * M + D) @ u))
-        )
+        cond = condition(M, D, K, lam, u)
         assert np.abs(reference - lam).min() <= 10 * 2.2e-16 * cond
     assert modes.eigenvalues.real.max() < 0
 
@@ -373,9 +370,8 @@ def test_a_singular_stiffness_is_never_certified(sections, nodes):
     }  # fmt: skip
     system = ambopt.RotorModel.from_dict(data).assemble()
     kp, kd = [2e4 / 523e3] * len(nodes), [1e-3] * len(nodes)  # net ~0 N/m
-    K = system.matrices(0.0, kp, kd)[2].real
-    s = 1 / np.sqrt(np.diag(K))
-    assert abs(np.linalg.eigvalsh((K * s).T * s).min()) < 1e-14  # singular (LAPACK)
+    K = system.matrices(0.0, kp, kd)[2]
+    assert abs(scaled_min_eigenvalue(K)) < 1e-14  # singular (LAPACK)
     assert not system.energy_stable(kp, kd)
     with pytest.raises(ambopt.NumericalError, match="rigid-body"):
         system.modes(0.0, kp, kd)
@@ -393,7 +389,6 @@ def test_the_flywheel_is_certified_down_to_its_critical_gain(flywheel_system):
         (critical * 0.999, False),
     ):
         kp, kd = [kp1, 0.4], [0.001, 0.001]
-        K = flywheel_system.matrices(0.0, kp, kd)[2].real
-        s = 1 / np.sqrt(np.diag(K))
-        assert (np.linalg.eigvalsh((K * s).T * s).min() > 0) == expected
+        K = flywheel_system.matrices(0.0, kp, kd)[2]
+        assert (scaled_min_eigenvalue(K) > 0) == expected
         assert flywheel_system.energy_stable(kp, kd) == expected

@@ -11,8 +11,8 @@ path equal to the dense one; the sensitivities of eq. 2-23.
 The references are independent of the library and exact to a stated accuracy:
 - eigenvalues and eigenvectors to extended precision by Newton from the SVD's null
   vector of P(lambda) = lambda^2 M + lambda D + K, residuals in long double
-  (:func:`exact_pair`); each computed eigenvalue must be within eps times its
-  condition number (Tisseur 2000, :func:`condition`) of it;
+  (``reference_models.exact_pair``); each computed eigenvalue must be within eps
+  times its condition number (Tisseur 2000, ``reference_models.condition``);
 - dlambda/dk by the analytic formula for complex symmetric M, D, K (the left
   eigenvector is u itself): dlambda/dk = -u^T (lambda dD/dk + dK/dk) u /
   u^T (2 lambda M + D) u, dK/dkp_b = dD/dkd_b = kappa_b e_b e_b^T (eq. 2-22),
@@ -44,6 +44,7 @@ import numpy as np
 from ambopt import _core
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from reference_models import condition, exact_pair, scaled_min_eigenvalue
 
 EXAMPLES = int(os.environ.get("AMBOPT_HYPOTHESIS_EXAMPLES", "12"))
 SETTINGS = settings(
@@ -123,9 +124,7 @@ def test_modes_of_random_rotors(case):
     # no growing mode: K > 0 and C >= 0 (the energy argument)
     assert lam.real.max() <= 1e-9 * np.abs(lam).max()
     if certified:  # never given wrongly: K > 0 by LAPACK too (scaled, eigvalsh)
-        K = system.matrices(speed, kp, kd)[2].real
-        s = 1 / np.sqrt(np.diag(K))
-        assert np.linalg.eigvalsh((K * s).T * s).min() > 0
+        assert scaled_min_eigenvalue(system.matrices(speed, kp, kd)[2]) > 0
     M, D, _ = system.matrices(speed, kp, kd)
     g = system.gains(kp, kd)
     for k in range(0, len(lam), 7):
@@ -170,40 +169,6 @@ def test_sensitivities_and_krylov_path_of_random_rotors(case):
     g = system.gains(kp, kd)
     sens = system.sensitivities(speed, kp, kd, n_modes=4)
     check_sensitivities(system, speed, g, sens, every.eigenvalues)
-
-
-def condition(M, D, K, lam, u):
-    """Absolute condition number of the eigenvalue lambda with eigenvector u
-    (Tisseur 2000, with the left eigenvector conj(u): M, D, K are complex
-    symmetric): (|lambda|^2 ||M|| + |lambda| ||D|| + ||K||) |u|^2 / |u^T P' u|."""
-    sizes = [np.linalg.norm(A, 2) for A in (M, D, K)]
-    a = abs(lam)
-    return (a**2 * sizes[0] + a * sizes[1] + sizes[2]) * (
-        np.linalg.norm(u) ** 2 / abs(u @ ((2 * lam * M + D) @ u))
-    )
-
-
-def exact_pair(M, D, K, lam, u):
-    """(lambda, u) of P(lambda) u = 0, u^T P'(lambda) u = 1 (eq. 2-13) to extended
-    precision, independently of the library: Newton from the SVD's null vector with
-    the residuals in numpy's long double (64-bit mantissa) and the corrections
-    solved in double (mixed-precision refinement: each step gains a factor
-    ~ eps kappa)."""
-    L = np.clongdouble
-    Ml, Dl, Kl = M.astype(L), D.astype(L), K.astype(L)
-    lam, u = L(lam), u.astype(L)
-    u = u / np.sqrt(u @ ((2 * lam * Ml + Dl) @ u))
-    n = len(u)
-    for _ in range(8):
-        P = lam * lam * Ml + lam * Dl + Kl
-        dP = 2 * lam * Ml + Dl
-        r = np.concatenate([P @ u, [u @ (dP @ u) - 1]])
-        J = np.zeros((n + 1, n + 1), complex)
-        J[:n, :n], J[:n, n] = P, dP @ u
-        J[n, :n], J[n, n] = 2 * (u @ dP), u @ ((2 * Ml) @ u)
-        dx = np.linalg.solve(J, -r.astype(complex))
-        u, lam = u + dx[:n], lam + dx[n]
-    return lam, u
 
 
 def central_difference(system, speed, g, m, h, lam, base):

@@ -15,6 +15,16 @@ SPEEDS = [0.0, 8000.0, 20000.0]
 SETS = [Weights.paper(), Weights.paper().scaled(t=10.0)]
 
 
+def stop_after(n):
+    """A progress callback that interrupts the sweep once n points are finished."""
+
+    def progress(finished, total):
+        if finished >= n:
+            raise KeyboardInterrupt
+
+    return progress
+
+
 @pytest.fixture(scope="module")
 def schedule(flywheel_system):
     return sweep(flywheel_system, SPEEDS, SETS, threads=2)
@@ -45,12 +55,8 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(
 ):
     ckpt = tmp_path / "sweep.jsonl"
 
-    def stop_after_two(finished, total):
-        if finished >= 2:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after_two)
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after(2))
     saved = [json.loads(x) for x in ckpt.read_text().splitlines()]
     assert len(saved) == 2  # the finished points survived the interruption
     seen = []
@@ -178,14 +184,10 @@ def test_lbfgsb_sweep_equals_single_lbfgsb_optimizations(flywheel_system, tmp_pa
     assert one.rows == schedule.rows  # bit for bit
     ckpt = tmp_path / "lbfgsb.jsonl"
 
-    def stop_after_one(finished, total):
-        if finished >= 1:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
         sweep(
             flywheel_system, speeds, sets, method="lbfgsb", checkpoint=ckpt,
-            progress=stop_after_one,
+            progress=stop_after(1),
         )  # fmt: skip
     assert len(ckpt.read_text().splitlines()) == 1
     resumed = sweep(
@@ -255,14 +257,10 @@ def test_an_interrupted_warm_sweep_resumes_to_the_same_table(flywheel_system, tm
     whole = sweep(flywheel_system, speeds, SETS, warm_start=True)
     ckpt = tmp_path / "warm.jsonl"
 
-    def stop_after_three(finished, total):
-        if finished >= 3:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
         sweep(
             flywheel_system, speeds, SETS, warm_start=True, checkpoint=ckpt,
-            progress=stop_after_three,
+            progress=stop_after(3),
         )  # fmt: skip
     assert len(ckpt.read_text().splitlines()) == 3
     resumed = sweep(

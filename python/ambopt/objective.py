@@ -390,7 +390,7 @@ class PerformanceIndex:
         hit = self._cache.get(g.tobytes())
         if hit is not None:
             return hit
-        batched = None if self.batch is None else self._batched(g)
+        batched = self._batched(g)
         if batched is not None:
             tracked, J, grad, max_real, unstable = batched
         else:
@@ -443,8 +443,10 @@ class PerformanceIndex:
         certificate and J as the serial path, computed with other objectives'), or
         None where the serial path must decide: the start itself, a failed
         continuation, an uncertified full model, or an error."""
+        if self.batch is None:
+            return None
         anchor, distance = self._anchor_for(g)
-        if distance == 0.0 or self.batch is None:
+        if distance == 0.0:
             return None
         tracked, J, grad, max_real, unstable, certified, error = self.batch(
             anchor, self._omega, g, self.weights, self.control == "kappa",

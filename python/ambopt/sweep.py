@@ -290,17 +290,16 @@ def sweep(
         )
         if warm_start:
             _warm(system, speeds, points, sets, g0, params, path, done, progress, total)
-        elif client is None:
-            modes = _start_modes(system, speeds, g0, n_modes)
-            starts = {p: (g0, modes[speeds.tolist().index(p[1])]) for p in points}
-            _run(system, points, sets, starts, params, path, done, progress, total)
         else:
-            modes = _start_modes(system, speeds, g0, n_modes)
-            starts = {p: (g0, modes[speeds.tolist().index(p[1])]) for p in points}
-            _distributed(
-                client, system, points, sets, starts, params, chunk_size, path, done,
-                progress, total,
-            )  # fmt: skip
+            at = dict(zip(speeds.tolist(), _start_modes(system, speeds, g0, n_modes)))
+            starts = {p: (g0, at[p[1]]) for p in points}
+            if client is None:
+                _run(system, points, sets, starts, params, path, done, progress, total)
+            else:
+                _distributed(
+                    client, system, points, sets, starts, params, chunk_size, path,
+                    done, progress, total,
+                )  # fmt: skip
     rows = sorted(done.values(), key=_key)
     return GainSchedule(rows, sets)
 

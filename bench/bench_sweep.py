@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 import ambopt
 import numpy as np
 import pytest
-from ambopt.objective import Weights
+from ambopt.weights import Weights
 from ambopt.sweep import sweep
 from bench_optimize import NumpyPaperMethod
 

@@ -115,8 +115,8 @@ def test_files(tmp_path):
         ({"kp": [0.4]}, "kp must have 2 entries"),
         ({"kd": [0.001, 0.001, 0.001]}, "kd must have 2 entries"),
         ({"kp": [0.4, math.nan]}, "kp must be finite"),
-        ({"speed_rpm": math.inf}, "speed must be finite"),
-        ({"speed_rpm": "fast"}, "speed must be a real number"),
+        ({"speed_rpm": math.inf}, "speed_rpm must be finite"),
+        ({"speed_rpm": "fast"}, "speed_rpm must be a real number"),
     ],
 )
 def test_bad_speed_and_gains(flywheel_system, kwargs, message):

@@ -39,7 +39,8 @@ import ambopt
 import numpy as np
 import pytest
 from ambopt import _core
-from ambopt.objective import PerformanceIndex, Weights
+from ambopt.objective import PerformanceIndex
+from ambopt.weights import Weights
 from ambopt.optimize import optimize
 
 RPM = math.pi / 30
@@ -122,7 +123,7 @@ def test_krylov_failure_on_a_free_rotor_falls_back_to_the_dense_solve():
     assert not _core.arnoldi_modes(free._core, 0.0, g, 4)[2]
     # the dense fallback then finds the four rigid-body zeros (2 translation,
     # 2 tilt, each a defective double zero) ...
-    values = _core.rotor_modes(free._core, 0.0, g, False, 4)[0]
+    values = _core.rotor_modes(free._core, 0.0, g, False, 4).values
     np.testing.assert_array_equal(values, np.zeros(4))
     dense = np.sort(np.abs(free.eigenvalues(0.0).eigenvalues))[:4]
     assert np.all(dense == 0.0)
@@ -275,12 +276,13 @@ def test_batch_evaluation_of_unstable_gains_is_flagged_not_a_number(flywheel_sys
         flywheel_system._core, [start] * 2, np.full(2, 5000.0 * RPM), gains,
         [w.S1] * 2, [w.S2] * 2, [w.T] * 2, True, True, 1,
     )  # fmt: skip
-    modes, J, _, _, _, certified, error = out[0]
-    assert not certified and error == ""
+    first = out[0]
+    J, certified = first.cost.J, first.certified
+    assert not certified and first.error == ""
     assert math.isnan(J) or math.inf == J
     if math.isnan(J):
-        assert np.asarray(modes.status).any() or not certified
-    J_ok = out[1][1]
+        assert not first.modes.ok.all() or not certified
+    J_ok = out[1].cost.J
     assert J_ok == pytest.approx(
         PerformanceIndex(flywheel_system, 5000.0).fun(gains[1])
     )

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from ambopt import UnstableSystemError
-from ambopt.objective import PerformanceIndex, Weights
+from ambopt.objective import PerformanceIndex
+from ambopt.weights import Weights
 
 RPM = math.pi / 30
 START = np.array([0.4, 0.4, 0.001, 0.001])

@@ -171,7 +171,7 @@ def test_result_is_json_serializable_with_the_documented_keys(paper_run):
         ({"alpha_p": 0.0}, "alpha_p must be finite and > 0"),
         ({"alpha_d": float("nan")}, "alpha_d must be finite"),
         ({"eps_r": -1.0}, "eps_r must be finite and > 0"),
-        ({"max_iter": 0}, "max_iter must be in"),
+        ({"max_iter": 0}, "max_iter must be an integer in"),
         ({"max_iter": 2.5}, "max_iter must be an integer"),
         ({"method": "lbfgsb", "bounds": [(0, 1)] * 3}, "bounds must be 4"),
         ({"method": "lbfgsb", "bounds": [(1, 0)] * 4}, "low < high"),

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 from ambopt.cli import main, weight_sets
-from ambopt.objective import Weights
+from ambopt.weights import Weights
 from ambopt.optimize import optimize
-from ambopt.sweep import COLUMNS, sweep
+from ambopt.sweep import columns, sweep
 
 SPEEDS = [0.0, 8000.0, 20000.0]
 SETS = [Weights.paper(), Weights.paper().scaled(t=10.0)]
@@ -42,7 +42,7 @@ def test_every_point_equals_a_single_optimization(flywheel_system, schedule):
             [row["kp1"], row["kp2"], row["kd1"], row["kd2"]], single.gains, rtol=1e-8
         )
         assert row["J"] == pytest.approx(single.J, rel=1e-10)
-    assert list(schedule.rows[0]) == list(COLUMNS)
+    assert list(schedule.rows[0]) == list(columns(2))
 
 
 def test_the_table_does_not_depend_on_the_thread_count(flywheel_system, schedule):
@@ -75,7 +75,7 @@ def test_outputs(schedule, tmp_path):
     assert data["rows"] == schedule.rows and len(data["weights"]) == 2
     schedule.save(tmp_path / "s.csv")
     lines = (tmp_path / "s.csv").read_text().splitlines()
-    assert lines[0] == ",".join(COLUMNS) and len(lines) == 1 + len(schedule.rows)
+    assert lines[0] == ",".join(columns(2)) and len(lines) == 1 + len(schedule.rows)
     with pytest.raises(ValueError, match=r"\.csv, \.json or \.parquet"):
         schedule.save(tmp_path / "s.txt")
     schedule.plot(tmp_path / "s.png")
@@ -280,38 +280,20 @@ def test_warm_start_arguments(flywheel_system):
 def test_a_numerical_failure_at_one_point_is_a_row_and_the_sweep_goes_on(
     flywheel_system, monkeypatch, method
 ):
-    """A NumericalError at one point (forced here: its continuation 'fails' and the
-    careful path raises) ends that point with the reason; the others finish."""
-    import ambopt.lockstep
-    import ambopt.sweep as sweep_module
-    from ambopt import _core
+    """A NumericalError at one point (forced here: every evaluation at that speed
+    raises) ends that point with the reason; the others finish."""
     from ambopt.errors import NumericalError
     from ambopt.objective import PerformanceIndex
 
     bad = 8000.0
-    real_batch = sweep_module._core.evaluate_batch
-    real_evaluate = PerformanceIndex.evaluate
+    real_from_batch = PerformanceIndex._from_batch
 
-    class Core:  # the core, with the batch rows of the bad speed marked failed
-        def __getattr__(self, name):
-            return getattr(_core, name)
-
-        @staticmethod
-        def evaluate_batch(rotor, starts, omegas, *args):
-            rows = real_batch(rotor, starts, omegas, *args)
-            return [
-                (r[0], float("nan"), *r[2:]) if abs(w - bad * np.pi / 30) < 1e-9 else r
-                for r, w in zip(rows, omegas)
-            ]
-
-    def evaluate(self, x):
+    def from_batch(self, g, row):
         if self.speed_rpm == bad:
             raise NumericalError("forced failure")
-        return real_evaluate(self, x)
+        return real_from_batch(self, g, row)
 
-    monkeypatch.setattr(sweep_module, "_core", Core())
-    monkeypatch.setattr(ambopt.lockstep, "_core", Core())
-    monkeypatch.setattr(PerformanceIndex, "evaluate", evaluate)
+    monkeypatch.setattr(PerformanceIndex, "_from_batch", from_batch)
     rows = sweep(flywheel_system, SPEEDS, method=method).rows
     failed = [r for r in rows if r["speed_rpm"] == bad]
     assert len(failed) == 1 and not failed[0]["converged"]

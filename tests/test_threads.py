@@ -11,7 +11,7 @@ import ambopt
 import numpy as np
 import pytest
 from ambopt import _core
-from ambopt.objective import Weights
+from ambopt.weights import Weights
 
 SPEEDS = np.linspace(0.0, 20000.0, 16)
 
@@ -72,8 +72,9 @@ def core_calls(system: ambopt.RotorSystem) -> list:
     core = system._core
     g = np.array([0.4, 0.4, 1e-3, 1e-3])
     w = 5000.0 * math.pi / 30
-    values, vectors, *_ = _core.rotor_modes(core, w, g, True, -1)
-    tracked = _core.correct_modes(core, w, g, values, vectors, True)
+    modes = _core.rotor_modes(core, w, g, True, -1)
+    tracked = _core.correct_modes(core, w, g, modes.values, modes.vectors, True)
+    values, vectors = modes.values, modes.vectors
     weights = Weights.paper()
     S1, S2, T = weights.S1, weights.S2, weights.T
 

@@ -6,6 +6,16 @@
 using namespace ambopt;
 
 void bind_modal(py::module_& m) {
+  py::class_<ModalSolution>(m, "ModalSolution",
+                            "Modes of the rotor at one speed and gains, in label order "
+                            "(rotor_modes)")
+      .def_readonly("values", &ModalSolution::values, "lambda [rad/s]")
+      .def_readonly("vectors", &ModalSolution::vectors,
+                    "u, columns, normalized by eq. 2-13 (empty without vectors)")
+      .def_readonly("whirl", &ModalSolution::whirl, "-1 B, +1 F, 0 non-oscillating")
+      .def_readonly("number", &ModalSolution::number, "mode number within its whirl")
+      .def_readonly("max_real", &ModalSolution::max_real,
+                    "largest Re lambda of all modes [1/s] (NaN when not computed)");
   m.def(
       "solve_quadratic",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXcd>& D,
@@ -42,16 +52,12 @@ void bind_modal(py::module_& m) {
       "rotor_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
          bool vectors, Index max_modes) {
-        ModalSolution s;
-        {
-          py::gil_scoped_release release;  // pure C++ on converted arguments
-          s = rotor_modes(rotor, omega, gains, vectors, max_modes);
-        }
-        return py::make_tuple(s.values, s.vectors, s.whirl, s.number, s.max_real);
+        py::gil_scoped_release release;  // pure C++ on converted arguments
+        return rotor_modes(rotor, omega, gains, vectors, max_modes);
       },
       "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true, "max_modes"_a = -1,
-      "(values, vectors, whirl, number, max Re lambda of all modes) in label order "
-      "at omega [rad/s]; only the lowest max_modes when max_modes >= 0");
+      "ModalSolution in label order at omega [rad/s]; only the lowest max_modes "
+      "when max_modes >= 0");
   m.def(
       "arnoldi_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

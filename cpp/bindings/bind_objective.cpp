@@ -5,6 +5,11 @@
 using namespace ambopt;
 
 void bind_objective(py::module_& m) {
+  py::enum_<ModeStatus>(m, "ModeStatus",
+                        "Outcome of a mode's Newton correction or continuation")
+      .value("ok", ModeStatus::ok)
+      .value("not_converged", ModeStatus::not_converged)
+      .value("collision", ModeStatus::collision, "ended on another mode's eigenvalue");
   py::class_<TrackedModes>(m, "TrackedModes",
                            "Retained eigenpairs with their sensitivities at one point "
                            "(parameters: the gains, then Omega [rad/s])")
@@ -14,7 +19,13 @@ void bind_objective(py::module_& m) {
       .def_readonly("vectors", &TrackedModes::vectors)
       .def_readonly("dvalues", &TrackedModes::dvalues)
       .def_readonly("dvectors", &TrackedModes::dvectors)
-      .def_readonly("status", &TrackedModes::status)
+      .def_readonly("status", &TrackedModes::status, "ModeStatus per mode, as int")
+      .def_property_readonly(
+          "ok",
+          [](const TrackedModes& t) -> Eigen::Array<bool, Eigen::Dynamic, 1> {
+            return t.status.array() == code(ModeStatus::ok);
+          },
+          "per mode: status is ModeStatus.ok")
       .def_readonly("steps", &TrackedModes::steps)
       .def_readonly("iterations", &TrackedModes::iterations)
       .def_readonly("with_speed", &TrackedModes::with_speed)
@@ -39,6 +50,21 @@ void bind_objective(py::module_& m) {
             t.with_speed = s[9].cast<bool>();
             return t;
           }));
+  py::class_<CostValue>(m, "CostValue", "J and its gradient (performance_index)")
+      .def_readonly("J", &CostValue::J, "inf if a retained mode is unstable")
+      .def_readonly("gradient", &CostValue::gradient,
+                    "dJ/dk in gain order (empty if not requested or J inf)")
+      .def_readonly("max_real", &CostValue::max_real,
+                    "largest Re lambda of the retained modes [1/s]")
+      .def_readonly("unstable_mode", &CostValue::unstable_mode,
+                    "the retained mode with the largest Re lambda >= 0, or -1");
+  py::class_<BatchResult>(m, "BatchResult", "One point of evaluate_batch")
+      .def_readonly("modes", &BatchResult::modes, "the continued TrackedModes")
+      .def_readonly("cost", &BatchResult::cost,
+                    "CostValue (J NaN: the continuation failed, fall back)")
+      .def_readonly("certified", &BatchResult::certified,
+                    "Rotor.energy_stable at the point's gains")
+      .def_readonly("error", &BatchResult::error, "the message if the point threw");
   m.def(
       "correct_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
@@ -67,17 +93,12 @@ void bind_objective(py::module_& m) {
          const Eigen::Ref<const MatrixXd>& T, bool kappa_in_control, bool impulse_z0,
          bool gradient) {
         const CostOptions options{S1, S2, T, kappa_in_control, impulse_z0};
-        CostValue v;
-        {
-          py::gil_scoped_release release;
-          v = performance_index(rotor, modes, options, gradient);
-        }
-        return py::make_tuple(v.J, v.gradient, v.max_real, v.unstable_mode);
+        py::gil_scoped_release release;
+        return performance_index(rotor, modes, options, gradient);
       },
       "rotor"_a, "modes"_a, "S1"_a, "S2"_a, "T"_a, "kappa_in_control"_a = true,
       "impulse_z0"_a = true, "gradient"_a = true,
-      "(J, dJ/dk, max Re lambda of the retained modes, unstable mode or -1); J is "
-      "inf when a retained mode is unstable (eq. 3-4 to 3-9)");
+      "CostValue: J is inf when a retained mode is unstable (eq. 3-4 to 3-9)");
   m.def(
       "evaluate_batch",
       [](const Rotor& rotor, const std::vector<const TrackedModes*>& starts,
@@ -95,22 +116,10 @@ void bind_objective(py::module_& m) {
           options[i] = CostOptions{S1[i], S2[i], T[i], kappa_in_control, impulse_z0};
           ptrs[i] = &options[i];
         }
-        std::vector<BatchResult> r;
-        {
-          py::gil_scoped_release release;
-          r = evaluate_batch(rotor, starts, omegas, gains, ptrs, threads);
-        }
-        py::list out;
-        for (auto& b : r) {
-          out.append(py::make_tuple(std::move(b.modes), b.cost.J, b.cost.gradient,
-                                    b.cost.max_real, b.cost.unstable_mode, b.certified,
-                                    b.error));
-        }
-        return out;
+        py::gil_scoped_release release;  // pure C++ on converted arguments
+        return evaluate_batch(rotor, starts, omegas, gains, ptrs, threads);
       },
       "rotor"_a, "starts"_a, "omegas"_a, "gains"_a, "S1"_a, "S2"_a, "T"_a,
       "kappa_in_control"_a = true, "impulse_z0"_a = true, "threads"_a = 0,
-      "[(modes, J, dJ/dk, max Re lambda, unstable mode, energy certificate, error)] "
-      "per point, on C++ "
-      "threads (0: all cores); see objective.hpp");
+      "[BatchResult] per point, on C++ threads (0: all cores); see objective.hpp");
 }

@@ -5,7 +5,6 @@
 using namespace ambopt;
 
 void bind_reduction(py::module_& m) {
-  py::register_exception<UnstableError>(m, "UnstableSystemError", PyExc_ValueError);
   m.def(
       "lyapunov_diagonal",
       [](const Eigen::Ref<const VectorXcd>& lam, const Eigen::Ref<const MatrixXcd>& Q) {

@@ -4,6 +4,17 @@
 using namespace ambopt;
 
 void bind_sensitivity(py::module_& m) {
+  py::class_<Continuation>(m, "Continuation", "Eigenpairs continued (continue_modes)")
+      .def_readonly("values", &Continuation::values)
+      .def_readonly("vectors", &Continuation::vectors)
+      .def_readonly("status", &Continuation::status, "ModeStatus per mode, as int")
+      .def_property_readonly(
+          "ok",
+          [](const Continuation& c) -> Eigen::Array<bool, Eigen::Dynamic, 1> {
+            return c.status.array() == code(ModeStatus::ok);
+          },
+          "per mode: status is ModeStatus.ok")
+      .def_readonly("steps", &Continuation::steps, "substeps used per mode");
   m.def(
       "eigenpair_sensitivities",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
@@ -34,15 +45,11 @@ void bind_sensitivity(py::module_& m) {
          const Eigen::Ref<const VectorXcd>& values0,
          const Eigen::Ref<const MatrixXcd>& U0, double omega1,
          const Eigen::Ref<const VectorXd>& gains1, int max_halvings) {
-        Continuation c;
-        {
-          py::gil_scoped_release release;  // pure C++ on converted arguments
-          c = continue_modes(rotor, omega0, gains0, values0, U0, omega1, gains1,
-                             max_halvings);
-        }
-        return py::make_tuple(c.values, c.vectors, c.status, c.steps);
+        py::gil_scoped_release release;  // pure C++ on converted arguments
+        return continue_modes(rotor, omega0, gains0, values0, U0, omega1, gains1,
+                              max_halvings);
       },
       "rotor"_a, "omega0"_a, "gains0"_a, "values0"_a, "U0"_a, "omega1"_a, "gains1"_a,
       "max_halvings"_a = 4,
-      "(values, vectors, status, steps): status 0 ok, 1 not converged, 2 collision");
+      "Continuation (values, vectors, status, steps)");
 }

@@ -172,7 +172,7 @@ std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
         r.certified = rotor.energy_stable(g);
         // a step of a descent: the speed sensitivities are not needed any more
         r.modes = track_modes(rotor, *starts[i], omegas(i), g, 4, false);
-        if (r.modes.status.size() && r.modes.status.maxCoeff() != 0) {
+        if ((r.modes.status.array() != code(ModeStatus::ok)).any()) {
           r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
           continue;
         }

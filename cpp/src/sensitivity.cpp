@@ -111,21 +111,21 @@ TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gai
   out.vectors = MatrixXcd::Zero(n, m);
   out.dvalues = MatrixXcd::Zero(m, p);
   out.dvectors = MatrixXcd::Zero(n, m * p);
-  out.status = VectorXi::Zero(m);
+  out.status = VectorXi::Constant(m, code(ModeStatus::ok));
   out.steps = VectorXi::Zero(m);
   out.iterations = VectorXi::Zero(m);
   return out;
 }
 
-// Two modes ending on one eigenvalue: at least one jumped branch (status 2).
+// Two modes ending on one eigenvalue: at least one jumped branch (a collision).
 void mark_collisions(const VectorXcd& values, VectorXi& status) {
   const Index m = values.size();
   for (Index k = 0; k < m; ++k) {
     for (Index l = k + 1; l < m; ++l) {
       const double size = std::max(std::abs(values(k)), 1e-300);
-      if (status(k) == 0 && status(l) == 0 &&
+      if (status(k) == code(ModeStatus::ok) && status(l) == code(ModeStatus::ok) &&
           std::abs(values(k) - values(l)) <= 1e-8 * size) {
-        status(k) = status(l) = 2;
+        status(k) = status(l) = code(ModeStatus::collision);
       }
     }
   }
@@ -155,7 +155,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
     } else {
       out.values(k) = values(k);
       out.vectors.col(k) = U.col(k);
-      out.status(k) = 1;
+      out.status(k) = code(ModeStatus::not_converged);
     }
   }
   mark_collisions(out.values, out.status);
@@ -227,7 +227,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
     if (!done) {
       out.values(k) = start.lambda;
       out.vectors.col(k) = start.u;
-      out.status(k) = 1;
+      out.status(k) = code(ModeStatus::not_converged);
     }
   }
   mark_collisions(out.values, out.status);
@@ -262,7 +262,8 @@ Continuation continue_modes(const Rotor& rotor, double omega0,
   const TrackedModes start = correct_modes(rotor, omega0, gains0, values0, U0);
   TrackedModes end = track_modes(rotor, start, omega1, gains1, max_halvings);
   for (Index k = 0; k < values0.size(); ++k) {
-    if (start.status(k) != 0 && end.status(k) == 0) end.status(k) = 1;
+    if (start.status(k) != code(ModeStatus::ok) && end.status(k) == code(ModeStatus::ok))
+      end.status(k) = code(ModeStatus::not_converged);
   }
   return Continuation{end.values, end.vectors, end.status, end.steps};
 }

@@ -13,6 +13,7 @@ Campbell diagrams, computed by a compiled C++/Eigen core. See the README.
 from __future__ import annotations
 
 from ambopt.campbell import CampbellDiagram
+from ambopt.checks import rpm_to_rad_s
 from ambopt.errors import ModelError, NumericalError, UnstableSystemError
 from ambopt.modal import Modes
 from ambopt.model import (
@@ -26,7 +27,8 @@ from ambopt.model import (
 )
 from ambopt.reduction import H2Table, ModalModel
 from ambopt.sensitivity import EigenSensitivities, GainScan
-from ambopt.system import RotorSystem, rpm_to_rad_s
+from ambopt.system import RotorSystem
+from ambopt.weights import Weights
 
 __version__ = "0.1.0"
 
@@ -46,6 +48,7 @@ __all__ = [
     "RotorSystem",
     "ShaftSection",
     "UnstableSystemError",
+    "Weights",
     "__version__",
     "builtin_models",
     "load_model",

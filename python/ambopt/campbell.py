@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ambopt import _core
+from ambopt.checks import RPM, check_count, check_speeds
 from ambopt.modal import damped_frequency_hz, damping_ratio, mode_labels
+from ambopt.plot import plot_campbell
 
-__all__ = ["CampbellDiagram"]
+if TYPE_CHECKING:
+    from ambopt.system import Gains, RotorSystem
+
+__all__ = ["CampbellDiagram", "campbell_diagram"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +110,22 @@ class CampbellDiagram:
         self, path: str | Path | None = None, ax: Any = None, title: str | None = None
     ) -> Any:
         """Plot with the 1x synchronous line; B dashed, F solid. Returns the axes."""
-        from ambopt.plot import plot_campbell
-
         return plot_campbell(self, path=path, ax=ax, title=title)
+
+
+def campbell_diagram(
+    system: RotorSystem,
+    speeds_rpm: Sequence[float] | np.ndarray,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    n_modes: int = 10,
+) -> CampbellDiagram:
+    """The lowest ``n_modes`` modes of ``system`` at every speed [rpm] (see
+    :meth:`RotorSystem.campbell`)."""
+    speeds = check_speeds(speeds_rpm)
+    n_modes = check_count("n_modes", n_modes, 2 * system.n_dof)
+    g = system.gains(kp, kd)
+    values, whirl, number = _core.sweep_speeds(system._core, speeds * RPM, g)
+    return CampbellDiagram(
+        speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
+    )

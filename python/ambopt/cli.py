@@ -36,9 +36,12 @@ import numpy as np
 
 from ambopt.errors import NumericalError
 from ambopt.model import builtin_models, load_model
-from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS, Weights
+from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS
 from ambopt.optimize import METHODS, optimize
+from ambopt.reproduce import reproduce
+from ambopt.sweep import sweep
 from ambopt.system import RotorSystem
+from ambopt.weights import Weights
 
 __all__ = ["main"]
 
@@ -241,8 +244,6 @@ def _check_png(path: str | None) -> None:
 
 def _run(args: argparse.Namespace) -> None:
     if args.command == "reproduce":
-        from ambopt.reproduce import reproduce
-
         if not args.out:
             raise ValueError("--out must name a folder")
         try:
@@ -397,8 +398,6 @@ def weight_sets(base: Weights, scales: Sequence[str]) -> list[Weights]:
 
 
 def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
-    from ambopt.sweep import sweep
-
     speeds = parse_speed_range(args.speeds)
     bases = Weights.load_sets(args.weights) if args.weights else [Weights.paper()]
     sets = [w for base in bases for w in weight_sets(base, args.scale)]

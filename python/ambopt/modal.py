@@ -4,30 +4,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["Modes", "mode_labels"]
+from ambopt import _core
+from ambopt.checks import RPM, check_count, check_speed
+
+if TYPE_CHECKING:
+    from ambopt.system import Gains, RotorSystem
+
+__all__ = ["Modes", "mode_labels", "rotor_modes", "take_nearest"]
 
 _WHIRL = {-1: "B", 1: "F", 0: "R"}
 
 
-def check_count(name: str, value: Any, high: int) -> int:
-    """An integer in [1, high], or ValueError naming ``name`` and the range."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, np.integer))
-        or not 1 <= value <= high
-    ):
-        raise ValueError(f"{name} must be an integer in [1, {high}], got {value!r}")
-    return int(value)
-
-
 def _count(n: Any, total: int) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"n_modes must be an integer >= 1, got {n!r}")
-    return min(int(n), total)
+    """At most ``total`` of the ``n`` modes asked for (an integer >= 1)."""
+    return min(check_count("n_modes", n), total)
 
 
 def damped_frequency_hz(values: np.ndarray) -> np.ndarray:
@@ -218,3 +212,44 @@ class Modes:
             f"Modes(speed_rpm={self.speed_rpm:g}, n={len(self)}, "
             f"labels={self.labels[:4]}...)"
         )
+
+
+def rotor_modes(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    n_modes: int | None = None,
+    vectors: bool = True,
+) -> Modes:
+    """The modes of ``system`` at a speed [rpm] and gains, in label order (see
+    :meth:`RotorSystem.modes`); without ``vectors`` only the eigenvalues, of all
+    modes."""
+    speed = check_speed(speed_rpm)
+    g = system.gains(kp, kd)
+    count = -1 if n_modes is None else check_count("n_modes", n_modes, 2 * system.n_dof)
+    s = _core.rotor_modes(system._core, speed * RPM, g, vectors, count)
+    return Modes(speed, g, s.values, s.vectors if vectors else None, s.whirl, s.number)
+
+
+def take_nearest(
+    full: Modes,
+    values: np.ndarray,
+    vectors: np.ndarray,
+    ok: np.ndarray,
+    predicted: np.ndarray,
+) -> None:
+    """The fallback of a continuation: each mode whose continuation failed
+    (``ok[k]`` False) takes, in place, the eigenpair of the full solve ``full``
+    nearest to its prediction ``predicted[k]`` that no other mode holds (the
+    continued modes hold the eigenpairs nearest to their values)."""
+    assert full.vectors is not None
+    taken = {
+        int(np.argmin(np.abs(full.eigenvalues - values[k]))) for k in np.nonzero(ok)[0]
+    }
+    for k in np.nonzero(~np.asarray(ok, bool))[0]:
+        order = np.argsort(np.abs(full.eigenvalues - predicted[k]))
+        j = next(int(i) for i in order if int(i) not in taken)
+        taken.add(j)
+        values[k] = full.eigenvalues[j]
+        vectors[:, k] = full.vectors[:, j]

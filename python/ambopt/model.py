@@ -19,20 +19,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ambopt import _core
 from ambopt.errors import ModelError
+from ambopt.system import RotorSystem
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-if TYPE_CHECKING:
-    from ambopt.system import RotorSystem
 
 __all__ = [
     "Disk",
@@ -442,8 +440,6 @@ class RotorModel:
 
     def assemble(self) -> RotorSystem:
         """Assemble the finite-element model (once; speed and gains are cheap)."""
-        from ambopt.system import RotorSystem
-
         return RotorSystem(self)
 
     def _core_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,7 +1,8 @@
 """PD-gain optimization on the performance index J (paper Section 3.2 and 4).
 
-Three methods share one objective (:class:`~ambopt.objective.PerformanceIndex`,
-whose retained modes are continued from iterate to iterate):
+Three methods (:mod:`ambopt.descent`, each an ask/tell stepper) share one objective
+(:class:`~ambopt.objective.PerformanceIndex`, whose retained modes are continued
+from iterate to iterate):
 
 - ``"paper"``: the paper's steepest descent exactly as its Section 3.2, with fixed
   steps alpha_p for the P gains and alpha_d for the D gains, stopping when
@@ -13,28 +14,43 @@ whose retained modes are continued from iterate to iterate):
   J decreases monotonically and the iterates never leave the stable region.
 - ``"lbfgsb"``: :func:`scipy.optimize.minimize` (L-BFGS-B, with gain bounds) on the
   exact gradient, in gains scaled by their start values.
+
+:class:`Optimization` is one run at one point: its stepper, the restarts when a
+mode crossed into the retained set, the history and the result.
+:func:`optimize` drives one; :func:`ambopt.sweep.sweep` drives many in lockstep
+(:func:`ambopt.lockstep.drive`), so each point of a sweep gives the result of a
+single optimization by construction.
 """
 
 from __future__ import annotations
 
-import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from ambopt.errors import UnstableSystemError
-from ambopt.objective import Evaluation, PerformanceIndex, Weights
+from ambopt.checks import check_choice, check_count, check_positive
+from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, Stepper
+from ambopt.errors import NumericalError, UnstableSystemError
+from ambopt.lockstep import drive
+from ambopt.objective import (
+    CONTROL_CONVENTIONS,
+    Z0_CONVENTIONS,
+    Evaluation,
+    PerformanceIndex,
+)
+from ambopt.plot import plot_convergence
+from ambopt.weights import Weights
 
 if TYPE_CHECKING:
     from ambopt.system import Gains, RotorSystem
 
-__all__ = ["METHODS", "OptimizationResult", "optimize"]
+__all__ = ["METHODS", "Optimization", "OptimizationResult", "Settings", "optimize"]
 
 METHODS = ("paper", "armijo", "lbfgsb")
+MAX_RESTARTS = 3  # new retained sets taken per optimization
 
 
 @dataclass(frozen=True)
@@ -159,9 +175,59 @@ class OptimizationResult:
         """Figures 5, 6, 7 of the paper (J, P gains and D gains vs iteration) as
         PNGs in ``directory``; returns their paths. ``reference`` adds another
         run's final values (e.g. the true minimum) as dashed lines."""
-        from ambopt.plot import plot_convergence
-
         return plot_convergence(self, directory, reference)
+
+
+class Settings(NamedTuple):
+    """The method and conventions of an optimization (the same for every point of
+    a sweep); see :func:`optimize` for each. Build with :meth:`checked`."""
+
+    method: str = "paper"
+    n_modes: int = 10
+    control: str = "kappa"
+    z0: str = "impulse"
+    alpha_p: float = 0.7
+    alpha_d: float = 5e-6
+    eps_r: float = 1e-3
+    tol: float = 1e-10
+    max_iter: int = 1000
+
+    @classmethod
+    def checked(cls, system: RotorSystem, **values: Any) -> Settings:
+        """Settings from keyword values (defaults for the rest), every one checked
+        against its range, without an eigen-solve."""
+        s = cls(**values)
+        return cls(
+            method=check_choice("method", s.method, METHODS),
+            n_modes=check_count("n_modes", s.n_modes, 2 * system.n_dof),
+            control=check_choice("control", s.control, CONTROL_CONVENTIONS),
+            z0=check_choice("z0", s.z0, Z0_CONVENTIONS),
+            alpha_p=check_positive("alpha_p", s.alpha_p),
+            alpha_d=check_positive("alpha_d", s.alpha_d),
+            eps_r=check_positive("eps_r", s.eps_r),
+            tol=check_positive("tol", s.tol),
+            max_iter=check_count("max_iter", s.max_iter, 1_000_000),
+        )
+
+    def scale(self, n_bearings: int) -> np.ndarray:
+        """alpha_p for each P gain, then alpha_d for each D gain."""
+        return np.repeat([self.alpha_p, self.alpha_d], n_bearings)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The entries that apply to the method (for results and reports)."""
+        out: dict[str, Any] = {
+            "n_modes": self.n_modes,
+            "control": self.control,
+            "z0": self.z0,
+            "max_iter": self.max_iter,
+        }
+        if self.method == "paper":
+            out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, eps_r=self.eps_r)
+        elif self.method == "armijo":
+            out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, tol=self.tol)
+        else:
+            out.update(tol=self.tol)
+        return out
 
 
 def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
@@ -173,22 +239,207 @@ def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
     }
 
 
-def _positive(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {v}")
-    return v
+class Optimization:
+    """One optimization at one speed, driven from outside (see :func:`drive`).
 
+    Its ``state`` says what it needs next: ``"evaluate"`` J at :meth:`ask`'s gains
+    on ``objective`` (answer with :meth:`tell`), ``"check"`` whether the retained
+    modes are still the lowest (call :meth:`check`, a Krylov solve that releases
+    the GIL), or ``"done"``: then ``result`` holds the
+    :class:`OptimizationResult`, or ``error`` the UnstableSystemError (an unstable
+    start) or NumericalError that ended it.
 
-def _count(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if not 1 <= int(value) <= 1_000_000:
-        raise ValueError(f"{name} must be in [1, 1000000], got {value}")
-    return int(value)
+    The run: evaluate the start gains; descend with the method's stepper; then check
+    that the continued retained modes are still the lowest ``n_modes``. If a mode
+    crossed into the set, go on from the best point with the new set (a fresh
+    eigen-solve), at most 3 times. Finally the full FE model's stability at the
+    best gains: the energy certificate, or its eigenvalues.
+
+    Parameters
+    ----------
+    system : RotorSystem
+    speed_rpm : float
+    start : ndarray
+        Start gains [kp_1 .. kd_nb] (checked, e.g. by :meth:`RotorSystem.gains`).
+    weights : Weights or None
+    settings : Settings
+    start_modes, bounds, full_margin, callback
+        As for :func:`optimize`.
+    tag : optional
+        Kept as ``tag``, for the driver's caller.
+    """
+
+    def __init__(
+        self,
+        system: RotorSystem,
+        speed_rpm: float,
+        start: np.ndarray,
+        weights: Weights | None,
+        settings: Settings,
+        *,
+        start_modes: Any = None,
+        bounds: Sequence[tuple[float, float]] | None = None,
+        full_margin: bool = False,
+        callback: Callable[[dict[str, Any]], None] | None = None,
+        tag: Any = None,
+    ) -> None:
+        self.system = system
+        self.tag = tag  # the caller's label, e.g. a sweep's (weight set, speed)
+        self.settings = settings
+        self.start = start
+        nb = system.n_bearings
+        self._bounds_asked = bounds
+        self._bounds: np.ndarray | None = None  # L-BFGS-B's, set at the start
+        self.objective = self._objective(speed_rpm, weights, start, start_modes)
+        self.state = "evaluate"
+        self.result: OptimizationResult | None = None
+        self.error: UnstableSystemError | NumericalError | None = None
+        self.history: list[dict[str, Any]] = []
+        self.iterations = 0  # gain updates over all steppers
+        self.restarts = 0
+        self._full_margin = full_margin
+        self._callback = callback
+        self._gains = start  # to evaluate next
+        self._first: Evaluation | None = None  # the start's evaluation
+        self._stepper: Stepper | None = None  # None: a start is being evaluated
+        self._last: Stepper | None = None  # the last stepper that finished
+        self._counts = [0, 0]  # evaluations, full solves of retired objectives
+        self._nb = nb
+
+    def _objective(
+        self, speed_rpm: float, weights: Weights | None, g: np.ndarray, modes: Any
+    ) -> PerformanceIndex:
+        s, nb = self.settings, self.system.n_bearings
+        return PerformanceIndex(
+            self.system, speed_rpm, weights, s.n_modes, s.control, s.z0,
+            kp=g[:nb], kd=g[nb:], start_modes=modes,
+        )  # fmt: skip
+
+    def ask(self) -> np.ndarray:
+        """The gains to evaluate J at (in state ``"evaluate"``)."""
+        assert self.state == "evaluate"
+        return self._stepper.ask() if self._stepper is not None else self._gains
+
+    def tell(self, ev: Evaluation | NumericalError) -> None:
+        """The evaluation at :meth:`ask`'s gains, or the NumericalError it raised."""
+        if isinstance(ev, NumericalError):
+            self._fail(ev)
+            return
+        if self._stepper is None:
+            self._begin(ev)
+        else:
+            self._stepper.tell(ev)
+        if self._stepper is not None and self._stepper.done:
+            self._last, self._stepper = self._stepper, None
+            self.iterations += self._last.iterations
+            self.state = "check"
+
+    def _begin(self, ev: Evaluation) -> None:
+        """A start is evaluated: the run's first, or that of a restart."""
+        if self._first is None:
+            if not ev.stable:
+                self._fail(
+                    UnstableSystemError(f"start gains are unstable: {ev.reason}")
+                )
+                return
+            self._first = ev
+            self._note(0, ev)
+        elif not ev.stable or self.iterations >= self.settings.max_iter:
+            self._finish()
+            return
+        self._stepper = self._new_stepper(ev)
+
+    def _new_stepper(self, start: Evaluation) -> Stepper:
+        s, left, offset = (
+            self.settings,
+            self.settings.max_iter - self.iterations,
+            self.iterations,
+        )
+        if s.method == "paper":
+            return PaperStep(
+                start, s.scale(self._nb), s.eps_r, left, self._note, offset
+            )
+        if s.method == "armijo":
+            return ArmijoStep(start, s.scale(self._nb), s.tol, left, self._note, offset)
+        if self._bounds is None:  # checked once the start is known to be stable
+            self._bounds = _bounds(self.system, self.start, self._bounds_asked)
+        return LbfgsbStep(start, self._bounds, s.tol, left, self._note, offset)
+
+    def _note(self, i: int, ev: Evaluation) -> None:
+        self.history.append(_record(i, ev, self._nb))
+        if self._callback is not None:
+            self._callback(self.history[-1])
+
+    def check(self) -> None:
+        """In state ``"check"``: are the retained modes still the lowest? If not,
+        restart from the best point with the new set."""
+        last = self._last
+        assert self.state == "check" and last is not None
+        try:
+            current = self.objective.retained_set_is_current(last.best)
+            if current or self.restarts >= MAX_RESTARTS or last.iterations == 0:
+                self._finish()
+                return
+            self.restarts += 1
+            old, g = self.objective, last.best.gains
+            self._counts[0] += old.n_evaluations
+            self._counts[1] += old.n_full_solves
+            self.objective = self._objective(old.speed_rpm, old.weights, g, None)
+        except NumericalError as error:
+            self._fail(error)
+            return
+        self._gains = g
+        self.state = "evaluate"
+
+    def close(self) -> None:
+        """Stop (an interrupted sweep): ends a running L-BFGS-B thread."""
+        if self._stepper is not None:
+            self._stepper.close()
+
+    def _fail(self, error: UnstableSystemError | NumericalError) -> None:
+        self.close()
+        self.error, self.state = error, "done"
+
+    def _finish(self) -> None:
+        """The result at the best point, with the full model's stability."""
+        last, first, f = self._last, self._first, self.objective
+        assert last is not None and first is not None
+        best, converged, reason = last.best, last.converged, last.reason
+        full: float | None = None
+        stable_full = bool(self.system._core.energy_stable(best.gains))
+        if self._full_margin or not stable_full:
+            full = f.full_max_real(best.gains)
+            stable_full = full < 0
+        if not stable_full:
+            converged = False
+            reason += (
+                f"; but the full model is unstable at the final gains "
+                f"(max Re lambda = {full:.6g} 1/s)"
+            )
+        settings = {"weights": f.weights.to_dict(), **self.settings.to_dict()}
+        if self._bounds is not None:
+            settings["bounds"] = self._bounds.tolist()
+        settings["restarts"] = self.restarts
+        assert best.gradient is not None
+        self.result = OptimizationResult(
+            method=self.settings.method,
+            speed_rpm=f.speed_rpm,
+            gains=best.gains.copy(),
+            J=best.J,
+            J_start=first.J,
+            gradient=best.gradient.copy(),
+            iterations=self.iterations,
+            evaluations=self._counts[0] + f.n_evaluations,
+            full_solves=self._counts[1] + f.n_full_solves,
+            converged=converged,
+            reason=reason,
+            history=self.history,
+            max_real=best.max_real,
+            stable_full=stable_full,
+            max_real_full=full,
+            settings=settings,
+        )
+        self.state = "done"
 
 
 def optimize(
@@ -211,7 +462,6 @@ def optimize(
     full_margin: bool = False,
     callback: Callable[[dict[str, Any]], None] | None = None,
     start_modes: Any = None,
-    _batch: Callable[..., Any] | None = None,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
 
@@ -256,215 +506,25 @@ def optimize(
     ------
     UnstableSystemError
         If the start gains are unstable (retained modes or the full model).
+    NumericalError
+        If a solve fails.
     ValueError
         For bad arguments.
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    alpha_p = _positive("alpha_p", alpha_p)
-    alpha_d = _positive("alpha_d", alpha_d)
-    eps_r = _positive("eps_r", eps_r)
-    tol = _positive("tol", tol)
-    max_iter = _count("max_iter", max_iter)
-    objective = PerformanceIndex(
-        system, speed_rpm, weights, n_modes, control, z0, kp=kp, kd=kd,
-        start_modes=start_modes, batch=_batch,
+    settings = Settings.checked(
+        system, method=method, n_modes=n_modes, control=control, z0=z0,
+        alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r, tol=tol, max_iter=max_iter,
     )  # fmt: skip
-    nb = system.n_bearings
-    g0 = system.gains(kp, kd)
-    start = objective.evaluate(g0)
-    if not start.stable:
-        raise UnstableSystemError(f"start gains are unstable: {start.reason}")
-    scale = np.concatenate([np.full(nb, alpha_p), np.full(nb, alpha_d)])
-    history = [_record(0, start, nb)]
-    if callback is not None:
-        callback(history[0])
-
-    def note(i: int, ev: Evaluation) -> None:
-        history.append(_record(i, ev, nb))
-        if callback is not None:
-            callback(history[-1])
-
-    settings: dict[str, Any] = {
-        "weights": objective.weights.to_dict(),
-        "n_modes": objective.n_modes,
-        "control": control,
-        "z0": z0,
-        "max_iter": max_iter,
-    }
-    if method == "paper":
-        settings.update(alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r)
-    elif method == "armijo":
-        settings.update(alpha_p=alpha_p, alpha_d=alpha_d, tol=tol)
-    else:
-        b = _bounds(system, g0, bounds)
-        settings.update(tol=tol, bounds=b.tolist())
-    iterations, restarts = 0, 0
-    while True:
-        left = max_iter - iterations
-        if method == "paper":
-            best, its, converged, reason = _paper(
-                objective, start, scale, eps_r, left, note, iterations
-            )
-        elif method == "armijo":
-            best, its, converged, reason = _armijo(
-                objective, start, scale, tol, left, note, iterations
-            )
-        else:
-            best, its, converged, reason = _lbfgsb(
-                objective, start, b, tol, left, note, iterations
-            )
-        iterations += its
-        # The retained modes were continued from iterate to iterate: check that
-        # they are still the lowest at the end (a mode may have crossed into the
-        # lowest n_modes). If not, go on from here with the new set.
-        if objective.retained_set_is_current(best) or restarts >= 3 or its == 0:
-            break
-        restarts += 1
-        objective = PerformanceIndex(
-            system, speed_rpm, weights, n_modes, control, z0,
-            kp=best.gains[:nb], kd=best.gains[nb:], batch=_batch,
-        )  # fmt: skip
-        start = objective.evaluate(best.gains)
-        if not start.stable or iterations >= max_iter:
-            break
-    settings["restarts"] = restarts
-    # The full model: the energy certificate (O(n)), or its eigenvalues.
-    full: float | None = None
-    stable_full = system.energy_stable(best.gains[:nb], best.gains[nb:])
-    if full_margin or not stable_full:
-        full = objective.full_max_real(best.gains)
-        stable_full = full < 0
-    if not stable_full:
-        converged = False
-        reason += (
-            f"; but the full model is unstable at the final gains "
-            f"(max Re lambda = {full:.6g} 1/s)"
-        )
-    assert best.gradient is not None
-    return OptimizationResult(
-        method=method,
-        speed_rpm=objective.speed_rpm,
-        gains=best.gains.copy(),
-        J=best.J,
-        J_start=start.J,
-        gradient=best.gradient.copy(),
-        iterations=iterations,
-        evaluations=objective.n_evaluations,
-        full_solves=objective.n_full_solves,
-        converged=converged,
-        reason=reason,
-        history=history,
-        max_real=best.max_real,
-        stable_full=stable_full,
-        max_real_full=full,
-        settings=settings,
-    )
-
-
-Note = Callable[[int, Evaluation], None]
-
-
-def _paper(
-    f: PerformanceIndex,
-    start: Evaluation,
-    scale: np.ndarray,
-    eps_r: float,
-    max_iter: int,
-    note: Note,
-    offset: int = 0,
-) -> tuple[Evaluation, int, bool, str]:
-    """Section 3.2: k(i+1) = k(i) - alpha grad J(k(i)) until the relative change
-    of J is at most eps_R."""
-    ev = start
-    for i in range(1, max_iter + 1):
-        assert ev.gradient is not None
-        new = f.evaluate(ev.gains - scale * ev.gradient)
-        if not new.stable:
-            return (
-                ev,
-                i - 1,
-                False,
-                f"step {offset + i} left the stable region ({new.reason})",
-            )
-        note(offset + i, new)
-        if abs(new.J - ev.J) <= eps_r * abs(ev.J):
-            return new, i, True, f"|J(i) - J(i-1)| / |J(i-1)| <= eps_R = {eps_r:g}"
-        ev = new
-    return ev, max_iter, False, f"max_iter = {max_iter} reached"
-
-
-def _armijo(
-    f: PerformanceIndex,
-    start: Evaluation,
-    scale: np.ndarray,
-    tol: float,
-    max_iter: int,
-    note: Note,
-    offset: int = 0,
-) -> tuple[Evaluation, int, bool, str]:
-    """Scaled steepest descent with backtracking: a step is accepted only at a stable
-    point with J(k + t d) <= J(k) + 1e-4 t grad J . d."""
-    ev, t = start, 1.0
-    for i in range(1, max_iter + 1):
-        assert ev.gradient is not None
-        d = -scale * ev.gradient
-        slope = float(ev.gradient @ d)
-        if not slope < 0:
-            return ev, i - 1, True, "the gradient vanishes"
-        t = min(2.0 * t, 1e6)  # try a longer step than the last accepted one
-        for _ in range(60):
-            new = f.evaluate(ev.gains + t * d)
-            if new.stable and ev.J + 1e-4 * t * slope >= new.J:
-                break
-            t *= 0.5
-        else:
-            return ev, i - 1, False, "line search found no decrease"
-        if new.J == ev.J:
-            return ev, i - 1, True, "no further decrease (round-off)"
-        note(offset + i, new)
-        change = abs(new.J - ev.J) / abs(ev.J)
-        ev = new
-        if change <= tol:
-            return ev, i, True, f"relative change of J <= tol = {tol:g}"
-    return ev, max_iter, False, f"max_iter = {max_iter} reached"
-
-
-class _OneBlasThread:
-    """BLAS on one thread while any holder is inside (process-wide, so counted: the
-    first to enter sets the limit, the last to leave restores what was there, also
-    when optimizations on several Python threads enter and leave interleaved)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._holders = 0
-        self._limiter: Any = None
-
-    def __enter__(self) -> None:
-        with self._lock:
-            if self._holders == 0:
-                import scipy.optimize  # noqa: F401  (loads scipy's BLAS first)
-                from threadpoolctl import threadpool_limits
-
-                self._limiter = threadpool_limits(limits=1, user_api="blas")
-            self._holders += 1
-
-    def __exit__(self, *exc: object) -> None:
-        with self._lock:
-            self._holders -= 1
-            if self._holders == 0:
-                self._limiter.restore_original_limits()
-                self._limiter = None
-
-
-_ONE_BLAS_THREAD = _OneBlasThread()
-
-
-def one_blas_thread() -> _OneBlasThread:
-    """A context with BLAS on one thread. scipy's L-BFGS-B makes many tiny BLAS
-    calls, each ~6x slower with a multi-threaded OpenBLAS on a 2-core machine
-    (thread wake-ups): 112 ms against 18 ms for one optimization here."""
-    return _ONE_BLAS_THREAD
+    run = Optimization(
+        system, speed_rpm, system.gains(kp, kd), weights, settings,
+        start_modes=start_modes, bounds=bounds, full_margin=full_margin,
+        callback=callback,
+    )  # fmt: skip
+    drive([run])
+    if run.error is not None:
+        raise run.error
+    assert run.result is not None
+    return run.result
 
 
 def _bounds(
@@ -505,58 +565,3 @@ def _bounds(
             f"start gains {g0.tolist()} must lie within the bounds {out.tolist()}"
         )
     return out
-
-
-def _lbfgsb(
-    f: PerformanceIndex,
-    start: Evaluation,
-    bounds: np.ndarray,
-    tol: float,
-    max_iter: int,
-    note: Note,
-    offset: int = 0,
-) -> tuple[Evaluation, int, bool, str]:
-    """scipy's L-BFGS-B on x = k / |k0|. An unstable trial point (J = inf) is
-    answered with a steep quadratic wall around the last stable point, which makes
-    the line search backtrack; the result is the best stable point evaluated."""
-    from scipy.optimize import minimize
-
-    # scaled variables x = k / s: the start gains, or the bound widths for zeros
-    s = np.where(
-        start.gains != 0, np.abs(start.gains), (bounds[:, 1] - bounds[:, 0]) / 4
-    )
-    best = [start]
-    stable = [start]
-
-    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-        ev = f.evaluate(x * s)
-        if ev.stable:
-            assert ev.gradient is not None
-            stable[0] = ev
-            if ev.J < best[0].J:
-                best[0] = ev
-            return ev.J, ev.gradient * s
-        anchor = stable[0]
-        dx = x - anchor.gains / s
-        wall = 10.0 * abs(anchor.J) + 1.0
-        c = wall / max(float(dx @ dx), 1e-300)
-        return anchor.J + c * float(dx @ dx), 2.0 * c * dx
-
-    iterations = [0]
-
-    def record(x: np.ndarray) -> None:
-        iterations[0] += 1
-        ev = f.evaluate(x * s)
-        note(offset + iterations[0], ev)
-
-    with one_blas_thread():
-        res = minimize(
-            fun,
-            start.gains / s,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=bounds / s[:, None],
-            callback=record,
-            options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-12},
-        )
-    return best[0], iterations[0], bool(res.success), f"scipy: {res.message}"

@@ -9,12 +9,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.modal import Modes
+from ambopt.checks import check_count
+from ambopt.modal import Modes, rotor_modes
+from ambopt.plot import plot_h2_table
 
 if TYPE_CHECKING:
-    from ambopt.system import RotorSystem
+    from ambopt.system import Gains, RotorSystem
 
-__all__ = ["H2Table", "ModalModel"]
+__all__ = ["H2Table", "ModalModel", "h2_table", "modal_model"]
 
 
 @dataclass(frozen=True)
@@ -158,8 +160,6 @@ class H2Table:
     def plot(
         self, path: str | Path | None = None, ax: Any = None, highlight: int | None = 10
     ) -> Any:
-        from ambopt.plot import plot_h2_table
-
         return plot_h2_table(self, path=path, ax=ax, highlight=highlight)
 
 
@@ -168,3 +168,34 @@ def pair_counts(n_total: int, max_modes: int) -> list[int]:
     top = min(max_modes, n_total)
     counts = list(range(2, top + 1, 2))
     return counts if counts else [top]
+
+
+def modal_model(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    n_modes: int | None = None,
+    cutoff_hz: float | None = None,
+) -> ModalModel:
+    """The modal model of ``system`` (eq. 2-3), reduced to ``n_modes`` or below
+    ``cutoff_hz`` (eq. 2-5); all modes when neither is given."""
+    modes = rotor_modes(system, speed_rpm, kp, kd)
+    if n_modes is not None or cutoff_hz is not None:
+        modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
+    return ModalModel.from_modes(system, modes)
+
+
+def h2_table(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    max_modes: int = 20,
+) -> H2Table:
+    """H2 norms of the full model and of the reduction errors for 2, 4, ...,
+    ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
+    total = 2 * system.n_dof
+    max_modes = check_count("max_modes", max_modes, total)
+    full = modal_model(system, speed_rpm, kp, kd)
+    return H2Table.compute(full, pair_counts(total, max_modes))

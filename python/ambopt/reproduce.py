@@ -25,6 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from ambopt.model import load_model
+from ambopt.optimize import optimize
+from ambopt.plot import _pyplot, plot_campbell, plot_responses
+from ambopt.simulate import impulse, levitation
+
 __all__ = ["FILES", "PAPER", "reproduce"]
 
 SPEED = 5000.0  # rpm, Section 4
@@ -84,11 +89,6 @@ def reproduce(
 ) -> dict[str, Any]:
     """Run the paper on the built-in `flywheel` model and write the figures,
     ``report.md`` and ``results.json`` into ``out``; returns the results."""
-    from ambopt.model import load_model
-    from ambopt.optimize import optimize
-    from ambopt.plot import _pyplot, plot_campbell, plot_responses
-    from ambopt.simulate import impulse, levitation
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda _: None)

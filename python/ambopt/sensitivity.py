@@ -2,22 +2,28 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ambopt import _core
-from ambopt.modal import Modes
+from ambopt.checks import RPM, check_choice, check_speed
+from ambopt.modal import Modes, rotor_modes, take_nearest
+from ambopt.plot import plot_gain_scan
 
 if TYPE_CHECKING:
-    from ambopt.system import RotorSystem
+    from ambopt.system import Gains, RotorSystem
 
-__all__ = ["EigenSensitivities", "gain_names"]
-
-RPM = math.pi / 30.0  # rad/s per rpm
+__all__ = [
+    "EigenSensitivities",
+    "GainScan",
+    "continue_modes",
+    "gain_names",
+    "gain_scan",
+    "sensitivities",
+]
 
 
 def gain_names(n_bearings: int) -> list[str]:
@@ -138,63 +144,72 @@ def _c(z: complex) -> str:
     return f"{z.real:.5g}{z.imag:+.5g}j"
 
 
+def sensitivities(
+    system: RotorSystem,
+    speed_rpm: float = 0.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    n_modes: int = 10,
+) -> EigenSensitivities:
+    """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
+    modes = rotor_modes(system, speed_rpm, kp, kd).retained(n_modes=n_modes)
+    return EigenSensitivities.compute(system, modes)
+
+
 def continue_modes(
-    system: RotorSystem, modes: Modes, speed_rpm: float, gains: np.ndarray
-) -> tuple[Modes, dict[str, Any]]:
-    """Continue retained eigenpairs to a new speed and gains (see RotorSystem)."""
+    system: RotorSystem,
+    modes: Modes,
+    speed_rpm: float | None = None,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
+    info: bool = False,
+) -> Modes | tuple[Modes, dict[str, Any]]:
+    """Continue eigenpairs to a new speed [rpm] and gains (see
+    :meth:`RotorSystem.continue_modes`); arguments left out keep those of
+    ``modes``."""
     if modes.vectors is None:
         raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
-    values, vectors, status, steps = _core.continue_modes(
+    nb = system.n_bearings
+    speed = modes.speed_rpm if speed_rpm is None else check_speed(speed_rpm)
+    gains = system.gains(
+        modes.gains[:nb] if kp is None else kp,
+        modes.gains[nb:] if kd is None else kd,
+    )
+    c = _core.continue_modes(
         system._core,
         modes.speed_rpm * RPM,
         modes.gains,
         modes.eigenvalues,
         modes.vectors,
-        speed_rpm * RPM,
+        speed * RPM,
         gains,
     )
-    values, vectors, status = (
-        np.asarray(values),
-        np.asarray(vectors),
-        np.asarray(status),
-    )
-    failed = np.nonzero(status != 0)[0]
-    if failed.size:
-        # Fall back to a full solve; take for each failed mode the eigenpair nearest
-        # to its first-order prediction that no continued mode already holds.
-        full = system.modes(
-            speed_rpm, gains[: len(gains) // 2], gains[len(gains) // 2 :]
+    values, vectors, ok = np.array(c.values), np.array(c.vectors), np.asarray(c.ok)
+    if not ok.all():
+        # Fall back to a full solve for the modes whose continuation failed.
+        full = rotor_modes(system, speed, gains[:nb], gains[nb:])
+        predicted = EigenSensitivities.compute(system, modes).predict(
+            gains[:nb], gains[nb:], speed
         )
-        pred = EigenSensitivities.compute(system, modes).predict(
-            gains[: len(gains) // 2], gains[len(gains) // 2 :], speed_rpm
-        )
-        taken = {
-            int(np.argmin(np.abs(full.eigenvalues - v)))
-            for k, v in enumerate(values)
-            if status[k] == 0
-        }
-        assert full.vectors is not None
-        for k in failed:
-            order = np.argsort(np.abs(full.eigenvalues - pred[k]))
-            j = next(int(i) for i in order if int(i) not in taken)
-            taken.add(j)
-            values[k] = full.eigenvalues[j]
-            vectors[:, k] = full.vectors[:, j]
+        take_nearest(full, values, vectors, ok, predicted)
     whirl, number, order_ = _core.label_modes(values)
     order = np.asarray(order_)
     out = Modes(
-        float(speed_rpm),
+        float(speed),
         gains,
         values[order],
         vectors[:, order],
         np.asarray(whirl)[order],
         np.asarray(number)[order],
     )
-    info = {
-        "fallbacks": int(failed.size),
-        "substeps": int(np.asarray(steps).max() if len(steps) else 0),
+    if not info:
+        return out
+    steps = np.asarray(c.steps)
+    stats = {
+        "fallbacks": int(np.count_nonzero(~ok)),
+        "substeps": int(steps.max() if len(steps) else 0),
     }
-    return out, info
+    return out, stats
 
 
 @dataclass(frozen=True)
@@ -237,28 +252,33 @@ class GainScan:
         }
 
     def plot(self, path: Any = None, ax: Any = None) -> Any:
-        from ambopt.plot import plot_gain_scan
-
         return plot_gain_scan(self, path=path, ax=ax)
 
 
 def gain_scan(
     system: RotorSystem,
-    speed_rpm: float,
-    gains: np.ndarray,
-    label: str,
-    gain: str,
-    values: np.ndarray,
+    label: str = "1B",
+    gain: str = "kp1",
+    values: Sequence[float] | np.ndarray | None = None,
+    speed_rpm: float = 5000.0,
+    kp: Gains | None = None,
+    kd: Gains | None = None,
 ) -> GainScan:
-    """Scan one gain (name checked by :meth:`RotorSystem.gain_scan`)."""
-    m = gain_names(system.n_bearings).index(gain)
-    nominal = system.modes(
-        speed_rpm, gains[: system.n_bearings], gains[system.n_bearings :]
-    )
+    """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4; see
+    :meth:`RotorSystem.gain_scan`)."""
+    gains = system.gains(kp, kd)
+    names = gain_names(system.n_bearings)
+    m = names.index(check_choice("gain", gain, names))
+    speed = check_speed(speed_rpm)
+    if values is None:
+        values = gains[m] * np.linspace(0.5, 1.5, 41)
+    vals = np.asarray(values, dtype=float).reshape(-1)
+    if vals.size == 0 or not np.all(np.isfinite(vals)):
+        raise ValueError("values must be a non-empty list of finite gains")
+    nb = system.n_bearings
+    nominal = rotor_modes(system, speed, gains[:nb], gains[nb:])
     k = nominal.index(label)
     sens = EigenSensitivities.compute(system, nominal.retained(n_modes=k + 1))
-    nb = system.n_bearings
-    vals = np.asarray(values, float)
     first = np.array(
         [sens.predict(g[:nb], g[nb:])[k] for g in (_with(gains, m, v) for v in vals)]
     )
@@ -277,10 +297,10 @@ def gain_scan(
         modes = start
         for i in order:
             g = _with(gains, m, vals[i])
-            modes = cast(Modes, system.continue_modes(modes, speed_rpm, g[:nb], g[nb:]))
+            modes = continue_modes(system, modes, speed, g[:nb], g[nb:])  # type: ignore[assignment]
             j = int(np.argmin(np.abs(modes.eigenvalues - first[i])))
             exact[i] = modes.eigenvalues[j]
-    return GainScan(label, gain, float(speed_rpm), float(gains[m]), vals, exact, first)
+    return GainScan(label, gain, speed, float(gains[m]), vals, exact, first)
 
 
 def _with(gains: np.ndarray, m: int, value: float) -> np.ndarray:

@@ -32,6 +32,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ambopt.errors import UnstableSystemError
+
 if TYPE_CHECKING:
     from ambopt.modal import Modes
     from ambopt.system import Gains, RotorSystem
@@ -218,8 +220,6 @@ def response(
     UnstableSystemError
         If a superposed mode is unstable (the response grows without bound).
     """
-    from ambopt.errors import UnstableSystemError
-
     n = system.n_dof
     g = system.gains(kp, kd)
     nb = system.n_bearings

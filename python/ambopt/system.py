@@ -2,52 +2,35 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ambopt import _core
-from ambopt.modal import check_count
+from ambopt.campbell import CampbellDiagram, campbell_diagram
+from ambopt.checks import RPM, check_speed, rpm_to_rad_s
+from ambopt.modal import Modes, rotor_modes
+from ambopt.reduction import H2Table, ModalModel, h2_table, modal_model
+from ambopt.sensitivity import (
+    EigenSensitivities,
+    GainScan,
+    continue_modes,
+    gain_scan,
+    sensitivities,
+)
 
 if TYPE_CHECKING:
-    from ambopt.campbell import CampbellDiagram
-    from ambopt.modal import Modes
     from ambopt.model import RotorModel
-    from ambopt.reduction import H2Table, ModalModel
-    from ambopt.sensitivity import EigenSensitivities, GainScan
 
 __all__ = ["Gains", "RotorSystem", "rpm_to_rad_s"]
 
 # Gains of one kind (kp or kd), one per bearing.
 Gains = Sequence[float] | np.ndarray
 
-
-RPM = math.pi / 30.0  # rad/s per rpm
-
 # Largest |kappa kp| [N/m] and |kappa kd| [N s/m] accepted: far above any AMB
 # (1e5..1e8 N/m), below where the bearing terms swamp the FE matrices.
 MAX_BEARING_COEFFICIENT = 1e14
-
-
-def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
-    """Convert a rotor speed from rpm to rad/s (scalar in, float out)."""
-    if np.ndim(speed_rpm) == 0:
-        return float(speed_rpm) * (math.pi / 30.0)
-    return np.asarray(speed_rpm, dtype=float) * (math.pi / 30.0)
-
-
-def _speed(speed_rpm: float, name: str = "speed") -> float:
-    if (
-        isinstance(speed_rpm, bool)
-        or np.iscomplexobj(speed_rpm)
-        or not isinstance(speed_rpm, (int, float, np.integer, np.floating))
-    ):
-        raise ValueError(f"{name} must be a real number [rpm], got {speed_rpm!r}")
-    if not math.isfinite(float(speed_rpm)):
-        raise ValueError(f"{name} must be finite [rpm], got {speed_rpm}")
-    return float(speed_rpm)
 
 
 class RotorSystem:
@@ -174,7 +157,7 @@ class RotorSystem:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains."""
         g = self.gains(kp, kd)
-        omega = _speed(speed_rpm) * RPM
+        omega = check_speed(speed_rpm) * RPM
         return self._core.M(), self._core.D(omega, g), self._core.K(g)
 
     def energy_stable(self, kp: Gains | None = None, kd: Gains | None = None) -> bool:
@@ -213,7 +196,7 @@ class RotorSystem:
             for m in range(2 * nb)
         ]
 
-    # --- modes ---
+    # --- modes, and what is computed from them (one-line delegates) ---
 
     def modes(
         self,
@@ -234,17 +217,7 @@ class RotorSystem:
             If a mode cannot be normalized (e.g. rigid-body modes of a rotor without
             bearings: use :meth:`eigenvalues` there).
         """
-        from ambopt.modal import Modes
-
-        speed = _speed(speed_rpm)
-        g = self.gains(kp, kd)
-        count = (
-            -1 if n_modes is None else check_count("n_modes", n_modes, 2 * self.n_dof)
-        )
-        values, vectors, whirl, number, _ = _core.rotor_modes(
-            self._core, speed * RPM, g, True, count
-        )
-        return Modes(speed, g, values, vectors, whirl, number)
+        return rotor_modes(self, speed_rpm, kp, kd, n_modes)
 
     def eigenvalues(
         self,
@@ -253,14 +226,7 @@ class RotorSystem:
         kd: Gains | None = None,
     ) -> Modes:
         """Like :meth:`modes` without eigenvectors (works for free rotors too)."""
-        from ambopt.modal import Modes
-
-        speed = _speed(speed_rpm)
-        g = self.gains(kp, kd)
-        values, _, whirl, number, _ = _core.rotor_modes(
-            self._core, speed * RPM, g, False
-        )
-        return Modes(speed, g, values, None, whirl, number)
+        return rotor_modes(self, speed_rpm, kp, kd, vectors=False)
 
     def campbell(
         self,
@@ -270,22 +236,7 @@ class RotorSystem:
         n_modes: int = 10,
     ) -> CampbellDiagram:
         """Damped frequencies of the lowest ``n_modes`` modes vs speed [rpm]."""
-        from ambopt.campbell import CampbellDiagram
-
-        speeds = np.asarray(speeds_rpm, dtype=float).reshape(-1)
-        if speeds.size == 0 or not np.all(np.isfinite(speeds)):
-            raise ValueError(
-                f"speeds_rpm must be a non-empty list of finite speeds, "
-                f"got {speeds_rpm!r}"
-            )
-        n_modes = check_count("n_modes", n_modes, 2 * self.n_dof)
-        g = self.gains(kp, kd)
-        values, whirl, number = _core.sweep_speeds(self._core, speeds * RPM, g)
-        return CampbellDiagram(
-            speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
-        )
-
-    # --- reduced modal model, sensitivities, continuation ---
+        return campbell_diagram(self, speeds_rpm, kp, kd, n_modes)
 
     def modal_model(
         self,
@@ -297,12 +248,7 @@ class RotorSystem:
     ) -> ModalModel:
         """Modal model (eq. 2-3), reduced to ``n_modes`` or below ``cutoff_hz``
         (eq. 2-5); all modes when neither is given."""
-        from ambopt.reduction import ModalModel
-
-        modes = self.modes(speed_rpm, kp, kd)
-        if n_modes is not None or cutoff_hz is not None:
-            modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
-        return ModalModel.from_modes(self, modes)
+        return modal_model(self, speed_rpm, kp, kd, n_modes, cutoff_hz)
 
     def h2_table(
         self,
@@ -313,12 +259,7 @@ class RotorSystem:
     ) -> H2Table:
         """H2 norm of the full model and of the reduction error for 2, 4, ...,
         ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
-        from ambopt.reduction import H2Table, pair_counts
-
-        total = 2 * self.n_dof
-        max_modes = check_count("max_modes", max_modes, total)
-        full = self.modal_model(speed_rpm, kp, kd)
-        return H2Table.compute(full, pair_counts(total, max_modes))
+        return h2_table(self, speed_rpm, kp, kd, max_modes)
 
     def sensitivities(
         self,
@@ -328,10 +269,7 @@ class RotorSystem:
         n_modes: int = 10,
     ) -> EigenSensitivities:
         """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
-        from ambopt.sensitivity import EigenSensitivities
-
-        modes = self.modes(speed_rpm, kp, kd).retained(n_modes=n_modes)
-        return EigenSensitivities.compute(self, modes)
+        return sensitivities(self, speed_rpm, kp, kd, n_modes)
 
     def continue_modes(
         self,
@@ -349,16 +287,7 @@ class RotorSystem:
         keep the values of ``modes``. With ``info`` also returns
         ``{"fallbacks", "substeps"}``.
         """
-        from ambopt.sensitivity import continue_modes
-
-        nb = self.n_bearings
-        speed = modes.speed_rpm if speed_rpm is None else _speed(speed_rpm)
-        g = self.gains(
-            modes.gains[:nb] if kp is None else kp,
-            modes.gains[nb:] if kd is None else kd,
-        )
-        out, stats = continue_modes(self, modes, speed, g)
-        return (out, stats) if info else out
+        return continue_modes(self, modes, speed_rpm, kp, kd, info)
 
     def gain_scan(
         self,
@@ -373,15 +302,4 @@ class RotorSystem:
 
         ``values`` default to the nominal gain x [0.5, 1.5] (41 points).
         """
-        from ambopt.sensitivity import gain_names, gain_scan
-
-        g = self.gains(kp, kd)
-        names = gain_names(self.n_bearings)
-        if gain not in names:
-            raise ValueError(f"gain must be one of {', '.join(names)}, got {gain!r}")
-        if values is None:
-            values = g[names.index(gain)] * np.linspace(0.5, 1.5, 41)
-        vals = np.asarray(values, dtype=float).reshape(-1)
-        if vals.size == 0 or not np.all(np.isfinite(vals)):
-            raise ValueError("values must be a non-empty list of finite gains")
-        return gain_scan(self, _speed(speed_rpm), g, label, gain, vals)
+        return gain_scan(self, label, gain, values, speed_rpm, kp, kd)

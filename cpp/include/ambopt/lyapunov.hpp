@@ -5,13 +5,6 @@
 
 namespace ambopt {
 
-// A has an eigenvalue with Re >= 0: the Lyapunov solution (a Gramian, an H2 norm,
-// a cost) does not exist. Becomes ambopt.UnstableSystemError (a ValueError).
-class UnstableError : public std::invalid_argument {
- public:
-  using std::invalid_argument::invalid_argument;
-};
-
 // Closed form for diagonal A = diag(lambda):
 //   X_ij = -Q_ij / (lambda_i + conj(lambda_j)).
 // Throws UnstableError naming the first eigenvalue with Re >= 0, NumericalError

@@ -39,7 +39,7 @@ struct TrackedModes {
   MatrixXcd vectors;       // u_k, normalized by eq. 2-13 (n x r)
   MatrixXcd dvalues;       // d lambda_k / d param_m (r x (n_gains + 1))
   MatrixXcd dvectors;      // d u_k / d param_m in column k (n_gains + 1) + m
-  VectorXi status;         // 0 ok, 1 not converged, 2 collision (see continue_modes)
+  VectorXi status;         // ModeStatus per mode (see continue_modes)
   VectorXi steps;          // substeps used per mode (track_modes)
   VectorXi iterations;     // Newton iterations per mode, all substeps
   bool with_speed = true;  // false: the d/dOmega column is NaN (not computed)
@@ -47,7 +47,7 @@ struct TrackedModes {
 
 // Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes
 // their sensitivities from the last Jacobian (refine.hpp: newton_pair). Modes whose
-// Newton iteration fails get status 1 and zero sensitivities. Without `with_speed`
+// Newton iteration fails get status not_converged and zero sensitivities. Without `with_speed`
 // the speed sensitivities are skipped (a descent at one speed), and the result can
 // be continued to new gains only; track_modes() keeps the choice.
 TrackedModes correct_modes(const Rotor& rotor, double omega,
@@ -60,7 +60,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
 // sensitivities (eq. 2-19 / 2-20, with the increments Delta k_m the paper means), a
 // Newton correction that also yields the sensitivities at the new point, and the
 // guard of continue_modes() with step halving (up to `max_halvings` times). Modes
-// that fail keep status 1 (or 2 for a collision) and their values from `from`;
+// that fail keep status not_converged (or collision) and their values from `from`;
 // callers fall back to a full solve for those.
 // Without `keep_speed` a continuation in the gains alone drops the speed
 // sensitivities (a descent at one speed needs none; one column less to solve).
@@ -74,14 +74,14 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
 // correction is small against the predicted change (|lambda - lambda_pred| <=
 // 0.25 |lambda_pred - lambda_old| + 1e-10 |lambda_old|); otherwise the step is
 // halved (up to `max_halvings` times). Modes that still fail, or that end on the
-// same eigenvalue as another mode (a jump to another branch), get status 1 (not
-// converged) or 2 (collision); status 0 is success. Callers fall back to a full
+// same eigenvalue as another mode (a jump to another branch), get ModeStatus
+// not_converged or collision; ok is success. Callers fall back to a full
 // solve for those.
 struct Continuation {
   VectorXcd values;
   MatrixXcd vectors;
-  VectorXi status;
-  VectorXi steps;  // substeps used per mode
+  VectorXi status;  // ModeStatus per mode
+  VectorXi steps;   // substeps used per mode
 };
 Continuation continue_modes(const Rotor& rotor, double omega0,
                             const Eigen::Ref<const VectorXd>& gains0,

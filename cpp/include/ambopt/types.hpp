@@ -26,6 +26,20 @@ class NumericalError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// A quantity that exists only for a stable system (a Lyapunov solution: a Gramian,
+// an H2 norm, a cost) was asked of an unstable one. Becomes
+// ambopt.UnstableSystemError (a ValueError) in Python.
+class UnstableError : public std::invalid_argument {
+ public:
+  using std::invalid_argument::invalid_argument;
+};
+
+// Outcome of one mode's Newton correction or continuation, stored per mode in
+// TrackedModes::status and Continuation::status (as int, for numpy); bound to
+// Python as ambopt._core.ModeStatus.
+enum class ModeStatus : int { ok = 0, not_converged = 1, collision = 2 };
+constexpr int code(ModeStatus s) { return static_cast<int>(s); }
+
 // Throws InvalidArgument("<name> must have shape (rows, cols), got (r, c)").
 void require_shape(const char* name, Index rows, Index cols, Index want_rows,
                    Index want_cols);

@@ -1,0 +1,152 @@
+"""Units and argument checks shared by the whole package (a leaf: numpy only).
+
+Every check returns the value converted (a float, an int, an array) or raises
+:class:`ValueError` with one line that names the parameter, the value and the
+allowed range. Speeds are in rpm at the API and in rad/s in the core.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "RPM",
+    "check_bearing",
+    "check_bool",
+    "check_choice",
+    "check_count",
+    "check_gain_vector",
+    "check_positive",
+    "check_real",
+    "check_speed",
+    "check_speeds",
+    "check_threads",
+    "rpm_to_rad_s",
+]
+
+RPM = math.pi / 30.0  # rad/s per rpm
+
+
+def rpm_to_rad_s(speed_rpm: float | np.ndarray) -> float | np.ndarray:
+    """Convert a rotor speed from rpm to rad/s (scalar in, float out)."""
+    if np.ndim(speed_rpm) == 0:
+        return float(speed_rpm) * RPM
+    return np.asarray(speed_rpm, dtype=float) * RPM
+
+
+def _is_integer(value: Any) -> bool:
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer))
+
+
+def check_real(name: str, value: Any, unit: str) -> float:
+    """A finite real number [unit]."""
+    if (
+        isinstance(value, bool)
+        or np.iscomplexobj(value)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+    ):
+        raise ValueError(f"{name} must be a real number [{unit}], got {value!r}")
+    if not math.isfinite(float(value)):
+        raise ValueError(f"{name} must be finite [{unit}], got {value}")
+    return float(value)
+
+
+def check_speed(value: Any, name: str = "speed_rpm") -> float:
+    """A rotor speed: a finite real number [rpm]."""
+    return check_real(name, value, "rpm")
+
+
+def check_speeds(
+    values: Sequence[float] | np.ndarray,
+    name: str = "speeds_rpm",
+    distinct: bool = False,
+) -> np.ndarray:
+    """A non-empty flat array of finite speeds [rpm]; with ``distinct`` no repeats."""
+    try:
+        speeds = np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        speeds = np.array([math.nan])
+    if speeds.size == 0 or not np.all(np.isfinite(speeds)):
+        raise ValueError(
+            f"{name} must be a non-empty list of finite speeds [rpm], got {values!r}"
+        )
+    if distinct and np.unique(speeds).size != speeds.size:
+        repeated = sorted({float(v) for v in speeds if np.sum(speeds == v) > 1})
+        raise ValueError(
+            f"{name} must not repeat a speed (a point is one speed and weight "
+            f"set), got {repeated} more than once"
+        )
+    return speeds
+
+
+def check_positive(name: str, value: Any) -> float:
+    """A finite number > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {v}")
+    return v
+
+
+def check_count(name: str, value: Any, high: int | None = None, low: int = 1) -> int:
+    """An integer in [low, high] (no upper bound if ``high`` is None)."""
+    if not _is_integer(value) or value < low or (high is not None and value > high):
+        allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name} must be an integer {allowed}, got {value!r}")
+    return int(value)
+
+
+def check_threads(value: Any) -> int:
+    """A thread count in [0, 1024], 0 meaning all cores."""
+    if not _is_integer(value) or not 0 <= value <= 1024:
+        raise ValueError(
+            f"threads must be an integer in [0, 1024] (0: all cores), got {value!r}"
+        )
+    return int(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
+def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """One of ``choices``."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def check_bearing(bearing: Any, n_bearings: int) -> int:
+    """A bearing number in [1, n_bearings]; returns its index (from 0)."""
+    if not _is_integer(bearing) or not 1 <= bearing <= n_bearings:
+        raise ValueError(
+            f"bearing must be an integer in [1, {n_bearings}], got {bearing!r}"
+        )
+    return int(bearing) - 1
+
+
+def check_gain_vector(x: Any, n_bearings: int) -> np.ndarray:
+    """A gain vector [kp1 .. kp_nb, kd1 .. kd_nb] as a flat float array."""
+    nb = n_bearings
+    try:
+        g = np.array(x, dtype=float)
+        if g.ndim != 1:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"gains must be a flat list of {2 * nb} numbers [kp1 .. kd{nb}], got {x!r}"
+        ) from None
+    if g.size != 2 * nb or not np.all(np.isfinite(g)):
+        raise ValueError(
+            f"gains must be {2 * nb} finite numbers [kp1 .. kd{nb}], got "
+            f"{[float(v) for v in g]}"
+        )
+    return g

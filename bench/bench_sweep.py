@@ -11,8 +11,8 @@ from concurrent.futures import ProcessPoolExecutor
 import ambopt
 import numpy as np
 import pytest
-from ambopt.weights import Weights
 from ambopt.sweep import sweep
+from ambopt.weights import Weights
 from bench_optimize import NumpyPaperMethod
 
 SPEEDS = np.linspace(0.0, 20000.0, 20)

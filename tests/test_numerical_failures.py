@@ -40,8 +40,8 @@ import numpy as np
 import pytest
 from ambopt import _core
 from ambopt.objective import PerformanceIndex
-from ambopt.weights import Weights
 from ambopt.optimize import optimize
+from ambopt.weights import Weights
 
 RPM = math.pi / 30
 KP = np.array([0.4, 0.4])

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 from ambopt.cli import main, weight_sets
-from ambopt.weights import Weights
 from ambopt.optimize import optimize
 from ambopt.sweep import columns, sweep
+from ambopt.weights import Weights
 
 SPEEDS = [0.0, 8000.0, 20000.0]
 SETS = [Weights.paper(), Weights.paper().scaled(t=10.0)]

@@ -1,10 +1,31 @@
 """Stubs of the compiled core (see cpp/bindings)."""
 
+import enum
+
 import numpy as np
 from numpy.typing import NDArray
 
 class NumericalError(RuntimeError): ...
 class UnstableSystemError(ValueError): ...
+
+class ModeStatus(enum.IntEnum):
+    """Outcome of a mode's Newton correction or continuation."""
+
+    ok = 0
+    not_converged = 1
+    collision = 2
+
+class ModalSolution:
+    @property
+    def values(self) -> NDArray[np.complex128]: ...
+    @property
+    def vectors(self) -> NDArray[np.complex128]: ...
+    @property
+    def whirl(self) -> NDArray[np.int32]: ...
+    @property
+    def number(self) -> NDArray[np.int32]: ...
+    @property
+    def max_real(self) -> float: ...
 
 class Rotor:
     def __init__(
@@ -78,13 +99,7 @@ def rotor_modes(
     gains: NDArray[np.float64],
     vectors: bool = True,
     max_modes: int = -1,
-) -> tuple[
-    NDArray[np.complex128],
-    NDArray[np.complex128],
-    NDArray[np.int32],
-    NDArray[np.int32],
-    float,
-]: ...
+) -> ModalSolution: ...
 def sweep_speeds(
     rotor: Rotor, omegas: NDArray[np.float64], gains: NDArray[np.float64]
 ) -> tuple[NDArray[np.complex128], NDArray[np.int32], NDArray[np.int32]]: ...
@@ -125,6 +140,19 @@ def eigenpair_sensitivities(
     U: NDArray[np.complex128],
     with_speed: bool = False,
 ) -> tuple[NDArray[np.complex128], list[NDArray[np.complex128]]]: ...
+
+class Continuation:
+    @property
+    def values(self) -> NDArray[np.complex128]: ...
+    @property
+    def vectors(self) -> NDArray[np.complex128]: ...
+    @property
+    def status(self) -> NDArray[np.int32]: ...
+    @property
+    def ok(self) -> NDArray[np.bool_]: ...
+    @property
+    def steps(self) -> NDArray[np.int32]: ...
+
 def continue_modes(
     rotor: Rotor,
     omega0: float,
@@ -134,9 +162,7 @@ def continue_modes(
     omega1: float,
     gains1: NDArray[np.float64],
     max_halvings: int = 4,
-) -> tuple[
-    NDArray[np.complex128], NDArray[np.complex128], NDArray[np.int32], NDArray[np.int32]
-]: ...
+) -> Continuation: ...
 def arnoldi_modes(
     rotor: Rotor, omega: float, gains: NDArray[np.float64], n_modes: int
 ) -> tuple[NDArray[np.complex128], NDArray[np.complex128], bool]: ...
@@ -156,6 +182,8 @@ class TrackedModes:
     def dvectors(self) -> NDArray[np.complex128]: ...
     @property
     def status(self) -> NDArray[np.int32]: ...
+    @property
+    def ok(self) -> NDArray[np.bool_]: ...
     @property
     def steps(self) -> NDArray[np.int32]: ...
     @property
@@ -179,6 +207,27 @@ def track_modes(
     max_halvings: int = 4,
     keep_speed: bool = True,
 ) -> TrackedModes: ...
+
+class CostValue:
+    @property
+    def J(self) -> float: ...
+    @property
+    def gradient(self) -> NDArray[np.float64]: ...
+    @property
+    def max_real(self) -> float: ...
+    @property
+    def unstable_mode(self) -> int: ...
+
+class BatchResult:
+    @property
+    def modes(self) -> TrackedModes: ...
+    @property
+    def cost(self) -> CostValue: ...
+    @property
+    def certified(self) -> bool: ...
+    @property
+    def error(self) -> str: ...
+
 def performance_index(
     rotor: Rotor,
     modes: TrackedModes,
@@ -188,7 +237,7 @@ def performance_index(
     kappa_in_control: bool = True,
     impulse_z0: bool = True,
     gradient: bool = True,
-) -> tuple[float, NDArray[np.float64], float, int]: ...
+) -> CostValue: ...
 def evaluate_batch(
     rotor: Rotor,
     starts: list[TrackedModes],
@@ -200,4 +249,4 @@ def evaluate_batch(
     kappa_in_control: bool = True,
     impulse_z0: bool = True,
     threads: int = 0,
-) -> list[tuple[TrackedModes, float, NDArray[np.float64], float, int, bool, str]]: ...
+) -> list[BatchResult]: ...

@@ -136,6 +136,13 @@ def check_bearing(bearing: Any, n_bearings: int) -> int:
 def check_gain_vector(x: Any, n_bearings: int) -> np.ndarray:
     """A gain vector [kp1 .. kp_nb, kd1 .. kd_nb] as a flat float array."""
     nb = n_bearings
+    if (
+        isinstance(x, np.ndarray)
+        and x.dtype == np.float64
+        and x.shape == (2 * nb,)
+        and np.isfinite(x).all()
+    ):
+        return x.copy()  # the common case, fast (a descent's own trial points)
     try:
         g = np.array(x, dtype=float)
         if g.ndim != 1:

@@ -34,6 +34,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from ambopt.checks import check_count
 from ambopt.errors import NumericalError
 from ambopt.model import builtin_models, load_model
 from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS
@@ -94,6 +95,7 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default="ambopt-paper", metavar="DIR",
         help="output folder (default: ambopt-paper)",
     )  # fmt: skip
+    rp.set_defaults(handler=_reproduce)
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
@@ -117,7 +119,15 @@ def _parser() -> argparse.ArgumentParser:
         )
         sp.add_argument("--json", action="store_true", help="print JSON")
 
+    def method_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--method", choices=METHODS, default="paper",
+            help="paper: the paper's steepest descent (default); armijo: with the "
+            "stability-safe line search; lbfgsb: scipy's L-BFGS-B with gain bounds",
+        )  # fmt: skip
+
     m = sub.add_parser("modes", help="complex modes at one speed")
+    m.set_defaults(handler=_modes)
     common(m)
     m.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
     m.add_argument(
@@ -128,6 +138,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     c = sub.add_parser("campbell", help="Campbell diagram over a speed range")
+    c.set_defaults(handler=_campbell)
     common(c)
     c.add_argument(
         "--speeds",
@@ -139,6 +150,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--plot", metavar="FILE.png", help="write the diagram as PNG")
 
     r = sub.add_parser("reduce", help="H2 model reduction error vs retained modes")
+    r.set_defaults(handler=_reduce)
     common(r)
     r.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
     r.add_argument(
@@ -151,6 +163,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", metavar="FILE.png", help="write the Fig. 3 plot as PNG")
 
     s = sub.add_parser("sensitivity", help="eigenvalue sensitivities to the gains")
+    s.set_defaults(handler=_sensitivity)
     common(s)
     s.add_argument("--speed", type=float, default=0.0, help="rotor speed [rpm]")
     s.add_argument(
@@ -160,6 +173,7 @@ def _parser() -> argparse.ArgumentParser:
     w = sub.add_parser(
         "sweep", help="gain schedule: the paper's descent at many speeds x weight sets"
     )
+    w.set_defaults(handler=_sweep)
     common(w)
     w.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
                    help="speed range [rpm], e.g. 0:20000:21")  # fmt: skip
@@ -174,11 +188,7 @@ def _parser() -> argparse.ArgumentParser:
         "(repeat for a grid), e.g. --scale T:0.1,1,10",
     )  # fmt: skip
     w.add_argument("--modes", type=int, default=10, help="retained modes (default 10)")
-    w.add_argument(
-        "--method", choices=("paper", "armijo", "lbfgsb"), default="paper",
-        help="paper: the paper's steepest descent (default); armijo: with the "
-        "stability-safe line search; lbfgsb: scipy's L-BFGS-B with gain bounds",
-    )  # fmt: skip
+    method_arg(w)
     w.add_argument("--threads", type=int, default=0,
                    help="C++ threads (default 0: all cores)")  # fmt: skip
     w.add_argument("--max-iter", type=int, default=1000, help="most iterations")
@@ -200,15 +210,10 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
 
     o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
+    o.set_defaults(handler=_optimize)
     common(o)
     o.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
-    o.add_argument(
-        "--method",
-        choices=METHODS,
-        default="paper",
-        help="paper: the paper's steepest descent (default); armijo: with a "
-        "stability-safe line search; lbfgsb: scipy L-BFGS-B with gain bounds",
-    )
+    method_arg(o)
     o.add_argument(
         "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
     )
@@ -242,46 +247,48 @@ def _check_png(path: str | None) -> None:
         raise ValueError(f"--plot must name a .png file, got '{path}'")
 
 
-def _run(args: argparse.Namespace) -> None:
-    if args.command == "reproduce":
-        if not args.out:
-            raise ValueError("--out must name a folder")
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            raise ValueError(
-                "reproduce draws figures and needs matplotlib: "
-                "pip install 'ambopt[plot]'"
-            ) from None
-        reproduce(args.out)
-        return
-    system = load_model(args.model).assemble()
-    if args.command == "optimize":
-        _optimize(system, args)
-        return
-    if args.command == "sweep":
-        _sweep(system, args)
-        return
-    _check_png(getattr(args, "plot", None))
-    if args.command == "reduce":
-        _reduce(system, args)
-        return
-    if args.command == "sensitivity":
-        sens = system.sensitivities(args.speed, args.kp, args.kd, n_modes=args.modes)
-        print(json.dumps(sens.to_dict(), indent=2) if args.json else sens.table())
-        return
-    if args.command == "modes":
-        n_modes = args.modes
-        if n_modes is not None and not 1 <= n_modes <= 2 * system.n_dof:
-            raise ValueError(
-                f"--modes must be in [1, {2 * system.n_dof}], got {n_modes}"
-            )
-        modes = system.modes(args.speed, args.kp, args.kd)
-        if args.json:
-            print(json.dumps(modes.to_dict(n_modes), indent=2))
-        else:
-            print(modes.table(n_modes or 10))
-        return
+def _system(args: argparse.Namespace) -> RotorSystem:
+    return load_model(args.model).assemble()
+
+
+def _modes_arg(system: RotorSystem, n_modes: int) -> int:
+    return check_count("--modes", n_modes, 2 * system.n_dof)
+
+
+# --- one handler per sub-command (set as the sub-parser's default "handler") ---
+
+
+def _reproduce(args: argparse.Namespace) -> None:
+    if not args.out:
+        raise ValueError("--out must name a folder")
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            "reproduce draws figures and needs matplotlib: pip install 'ambopt[plot]'"
+        ) from None
+    reproduce(args.out)
+
+
+def _modes(args: argparse.Namespace) -> None:
+    system = _system(args)
+    n_modes = None if args.modes is None else _modes_arg(system, args.modes)
+    modes = system.modes(args.speed, args.kp, args.kd)
+    if args.json:
+        print(json.dumps(modes.to_dict(n_modes), indent=2))
+    else:
+        print(modes.table(n_modes or 10))
+
+
+def _sensitivity(args: argparse.Namespace) -> None:
+    system = _system(args)
+    sens = system.sensitivities(args.speed, args.kp, args.kd, n_modes=args.modes)
+    print(json.dumps(sens.to_dict(), indent=2) if args.json else sens.table())
+
+
+def _campbell(args: argparse.Namespace) -> None:
+    system = _system(args)
+    _check_png(args.plot)
     speeds = parse_speed_range(args.speeds)
     diagram = system.campbell(speeds, args.kp, args.kd, n_modes=args.modes)
     if args.plot:
@@ -291,28 +298,26 @@ def _run(args: argparse.Namespace) -> None:
         if args.plot:
             out["plot"] = args.plot
         print(json.dumps(out, indent=2))
-    else:
-        print(
-            f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
-            f"{speeds[0]:g}..{speeds[-1]:g} rpm, {args.modes} modes"
-        )
-        crit = diagram.critical_speeds()
-        for lab, values in crit.items():
-            print(
-                f"  {lab} crosses 1x at "
-                + ", ".join(f"{v:.0f}" for v in values)
-                + " rpm"
-            )
-        if not crit:
-            print("  no mode crosses the 1x line in this range")
-        if args.plot:
-            print(f"wrote {args.plot}")
+        return
+    print(
+        f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
+        f"{speeds[0]:g}..{speeds[-1]:g} rpm, {args.modes} modes"
+    )
+    crit = diagram.critical_speeds()
+    for lab, values in crit.items():
+        speeds_text = ", ".join(f"{v:.0f}" for v in values)
+        print(f"  {lab} crosses 1x at {speeds_text} rpm")
+    if not crit:
+        print("  no mode crosses the 1x line in this range")
+    if args.plot:
+        print(f"wrote {args.plot}")
 
 
-def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
+def _reduce(args: argparse.Namespace) -> None:
+    system = _system(args)
+    _check_png(args.plot)
+    _modes_arg(system, args.modes)
     total = 2 * system.n_dof
-    if not 1 <= args.modes <= total:
-        raise ValueError(f"--modes must be in [1, {total}], got {args.modes}")
     table = system.h2_table(
         args.speed, args.kp, args.kd, max_modes=min(total, max(20, 2 * args.modes))
     )
@@ -346,7 +351,8 @@ def _reduce(system: RotorSystem, args: argparse.Namespace) -> None:
         print(f"wrote {args.plot}")
 
 
-def _optimize(system: RotorSystem, args: argparse.Namespace) -> None:
+def _optimize(args: argparse.Namespace) -> None:
+    system = _system(args)
     weights = Weights.load(args.weights) if args.weights else None
     if args.plot:
         Path(args.plot).mkdir(parents=True, exist_ok=True)  # fail before the work
@@ -397,7 +403,8 @@ def weight_sets(base: Weights, scales: Sequence[str]) -> list[Weights]:
     ]
 
 
-def _sweep(system: RotorSystem, args: argparse.Namespace) -> None:
+def _sweep(args: argparse.Namespace) -> None:
+    system = _system(args)
     speeds = parse_speed_range(args.speeds)
     bases = Weights.load_sets(args.weights) if args.weights else [Weights.paper()]
     sets = [w for base in bases for w in weight_sets(base, args.scale)]
@@ -491,7 +498,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     )
     try:
-        _run(args)
+        args.handler(args)
     except ValueError as exc:
         print(f"ambopt: error: {exc}", file=sys.stderr)
         return 2

@@ -26,6 +26,7 @@ Conventions (the paper is ambiguous; these are the defaults):
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -35,7 +36,7 @@ import numpy as np
 from ambopt import _core
 from ambopt.checks import RPM, check_choice, check_count, check_gain_vector, check_speed
 from ambopt.errors import NumericalError, UnstableSystemError
-from ambopt.modal import Modes, mode_labels, take_nearest
+from ambopt.modal import Modes, mode_labels, rotor_modes, take_nearest
 from ambopt.weights import Weights, check_weights
 
 if TYPE_CHECKING:
@@ -51,10 +52,11 @@ __all__ = [
 ]
 
 CONTROL_CONVENTIONS = ("kappa", "printed")
+MAX_ANCHORS = 16  # stable points kept to continue from (and evaluations cached)
 Z0_CONVENTIONS = ("impulse", "identity")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Evaluation:
     """J and its gradient at one set of gains.
 
@@ -182,8 +184,9 @@ class PerformanceIndex:
         # Stable points whose modes new evaluations continue from (the nearest one),
         # with their gains scaled by the start's.
         self._anchors: list[Any] = [self._start]
-        self._anchor_gains: list[np.ndarray] = [start / self._scale]
-        self._cache: dict[bytes, Evaluation] = {}  # recent evaluations by gains
+        self._anchor_gains = np.empty((MAX_ANCHORS, start.size))  # rows in use:
+        self._anchor_gains[0] = start / self._scale  # one per anchor
+        self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()  # recent, by gains
 
     # --- evaluation ---
 
@@ -206,14 +209,17 @@ class PerformanceIndex:
         """The evaluation at g from its row of ``_core.evaluate_batch``; where the
         batch could not decide (the continuation failed, the full model is not
         certified, the core raised), the careful serial path."""
-        if row.error or not row.certified or math.isnan(row.cost.J):
+        if row.error:
             return self._evaluate_carefully(g)
+        if not row.certified or math.isnan(row.cost.J):
+            return self._evaluate_carefully(g, row.modes)
         return self._record(g, row.modes, row.cost)
 
-    def _evaluate_carefully(self, g: np.ndarray) -> Evaluation:
+    def _evaluate_carefully(self, g: np.ndarray, tracked: Any = None) -> Evaluation:
         """The full model's stability first (a dense solve where the energy
-        certificate does not apply), then the continuation with a full-solve
-        fallback for the modes that fail, then J."""
+        certificate does not apply), then the continuation with a fresh-solve
+        fallback for the modes that fail, then J. ``tracked``: the continuation
+        to g already made (by the batch)."""
         unstable_full, max_real_full = self._full_model_unstable(g)
         if unstable_full:
             ev = Evaluation(
@@ -221,7 +227,7 @@ class PerformanceIndex:
             )
             self._remember(ev)
             return ev
-        tracked = self._track(g)
+        tracked = self._track(g, tracked)
         cost = _core.performance_index(
             self.system._core,
             tracked,
@@ -241,11 +247,13 @@ class PerformanceIndex:
         gradient: np.ndarray | None = None
         reason = ""
         if math.isfinite(cost.J):
-            if len(self._anchors) >= 16:
-                del self._anchors[1]  # keep the start
-                del self._anchor_gains[1]
+            n = len(self._anchors)
+            if n == MAX_ANCHORS:  # drop the oldest but the start
+                del self._anchors[1]
+                self._anchor_gains[1:-1] = self._anchor_gains[2:]
+                n -= 1
             self._anchors.append(tracked)
-            self._anchor_gains.append(g / self._scale)
+            self._anchor_gains[n] = g / self._scale
             gradient = np.asarray(cost.gradient)
         else:
             whirl, number, _ = _core.label_modes(tracked.values)
@@ -264,8 +272,8 @@ class PerformanceIndex:
         return ev
 
     def _remember(self, ev: Evaluation) -> None:
-        if len(self._cache) >= 16:
-            self._cache.pop(next(iter(self._cache)))
+        if len(self._cache) >= MAX_ANCHORS:
+            self._cache.popitem(last=False)
         self._cache[ev.gains.tobytes()] = ev
 
     def _full_model_unstable(self, g: np.ndarray) -> tuple[str, float]:
@@ -293,21 +301,26 @@ class PerformanceIndex:
 
     def _anchor_for(self, g: np.ndarray) -> Any:
         """The stable point nearest to g (in gains relative to the start's)."""
-        dist = np.sum((np.array(self._anchor_gains) - g / self._scale) ** 2, axis=1)
-        return self._anchors[int(np.argmin(dist))]
+        n = len(self._anchors)
+        if n == 1:
+            return self._anchors[0]
+        d = self._anchor_gains[:n] - g / self._scale
+        return self._anchors[int((d * d).sum(axis=1).argmin())]
 
-    def _track(self, g: np.ndarray) -> Any:
+    def _track(self, g: np.ndarray, tracked: Any = None) -> Any:
         """Retained eigenpairs at gains g, continued from the nearest stable point;
-        modes whose continuation fails take the nearest eigenpairs of a full
-        solve."""
+        modes whose continuation fails take the nearest eigenpairs of a fresh solve
+        of the lowest 2 n_modes modes (Krylov where they are few, so it scales)."""
         core = self.system._core
         anchor = self._anchor_for(g)
-        tracked = _core.track_modes(core, anchor, self._omega, g)
+        if tracked is None:
+            tracked = _core.track_modes(core, anchor, self._omega, g)
         ok = np.asarray(tracked.ok)
         if ok.all():
             return tracked
         nb = self.system.n_bearings
-        full = self.system.modes(self.speed_rpm, g[:nb], g[nb:])  # all modes
+        count = min(2 * self.n_modes, 2 * self.system.n_dof)
+        full = rotor_modes(self.system, self.speed_rpm, g[:nb], g[nb:], count)
         self.n_full_solves += 1
         assert full.vectors is not None
         delta = g - np.asarray(anchor.gains)

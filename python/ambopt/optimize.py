@@ -234,8 +234,8 @@ def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
     return {
         "iteration": i,
         "J": float(ev.J),
-        "kp": [float(x) for x in ev.gains[:nb]],
-        "kd": [float(x) for x in ev.gains[nb:]],
+        "kp": ev.gains[:nb].tolist(),
+        "kd": ev.gains[nb:].tolist(),
     }
 
 

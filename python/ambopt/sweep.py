@@ -39,7 +39,7 @@ from ambopt.checks import RPM, check_bool, check_count, check_speeds, check_thre
 from ambopt.descent import one_blas_thread
 from ambopt.lockstep import drive
 from ambopt.model import RotorModel
-from ambopt.objective import tracked_are_lowest
+from ambopt.objective import MAX_ANCHORS, tracked_are_lowest
 from ambopt.optimize import Optimization, Settings
 from ambopt.plot import plot_schedule
 from ambopt.weights import Weights, check_weights
@@ -49,7 +49,10 @@ if TYPE_CHECKING:
 
 __all__ = ["GainSchedule", "columns", "sweep"]
 
-MAX_LIVE = 64  # points descending at once (bounds memory and L-BFGS-B threads)
+# Points descending at once: as many as fit in LIVE_MEMORY (each keeps up to
+# MAX_ANCHORS eigenpair sets with their sensitivities), from 8 to 256; for L-BFGS-B
+# at most 64 (a thread each).
+LIVE_MEMORY = 256 * 2**20  # bytes
 
 Point = tuple[int, float]  # (weight set, speed [rpm])
 # Each point's start: its gains and the retained modes there (_core.TrackedModes).
@@ -299,7 +302,14 @@ class _Sweep:
         )
         lbfgsb = self.settings.method == "lbfgsb"
         with one_blas_thread() if lbfgsb else nullcontext():  # once for all threads
-            drive(runs, self._finished, self.threads, MAX_LIVE)
+            drive(runs, self._finished, self.threads, self._max_live())
+
+    def _max_live(self) -> int:
+        s = self.system
+        per_run = MAX_ANCHORS * s.n_dof * self.settings.n_modes * (s.n_bearings + 1)
+        per_run *= 2 * 16  # complex vectors and their sensitivities [bytes]
+        live = min(256, max(8, LIVE_MEMORY // per_run))
+        return min(live, 64) if self.settings.method == "lbfgsb" else live
 
     def _finished(self, run: Optimization) -> None:
         w, speed = run.tag

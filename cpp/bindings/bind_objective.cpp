@@ -5,11 +5,13 @@
 using namespace ambopt;
 
 void bind_objective(py::module_& m) {
-  py::enum_<ModeStatus>(m, "ModeStatus",
-                        "Outcome of a mode's Newton correction or continuation")
+  // A Python enum.IntEnum, so that it compares with the int status arrays.
+  py::native_enum<ModeStatus>(m, "ModeStatus", "enum.IntEnum",
+                              "Outcome of a mode's Newton correction or continuation")
       .value("ok", ModeStatus::ok)
       .value("not_converged", ModeStatus::not_converged)
-      .value("collision", ModeStatus::collision, "ended on another mode's eigenvalue");
+      .value("collision", ModeStatus::collision, "ended on another mode's eigenvalue")
+      .finalize();
   py::class_<TrackedModes>(m, "TrackedModes",
                            "Retained eigenpairs with their sensitivities at one point "
                            "(parameters: the gains, then Omega [rad/s])")

@@ -4,6 +4,7 @@
 
 #include <pybind11/complex.h>
 #include <pybind11/eigen.h>
+#include <pybind11/native_enum.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 

@@ -260,3 +260,29 @@ def test_dense_eigen_solve_has_a_size_limit():
 def test_to_dict_rejects_a_negative_count(flywheel_system):
     with pytest.raises(ValueError, match="n_modes must be an integer >= 1"):
         flywheel_system.modes(0.0).to_dict(-3)
+
+
+@pytest.mark.parametrize(
+    ("check", "args", "names"),
+    [
+        ("check_speed", (math.nan,), ["speed_rpm", "nan", "finite"]),
+        ("check_speed", ("fast",), ["speed_rpm", "'fast'", "real number"]),
+        ("check_speeds", ([],), ["speeds_rpm", "non-empty"]),
+        ("check_positive", ("alpha_p", -1.0), ["alpha_p", "-1.0", "> 0"]),
+        ("check_count", ("max_iter", 0, 10), ["max_iter", "0", "[1, 10]"]),
+        ("check_count", ("n_modes", True), ["n_modes", "True", ">= 1"]),
+        ("check_threads", (-1,), ["threads", "-1", "[0, 1024]"]),
+        ("check_choice", ("method", "newton", ("paper",)), ["method", "newton", "paper"]),
+        ("check_bearing", (3, 2), ["bearing", "3", "[1, 2]"]),
+        ("check_gain_vector", ([0.4, 0.4, 1e-3], 2), ["gains", "4", "0.001"]),
+    ],
+)
+def test_every_check_names_the_parameter_the_value_and_the_range(check, args, names):
+    from ambopt import checks
+
+    with pytest.raises(ValueError) as info:
+        getattr(checks, check)(*args)
+    message = str(info.value)
+    assert "\n" not in message
+    for name in names:
+        assert name in message

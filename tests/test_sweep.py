@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 
 import numpy as np
 import pytest
@@ -124,6 +125,8 @@ def test_cli_sweep(capsys, tmp_path):
         ({"threads": 1.5}, "threads"),
         ({"weights": ["paper"]}, "weights"),
         ({"max_iter": 0}, "max_iter"),
+        ({"alpha": 0.7}, r"unknown option 'alpha'.*alpha_p"),
+        ({"n_modes": 0}, r"n_modes must be an integer in \[1, 88\]"),
         ({"kp": [0.2, 0.4]}, None),  # unstable start: a row that says so
     ],
 )
@@ -184,11 +187,13 @@ def test_lbfgsb_sweep_equals_single_lbfgsb_optimizations(flywheel_system, tmp_pa
     assert one.rows == schedule.rows  # bit for bit
     ckpt = tmp_path / "lbfgsb.jsonl"
 
+    threads_before = threading.active_count()
     with pytest.raises(KeyboardInterrupt):
         sweep(
             flywheel_system, speeds, sets, method="lbfgsb", checkpoint=ckpt,
             progress=stop_after(1),
         )  # fmt: skip
+    assert threading.active_count() == threads_before  # every scipy thread ended
     assert len(ckpt.read_text().splitlines()) == 1
     resumed = sweep(
         flywheel_system, speeds, sets, method="lbfgsb", checkpoint=ckpt, resume=True

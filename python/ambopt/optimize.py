@@ -196,6 +196,12 @@ class Settings(NamedTuple):
     def checked(cls, system: RotorSystem, **values: Any) -> Settings:
         """Settings from keyword values (defaults for the rest), every one checked
         against its range, without an eigen-solve."""
+        unknown = sorted(set(values) - set(cls._fields))
+        if unknown:
+            raise ValueError(
+                f"unknown option {unknown[0]!r}; the options are "
+                f"{', '.join(cls._fields)}"
+            )
         s = cls(**values)
         return cls(
             method=check_choice("method", s.method, METHODS),

@@ -164,15 +164,6 @@ def sweep(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
-    n_modes: int = 10,
-    control: str = "kappa",
-    z0: str = "impulse",
-    method: str = "paper",
-    alpha_p: float = 0.7,
-    alpha_d: float = 5e-6,
-    eps_r: float = 1e-3,
-    tol: float = 1e-10,
-    max_iter: int = 1000,
     threads: int = 0,
     checkpoint: str | Path | None = None,
     resume: bool = False,
@@ -180,6 +171,7 @@ def sweep(
     client: Any = None,
     chunk_size: int | None = None,
     warm_start: bool = False,
+    **options: Any,
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
 
@@ -187,7 +179,11 @@ def sweep(
     the same direction with the stability-safe backtracking line search; "lbfgsb":
     scipy's L-BFGS-B within the default gain bounds) from the start gains ``kp``,
     ``kd`` (default: the model's), with the same stopping rules as
-    :func:`ambopt.optimize.optimize` and the same result at each point. A point
+    :func:`ambopt.optimize.optimize` and the same result at each point.
+    ``options`` are the method keywords of :func:`~ambopt.optimize.optimize`,
+    with its defaults: ``method``, ``n_modes``, ``control``, ``z0``,
+    ``alpha_p``, ``alpha_d``, ``eps_r``, ``tol``, ``max_iter``
+    (:class:`~ambopt.optimize.Settings`). A point
     whose start is unstable, or where a solve fails (NumericalError), is a row with
     ``converged`` False and the reason; the others go on.
     ``threads`` C++ threads evaluate the points of each iteration (0: all cores);
@@ -211,10 +207,7 @@ def sweep(
     if not isinstance(weights, Sequence) or not weights:
         raise ValueError("weights must be a Weights or a non-empty list of Weights")
     sets = [check_weights(w, system.n_bearings) for w in weights]
-    settings = Settings.checked(
-        system, method=method, n_modes=n_modes, control=control, z0=z0,
-        alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r, tol=tol, max_iter=max_iter,
-    )  # fmt: skip
+    settings = Settings.checked(system, **options)
     threads = check_threads(threads)
     if check_bool("warm_start", warm_start) and client is not None:
         raise ValueError(

@@ -56,7 +56,9 @@ def test_paper_step_ends_at_the_last_stable_iterate_when_a_step_leaves():
     step = PaperStep(quadratic(X0), np.full(4, 0.6), 1e-6, 1000, lambda i, ev: None)
     drive(step, lambda x: quadratic(x, unstable_beyond=3.0))
     # steps of 0.6 on the eigenvalue 4 diverge: |1 - 2.4| > 1
-    assert not step.converged and "left the stable region (unstable here)" in step.reason
+    assert (
+        not step.converged and "left the stable region (unstable here)" in step.reason
+    )
     assert np.linalg.norm(step.best.gains) <= 3.0
 
 
@@ -76,7 +78,7 @@ def test_armijo_step_decreases_sufficiently_and_converges_to_the_minimum():
     J = [quadratic(X0).J] + [ev.J for ev in accepted]
     assert all(b < a for a, b in zip(J, J[1:]))  # monotone
     np.testing.assert_allclose(step.best.gains, 0.0, atol=1e-6)
-    assert step.best.J == pytest.approx(1.0, rel=1e-12)
+    assert pytest.approx(1.0, rel=1e-12) == step.best.J
 
 
 def test_armijo_step_gives_up_after_60_halvings():

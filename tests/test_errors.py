@@ -272,7 +272,11 @@ def test_to_dict_rejects_a_negative_count(flywheel_system):
         ("check_count", ("max_iter", 0, 10), ["max_iter", "0", "[1, 10]"]),
         ("check_count", ("n_modes", True), ["n_modes", "True", ">= 1"]),
         ("check_threads", (-1,), ["threads", "-1", "[0, 1024]"]),
-        ("check_choice", ("method", "newton", ("paper",)), ["method", "newton", "paper"]),
+        (
+            "check_choice",
+            ("method", "newton", ("paper",)),
+            ["method", "newton", "paper"],
+        ),
         ("check_bearing", (3, 2), ["bearing", "3", "[1, 2]"]),
         ("check_gain_vector", ([0.4, 0.4, 1e-3], 2), ["gains", "4", "0.001"]),
     ],
@@ -280,7 +284,7 @@ def test_to_dict_rejects_a_negative_count(flywheel_system):
 def test_every_check_names_the_parameter_the_value_and_the_range(check, args, names):
     from ambopt import checks
 
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(ValueError, match=re.escape(names[0])) as info:
         getattr(checks, check)(*args)
     message = str(info.value)
     assert "\n" not in message

@@ -122,3 +122,36 @@ def test_lbfgsb_step_close_ends_its_thread_and_errors_reach_the_driver():
     with pytest.raises(KeyboardInterrupt):
         drive(step)
     assert threading.active_count() == before
+
+
+def test_an_interrupt_while_the_lbfgsb_stepper_starts_leaves_no_thread(monkeypatch):
+    """A KeyboardInterrupt while the constructor waits for scipy's first ask (the
+    driver does not hold the stepper yet) stops its thread and unpins BLAS
+    (found by an independent review)."""
+    import signal
+    import time
+
+    from ambopt import descent
+
+    real = LbfgsbStep._minimize
+
+    def slow(self):
+        time.sleep(0.3)
+        real(self)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(LbfgsbStep, "_minimize", slow)
+    bounds = np.column_stack([X0 - 3.0, X0 + 3.0])
+    before = threading.active_count()
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.1)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            LbfgsbStep(quadratic(X0), bounds, 1e-12, 200, lambda i, ev: None)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert threading.active_count() == before
+    assert descent._ONE_BLAS_THREAD._holders == 0

@@ -249,3 +249,14 @@ def test_absurd_gains_are_bad_input(capsys):
     code = main(["optimize", "flywheel", "--speed", "5000", "--kp", "1e300", "0.4"])
     err = capsys.readouterr().err
     assert code == 2 and "allowed range" in err
+
+
+def test_trial_gains_beyond_the_solvers_range_are_an_unstable_point(flywheel_system):
+    """A step of the paper's method to gains the solvers cannot resolve (|kappa kp|
+    > 1e14) ends the run like a step into instability, instead of a ValueError about
+    a value the user never gave (found by an independent review)."""
+    r = optimize(flywheel_system, 5000.0, alpha_p=1e20)
+    assert not r.converged and "left the stable region" in r.reason
+    assert "allowed range" in r.reason
+    r = optimize(flywheel_system, 5000.0, method="armijo", alpha_p=1e12, max_iter=3)
+    assert r.J < r.J_start  # backtracked to a decrease

@@ -59,13 +59,14 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(
     with pytest.raises(KeyboardInterrupt):
         sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after(2))
     saved = [json.loads(x) for x in ckpt.read_text().splitlines()]
-    assert len(saved) == 2  # the finished points survived the interruption
+    # every point finished by the interrupt survived it (those of its round too)
+    assert 2 <= len(saved) < len(schedule.rows)
     seen = []
     resumed = sweep(
         flywheel_system, SPEEDS, SETS, checkpoint=ckpt, resume=True,
         progress=lambda f, t: seen.append(f),
     )  # fmt: skip
-    assert seen[0] == 2  # resumed from the checkpoint, not recomputed
+    assert seen[0] == len(saved)  # resumed from the checkpoint, not recomputed
     assert resumed.rows == schedule.rows
     assert len(ckpt.read_text().splitlines()) == len(schedule.rows)
 
@@ -267,7 +268,7 @@ def test_an_interrupted_warm_sweep_resumes_to_the_same_table(flywheel_system, tm
             flywheel_system, speeds, SETS, warm_start=True, checkpoint=ckpt,
             progress=stop_after(3),
         )  # fmt: skip
-    assert len(ckpt.read_text().splitlines()) == 3
+    assert 3 <= len(ckpt.read_text().splitlines()) < len(whole.rows)
     resumed = sweep(
         flywheel_system, speeds, SETS, warm_start=True, checkpoint=ckpt, resume=True
     )

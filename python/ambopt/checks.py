@@ -17,6 +17,7 @@ __all__ = [
     "RPM",
     "check_bearing",
     "check_bool",
+    "check_callable",
     "check_choice",
     "check_count",
     "check_gain_vector",
@@ -85,6 +86,8 @@ def check_speeds(
 
 def check_positive(name: str, value: Any) -> float:
     """A finite number > 0."""
+    if isinstance(value, (bool, str, bytes)):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -111,10 +114,17 @@ def check_threads(value: Any) -> int:
     return int(value)
 
 
-def check_bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
+def check_callable(name: str, value: Any) -> Any:
+    """None or a callable."""
+    if value is not None and not callable(value):
+        raise ValueError(f"{name} must be a function or None, got {value!r}")
     return value
+
+
+def check_bool(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:

@@ -18,6 +18,7 @@ many, their trial points evaluated together in one batched call of the core
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -144,6 +145,9 @@ class ArmijoStep(_Finish):
         self._i += 1
         self._d = -self._scale * ev.gradient
         self._slope = float(ev.gradient @ self._d)
+        if not math.isfinite(self._slope):
+            self._finish(ev, self._i - 1, False, "the gradient is not finite")
+            return
         if not self._slope < 0:
             self._finish(ev, self._i - 1, True, "the gradient vanishes")
             return
@@ -219,7 +223,11 @@ class LbfgsbStep(_Finish):
         self._thread_turn = threading.Event()  # an answer (or the stop) is there
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
-        self._wait_for_thread()
+        try:
+            self._wait_for_thread()
+        except BaseException:  # an interrupt before the driver holds this stepper
+            self.close()
+            raise
 
     def ask(self) -> np.ndarray:
         assert self._ask is not None

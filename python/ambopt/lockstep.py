@@ -70,10 +70,18 @@ def drive(
                 list(pool.map(lambda r: r.check(), checking))
             elif checking:
                 checking[0].check()
+            # every finished run is handed over, also when on_done raises for one
+            # (an interrupt from a progress callback): then the first error
+            first: BaseException | None = None
             for run in [r for r in live if r.state == "done"]:
                 live.remove(run)
-                if on_done is not None:
-                    on_done(run)
+                try:
+                    if on_done is not None:
+                        on_done(run)
+                except BaseException as error:
+                    first = first or error
+            if first is not None:
+                raise first
     finally:
         for run in live:
             run.close()

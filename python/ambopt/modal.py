@@ -229,7 +229,11 @@ def rotor_modes(
     g = system.gains(kp, kd)
     count = -1 if n_modes is None else check_count("n_modes", n_modes, 2 * system.n_dof)
     s = _core.rotor_modes(system._core, speed * RPM, g, vectors, count)
-    return Modes(speed, g, s.values, s.vectors if vectors else None, s.whirl, s.number)
+    # copies: the caller may change them (the core's arrays are read-only views)
+    return Modes(
+        speed, g, np.array(s.values), np.array(s.vectors) if vectors else None,
+        np.array(s.whirl), np.array(s.number),
+    )  # fmt: skip
 
 
 def take_nearest(

@@ -170,6 +170,10 @@ class PerformanceIndex:
                 solution.vectors,
                 False,
             )
+        elif not isinstance(start_modes, _core.TrackedModes):
+            raise ValueError(
+                f"start_modes must be a _core.TrackedModes, got {start_modes!r}"
+            )
         elif (
             len(start_modes.values) != self.n_modes
             or start_modes.omega != self._omega
@@ -254,7 +258,9 @@ class PerformanceIndex:
                 n -= 1
             self._anchors.append(tracked)
             self._anchor_gains[n] = g / self._scale
-            gradient = np.asarray(cost.gradient)
+            gradient = np.array(cost.gradient)  # a copy the caller may change
+        elif cost.unstable_mode < 0:
+            raise NumericalError(f"J is not finite at gains {g.tolist()}")
         else:
             whirl, number, _ = _core.label_modes(tracked.values)
             k = int(cost.unstable_mode)
@@ -397,6 +403,10 @@ def evaluate_many(
         hit = f._cache.get(g.tobytes())
         if hit is not None:
             out[i] = hit
+            continue
+        beyond = f.system.out_of_range(g)
+        if beyond:  # a trial point of a descent out there is no stable point
+            out[i] = Evaluation(f.speed_rpm, g, math.inf, None, math.nan, beyond, None)
             continue
         key = (f.system._core, f.control == "kappa", f.z0 == "impulse")
         groups.setdefault(key, []).append((i, f, g))

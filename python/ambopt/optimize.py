@@ -31,7 +31,13 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from ambopt.checks import check_choice, check_count, check_positive
+from ambopt.checks import (
+    check_bool,
+    check_callable,
+    check_choice,
+    check_count,
+    check_positive,
+)
 from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, Stepper
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.lockstep import drive
@@ -64,16 +70,19 @@ class OptimizationResult:
     gains : ndarray
         Final gains [kp_1 .. kp_nb, kd_1 .. kd_nb] (kd in s).
     J, J_start : float
-        Performance index at the final and at the start gains.
+        Performance index at the final and at the start gains (the run's first
+        start, also after restarts).
     gradient : ndarray
         dJ/dk at the final gains.
     iterations : int
         Gain updates made (for ``"paper"``: before its stopping test passed).
     evaluations : int
-        Evaluations of J (each with its gradient) at distinct gains.
+        Evaluations of J (each with its gradient), over all restarts (a restart
+        evaluates its start again, with the new retained set).
     full_solves : int
-        Full eigen-solves (the start, fallbacks of the mode continuation, and the
-        stability checks of the full model at the start and the end).
+        Full eigen-solves (the start, fallbacks of the mode continuation, the
+        retained-set checks and the stability checks of the full model), over all
+        restarts.
     converged : bool
     reason : str
         Why the run stopped.
@@ -258,8 +267,8 @@ class Optimization:
     The run: evaluate the start gains; descend with the method's stepper; then check
     that the continued retained modes are still the lowest ``n_modes``. If a mode
     crossed into the set, go on from the best point with the new set (a fresh
-    eigen-solve), at most 3 times. Finally the full FE model's stability at the
-    best gains: the energy certificate, or its eigenvalues.
+    eigen-solve), at most MAX_RESTARTS times. Finally the full FE model's stability
+    at the best gains: the energy certificate, or its eigenvalues.
 
     Parameters
     ----------
@@ -291,6 +300,8 @@ class Optimization:
     ) -> None:
         self.system = system
         self.tag = tag  # the caller's label, e.g. a sweep's (weight set, speed)
+        check_bool("full_margin", full_margin)
+        check_callable("callback", callback)
         self.settings = settings
         self.start = start
         nb = system.n_bearings
@@ -331,10 +342,14 @@ class Optimization:
         if isinstance(ev, NumericalError):
             self._fail(ev)
             return
-        if self._stepper is None:
-            self._begin(ev)
-        else:
-            self._stepper.tell(ev)
+        try:
+            if self._stepper is None:
+                self._begin(ev)
+            else:
+                self._stepper.tell(ev)
+        except NumericalError as error:  # e.g. the final check of a restart's end
+            self._fail(error)
+            return
         if self._stepper is not None and self._stepper.done:
             self._last, self._stepper = self._stepper, None
             self.iterations += self._last.iterations
@@ -504,7 +519,8 @@ def optimize(
         Also compute the largest Re lambda of all modes of the full model at the
         final gains (a dense eigen-solve). Its stability is checked in any case.
     callback : callable, optional
-        Called with each history record.
+        Called with each history record (for ``"lbfgsb"`` from the thread that
+        runs scipy, after the start's record).
     start_modes : _core.TrackedModes, optional
         The retained modes at the start gains (see :class:`PerformanceIndex`).
 

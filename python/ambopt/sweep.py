@@ -35,7 +35,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_bool, check_count, check_speeds, check_threads
+from ambopt.checks import (
+    RPM,
+    check_bool,
+    check_callable,
+    check_count,
+    check_speeds,
+    check_threads,
+)
 from ambopt.descent import one_blas_thread
 from ambopt.lockstep import drive
 from ambopt.model import RotorModel
@@ -47,7 +54,7 @@ from ambopt.weights import Weights, check_weights
 if TYPE_CHECKING:
     from ambopt.system import Gains, RotorSystem
 
-__all__ = ["GainSchedule", "columns", "sweep"]
+__all__ = ["COLUMNS", "GainSchedule", "columns", "sweep"]
 
 # Points descending at once: as many as fit in LIVE_MEMORY (each keeps up to
 # MAX_ANCHORS eigenpair sets with their sensitivities), from 8 to 256; for L-BFGS-B
@@ -64,6 +71,9 @@ def columns(n_bearings: int) -> tuple[str, ...]:
     gains = [f"kp{b + 1}" for b in range(n_bearings)]
     gains += [f"kd{b + 1}" for b in range(n_bearings)]
     return ("weight_set", "speed_rpm", *gains, "J", "iterations", "converged", "reason")
+
+
+COLUMNS = columns(2)  # the columns for two bearings (kept for compatibility)
 
 
 @dataclass(frozen=True)
@@ -206,9 +216,16 @@ def sweep(
         weights = [weights]  # type: ignore[list-item]
     if not isinstance(weights, Sequence) or not weights:
         raise ValueError("weights must be a Weights or a non-empty list of Weights")
-    sets = [check_weights(w, system.n_bearings) for w in weights]
+    sets = []
+    for k, w in enumerate(weights):
+        try:
+            sets.append(check_weights(w, system.n_bearings))
+        except ValueError as error:
+            raise ValueError(f"weight set {k}: {error}") from None
     settings = Settings.checked(system, **options)
     threads = check_threads(threads)
+    check_bool("resume", resume)
+    check_callable("progress", progress)
     if check_bool("warm_start", warm_start) and client is not None:
         raise ValueError(
             "warm_start runs the speeds one after another: it cannot be combined "

@@ -130,8 +130,17 @@ class RotorSystem:
                 )
             out.append(arr)
         g = np.concatenate(out)
-        # Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
-        # double-precision eigen-solvers can resolve next to the FE matrices.
+        problem = self.out_of_range(g)
+        if problem:
+            raise ValueError(problem)
+        return g
+
+    def out_of_range(self, g: np.ndarray) -> str:
+        """Why the gain vector g is beyond what the solvers resolve, or "".
+
+        Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
+        double-precision eigen-solvers can resolve next to the FE matrices. A
+        descent whose trial gains get there treats them as an unstable point."""
         nb = self.n_bearings
         for b, bearing in enumerate(self.model.bearings):
             for name, value, unit in (
@@ -139,13 +148,13 @@ class RotorSystem:
                 ("kd", bearing.kappa * g[nb + b], "N s/m"),
             ):
                 if abs(value) > MAX_BEARING_COEFFICIENT:
-                    raise ValueError(
+                    return (
                         f"{name}{b + 1} = {float(g[b if name == 'kp' else nb + b]):g} "
                         f"gives a bearing coefficient kappa * {name} = {value:.3g} "
                         f"{unit}; the allowed range is |kappa * {name}| <= "
                         f"{MAX_BEARING_COEFFICIENT:g}"
                     )
-        return g
+        return ""
 
     # --- matrices ---
 

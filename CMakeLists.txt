@@ -51,7 +51,8 @@ add_library(ambopt_core STATIC
   cpp/src/lyapunov.cpp
   cpp/src/reduction.cpp
   cpp/src/sensitivity.cpp
-  cpp/src/objective.cpp)
+  cpp/src/objective.cpp
+  cpp/src/frequency.cpp)
 target_include_directories(ambopt_core PUBLIC cpp/include)
 find_package(Threads REQUIRED)
 target_link_libraries(ambopt_core PUBLIC Eigen3::Eigen Threads::Threads)
@@ -71,7 +72,8 @@ pybind11_add_module(_core
   cpp/bindings/bind_modal.cpp
   cpp/bindings/bind_reduction.cpp
   cpp/bindings/bind_sensitivity.cpp
-  cpp/bindings/bind_objective.cpp)
+  cpp/bindings/bind_objective.cpp
+  cpp/bindings/bind_frequency.cpp)
 target_link_libraries(_core PRIVATE ambopt_core)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(_core PRIVATE -Wall -Wextra)

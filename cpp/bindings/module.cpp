@@ -16,4 +16,5 @@ PYBIND11_MODULE(_core, m) {
   bind_reduction(m);
   bind_sensitivity(m);
   bind_objective(m);
+  bind_frequency(m);
 }

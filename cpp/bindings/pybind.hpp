@@ -16,3 +16,4 @@ void bind_modal(py::module_& m);
 void bind_reduction(py::module_& m);
 void bind_sensitivity(py::module_& m);
 void bind_objective(py::module_& m);
+void bind_frequency(py::module_& m);

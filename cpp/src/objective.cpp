@@ -1,11 +1,11 @@
 #include "ambopt/objective.hpp"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <limits>
 #include <sstream>
-#include <thread>
+
+#include "ambopt/parallel.hpp"
 
 namespace ambopt {
 namespace {
@@ -156,39 +156,23 @@ std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
       throw InvalidArgument("every point needs start modes and options");
     }
   }
-  if (threads < 0 || threads > 1024)
-    throw InvalidArgument("threads must be in [0, 1024]");
-  const int hardware =
-      static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  const int workers = static_cast<int>(
-      std::min<Index>(threads == 0 ? hardware : threads, std::max<Index>(n, 1)));
   std::vector<BatchResult> out(static_cast<std::size_t>(n));
-  std::atomic<Index> next{0};
-  const auto work = [&]() {
-    for (Index i = next++; i < n; i = next++) {
-      BatchResult& r = out[static_cast<std::size_t>(i)];
-      try {
-        const VectorXd g = gains.row(i).transpose();
-        r.certified = rotor.energy_stable(g);
-        // a step of a descent: the speed sensitivities are not needed any more
-        r.modes = track_modes(rotor, *starts[i], omegas(i), g, 4, false);
-        if ((r.modes.status.array() != code(ModeStatus::ok)).any()) {
-          r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
-          continue;
-        }
-        r.cost = performance_index(rotor, r.modes, *options[i], true);
-      } catch (const std::exception& e) {
-        r.error = e.what();
+  parallel_for(n, threads, [&](Index i) {
+    BatchResult& r = out[static_cast<std::size_t>(i)];
+    try {
+      const VectorXd g = gains.row(i).transpose();
+      r.certified = rotor.energy_stable(g);
+      // a step of a descent: the speed sensitivities are not needed any more
+      r.modes = track_modes(rotor, *starts[i], omegas(i), g, 4, false);
+      if ((r.modes.status.array() != code(ModeStatus::ok)).any()) {
+        r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
+        return;
       }
+      r.cost = performance_index(rotor, r.modes, *options[i], true);
+    } catch (const std::exception& e) {
+      r.error = e.what();
     }
-  };
-  if (workers <= 1) {
-    work();
-  } else {
-    std::vector<std::thread> pool;
-    for (int w = 0; w < workers; ++w) pool.emplace_back(work);
-    for (auto& t : pool) t.join();
-  }
+  });
   return out;
 }
 

@@ -1,5 +1,9 @@
 #include "ambopt/types.hpp"
 
+#include <string>
+
+#include "ambopt/parallel.hpp"
+
 #include <cmath>
 #include <sstream>
 
@@ -33,6 +37,12 @@ void require_finite(const char* name, const Complex* data, Index size) {
       throw InvalidArgument(msg.str());
     }
   }
+}
+
+void check_threads(int threads) {
+  if (threads < 0 || threads > 1024)
+    throw InvalidArgument("threads must be in [0, 1024] (0: all cores), got " +
+                          std::to_string(threads));
 }
 
 }  // namespace ambopt

@@ -15,6 +15,7 @@ from __future__ import annotations
 from ambopt.campbell import CampbellDiagram
 from ambopt.checks import rpm_to_rad_s
 from ambopt.errors import ModelError, NumericalError, UnstableSystemError
+from ambopt.margins import AxisResponses, Margins
 from ambopt.modal import Modes
 from ambopt.model import (
     Disk,
@@ -28,17 +29,20 @@ from ambopt.model import (
 from ambopt.reduction import H2Table, ModalModel
 from ambopt.sensitivity import EigenSensitivities, GainScan
 from ambopt.system import RotorSystem
+from ambopt.unbalance import Unbalance, UnbalanceResponse
 from ambopt.weights import Weights
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AxisResponses",
     "CampbellDiagram",
     "Disk",
     "EigenSensitivities",
     "GainScan",
     "H2Table",
     "MagneticBearing",
+    "Margins",
     "ModalModel",
     "ModelError",
     "Modes",
@@ -47,6 +51,8 @@ __all__ = [
     "RotorModel",
     "RotorSystem",
     "ShaftSection",
+    "Unbalance",
+    "UnbalanceResponse",
     "UnstableSystemError",
     "Weights",
     "__version__",

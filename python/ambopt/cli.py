@@ -6,6 +6,11 @@
     ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
+    ambopt margin MODEL (--speed RPM | --speeds START:STOP:COUNT) [--kp ..] [--kd ..]
+                        [--limits 3,4,5] [--json] [--plot FILE.png]
+    ambopt unbalance MODEL --node N --amount KGM [--phase DEG]
+                           --speeds START:STOP:COUNT [--kp ..] [--kd ..]
+                           [--at NODE ...] [--json] [--plot FILE.png]
     ambopt reproduce [--out DIR]
     ambopt sweep MODEL --speeds START:STOP:COUNT [--method paper|armijo|lbfgsb]
                        [--kp ..] [--kd ..] [--weights FILE]
@@ -36,12 +41,14 @@ import numpy as np
 
 from ambopt.checks import check_count
 from ambopt.errors import NumericalError
+from ambopt.margins import check_limits
 from ambopt.model import builtin_models, load_model
 from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS
 from ambopt.optimize import METHODS, optimize
 from ambopt.reproduce import reproduce
 from ambopt.sweep import sweep
 from ambopt.system import RotorSystem
+from ambopt.unbalance import Unbalance
 from ambopt.weights import Weights
 
 __all__ = ["main"]
@@ -121,9 +128,14 @@ def _parser() -> argparse.ArgumentParser:
 
     def method_arg(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
-            "--method", choices=METHODS, default="paper",
+            "--method", choices=METHODS, default=None,
             help="paper: the paper's steepest descent (default); armijo: with the "
-            "stability-safe line search; lbfgsb: scipy's L-BFGS-B with gain bounds",
+            "stability-safe line search; lbfgsb: scipy's L-BFGS-B with gain bounds; "
+            "constrained: SLSQP under --max-sensitivity (its default)",
+        )  # fmt: skip
+        sp.add_argument(
+            "--max-sensitivity", type=float, default=None, metavar="LIMIT",
+            help="ISO 14839-3 limit on every axis's sensitivity peak (e.g. 3)",
         )  # fmt: skip
 
     m = sub.add_parser("modes", help="complex modes at one speed")
@@ -239,6 +251,33 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument(
         "--plot", metavar="DIR", help="write Figs. 5-7 (J, P and D gains) into DIR"
     )
+    g = sub.add_parser(
+        "margin", help="ISO 14839-3 sensitivity peaks and zones of every control axis"
+    )
+    g.set_defaults(handler=_margin)
+    common(g)
+    where = g.add_mutually_exclusive_group(required=True)
+    where.add_argument("--speed", type=float, help="rotor speed [rpm]")
+    where.add_argument("--speeds", metavar="START:STOP:COUNT", help="speed range [rpm]")
+    g.add_argument(
+        "--limits", default="3,4,5", metavar="AB,BC,CD",
+        help="peak |S| at the zone boundaries A/B, B/C, C/D (default 3,4,5)",
+    )  # fmt: skip
+    g.add_argument("--plot", metavar="FILE.png", help="Bode plots of S, T, G_o")
+
+    u = sub.add_parser("unbalance", help="steady-state unbalance response vs speed")
+    u.set_defaults(handler=_unbalance)
+    common(u)
+    u.add_argument("--node", type=int, required=True, help="unbalance node (from 0)")
+    u.add_argument("--amount", type=float, required=True, metavar="KGM",
+                   help="unbalance m e [kg m]")  # fmt: skip
+    u.add_argument("--phase", type=float, default=0.0, metavar="DEG",
+                   help="unbalance phase [deg] (default 0)")  # fmt: skip
+    u.add_argument("--speeds", required=True, metavar="START:STOP:COUNT",
+                   help="speed range [rpm]")  # fmt: skip
+    u.add_argument("--at", type=int, nargs="+", metavar="NODE",
+                   help="nodes of the orbits (default: the bearings')")  # fmt: skip
+    u.add_argument("--plot", metavar="FILE.png", help="amplitudes vs speed")
     return p
 
 
@@ -367,6 +406,7 @@ def _optimize(args: argparse.Namespace) -> None:
         control=args.control,
         z0=args.z0,
         max_iter=args.max_iter,
+        max_sensitivity=args.max_sensitivity,
     )
     paths = result.plot(args.plot) if args.plot else []
     if args.json:
@@ -378,6 +418,80 @@ def _optimize(args: argparse.Namespace) -> None:
     print(result.table())
     for path in paths:
         print(f"wrote {path}")
+
+
+def parse_limits(text: str) -> tuple[float, float, float]:
+    """'3,4,5' -> the zone boundaries (checked)."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--limits must be three numbers A/B,B/C,C/D, got '{text}'"
+        ) from None
+    try:
+        return check_limits(values)
+    except ValueError as error:
+        raise ValueError(f"--{error}") from None
+
+
+def _margin(args: argparse.Namespace) -> None:
+    system = _system(args)
+    _check_png(args.plot)
+    limits = parse_limits(args.limits)
+    speeds = [args.speed] if args.speeds is None else parse_speed_range(args.speeds)
+    margins = system.sensitivity_margins(speeds, args.kp, args.kd, limits=limits)
+    if args.plot:
+        system.axis_responses(speeds[0], args.kp, args.kd).plot(args.plot)
+    if args.json:
+        if args.speeds is None:
+            out = margins[0].to_dict()
+        else:
+            out = {
+                "speeds": [
+                    {"speed_rpm": m.speed_rpm, "axes": m.to_dict()["axes"]}
+                    for m in margins
+                ],
+                "limits": margins[0].to_dict()["limits"],
+            }
+        if args.plot:
+            out["plot"] = args.plot
+        print(json.dumps(out, indent=2))
+        return
+    for m in margins:
+        print(m.table())
+    if args.plot:
+        print(f"wrote {args.plot}")
+
+
+def _unbalance(args: argparse.Namespace) -> None:
+    system = _system(args)
+    _check_png(args.plot)
+    speeds = parse_speed_range(args.speeds)
+    response = system.unbalance_response(
+        speeds, Unbalance(args.node, args.amount, args.phase), args.kp, args.kd,
+        nodes=args.at,
+    )  # fmt: skip
+    if args.plot:
+        response.plot(args.plot)
+    if args.json:
+        out = response.to_dict()
+        if args.plot:
+            out["plot"] = args.plot
+        print(json.dumps(out, indent=2))
+        return
+    print(
+        f"unbalance {args.amount:g} kg m at node {args.node}, {len(speeds)} speeds "
+        f"{speeds[0]:g}..{speeds[-1]:g} rpm"
+    )
+    for peak in response.peaks():
+        af = peak["amplification_factor"]
+        print(
+            f"  node {peak['node']}: peak {peak['amplitude'] * 1e6:.4g} um at "
+            f"{peak['speed_rpm']:.0f} rpm"
+            + ("" if af is None else f", amplification factor {af:.3g}")
+        )
+    if args.plot:
+        print(f"wrote {args.plot}")
 
 
 def weight_sets(base: Weights, scales: Sequence[str]) -> list[Weights]:
@@ -446,6 +560,7 @@ def _sweep(args: argparse.Namespace) -> None:
             method=args.method, max_iter=args.max_iter, threads=args.threads,
             checkpoint=args.checkpoint, resume=args.resume, progress=progress,
             client=client, warm_start=args.warm_start,
+            max_sensitivity=args.max_sensitivity,
         )  # fmt: skip
     finally:
         if client is not None:

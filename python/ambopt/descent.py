@@ -14,6 +14,8 @@ many, their trial points evaluated together in one batched call of the core
   that accepts only stable points of sufficient decrease.
 - :class:`LbfgsbStep`: scipy's L-BFGS-B, which keeps its own control flow: it runs
   on a thread of its own, and each of its evaluations is handed over as an ask.
+- :class:`SlsqpStep`: scipy's SLSQP the same way, under inequality constraints (the
+  ISO 14839-3 sensitivity limit of ``optimize(max_sensitivity=...)``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ import numpy as np
 
 from ambopt.objective import Evaluation
 
-__all__ = ["ArmijoStep", "LbfgsbStep", "PaperStep", "Stepper", "one_blas_thread"]
+__all__ = [
+    "ArmijoStep",
+    "LbfgsbStep",
+    "PaperStep",
+    "SlsqpStep",
+    "Stepper",
+    "one_blas_thread",
+]
 
 Note = Callable[[int, Evaluation], None]
 
@@ -186,8 +195,8 @@ class _StoppedError(Exception):
     """Raised in an L-BFGS-B thread whose stepper was closed."""
 
 
-class LbfgsbStep(_Finish):
-    """scipy's L-BFGS-B on x = k / s (s: the start gains, or a quarter of the bound
+class _ScipyStep(_Finish):
+    """A scipy minimizer on x = k / s (s: the start gains, or a quarter of the bound
     width for zero gains), with gain bounds.
 
     scipy keeps its own control flow, so it runs on a thread of this stepper: each
@@ -195,8 +204,10 @@ class LbfgsbStep(_Finish):
     waits until :meth:`tell` answers (one thread runs at a time: the hand-over is
     synchronous). An unstable trial point (J = inf) is answered with a steep
     quadratic wall around the last stable point, which makes the line search
-    backtrack; the result is the best stable point evaluated.
+    backtrack. Subclasses name the method, its options and how the result is chosen.
     """
+
+    METHOD = ""
 
     def __init__(
         self,
@@ -208,12 +219,8 @@ class LbfgsbStep(_Finish):
         offset: int = 0,
     ) -> None:
         self.best = start
-        self._start, self._bounds, self._tol, self._max_iter = (
-            start,
-            bounds,
-            tol,
-            max_iter,
-        )
+        self._start, self._bounds = start, bounds
+        self._tol, self._max_iter = tol, max_iter
         self._note, self._offset = note, offset
         self._ask: np.ndarray | None = None
         self._answer: Evaluation | None = None
@@ -276,6 +283,17 @@ class LbfgsbStep(_Finish):
         finally:
             self._main_turn.set()
 
+    def _options(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _extra(self, s: np.ndarray) -> dict[str, Any]:
+        """More keywords of ``minimize`` (constraints), in scaled variables."""
+        return {}
+
+    def _result(self, res: Any, s: np.ndarray, stable: Evaluation) -> Evaluation:
+        """The stepper's result once scipy has stopped."""
+        return self.best
+
     def _minimize(self) -> None:
         from scipy.optimize import minimize
 
@@ -283,6 +301,7 @@ class LbfgsbStep(_Finish):
         s = np.where(
             start.gains != 0, np.abs(start.gains), (bounds[:, 1] - bounds[:, 0]) / 4
         )
+        scale = self._objective_scale()
         stable = [start]
 
         def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -292,12 +311,12 @@ class LbfgsbStep(_Finish):
                 stable[0] = ev
                 if ev.J < self.best.J:
                     self.best = ev
-                return ev.J, ev.gradient * s
+                return ev.J / scale, ev.gradient * s / scale
             anchor = stable[0]
             dx = x - anchor.gains / s
-            wall = 10.0 * abs(anchor.J) + 1.0
+            wall = 10.0 * abs(anchor.J / scale) + 1.0
             c = wall / max(float(dx @ dx), 1e-300)
-            return anchor.J + c * float(dx @ dx), 2.0 * c * dx
+            return anchor.J / scale + c * float(dx @ dx), 2.0 * c * dx
 
         iterations = [0]
 
@@ -309,14 +328,73 @@ class LbfgsbStep(_Finish):
             fun,
             start.gains / s,
             jac=True,
-            method="L-BFGS-B",
+            method=self.METHOD,
             bounds=bounds / s[:, None],
             callback=record,
-            options={"maxiter": self._max_iter, "ftol": self._tol, "gtol": 1e-12},
+            options=self._options(),
+            **self._extra(s),
         )
-        self._finish(
-            self.best, iterations[0], bool(res.success), f"scipy: {res.message}"
-        )
+        best = self._result(res, s, stable[0])
+        self._finish(best, iterations[0], bool(res.success), f"scipy: {res.message}")
+
+    def _objective_scale(self) -> float:
+        return 1.0
+
+
+class LbfgsbStep(_ScipyStep):
+    """scipy's L-BFGS-B (see :class:`_ScipyStep`); the result is the best stable
+    point evaluated."""
+
+    METHOD = "L-BFGS-B"
+
+    def _options(self) -> dict[str, Any]:
+        return {"maxiter": self._max_iter, "ftol": self._tol, "gtol": 1e-12}
+
+
+Constraints = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+class SlsqpStep(_ScipyStep):
+    """scipy's SLSQP on J / J(start) subject to ``constraints(gains) >= 0``, which
+    returns (values (m,), jacobian (m, n_gains)) at gains: here
+    1 - peak |S| / limit per axis and speed, with its exact gradient. The result is
+    SLSQP's final point (a feasible one when it converged), or the last stable
+    point evaluated if that one is unstable."""
+
+    METHOD = "SLSQP"
+
+    def __init__(
+        self,
+        start: Evaluation,
+        bounds: np.ndarray,
+        tol: float,
+        max_iter: int,
+        note: Note,
+        offset: int = 0,
+        *,
+        constraints: Constraints,
+    ) -> None:
+        self._constraints = constraints
+        super().__init__(start, bounds, tol, max_iter, note, offset)
+
+    def _objective_scale(self) -> float:
+        return abs(self._start.J) or 1.0
+
+    def _options(self) -> dict[str, Any]:
+        return {"maxiter": self._max_iter, "ftol": self._tol}
+
+    def _extra(self, s: np.ndarray) -> dict[str, Any]:
+        def values(x: np.ndarray) -> np.ndarray:
+            return self._constraints(x * s)[0]
+
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            return self._constraints(x * s)[1] * s
+
+        return {"constraints": [{"type": "ineq", "fun": values, "jac": jacobian}]}
+
+    def _result(self, res: Any, s: np.ndarray, stable: Evaluation) -> Evaluation:
+        final = self._evaluate(res.x * s)
+        return final if final.stable else stable
 
 
 class _OneBlasThread:

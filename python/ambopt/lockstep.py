@@ -34,15 +34,16 @@ __all__ = ["drive"]
 
 def drive(
     runs: Iterable[Optimization],
-    on_done: Callable[[Optimization], None] | None = None,
+    on_done: Callable[[list[Optimization]], None] | None = None,
     threads: int = 1,
     max_live: int = 64,
 ) -> None:
     """Run every optimization to its end, ``max_live`` at a time.
 
     ``runs`` is consumed lazily (a generator builds each run when there is room
-    for it); ``on_done(run)`` is called as each one ends, with ``run.result`` or
-    ``run.error`` set. ``threads`` C++ threads evaluate each round (0: all cores).
+    for it); ``on_done(runs)`` is called with the runs that ended in a round, each
+    with ``run.result`` or ``run.error`` set. ``threads`` C++ threads evaluate each
+    round (0: all cores).
     """
     pending = iter(runs)
     live: list[Optimization] = []
@@ -70,18 +71,11 @@ def drive(
                 list(pool.map(lambda r: r.check(), checking))
             elif checking:
                 checking[0].check()
-            # every finished run is handed over, also when on_done raises for one
-            # (an interrupt from a progress callback): then the first error
-            first: BaseException | None = None
-            for run in [r for r in live if r.state == "done"]:
+            finished = [r for r in live if r.state == "done"]
+            for run in finished:
                 live.remove(run)
-                try:
-                    if on_done is not None:
-                        on_done(run)
-                except BaseException as error:
-                    first = first or error
-            if first is not None:
-                raise first
+            if finished and on_done is not None:
+                on_done(finished)
     finally:
         for run in live:
             run.close()

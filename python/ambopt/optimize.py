@@ -14,6 +14,12 @@ from iterate to iterate):
   J decreases monotonically and the iterates never leave the stable region.
 - ``"lbfgsb"``: :func:`scipy.optimize.minimize` (L-BFGS-B, with gain bounds) on the
   exact gradient, in gains scaled by their start values.
+- ``"constrained"``: SLSQP on J with the gain bounds of ``"lbfgsb"`` and the
+  ISO 14839-3 limit ``max_sensitivity`` on the sensitivity peak of every control
+  axis (at the design speed, or at ``sensitivity_speeds_rpm``) as inequality
+  constraints with their exact gradients (:mod:`ambopt.margins`); the default
+  whenever a limit is given. The full model's stability is certified at the end as
+  for the other methods.
 
 :class:`Optimization` is one run at one point: its stepper, the restarts when a
 mode crossed into the retained set, the history and the result.
@@ -37,10 +43,12 @@ from ambopt.checks import (
     check_choice,
     check_count,
     check_positive,
+    check_speeds,
 )
-from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, Stepper
+from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, SlsqpStep, Stepper
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.lockstep import drive
+from ambopt.margins import BAND_HZ, check_band, peaks
 from ambopt.objective import (
     CONTROL_CONVENTIONS,
     Z0_CONVENTIONS,
@@ -55,7 +63,7 @@ if TYPE_CHECKING:
 
 __all__ = ["METHODS", "Optimization", "OptimizationResult", "Settings", "optimize"]
 
-METHODS = ("paper", "armijo", "lbfgsb")
+METHODS = ("paper", "armijo", "lbfgsb", "constrained")
 MAX_RESTARTS = 3  # new retained sets taken per optimization
 
 
@@ -100,6 +108,12 @@ class OptimizationResult:
         certificate does not apply, else None.
     settings : dict
         Method parameters, weights and conventions of the run.
+    max_sensitivity : float or None
+        ``"constrained"``: the largest ISO 14839-3 sensitivity peak of all axes at
+        the constraint speeds at the final gains (else None).
+    active : list of dict
+        ``"constrained"``: the constraints at their limit (within 1e-4 of it):
+        ``{"speed_rpm", "bearing", "axis", "peak", "frequency_hz"}``.
     """
 
     method: str
@@ -118,6 +132,8 @@ class OptimizationResult:
     stable_full: bool
     max_real_full: float | None
     settings: dict[str, Any] = field(default_factory=dict)
+    max_sensitivity: float | None = None
+    active: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def kp(self) -> np.ndarray:
@@ -150,6 +166,11 @@ class OptimizationResult:
             else float(self.max_real_full),
             "history": self.history,
             "settings": self.settings,
+            **(
+                {}
+                if self.max_sensitivity is None
+                else {"max_sensitivity": self.max_sensitivity, "active": self.active}
+            ),
         }
 
     def table(self) -> str:
@@ -191,7 +212,7 @@ class Settings(NamedTuple):
     """The method and conventions of an optimization (the same for every point of
     a sweep); see :func:`optimize` for each. Build with :meth:`checked`."""
 
-    method: str = "paper"
+    method: str | None = None  # None: "paper", or "constrained" with a limit
     n_modes: int = 10
     control: str = "kappa"
     z0: str = "impulse"
@@ -200,6 +221,9 @@ class Settings(NamedTuple):
     eps_r: float = 1e-3
     tol: float = 1e-10
     max_iter: int = 1000
+    max_sensitivity: float | None = None  # ISO 14839-3 limit on every axis's peak
+    sensitivity_speeds_rpm: tuple[float, ...] | None = None  # None: the design speed
+    band_hz: tuple[float, float] = BAND_HZ  # where the peaks are searched [Hz]
 
     @classmethod
     def checked(cls, system: RotorSystem, **values: Any) -> Settings:
@@ -212,8 +236,32 @@ class Settings(NamedTuple):
                 f"{', '.join(cls._fields)}"
             )
         s = cls(**values)
+        limit = None
+        if s.max_sensitivity is not None:
+            limit = check_positive("max_sensitivity", s.max_sensitivity)
+            if not limit > 1.0:
+                raise ValueError(
+                    f"max_sensitivity must be > 1 (a peak |S| is at least 1), got "
+                    f"{limit:g}"
+                )
+        method = s.method
+        if method is None:
+            method = "paper" if limit is None else "constrained"
+        check_choice("method", method, METHODS)
+        if limit is not None and method != "constrained":
+            raise ValueError(
+                f"method {method!r} cannot honour max_sensitivity; use "
+                f"method='constrained' (the default when a limit is given)"
+            )
+        if limit is None and method == "constrained":
+            raise ValueError("method 'constrained' needs max_sensitivity (a limit > 1)")
+        speeds = s.sensitivity_speeds_rpm
+        if speeds is not None:
+            speeds = tuple(
+                float(v) for v in check_speeds(speeds, "sensitivity_speeds_rpm")
+            )
         return cls(
-            method=check_choice("method", s.method, METHODS),
+            method=method,
             n_modes=check_count("n_modes", s.n_modes, 2 * system.n_dof),
             control=check_choice("control", s.control, CONTROL_CONVENTIONS),
             z0=check_choice("z0", s.z0, Z0_CONVENTIONS),
@@ -222,6 +270,9 @@ class Settings(NamedTuple):
             eps_r=check_positive("eps_r", s.eps_r),
             tol=check_positive("tol", s.tol),
             max_iter=check_count("max_iter", s.max_iter, 1_000_000),
+            max_sensitivity=limit,
+            sensitivity_speeds_rpm=speeds,
+            band_hz=check_band(s.band_hz),
         )
 
     def scale(self, n_bearings: int) -> np.ndarray:
@@ -242,6 +293,12 @@ class Settings(NamedTuple):
             out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, tol=self.tol)
         else:
             out.update(tol=self.tol)
+        if self.method == "constrained":
+            out.update(
+                max_sensitivity=self.max_sensitivity,
+                sensitivity_speeds_rpm=self.sensitivity_speeds_rpm,
+                band_hz=list(self.band_hz),
+            )
         return out
 
 
@@ -322,6 +379,7 @@ class Optimization:
         self._last: Stepper | None = None  # the last stepper that finished
         self._counts = [0, 0]  # evaluations, full solves of retired objectives
         self._nb = nb
+        self._last_constraints: tuple[bytes, Any] = (b"", None)
 
     def _objective(
         self, speed_rpm: float, weights: Weights | None, g: np.ndarray, modes: Any
@@ -384,7 +442,39 @@ class Optimization:
             return ArmijoStep(start, s.scale(self._nb), s.tol, left, self._note, offset)
         if self._bounds is None:  # checked once the start is known to be stable
             self._bounds = _bounds(self.system, self.start, self._bounds_asked)
-        return LbfgsbStep(start, self._bounds, s.tol, left, self._note, offset)
+        if s.method == "lbfgsb":
+            return LbfgsbStep(start, self._bounds, s.tol, left, self._note, offset)
+        return SlsqpStep(
+            start, self._bounds, s.tol, left, self._note, offset,
+            constraints=self._sensitivity_constraints,
+        )  # fmt: skip
+
+    def _sensitivity_speeds(self) -> np.ndarray:
+        s = self.settings
+        speeds = s.sensitivity_speeds_rpm or (self.objective.speed_rpm,)
+        return np.array(speeds, dtype=float)
+
+    def _sensitivity_constraints(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """1 - peak |S_b| / limit at every constraint speed and bearing (its y and z
+        axes share the peak), and the gradient (eq. 2-22 at the peak frequency:
+        d|S|/dw = 0 there); gains where the peaks cannot be computed count as
+        violated."""
+        limit = self.settings.max_sensitivity
+        assert limit is not None
+        key = g.tobytes()
+        if self._last_constraints[0] == key:  # SLSQP asks values and jacobian apart
+            return self._last_constraints[1]
+        speeds = self._sensitivity_speeds()
+        nb = self._nb
+        try:
+            found = peaks(self.system, speeds, g, self.settings.band_hz, gradient=True)
+        except NumericalError:
+            m = speeds.size * nb
+            return -np.ones(m), np.zeros((m, 2 * nb))
+        values = 1.0 - np.asarray(found.peak).reshape(-1) / limit
+        jac = -np.vstack([np.asarray(d) for d in found.gradient]) / limit
+        self._last_constraints = (key, (values, jac))
+        return values, jac
 
     def _note(self, i: int, ev: Evaluation) -> None:
         self.history.append(_record(i, ev, self._nb))
@@ -437,6 +527,28 @@ class Optimization:
                 f"; but the full model is unstable at the final gains "
                 f"(max Re lambda = {full:.6g} 1/s)"
             )
+        achieved, active = None, []
+        limit = self.settings.max_sensitivity
+        if limit is not None:
+            speeds = self._sensitivity_speeds()
+            found = peaks(self.system, speeds, best.gains, self.settings.band_hz)
+            peak = np.asarray(found.peak)
+            freq = np.asarray(found.frequency) / (2 * np.pi)
+            achieved = float(peak.max())
+            active = [
+                {"speed_rpm": float(v), "bearing": b + 1, "axis": axis,
+                 "peak": float(peak[k, b]), "frequency_hz": float(freq[k, b])}
+                for k, v in enumerate(speeds)
+                for b in range(self._nb)
+                for axis in ("y", "z")
+                if peak[k, b] >= limit * (1 - 1e-4)
+            ]  # fmt: skip
+            if achieved > limit * (1 + 1e-6):
+                converged = False
+                reason += (
+                    f"; but the sensitivity limit is not met (peak {achieved:.6g} > "
+                    f"{limit:g})"
+                )
         settings = {"weights": f.weights.to_dict(), **self.settings.to_dict()}
         if self._bounds is not None:
             settings["bounds"] = self._bounds.tolist()
@@ -459,6 +571,8 @@ class Optimization:
             stable_full=stable_full,
             max_real_full=full,
             settings=settings,
+            max_sensitivity=achieved,
+            active=active,
         )
         self.state = "done"
 
@@ -469,7 +583,7 @@ def optimize(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
-    method: str = "paper",
+    method: str | None = None,
     weights: Weights | None = None,
     n_modes: int = 10,
     control: str = "kappa",
@@ -483,6 +597,9 @@ def optimize(
     full_margin: bool = False,
     callback: Callable[[dict[str, Any]], None] | None = None,
     start_modes: Any = None,
+    max_sensitivity: float | None = None,
+    sensitivity_speeds_rpm: Sequence[float] | None = None,
+    band_hz: Sequence[float] = BAND_HZ,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
 
@@ -493,8 +610,9 @@ def optimize(
         Rotor speed [rpm].
     kp, kd : sequences, optional
         Start gains per bearing (default: the model's nominal gains).
-    method : {"paper", "armijo", "lbfgsb"}
-        See the module docstring.
+    method : {"paper", "armijo", "lbfgsb", "constrained"}, optional
+        See the module docstring. Default: "paper", or "constrained" when
+        ``max_sensitivity`` is given (the only method that honours it).
     weights : Weights, optional
         S1, S2, T (default: the paper's, :meth:`Weights.paper`).
     n_modes : int
@@ -523,6 +641,13 @@ def optimize(
         runs scipy, after the start's record).
     start_modes : _core.TrackedModes, optional
         The retained modes at the start gains (see :class:`PerformanceIndex`).
+    max_sensitivity : float, optional
+        Upper limit (> 1) on the ISO 14839-3 sensitivity peak of every control axis
+        (e.g. 3.0, the zone A/B boundary), kept by ``"constrained"``.
+    sensitivity_speeds_rpm : sequence of float, optional
+        Speeds [rpm] where the limit holds (default: the design speed).
+    band_hz : (low, high)
+        Frequencies searched for the peaks [Hz].
 
     Raises
     ------
@@ -536,6 +661,8 @@ def optimize(
     settings = Settings.checked(
         system, method=method, n_modes=n_modes, control=control, z0=z0,
         alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r, tol=tol, max_iter=max_iter,
+        max_sensitivity=max_sensitivity, band_hz=band_hz,
+        sensitivity_speeds_rpm=sensitivity_speeds_rpm,
     )  # fmt: skip
     run = Optimization(
         system, speed_rpm, system.gains(kp, kd), weights, settings,

@@ -10,19 +10,23 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
+    from ambopt.margins import AxisResponses
     from ambopt.optimize import OptimizationResult
     from ambopt.reduction import H2Table
     from ambopt.sensitivity import GainScan
     from ambopt.simulate import TimeResponse
     from ambopt.sweep import GainSchedule
+    from ambopt.unbalance import UnbalanceResponse
 
 __all__ = [
+    "plot_axis_responses",
     "plot_campbell",
     "plot_convergence",
     "plot_gain_scan",
     "plot_h2_table",
     "plot_responses",
     "plot_schedule",
+    "plot_unbalance",
 ]
 
 
@@ -333,4 +337,77 @@ def plot_schedule(schedule: GainSchedule, path: str | Path | None = None) -> Any
     if path is not None:
         fig.savefig(path)
         plt.close(fig)
+    return axes
+
+
+def _save(fig: Any, path: str | Path | None) -> None:
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path)
+        _pyplot().close(fig)
+
+
+def plot_axis_responses(
+    responses: AxisResponses, path: str | Path | None = None
+) -> Any:
+    """Bode plots of the control axes: |S|, |T|, |G_o| [dB] and their phases [deg]
+    vs frequency [Hz], a line per bearing (its y and z axes alike), the ISO 14839-3
+    zone boundaries drawn on |S|."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 3, figsize=(12.0, 6.5), dpi=110, sharex=True)
+    f = responses.frequency_hz
+    for col, (name, values) in enumerate(
+        (("sensitivity S", responses.S), ("complementary T", responses.T),
+         ("open loop G_o", responses.Go))
+    ):  # fmt: skip
+        for b in range(values.shape[1]):
+            axes[0, col].semilogx(
+                f, 20 * np.log10(np.abs(values[:, b])), color=f"C{b}",
+                label=f"bearing {b + 1} (y, z)",
+            )  # fmt: skip
+            axes[1, col].semilogx(f, np.degrees(np.angle(values[:, b])), color=f"C{b}")
+        axes[0, col].set_title(name)
+        axes[1, col].set_xlabel("frequency [Hz]")
+        for row in axes[:, col]:
+            row.grid(True, which="both", alpha=0.3)
+    for limit, label in zip(responses.limits, ("A/B", "B/C", "C/D")):
+        axes[0, 0].axhline(20 * np.log10(limit), color="0.4", ls=":", lw=1)
+        axes[0, 0].text(
+            f[0], 20 * np.log10(limit), f" {label}", va="bottom", fontsize=7
+        )
+    axes[0, 0].set_ylabel("magnitude [dB]")
+    axes[1, 0].set_ylabel("phase [deg]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"Control axes at {responses.speed_rpm:g} rpm (ISO 14839-3)")
+    _save(fig, path)
+    return axes
+
+
+def plot_unbalance(response: UnbalanceResponse, path: str | Path | None = None) -> Any:
+    """Unbalance response vs speed: orbit radius (0-peak) and phase at each node,
+    bearing force and control current per bearing; peaks marked."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(11.0, 7.0), dpi=110, sharex=True)
+    rpm = response.speeds_rpm
+    for k, node in enumerate(response.nodes):
+        axes[0, 0].semilogy(rpm, np.abs(response.U[:, k]) * 1e6, label=f"node {node}")
+        axes[1, 0].plot(
+            rpm, np.degrees(np.angle(response.U[:, k])), label=f"node {node}"
+        )
+    for peak in response.peaks():
+        axes[0, 0].plot(peak["speed_rpm"], peak["amplitude"] * 1e6, "kv", ms=5)
+    for b in range(response.force.shape[1]):
+        axes[0, 1].plot(rpm, response.force[:, b], label=f"bearing {b + 1}")
+        axes[1, 1].plot(rpm, response.current[:, b], label=f"bearing {b + 1}")
+    axes[0, 0].set_ylabel("orbit radius (0-peak) [um]")
+    axes[1, 0].set_ylabel("phase [deg]")
+    axes[0, 1].set_ylabel("bearing force amplitude [N]")
+    axes[1, 1].set_ylabel("control current amplitude [A]")
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("rotor speed [rpm]")
+    fig.suptitle("Unbalance response")
+    _save(fig, path)
     return axes

@@ -45,6 +45,7 @@ from ambopt.checks import (
 )
 from ambopt.descent import one_blas_thread
 from ambopt.lockstep import drive
+from ambopt.margins import peaks, zone
 from ambopt.model import RotorModel
 from ambopt.objective import MAX_ANCHORS, tracked_are_lowest
 from ambopt.optimize import Optimization, Settings
@@ -70,7 +71,10 @@ def columns(n_bearings: int) -> tuple[str, ...]:
     """The columns of a schedule's rows for ``n_bearings`` bearings."""
     gains = [f"kp{b + 1}" for b in range(n_bearings)]
     gains += [f"kd{b + 1}" for b in range(n_bearings)]
-    return ("weight_set", "speed_rpm", *gains, "J", "iterations", "converged", "reason")
+    return (
+        "weight_set", "speed_rpm", *gains, "J", "iterations", "converged", "reason",
+        "max_sensitivity", "zone",
+    )  # fmt: skip
 
 
 COLUMNS = columns(2)  # the columns for two bearings (kept for compatibility)
@@ -181,6 +185,7 @@ def sweep(
     client: Any = None,
     chunk_size: int | None = None,
     warm_start: bool = False,
+    margins: bool = True,
     **options: Any,
 ) -> GainSchedule:
     """Optimize the PD gains at every speed [rpm] for every weight set.
@@ -190,6 +195,10 @@ def sweep(
     scipy's L-BFGS-B within the default gain bounds) from the start gains ``kp``,
     ``kd`` (default: the model's), with the same stopping rules as
     :func:`ambopt.optimize.optimize` and the same result at each point.
+    With ``margins`` every row also gets ``max_sensitivity``, the largest ISO
+    14839-3 sensitivity peak of all control axes at its speed and optimized gains,
+    and its ``zone`` (A-D at 3 / 4 / 5; None for failed points); one batched core
+    call per round of finished points.
     ``options`` are the method keywords of :func:`~ambopt.optimize.optimize`,
     with its defaults: ``method``, ``n_modes``, ``control``, ``z0``,
     ``alpha_p``, ``alpha_d``, ``eps_r``, ``tol``, ``max_iter``
@@ -232,7 +241,9 @@ def sweep(
             "with client (run the weight sets as separate sweeps instead)"
         )
     g0 = system.gains(kp, kd)
-    job = _Sweep(system, sets, settings, threads, progress)
+    job = _Sweep(
+        system, sets, settings, threads, progress, check_bool("margins", margins)
+    )
     job.open(None if checkpoint is None else Path(checkpoint), resume)
     points = [
         (w, float(s))
@@ -266,9 +277,11 @@ class _Sweep:
         settings: Settings,
         threads: int,
         progress: Callable[[int, int], None] | None = None,
+        margins: bool = True,
     ) -> None:
         self.system, self.sets, self.settings = system, sets, settings
         self.threads, self.progress = threads, progress
+        self.margins = margins
         self.done: dict[Point, dict[str, Any]] = {}
         self.path: Path | None = None
         self.total = 0
@@ -288,12 +301,14 @@ class _Sweep:
         if self.progress:
             self.progress(len(self.done), self.total)
 
-    def record(self, row: dict[str, Any]) -> None:
-        """A finished point: into the table, and appended to the checkpoint file."""
-        self.done[_key(row)] = row
+    def record(self, rows: list[dict[str, Any]]) -> None:
+        """Finished points: into the table, and appended to the checkpoint file
+        (all of them before progress is reported, which may raise)."""
+        for row in rows:
+            self.done[_key(row)] = row
         if self.path is not None:
             with self.path.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
+                fh.writelines(json.dumps(row) + "\n" for row in rows)
         self.report()
 
     def run(self, starts: Starts) -> None:
@@ -321,7 +336,24 @@ class _Sweep:
         live = min(256, max(8, LIVE_MEMORY // per_run))
         return min(live, 64) if self.settings.method == "lbfgsb" else live
 
-    def _finished(self, run: Optimization) -> None:
+    def _finished(self, runs: list[Optimization]) -> None:
+        """The rows of the runs that ended in a round, with the ISO 14839-3
+        sensitivity peak of the optimized gains (one batched core call)."""
+        ok = [r for r in runs if r.result is not None]
+        peak: dict[int, tuple[float, str]] = {}
+        if ok and self.margins:
+            speeds = np.array([r.tag[1] for r in ok], dtype=float)
+            gains = np.array([r.result.gains for r in ok])  # type: ignore[union-attr]
+            found = peaks(
+                self.system, speeds, gains, self.settings.band_hz, threads=self.threads,
+                strict=False,
+            )  # fmt: skip
+            for r, p in zip(ok, np.asarray(found.peak).max(axis=1)):
+                if np.isfinite(p):
+                    peak[id(r)] = (float(p), zone(float(p)))
+        self.record([self._row(r, peak.get(id(r))) for r in runs])
+
+    def _row(self, run: Optimization, peak: tuple[float, str] | None) -> dict[str, Any]:
         w, speed = run.tag
         row: dict[str, Any] = {"weight_set": w, "speed_rpm": speed}
         result = run.result
@@ -343,7 +375,8 @@ class _Sweep:
                 converged=bool(result.converged),
                 reason=result.reason,
             )
-        self.record(row)
+        row["max_sensitivity"], row["zone"] = peak if peak else (None, None)
+        return row
 
     def warm(self, speeds: np.ndarray, points: list[Point], g0: np.ndarray) -> None:
         """Warm-started sweep (see :func:`sweep`): speed by speed, each weight set's
@@ -393,14 +426,14 @@ class _Sweep:
                 sets,
                 self.settings,
                 self.threads,
+                self.margins,
                 {p: starts[p] for p in points[k : k + chunk_size]},
                 pure=False,
             )
             for k in range(0, len(points), chunk_size)
         ]
         for future in as_completed(futures):
-            for row in future.result():
-                self.record(row)
+            self.record(future.result())
 
 
 def _chunk_task(
@@ -408,10 +441,13 @@ def _chunk_task(
     sets: list[dict[str, Any]],
     settings: Settings,
     threads: int,
+    margins: bool,
     starts: Starts,
 ) -> list[dict[str, Any]]:
     """One Dask task: the lockstep descent of a chunk of points on a worker."""
     system = RotorModel.from_dict(model).assemble()
-    job = _Sweep(system, [Weights.from_dict(w) for w in sets], settings, threads)
+    job = _Sweep(
+        system, [Weights.from_dict(w) for w in sets], settings, threads, None, margins
+    )
     job.run(starts)
     return list(job.done.values())

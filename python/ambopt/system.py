@@ -10,6 +10,14 @@ import numpy as np
 from ambopt import _core
 from ambopt.campbell import CampbellDiagram, campbell_diagram
 from ambopt.checks import RPM, check_speed, rpm_to_rad_s
+from ambopt.margins import (
+    BAND_HZ,
+    ZONE_LIMITS,
+    AxisResponses,
+    Margins,
+    axis_responses,
+    sensitivity_margins,
+)
 from ambopt.modal import Modes, rotor_modes
 from ambopt.reduction import H2Table, ModalModel, h2_table, modal_model
 from ambopt.sensitivity import (
@@ -19,6 +27,7 @@ from ambopt.sensitivity import (
     gain_scan,
     sensitivities,
 )
+from ambopt.unbalance import Unbalance, UnbalanceResponse, unbalance_response
 
 if TYPE_CHECKING:
     from ambopt.model import RotorModel
@@ -312,3 +321,42 @@ class RotorSystem:
         ``values`` default to the nominal gain x [0.5, 1.5] (41 points).
         """
         return gain_scan(self, label, gain, values, speed_rpm, kp, kd)
+
+    # --- acceptance numbers (ISO 14839-3, unbalance response) ---
+
+    def sensitivity_margins(
+        self,
+        speeds_rpm: float | Sequence[float] | np.ndarray,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        *,
+        limits: Sequence[float] = ZONE_LIMITS,
+        band_hz: Sequence[float] = BAND_HZ,
+    ) -> list[Margins]:
+        """ISO 14839-3 sensitivity peak and zone of every control axis at each speed
+        [rpm] (see :mod:`ambopt.margins`)."""
+        return sensitivity_margins(
+            self, speeds_rpm, kp, kd, limits=limits, band_hz=band_hz
+        )
+
+    def axis_responses(
+        self,
+        speed_rpm: float,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        frequency_hz: Sequence[float] | np.ndarray | None = None,
+    ) -> AxisResponses:
+        """S, T and G_o of the control axes vs frequency [Hz] (Bode plots)."""
+        return axis_responses(self, speed_rpm, kp, kd, frequency_hz=frequency_hz)
+
+    def unbalance_response(
+        self,
+        speeds_rpm: Sequence[float] | np.ndarray,
+        unbalances: Unbalance | Sequence[Unbalance],
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        nodes: Sequence[int] | None = None,
+    ) -> UnbalanceResponse:
+        """Steady-state unbalance response vs speed [rpm] (see
+        :mod:`ambopt.unbalance`)."""
+        return unbalance_response(self, speeds_rpm, unbalances, kp, kd, nodes=nodes)

@@ -1,0 +1,459 @@
+#include "ambopt/frequency.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <sstream>
+
+#include "ambopt/arnoldi.hpp"
+#include "ambopt/parallel.hpp"
+
+namespace ambopt {
+namespace {
+
+const Complex kJ(0.0, 1.0);
+// Grid maxima below this fraction of the best refined peak are not refined.
+constexpr double kCandidateRatio = 0.8;
+
+// P(s) = s^2 M + s D + K of one speed and gains in band form, factored at any s
+// by a band LU with partial pivoting (LAPACK's gbtf2 layout: A(i, j) is
+// m_lu(kv + i - j, j), kv = kl + ku, with kl rows for the fill), all in storage
+// allocated once: the many frequencies of a scan cost no allocation.
+class ShiftedBand {
+ public:
+  ShiftedBand(const Rotor& rotor, double omega, const VectorXd& gains)
+      : m_n(rotor.n_dof()),
+        m_bw(rotor.mass().bandwidth()),
+        m_M(2 * m_bw + 1, m_n),
+        m_D(2 * m_bw + 1, m_n),
+        m_K(2 * m_bw + 1, m_n),
+        m_lu(3 * m_bw + 1, m_n),
+        m_pivot(m_n) {
+    m_M.setZero();
+    m_D.setZero();
+    m_K.setZero();
+    const Complex jw(0.0, -omega);  // D = Cc - j Omega G (eq. 2-11)
+    for (Index j = 0; j < m_n; ++j) {
+      for (Index i = std::max<Index>(0, j - m_bw); i <= std::min(m_n - 1, j + m_bw); ++i) {
+        m_M(m_bw + i - j, j) = rotor.mass()(i, j);
+        m_D(m_bw + i - j, j) =
+            rotor.structural_damping()(i, j) + jw * rotor.gyroscopic()(i, j);
+        m_K(m_bw + i - j, j) = rotor.structural_stiffness()(i, j);
+      }
+    }
+    const VectorXd kb = rotor.bearing_stiffness(gains), cb = rotor.bearing_damping(gains);
+    for (Index b = 0; b < rotor.n_bearings(); ++b) {
+      const Index i = rotor.bearing_dof(b);
+      m_K(m_bw, i) += kb(b);
+      m_D(m_bw, i) += cb(b);
+    }
+  }
+
+  // Factors P(s); false if a pivot vanishes (s at an eigenvalue).
+  bool factor(Complex s) {
+    m_s = s;
+    const Index kl = m_bw, kv = 2 * m_bw;
+    m_lu.setZero();
+    const Complex s2 = s * s;
+    m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K.cast<Complex>();
+    Index ju = 0;
+    for (Index j = 0; j < m_n; ++j) {
+      const Index km = std::min(kl, m_n - 1 - j);
+      // pivot by |Re| + |Im| (LAPACK's cabs1: no square roots)
+      Index jp = 0;
+      double best = cabs1(m_lu(kv, j));
+      for (Index t = 1; t <= km; ++t) {
+        if (cabs1(m_lu(kv + t, j)) > best) {
+          best = cabs1(m_lu(kv + t, j));
+          jp = t;
+        }
+      }
+      m_pivot(j) = j + jp;
+      if (!(best > 0.0)) return false;
+      ju = std::max(ju, std::min(j + m_bw + jp, m_n - 1));
+      if (jp != 0) {
+        for (Index c = j; c <= ju; ++c) std::swap(at(j, c), at(j + jp, c));
+      }
+      const Complex inv = 1.0 / at(j, j);
+      for (Index t = 1; t <= km; ++t) at(j + t, j) *= inv;
+      for (Index c = j + 1; c <= ju; ++c) {
+        const Complex u = at(j, c);
+        if (u == Complex(0.0)) continue;
+        for (Index t = 1; t <= km; ++t) at(j + t, c) -= at(j + t, j) * u;
+      }
+    }
+    return true;
+  }
+
+  // Solves P(s) X = B in place for the factored s, with one step of iterative
+  // refinement whose residual B - P(s) X is accumulated in long double from the
+  // band pieces: the bearing stiffness (~1e5 N/m) beside FE entries of ~1e10 makes
+  // P badly scaled, and a plain solve gives the receptance to only ~1e-10.
+  void solve_refined(MatrixXcd& X) const {
+    const MatrixXcd B = X;
+    solve(X);
+    MatrixXcd R(m_n, X.cols());
+    using LC = std::complex<long double>;
+    const LC s(m_s.real(), m_s.imag()), s2 = s * s;
+    for (Index c = 0; c < X.cols(); ++c) {
+      for (Index i = 0; i < m_n; ++i) {
+        LC acc(B(i, c).real(), B(i, c).imag());
+        for (Index j = std::max<Index>(0, i - m_bw); j <= std::min(m_n - 1, i + m_bw); ++j) {
+          const Index r = m_bw + i - j;
+          const LC d(m_D(r, j).real(), m_D(r, j).imag());
+          const LC p = s2 * static_cast<long double>(m_M(r, j)) + s * d +
+                       static_cast<long double>(m_K(r, j));
+          acc -= p * LC(X(j, c).real(), X(j, c).imag());
+        }
+        R(i, c) = Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
+      }
+    }
+    solve(R);
+    X += R;
+  }
+
+  // Solves P(s) X = B in place, for the factored s.
+  void solve(MatrixXcd& X) const {
+    const Index kl = m_bw, kv = 2 * m_bw;
+    for (Index j = 0; j < m_n; ++j) {
+      if (m_pivot(j) != j) X.row(j).swap(X.row(m_pivot(j)));
+      const Index km = std::min(kl, m_n - 1 - j);
+      for (Index t = 1; t <= km; ++t) X.row(j + t) -= at(j + t, j) * X.row(j);
+    }
+    for (Index j = m_n - 1; j >= 0; --j) {
+      X.row(j) /= at(j, j);
+      for (Index r = std::max<Index>(0, j - kv); r < j; ++r) X.row(r) -= at(r, j) * X.row(j);
+    }
+  }
+
+ private:
+  static double cabs1(Complex z) { return std::abs(z.real()) + std::abs(z.imag()); }
+  Complex& at(Index i, Index j) { return m_lu(2 * m_bw + i - j, j); }
+  const Complex& at(Index i, Index j) const { return m_lu(2 * m_bw + i - j, j); }
+
+  Index m_n, m_bw;
+  Complex m_s;
+  MatrixXd m_M;
+  MatrixXcd m_D;
+  MatrixXd m_K;
+  MatrixXcd m_lu;
+  Eigen::VectorXi m_pivot;
+};
+
+// Solves P(s) X = rhs and returns the rows `rows` of X; NumericalError if P(s) is
+// singular or the result not finite.
+MatrixXcd solve_at(ShiftedBand& P, Complex s, MatrixXcd& work, const MatrixXcd& rhs,
+                   const std::vector<Index>& rows, bool refined = true) {
+  if (!P.factor(s)) {
+    std::ostringstream msg;
+    msg << "the pencil is singular at s = " << s << " rad/s (an eigenvalue on the "
+        << "frequency axis: a marginally stable mode)";
+    throw NumericalError(msg.str());
+  }
+  work = rhs;
+  if (refined) {
+    P.solve_refined(work);
+  } else {
+    P.solve(work);
+  }
+  if (!work.allFinite()) throw NumericalError("the frequency response is not finite");
+  MatrixXcd out(static_cast<Index>(rows.size()), rhs.cols());
+  for (std::size_t r = 0; r < rows.size(); ++r) out.row(r) = work.row(rows[r]);
+  return out;
+}
+
+std::vector<Index> bearing_rows(const Rotor& rotor) {
+  std::vector<Index> rows;
+  for (Index b = 0; b < rotor.n_bearings(); ++b) rows.push_back(rotor.bearing_dof(b));
+  return rows;
+}
+
+MatrixXcd bearing_columns(const Rotor& rotor) {
+  MatrixXcd E = MatrixXcd::Zero(rotor.n_dof(), rotor.n_bearings());
+  for (Index b = 0; b < rotor.n_bearings(); ++b) E(rotor.bearing_dof(b), b) = 1.0;
+  return E;
+}
+
+// One frequency w [rad/s]: the closed-loop receptances H(j w), H(-j w) and the
+// sensitivities S_b(j w) of every bearing (see the header).
+struct AxisPoint {
+  MatrixXcd Hp, Hm;
+  VectorXcd c, S;
+};
+
+class AxisResponse {
+ public:
+  AxisResponse(const Rotor& rotor, double omega, const VectorXd& gains)
+      : m_rotor(rotor),
+        m_gains(gains),
+        m_P(rotor, omega, gains),
+        m_E(bearing_columns(rotor)),
+        m_rows(bearing_rows(rotor)) {}
+
+  // `refined` false: plain band solves (~1e-10 relative: enough for a scan)
+  AxisPoint at(double w, bool refined = true) const {
+    const Index nb = m_rotor.n_bearings();
+    AxisPoint p;
+    p.Hp = solve_at(m_P, Complex(0.0, w), m_work, m_E, m_rows, refined);
+    p.Hm = solve_at(m_P, Complex(0.0, -w), m_work, m_E, m_rows, refined);
+    p.c.resize(nb);
+    p.S.resize(nb);
+    for (Index b = 0; b < nb; ++b) {
+      const double kappa = m_rotor.spec().bearings[b].kappa;
+      p.c(b) = kappa * (m_gains(b) + m_gains(nb + b) * kJ * w);
+      const Complex A = 0.5 * (p.Hp(b, b) + std::conj(p.Hm(b, b)));
+      p.S(b) = 1.0 - A * p.c(b);
+    }
+    return p;
+  }
+
+  // d|S_b|/dk_m at w (columns m in gain order), from the point's receptances.
+  MatrixXd gradient(double w, const AxisPoint& p) const {
+    const Index nb = m_rotor.n_bearings();
+    MatrixXd out = MatrixXd::Zero(nb, 2 * nb);
+    const Complex s(0.0, w);
+    for (Index b = 0; b < nb; ++b) {
+      const Complex A = 0.5 * (p.Hp(b, b) + std::conj(p.Hm(b, b)));
+      const double size = std::abs(p.S(b));
+      if (!(size > 0.0)) continue;  // |S| has no derivative at 0 (not a peak)
+      for (Index m = 0; m < 2 * nb; ++m) {
+        const Index q = m % nb;  // the bearing of gain m
+        const double kappa = m_rotor.spec().bearings[q].kappa;
+        const bool kd = m >= nb;
+        // eq. 2-22: dP/dkp_q = kappa_q e e^T, dP/dkd_q = s kappa_q e e^T, so
+        // dH_bb(s)/dk = -(1 or s) kappa_q H(b, q) H(q, b)
+        const Complex dHp = -(kd ? s : 1.0) * kappa * p.Hp(b, q) * p.Hp(q, b);
+        const Complex dHm = -(kd ? -s : 1.0) * kappa * p.Hm(b, q) * p.Hm(q, b);
+        const Complex dA = 0.5 * (dHp + std::conj(dHm));
+        const Complex dc = q == b ? (kd ? s : 1.0) * kappa : Complex(0.0);
+        const Complex dS = -(dA * p.c(b) + A * dc);
+        out(b, m) = std::real(std::conj(p.S(b)) * dS) / size;
+      }
+    }
+    return out;
+  }
+
+ private:
+  const Rotor& m_rotor;
+  VectorXd m_gains;
+  mutable ShiftedBand m_P;  // workspace: one factorization at a time
+  mutable MatrixXcd m_work;
+  MatrixXcd m_E;
+  std::vector<Index> m_rows;
+};
+
+// The scan grid over [lo, hi] (see sensitivity_peaks in the header), sorted.
+std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& gains,
+                              double lo, double hi, Index grid, Index n_poles) {
+  std::vector<double> w;
+  const double l0 = std::log(std::max(lo, 1e-300)), l1 = std::log(hi);
+  for (Index i = 0; i < grid; ++i) {
+    const double t = grid == 1 ? 0.0 : static_cast<double>(i) / (grid - 1);
+    w.push_back(lo > 0.0 ? std::exp(l0 + t * (l1 - l0)) : lo + t * (hi - lo));
+  }
+  // The poles in the band: the lowest n_poles modes, twice as many while the
+  // highest of them is still below the band's top.
+  LowModes poles;
+  for (Index count = std::min(n_poles, rotor.n_dof() * 2); count > 0;) {
+    poles = lowest_modes_arnoldi(rotor, omega, gains, count);
+    if (!poles.ok || poles.values.cwiseAbs().maxCoeff() >= hi ||
+        count == rotor.n_dof() * 2)
+      break;
+    count = std::min(2 * count, rotor.n_dof() * 2);
+  }
+  if (poles.ok) {
+    const double spacing = grid > 1 ? (l1 - l0) / (grid - 1) : 1.0;  // in log w
+    for (Index k = 0; k < poles.values.size(); ++k) {
+      const double centre = std::abs(poles.values(k).imag());
+      const double half = std::abs(poles.values(k).real());  // half-power half-width
+      // a resonance wider than the log spacing is resolved by the log grid
+      if (!(centre > lo && centre < hi) || half > 0.5 * spacing * centre) continue;
+      for (int t = -3; t <= 3; ++t) {
+        const double v = centre + t * half;
+        if (v > lo && v < hi) w.push_back(v);
+      }
+    }
+  }
+  std::sort(w.begin(), w.end());
+  w.erase(std::unique(w.begin(), w.end()), w.end());
+  return w;
+}
+
+// Maximizes |S_b| on [a, c] around the grid maximum b by golden-section search.
+double refine_peak(const AxisResponse& response, Index bearing, double a, double b,
+                   double c, double fb) {
+  const double g = 0.5 * (3.0 - std::sqrt(5.0));  // 0.381966
+  double x = b, fx = fb;
+  double lo = a, hi = c;
+  for (int it = 0; it < 200 && hi - lo > 1e-9 * x; ++it) {
+    // probe the larger side of the bracket
+    const bool right = hi - x > x - lo;
+    const double u = right ? x + g * (hi - x) : x - g * (x - lo);
+    const double fu = std::abs(response.at(u).S(bearing));
+    if (fu > fx) {
+      (right ? lo : hi) = x;
+      x = u;
+      fx = fu;
+    } else {
+      (right ? hi : lo) = u;
+    }
+  }
+  return x;
+}
+
+void check_common(const Rotor& rotor, double omega, const VectorXd& gains) {
+  rotor.check_gains(gains);
+  if (!std::isfinite(omega)) throw InvalidArgument("speed must be finite");
+}
+
+}  // namespace
+
+MatrixXcd bearing_receptance(const Rotor& rotor, double omega,
+                             const Eigen::Ref<const VectorXd>& gains, Complex s,
+                             bool closed) {
+  const VectorXd g = gains;
+  check_common(rotor, omega, g);
+  if (!std::isfinite(s.real()) || !std::isfinite(s.imag()))
+    throw InvalidArgument("s must be finite");
+  const VectorXd used = closed ? g : VectorXd::Zero(rotor.n_gains());
+  ShiftedBand P(rotor, omega, used);
+  MatrixXcd work;
+  return solve_at(P, s, work, bearing_columns(rotor), bearing_rows(rotor));
+}
+
+MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
+                           const Eigen::Ref<const VectorXd>& gains,
+                           const Eigen::Ref<const VectorXd>& frequencies) {
+  const VectorXd g = gains;
+  check_common(rotor, omega, g);
+  require_finite("frequencies", frequencies.data(), frequencies.size());
+  const AxisResponse response(rotor, omega, g);
+  MatrixXcd out(frequencies.size(), rotor.n_bearings());
+  for (Index i = 0; i < frequencies.size(); ++i) {
+    out.row(i) = response.at(frequencies(i)).S.transpose();
+  }
+  return out;
+}
+
+SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
+                                   const Eigen::Ref<const VectorXd>& omegas,
+                                   const Eigen::Ref<const MatrixXd>& gains,
+                                   double w_low, double w_high, Index grid,
+                                   Index n_poles, bool gradient, int threads) {
+  require_shape("gains", gains.rows(), gains.cols(), omegas.size(), rotor.n_gains());
+  for (Index i = 0; i < gains.rows(); ++i) rotor.check_gains(gains.row(i).transpose());
+  require_finite("omegas", omegas.data(), omegas.size());
+  if (!(std::isfinite(w_low) && std::isfinite(w_high) && 0.0 <= w_low &&
+        w_low < w_high))
+    throw InvalidArgument("the frequency band must satisfy 0 <= low < high");
+  if (grid < 3) throw InvalidArgument("grid must be >= 3 points");
+  if (n_poles < 0 || n_poles > rotor.n_dof() * 2)
+    throw InvalidArgument("n_poles must be in [0, 2 n_dof]");
+  check_threads(threads);
+  const Index ns = omegas.size(), nb = rotor.n_bearings();
+  SensitivityPeaks out;
+  out.peak = MatrixXd::Constant(ns, nb, std::numeric_limits<double>::quiet_NaN());
+  out.frequency = out.peak;
+  out.gradient.resize(static_cast<std::size_t>(gradient ? ns : 0));
+  out.error.resize(static_cast<std::size_t>(ns));
+  parallel_for(ns, threads, [&](Index i) {
+    try {
+      const VectorXd g = gains.row(i).transpose();
+      const AxisResponse response(rotor, omegas(i), g);
+      const std::vector<double> w =
+          scan_grid(rotor, omegas(i), g, w_low, w_high, grid, n_poles);
+      const Index m = static_cast<Index>(w.size());
+      MatrixXd size(m, nb);
+      for (Index k = 0; k < m; ++k) {
+        size.row(k) = response.at(w[k], false).S.cwiseAbs().transpose();
+      }
+      MatrixXd grad(nb, 2 * nb);
+      for (Index b = 0; b < nb; ++b) {
+        // local maxima of the grid, largest first
+        std::vector<std::pair<double, Index>> candidates;
+        for (Index k = 0; k < m; ++k) {
+          const double f = size(k, b);
+          if ((k == 0 || f >= size(k - 1, b)) && (k == m - 1 || f >= size(k + 1, b)))
+            candidates.emplace_back(f, k);
+        }
+        std::sort(candidates.begin(), candidates.end(), std::greater<>());
+        double best_w = w[0], best = size(0, b);
+        for (const auto& [f, k] : candidates) {
+          // A resonance between two grid points 1/2 half-width apart is at most
+          // 1.2x its grid value: smaller candidates cannot win.
+          if (f < kCandidateRatio * best) break;
+          double x = w[k];
+          if (k > 0 && k < m - 1) {
+            x = refine_peak(response, b, w[k - 1], w[k], w[k + 1],
+                            std::abs(response.at(w[k]).S(b)));
+          }
+          const double fx = std::abs(response.at(x).S(b));
+          if (fx > best) {
+            best = fx;
+            best_w = x;
+          }
+        }
+        out.peak(i, b) = best;
+        out.frequency(i, b) = best_w;
+        if (gradient) grad.row(b) = response.gradient(best_w, response.at(best_w)).row(b);
+      }
+      if (gradient) out.gradient[static_cast<std::size_t>(i)] = grad;
+    } catch (const std::exception& e) {
+      out.error[static_cast<std::size_t>(i)] = e.what();
+    }
+  });
+  return out;
+}
+
+MatrixXcd unbalance_response(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+                             const Eigen::Ref<const VectorXd>& gains,
+                             const Eigen::Ref<const Eigen::VectorXi>& nodes,
+                             const Eigen::Ref<const VectorXcd>& unbalances,
+                             const Eigen::Ref<const Eigen::VectorXi>& dofs, int threads) {
+  const VectorXd g = gains;
+  rotor.check_gains(g);
+  require_finite("omegas", omegas.data(), omegas.size());
+  require_finite("unbalances", unbalances.data(), unbalances.size());
+  require_shape("unbalances", unbalances.size(), 1, nodes.size(), 1);
+  for (Index k = 0; k < nodes.size(); ++k) {
+    if (nodes(k) < 0 || nodes(k) >= rotor.n_nodes())
+      throw InvalidArgument("unbalance node " + std::to_string(nodes(k)) +
+                            " is not in [0, " + std::to_string(rotor.n_nodes() - 1) +
+                            "]");
+  }
+  std::vector<Index> rows;
+  for (Index k = 0; k < dofs.size(); ++k) {
+    if (dofs(k) < 0 || dofs(k) >= rotor.n_dof())
+      throw InvalidArgument("dof " + std::to_string(dofs(k)) + " is not in [0, " +
+                            std::to_string(rotor.n_dof() - 1) + "]");
+    rows.push_back(dofs(k));
+  }
+  check_threads(threads);
+  const Index ns = omegas.size();
+  MatrixXcd out(ns, dofs.size());
+  std::vector<std::string> error(static_cast<std::size_t>(ns));
+  parallel_for(ns, threads, [&](Index i) {
+    try {
+      const double W = omegas(i);
+      MatrixXcd f = MatrixXcd::Zero(rotor.n_dof(), 1);
+      for (Index k = 0; k < nodes.size(); ++k) f(2 * nodes(k), 0) += W * W * unbalances(k);
+      ShiftedBand P(rotor, W, g);
+      MatrixXcd work;
+      out.row(i) = solve_at(P, Complex(0.0, W), work, f, rows).col(0).transpose();
+    } catch (const std::exception& e) {
+      error[static_cast<std::size_t>(i)] = e.what();
+    }
+  });
+  for (Index i = 0; i < ns; ++i) {
+    if (!error[static_cast<std::size_t>(i)].empty()) {
+      std::ostringstream msg;
+      msg << "unbalance response at " << omegas(i) << " rad/s: "
+          << error[static_cast<std::size_t>(i)];
+      throw NumericalError(msg.str());
+    }
+  }
+  return out;
+}
+
+}  // namespace ambopt

@@ -56,6 +56,11 @@ def test_results_agree_with_the_library(run, flywheel_system):
         assert a["settling_time_s"] == pytest.approx(b["settling_time_s"])
         assert a["overshoot_percent"] == pytest.approx(b["overshoot_percent"])
     assert res["paper"]["iterations"] == 22
+    margins = flywheel_system.sensitivity_margins(5000.0, paper.kp, paper.kd)[0]
+    got = res["sensitivity"]["optimized"]["axes"]
+    assert [a["zone"] for a in got] == [a.zone for a in margins.axes]
+    for a, b in zip(got, margins.axes):
+        assert a["peak"] == pytest.approx(b.peak, rel=1e-12)
 
 
 def test_readme_shows_the_table_the_command_generates(run):

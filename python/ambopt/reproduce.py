@@ -10,6 +10,8 @@ computes the paper's Figs. 3-9 and a Campbell diagram, and writes into a folder:
 - ``fig8_response_bearing1.png``, ``fig9_response_bearing2.png``: levitation and
   impulse responses of the full FE model, start vs optimized gains;
 - ``campbell.png``: start vs optimized gains;
+- ``bode_sensitivity.png``: ISO 14839-3 sensitivity, complementary sensitivity and
+  open loop of the control axes at the optimized gains, zones drawn;
 - ``report.md``: every headline number next to the paper's;
 - ``results.json``: all the numbers.
 """
@@ -59,6 +61,7 @@ FILES = (
     "fig8_response_bearing1.png",
     "fig9_response_bearing2.png",
     "campbell.png",
+    "bode_sensitivity.png",
     "report.md",
     "results.json",
 )
@@ -93,7 +96,7 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda _: None)
     t_all = time.perf_counter()
-    steps = 6
+    steps = 7
 
     def step(i: int, text: str) -> float:
         say(f"[{i}/{steps}] {text} ...")
@@ -197,7 +200,26 @@ def reproduce(
     results["critical_speeds_rpm"] = crit
     done(t0, "0-20000 rpm, 81 speeds")
 
-    t0 = step(6, "report.md and results.json")
+    t0 = step(6, "ISO 14839-3 sensitivity peaks and zones, start and optimized")
+    acceptance: dict[str, Any] = {}
+    for label, kp, kd in gain_sets:
+        (margins,) = system.sensitivity_margins(SPEED, kp, kd)
+        acceptance[label] = margins.to_dict()
+    system.axis_responses(SPEED, paper.kp, paper.kd).plot(out / "bode_sensitivity.png")
+    results["sensitivity"] = acceptance
+    worst = {
+        label: max(a["peak"] for a in acceptance[label]["axes"]) for label in acceptance
+    }
+    zones = {
+        label: max(a["zone"] for a in acceptance[label]["axes"]) for label in acceptance
+    }
+    done(
+        t0,
+        f"largest peak |S| {worst['start']:.3f} (zone {zones['start']}) -> "
+        f"{worst['optimized']:.3f} (zone {zones['optimized']})",
+    )
+
+    t0 = step(7, "report.md and results.json")
     results = _clean(results)
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (out / "report.md").write_text(report(results))
@@ -273,5 +295,29 @@ def report(results: dict[str, Any]) -> str:
         "modes.\n\n" + comparison_table(results) + "\nThe paper's method stops "
         f"{100 * opt['gap_to_minimum']:.1f} % above the true minimum of J "
         "(ε_R = 1e-3). Figures: fig3_h2_error.png ... fig9_response_bearing2.png, "
-        "campbell.png; all numbers in results.json.\n"
+        "campbell.png, bode_sensitivity.png; all numbers in results.json.\n\n"
+        + acceptance_table(results)
     )
+
+
+def acceptance_table(results: dict[str, Any]) -> str:
+    """The ISO 14839-3 sensitivity peaks and zones at the start and optimized gains
+    (the paper gives none)."""
+    start, final = results["sensitivity"]["start"], results["sensitivity"]["optimized"]
+    lim = start["limits"]
+    rows = [
+        "## Acceptance: ISO 14839-3 sensitivity peaks at "
+        f"{results['speed_rpm']:g} rpm\n",
+        f"Zones A/B/C/D at peak |S| = {lim['A/B']:g} / {lim['B/C']:g} / "
+        f"{lim['C/D']:g}.\n",
+        "| axis | start: peak (dB) @ Hz | zone | optimized: peak (dB) @ Hz | zone |",
+        "|---|---|---|---|---|",
+    ]
+    for a, b in zip(start["axes"], final["axes"]):
+        rows.append(
+            f"| bearing {a['bearing']} {a['axis']} | {a['peak']:.3f} "
+            f"({a['peak_db']:.2f}) @ {a['frequency_hz']:.1f} | {a['zone']} | "
+            f"{b['peak']:.3f} ({b['peak_db']:.2f}) @ {b['frequency_hz']:.1f} | "
+            f"{b['zone']} |"
+        )
+    return "\n".join(rows) + "\n"

@@ -280,23 +280,63 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   return w;
 }
 
-// Maximizes |S_b| on [a, c] around the grid maximum b by golden-section search.
+// Maximizes |S_b| on [a, c] from the grid maximum b: Brent's method on -|S_b|
+// (parabolic steps through the three best points, golden-section steps where a
+// parabola is not trusted), to 1e-9 relative in w.
 double refine_peak(const AxisResponse& response, Index bearing, double a, double b,
                    double c, double fb) {
-  const double g = 0.5 * (3.0 - std::sqrt(5.0));  // 0.381966
-  double x = b, fx = fb;
+  const double golden = 0.5 * (3.0 - std::sqrt(5.0));  // 0.381966
   double lo = a, hi = c;
-  for (int it = 0; it < 200 && hi - lo > 1e-9 * x; ++it) {
-    // probe the larger side of the bracket
-    const bool right = hi - x > x - lo;
-    const double u = right ? x + g * (hi - x) : x - g * (x - lo);
-    const double fu = std::abs(response.at(u).S(bearing));
-    if (fu > fx) {
-      (right ? lo : hi) = x;
+  double x = b, w = b, v = b;
+  double fx = -fb, fw = fx, fv = fx;
+  double d = 0.0, e = 0.0;
+  for (int it = 0; it < 100; ++it) {
+    const double xm = 0.5 * (lo + hi);
+    const double tol1 = 1e-9 * std::abs(x) + 1e-300, tol2 = 2.0 * tol1;
+    if (std::abs(x - xm) <= tol2 - 0.5 * (hi - lo)) break;
+    bool parabolic = false;
+    if (std::abs(e) > tol1) {
+      double r = (x - w) * (fx - fv);
+      double q = (x - v) * (fx - fw);
+      double p = (x - v) * q - (x - w) * r;
+      q = 2.0 * (q - r);
+      if (q > 0.0) p = -p;
+      q = std::abs(q);
+      const double e_old = e;
+      e = d;
+      if (std::abs(p) < std::abs(0.5 * q * e_old) && p > q * (lo - x) &&
+          p < q * (hi - x)) {
+        d = p / q;  // the parabola's vertex, inside the bracket
+        const double u = x + d;
+        if (u - lo < tol2 || hi - u < tol2) d = xm - x >= 0.0 ? tol1 : -tol1;
+        parabolic = true;
+      }
+    }
+    if (!parabolic) {
+      e = x >= xm ? lo - x : hi - x;
+      d = golden * e;
+    }
+    const double u = std::abs(d) >= tol1 ? x + d : x + (d >= 0.0 ? tol1 : -tol1);
+    const double fu = -std::abs(response.at(u).S(bearing));
+    if (fu <= fx) {
+      (u >= x ? lo : hi) = x;
+      v = w;
+      fv = fw;
+      w = x;
+      fw = fx;
       x = u;
       fx = fu;
     } else {
-      (right ? hi : lo) = u;
+      (u < x ? lo : hi) = u;
+      if (fu <= fw || w == x) {
+        v = w;
+        fv = fw;
+        w = u;
+        fw = fu;
+      } else if (fu <= fv || v == x || v == w) {
+        v = u;
+        fv = fu;
+      }
     }
   }
   return x;

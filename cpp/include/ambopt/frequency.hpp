@@ -58,7 +58,7 @@ MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
 // than the log spacing (shift-invert Arnoldi for the lowest `n_poles` modes, twice
 // as many while they do not reach the band's top; a resonant peak narrower than the log
 // spacing is bracketed so: its grid value is at least ~0.9 of its peak), and the
-// local maxima of the grid, largest first, are refined by golden-section search to
+// local maxima of the grid, largest first, are refined by Brent's method to
 // 1e-9 relative in w until one is below 0.8 of the best peak found. The scan uses
 // plain band solves (|S| to ~1e-10); the refinement and the gradient add a step of
 // iterative refinement with a long-double residual (~1e-14). With

@@ -1,5 +1,9 @@
 """Gain schedules: a 20-speed schedule against one numpy/scipy optimization per
-speed; throughput on 1 and 2 C++ threads; a 101-speed x 10-weight-set sweep."""
+speed; throughput on 1 and 2 C++ threads; a 101-speed x 10-weight-set sweep.
+
+The sweeps here run without the ISO 14839-3 columns (``margins=False``): the
+numpy/scipy side optimizes only, so both do the same work; bench_margins.py times
+the sensitivity peaks."""
 
 from __future__ import annotations
 
@@ -25,12 +29,12 @@ def system():
 
 @pytest.fixture(scope="module")
 def reference(system):
-    return sweep(system, SPEEDS, threads=1)
+    return sweep(system, SPEEDS, threads=1, margins=False)
 
 
 @pytest.mark.benchmark(group="20-speed gain schedule (paper's method, paper weights)")
 def test_ambopt_schedule(benchmark, system, reference):
-    schedule = benchmark(sweep, system, SPEEDS)
+    schedule = benchmark(sweep, system, SPEEDS, margins=False)
     assert schedule.rows == reference.rows
 
 
@@ -56,8 +60,8 @@ def test_numpy_scipy_schedule(benchmark, system, reference):
 def test_ambopt_threads(benchmark, system, threads):
     speeds = np.linspace(0.0, 20000.0, 101)
     schedule = benchmark.pedantic(
-        sweep, (system, speeds, THROUGHPUT), {"threads": threads}, rounds=3,
-        iterations=1,
+        sweep, (system, speeds, THROUGHPUT), {"threads": threads, "margins": False},
+        rounds=3, iterations=1,
     )  # fmt: skip
     assert all(r["converged"] for r in schedule.rows)
 
@@ -66,7 +70,7 @@ def _half(task):
     """A worker process: one weight set's 101-speed sweep on one C++ thread."""
     t = task
     return len(sweep(_SYSTEM, np.linspace(0.0, 20000.0, 101), [THROUGHPUT[t]],
-                     threads=1).rows)  # fmt: skip
+                     threads=1, margins=False).rows)  # fmt: skip
 
 
 THROUGHPUT = [Weights.paper(), Weights.paper().scaled(t=3.0)]
@@ -102,7 +106,7 @@ def test_large_sweep_wall_time_and_memory(system):
     """101 speeds x 10 weight sets (T scaled 0.1 .. 10): wall time and peak RSS."""
     sets = [Weights.paper().scaled(t=f) for f in np.geomspace(0.1, 10.0, 10)]
     t0 = time.perf_counter()
-    schedule = sweep(system, np.linspace(0.0, 20000.0, 101), sets)
+    schedule = sweep(system, np.linspace(0.0, 20000.0, 101), sets, margins=False)
     wall = time.perf_counter() - t0
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"\n101 x 10 sweep: {wall:.2f} s, peak RSS {peak_mib:.0f} MiB")

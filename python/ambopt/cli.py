@@ -281,6 +281,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _print_json(args: argparse.Namespace, out: dict[str, Any]) -> None:
+    """``out`` as JSON on stdout, with the figure written (``--plot``) named."""
+    if getattr(args, "plot", None):
+        out["plot"] = args.plot
+    print(json.dumps(out, indent=2))
+
+
 def _check_png(path: str | None) -> None:
     if path and not path.lower().endswith(".png"):
         raise ValueError(f"--plot must name a .png file, got '{path}'")
@@ -333,10 +340,7 @@ def _campbell(args: argparse.Namespace) -> None:
     if args.plot:
         diagram.plot(args.plot)
     if args.json:
-        out = diagram.to_dict()
-        if args.plot:
-            out["plot"] = args.plot
-        print(json.dumps(out, indent=2))
+        _print_json(args, diagram.to_dict())
         return
     print(
         f"Campbell diagram of '{system.model.name}': {len(speeds)} speeds "
@@ -453,9 +457,7 @@ def _margin(args: argparse.Namespace) -> None:
                 ],
                 "limits": margins[0].to_dict()["limits"],
             }
-        if args.plot:
-            out["plot"] = args.plot
-        print(json.dumps(out, indent=2))
+        _print_json(args, out)
         return
     for m in margins:
         print(m.table())
@@ -474,10 +476,7 @@ def _unbalance(args: argparse.Namespace) -> None:
     if args.plot:
         response.plot(args.plot)
     if args.json:
-        out = response.to_dict()
-        if args.plot:
-            out["plot"] = args.plot
-        print(json.dumps(out, indent=2))
+        _print_json(args, response.to_dict())
         return
     print(
         f"unbalance {args.amount:g} kg m at node {args.node}, {len(speeds)} speeds "

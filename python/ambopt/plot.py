@@ -391,16 +391,15 @@ def plot_unbalance(response: UnbalanceResponse, path: str | Path | None = None) 
     rpm = response.speeds_rpm
     for k, node in enumerate(response.nodes):
         axes[0, 0].semilogy(rpm, np.abs(response.U[:, k]) * 1e6, label=f"node {node}")
-        axes[1, 0].plot(
-            rpm, np.degrees(np.angle(response.U[:, k])), label=f"node {node}"
-        )
+        phase = np.degrees(np.unwrap(np.angle(response.U[:, k])))  # no 360 jumps
+        axes[1, 0].plot(rpm, phase, label=f"node {node}")
     for peak in response.peaks():
         axes[0, 0].plot(peak["speed_rpm"], peak["amplitude"] * 1e6, "kv", ms=5)
     for b in range(response.force.shape[1]):
         axes[0, 1].plot(rpm, response.force[:, b], label=f"bearing {b + 1}")
         axes[1, 1].plot(rpm, response.current[:, b], label=f"bearing {b + 1}")
     axes[0, 0].set_ylabel("orbit radius (0-peak) [um]")
-    axes[1, 0].set_ylabel("phase [deg]")
+    axes[1, 0].set_ylabel("phase to the unbalance [deg], unwrapped")
     axes[0, 1].set_ylabel("bearing force amplitude [N]")
     axes[1, 1].set_ylabel("control current amplitude [A]")
     for ax in axes.flat:

@@ -867,3 +867,175 @@ def scaled_min_eigenvalue(K: np.ndarray) -> float:
     K = np.asarray(K).real
     s = 1 / np.sqrt(np.diag(K))
     return float(np.linalg.eigvalsh((K * s).T * s).min())
+
+
+# ---------------------------------------------------------------------------
+# Frequency responses of the real-coordinate model (AMB control axes, unbalance)
+# ---------------------------------------------------------------------------
+# Added for tests/test_margins.py, tests/test_unbalance.py and bench/bench_margins.py.
+# Everything below works on the real matrices of :func:`real_rotor_matrices`
+# (DOFs [y, z, theta_y, theta_z] per node, M q'' + (C + Omega G) q' + K q = f),
+# dense numpy/scipy only.
+
+
+def axis_dofs(nodes: Sequence[int]) -> np.ndarray:
+    """Real DOF indices of the control axes ``[y_1 .. y_nb, z_1 .. z_nb]`` of
+    bearings at ``nodes``."""
+    nodes = [int(n) for n in nodes]
+    return np.array([4 * n for n in nodes] + [4 * n + 1 for n in nodes])
+
+
+def real_receptance(
+    M: np.ndarray,
+    D: np.ndarray,
+    K: np.ndarray,
+    dofs: Sequence[int],
+    s: complex | np.ndarray,
+    chunk: int = 100,
+    refine: int = 0,
+) -> np.ndarray:
+    """Real transfer matrix ``E^T (s^2 M + s D + K)^-1 E`` from forces on ``dofs``
+    to the displacements of ``dofs``, at every ``s`` (dense batched LU solves).
+
+    With ``refine > 0``, that many steps of iterative refinement with the residual
+    in extended precision (``numpy.clongdouble``): the result is then the solve of
+    the double-precision pencil to ~1e-15, a smooth function of ``s`` (plain LU
+    jitters by ~1e-10 relative from one ``s`` to the next on the ill-conditioned
+    rotor pencils, which limits how well a flat maximum can be located).
+
+    Returns ``(len(s), len(dofs), len(dofs))`` (or ``(len(dofs), len(dofs))`` for
+    a scalar ``s``).
+    """
+    dofs = np.asarray(dofs, dtype=int)
+    scalar = np.ndim(s) == 0
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    n = M.shape[0]
+    E = np.zeros((n, dofs.size))
+    E[dofs, np.arange(dofs.size)] = 1.0
+    out = np.empty((s.size, dofs.size, dofs.size), dtype=complex)
+    for start in range(0, s.size, chunk):
+        sc = s[start : start + chunk, None, None]
+        P = sc * sc * M + sc * D + K
+        rhs = np.broadcast_to(E, (sc.shape[0], n, dofs.size))
+        X = np.linalg.solve(P, rhs)
+        if refine:
+            PL = (
+                (sc.astype(np.clongdouble) ** 2) * M + sc.astype(np.clongdouble) * D + K
+            )
+            for _ in range(refine):
+                r = rhs - PL @ X.astype(np.clongdouble)
+                X = X + np.linalg.solve(P, r.astype(complex))
+        out[start : start + chunk] = X[:, dofs, :]
+    return out[0] if scalar else out
+
+
+def pd_axis_gains(
+    kappa: Sequence[float], kp: Sequence[float], kd: Sequence[float], s: np.ndarray
+) -> np.ndarray:
+    """``c_b(s) = kappa_b (kp_b + kd_b s)`` on the axes ``[y_1 .. y_nb, z_1 .. z_nb]``:
+    ``(len(s), 2 nb)``."""
+    kappa, kp, kd = (np.asarray(x, dtype=float) for x in (kappa, kp, kd))
+    s = np.atleast_1d(np.asarray(s, dtype=complex))
+    c = kappa[None, :] * (kp[None, :] + kd[None, :] * s[:, None])
+    return np.concatenate([c, c], axis=1)
+
+
+def loop_sensitivity(
+    plant: np.ndarray, c: np.ndarray, side: str = "output"
+) -> np.ndarray:
+    """Full sensitivity matrices of the decentralized loops (force = -C x).
+
+    ``plant``: ``(n_s, m, m)`` real receptance G; ``c``: ``(n_s, m)`` diagonal of C.
+    ``side="output"`` gives ``(I + G C)^-1``, ``"input"`` gives ``(I + C G)^-1``.
+    """
+    m = plant.shape[-1]
+    eye = np.eye(m)[None]
+    if side == "output":
+        L = plant * c[:, None, :]  # G C
+    elif side == "input":
+        L = c[:, :, None] * plant  # C G
+    else:
+        raise ValueError("side must be 'output' or 'input'")
+    return np.linalg.inv(eye + L)
+
+
+def scan_maximum(
+    f: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    y: np.ndarray | None = None,
+    candidates: int = 4,
+    xrtol: float = 1e-12,
+) -> tuple[float, float]:
+    """Maximum of a positive vectorised function over the span of a grid.
+
+    ``f`` is evaluated on the increasing grid ``x > 0`` (or ``y = f(x)`` is given);
+    the ``candidates`` largest interior local maxima of the grid are refined by
+    :func:`scipy.optimize.minimize_scalar` (bounded, on ``log x``, between the
+    neighbouring grid points, to ``xrtol`` relative); a maximum at an end of the
+    grid is kept as is.  Returns ``(max f, argmax)``.
+    """
+    from scipy.optimize import minimize_scalar
+
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(f(x) if y is None else y, dtype=float)
+    k = int(np.argmax(y))
+    best = (float(y[k]), float(x[k]))
+    inner = np.nonzero((y[1:-1] >= y[:-2]) & (y[1:-1] >= y[2:]))[0] + 1
+    for k in inner[np.argsort(y[inner])[::-1][:candidates]]:
+        a, b = np.log(x[k - 1]), np.log(x[k + 1])
+        res = minimize_scalar(
+            lambda t: -float(f(np.array([np.exp(t)]))[0]),
+            bounds=(a, b),
+            method="bounded",
+            options={"xatol": xrtol, "maxiter": 500},
+        )
+        if -res.fun > best[0]:
+            best = (float(-res.fun), float(np.exp(res.x)))
+    return best
+
+
+def unbalance_forces(
+    n_dof: int, omega: float, unbalances: Sequence[tuple[int, float, float]]
+) -> np.ndarray:
+    """Complex amplitudes ``F`` (``f(t) = Re(F e^{j Omega t})``) of the real forces of
+    rotating unbalances ``(node, m e [kg m], phase [rad])``: ``m e Omega^2
+    (cos(Omega t + phi), sin(Omega t + phi))`` on ``(y, z)`` of the node."""
+    F = np.zeros(n_dof, dtype=complex)
+    for node, me, phi in unbalances:
+        a = me * omega**2 * np.exp(1j * phi)
+        F[4 * int(node)] += a  # cos(W t + phi) = Re(a e^{jWt})
+        F[4 * int(node) + 1] += -1j * a  # sin(W t + phi) = Re(-j a e^{jWt})
+    return F
+
+
+def unbalance_steady_state(
+    M: np.ndarray,
+    C: np.ndarray,
+    G: np.ndarray,
+    K: np.ndarray,
+    omega: float,
+    unbalances: Sequence[tuple[int, float, float]],
+    refine: int = 0,
+) -> np.ndarray:
+    """Steady-state complex amplitudes ``q = Re(Q e^{j Omega t})`` of all real DOFs:
+    ``(-Omega^2 M + j Omega (C + Omega G) + K) Q = F`` (:func:`unbalance_forces`),
+    with ``refine`` steps of iterative refinement (residual in long double) as in
+    :func:`real_receptance`."""
+    F = unbalance_forces(M.shape[0], omega, unbalances)
+    P = -(omega**2) * M + 1j * omega * (C + omega * G) + K
+    Q = np.linalg.solve(P, F)
+    if refine:
+        w = np.clongdouble(omega)
+        PL = -(w * w) * M + 1j * w * (C + omega * G) + K
+        for _ in range(refine):
+            r = F - PL @ Q.astype(np.clongdouble)
+            Q = Q + np.linalg.solve(P, r.astype(complex))
+    return Q
+
+
+def orbit_radius(Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Largest radius (major semi-axis) of the orbit ``y = Re(Y e^{jwt})``,
+    ``z = Re(Z e^{jwt})``: ``sqrt((|Y|^2 + |Z|^2 + |Y^2 + Z^2|) / 2)``."""
+    Y, Z = np.asarray(Y), np.asarray(Z)
+    a = np.abs(Y) ** 2 + np.abs(Z) ** 2
+    return np.sqrt(0.5 * (a + np.abs(Y * Y + Z * Z)))

@@ -12,7 +12,9 @@ void bind_frequency(py::module_& m) {
       .def_readonly("gradient", &SensitivityPeaks::gradient,
                     "per speed (bearings, gains): d peak / d k (empty if not asked)")
       .def_readonly("error", &SensitivityPeaks::error,
-                    "per speed: empty, or why it failed");
+                    "per speed: empty, or why it failed")
+      .def_readonly("unstable", &SensitivityPeaks::unstable,
+                    "per speed: 1 where it failed as an unstable closed loop");
   m.def(
       "bearing_receptance",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "ambopt/arnoldi.hpp"
+#include "ambopt/modal.hpp"
 #include "ambopt/parallel.hpp"
 
 namespace ambopt {
@@ -347,6 +348,20 @@ void check_common(const Rotor& rotor, double omega, const VectorXd& gains) {
   if (!std::isfinite(omega)) throw InvalidArgument("speed must be finite");
 }
 
+// Sensitivity functions and steady-state responses exist only for a stable closed
+// loop: the energy certificate (O(n)), or else the largest Re lambda of all modes
+// (the dense solve). Throws UnstableError otherwise.
+void require_stable(const Rotor& rotor, double omega, const VectorXd& gains) {
+  if (rotor.energy_stable(gains)) return;
+  const double max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
+  if (!(max_real < 0.0)) {
+    std::ostringstream msg;
+    msg << "the closed loop is unstable at " << omega << " rad/s (a mode has Re lambda = "
+        << max_real << " 1/s >= 0): its frequency responses do not exist";
+    throw UnstableError(msg.str());
+  }
+}
+
 }  // namespace
 
 MatrixXcd bearing_receptance(const Rotor& rotor, double omega,
@@ -368,6 +383,7 @@ MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
   const VectorXd g = gains;
   check_common(rotor, omega, g);
   require_finite("frequencies", frequencies.data(), frequencies.size());
+  require_stable(rotor, omega, g);
   const AxisResponse response(rotor, omega, g);
   MatrixXcd out(frequencies.size(), rotor.n_bearings());
   for (Index i = 0; i < frequencies.size(); ++i) {
@@ -397,9 +413,11 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
   out.frequency = out.peak;
   out.gradient.resize(static_cast<std::size_t>(gradient ? ns : 0));
   out.error.resize(static_cast<std::size_t>(ns));
+  out.unstable.assign(static_cast<std::size_t>(ns), 0);
   parallel_for(ns, threads, [&](Index i) {
     try {
       const VectorXd g = gains.row(i).transpose();
+      require_stable(rotor, omegas(i), g);
       const AxisResponse response(rotor, omegas(i), g);
       const std::vector<double> w =
           scan_grid(rotor, omegas(i), g, w_low, w_high, grid, n_poles);
@@ -439,6 +457,9 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
         if (gradient) grad.row(b) = response.gradient(best_w, response.at(best_w)).row(b);
       }
       if (gradient) out.gradient[static_cast<std::size_t>(i)] = grad;
+    } catch (const UnstableError& e) {
+      out.error[static_cast<std::size_t>(i)] = e.what();
+      out.unstable[static_cast<std::size_t>(i)] = 1;
     } catch (const std::exception& e) {
       out.error[static_cast<std::size_t>(i)] = e.what();
     }
@@ -473,25 +494,29 @@ MatrixXcd unbalance_response(const Rotor& rotor, const Eigen::Ref<const VectorXd
   const Index ns = omegas.size();
   MatrixXcd out(ns, dofs.size());
   std::vector<std::string> error(static_cast<std::size_t>(ns));
+  std::vector<char> unstable(static_cast<std::size_t>(ns), 0);
   parallel_for(ns, threads, [&](Index i) {
     try {
       const double W = omegas(i);
+      require_stable(rotor, W, g);
       MatrixXcd f = MatrixXcd::Zero(rotor.n_dof(), 1);
       for (Index k = 0; k < nodes.size(); ++k) f(2 * nodes(k), 0) += W * W * unbalances(k);
       ShiftedBand P(rotor, W, g);
       MatrixXcd work;
       out.row(i) = solve_at(P, Complex(0.0, W), work, f, rows).col(0).transpose();
+    } catch (const UnstableError& e) {
+      error[static_cast<std::size_t>(i)] = e.what();
+      unstable[static_cast<std::size_t>(i)] = 1;
     } catch (const std::exception& e) {
       error[static_cast<std::size_t>(i)] = e.what();
     }
   });
   for (Index i = 0; i < ns; ++i) {
-    if (!error[static_cast<std::size_t>(i)].empty()) {
-      std::ostringstream msg;
-      msg << "unbalance response at " << omegas(i) << " rad/s: "
-          << error[static_cast<std::size_t>(i)];
-      throw NumericalError(msg.str());
-    }
+    const std::size_t k = static_cast<std::size_t>(i);
+    if (error[k].empty()) continue;
+    const std::string msg = "unbalance response: " + error[k];
+    if (unstable[k]) throw UnstableError(msg);
+    throw NumericalError(msg);
   }
   return out;
 }

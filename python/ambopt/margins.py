@@ -46,7 +46,7 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.checks import RPM, check_count, check_speeds, check_threads
-from ambopt.errors import NumericalError
+from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.plot import plot_axis_responses
 
 if TYPE_CHECKING:
@@ -71,6 +71,10 @@ AXES = ("y", "z")
 
 def check_limits(limits: Sequence[float]) -> tuple[float, float, float]:
     """Three increasing zone boundaries, each > 1 (a peak |S| below 1 is not one)."""
+    if isinstance(limits, (str, bytes)):
+        raise ValueError(
+            f"limits must be three numbers (A/B, B/C, C/D), got {limits!r}"
+        )
     try:
         out = tuple(float(x) for x in limits)
     except (TypeError, ValueError):
@@ -88,6 +92,8 @@ def check_limits(limits: Sequence[float]) -> tuple[float, float, float]:
 
 def check_band(band_hz: Sequence[float]) -> tuple[float, float]:
     """A frequency band (low, high) [Hz] with 0 < low < high."""
+    if isinstance(band_hz, (str, bytes)):
+        raise ValueError(f"band_hz must be (low, high) [Hz], got {band_hz!r}")
     try:
         low, high = (float(x) for x in band_hz)
     except (TypeError, ValueError):
@@ -192,7 +198,8 @@ def peaks(
 ) -> Any:
     """``_core.SensitivityPeaks`` (one per bearing: y and z share it) at each speed,
     with ``gains`` (one vector, or one row per speed); a speed where the core failed
-    raises NumericalError naming it (without ``strict``: its peaks are NaN)."""
+    raises UnstableSystemError (an unstable closed loop) or NumericalError naming
+    it (without ``strict``: its peaks are NaN)."""
     low, high = check_band(band_hz)
     g = np.asarray(gains, dtype=float)
     g = np.broadcast_to(g, (len(speeds_rpm), g.shape[-1]))
@@ -200,9 +207,10 @@ def peaks(
         system._core, speeds_rpm * RPM, np.ascontiguousarray(g), 2 * math.pi * low,
         2 * math.pi * high, gradient=gradient, threads=check_threads(threads),
     )  # fmt: skip
-    for speed, error in zip(speeds_rpm, out.error):
+    for speed, error, unstable in zip(speeds_rpm, out.error, out.unstable):
         if error and strict:
-            raise NumericalError(f"sensitivity peaks at {speed:g} rpm: {error}")
+            kind = UnstableSystemError if unstable else NumericalError
+            raise kind(f"sensitivity peaks at {speed:g} rpm: {error}")
     return out
 
 

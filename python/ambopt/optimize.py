@@ -468,7 +468,7 @@ class Optimization:
         nb = self._nb
         try:
             found = peaks(self.system, speeds, g, self.settings.band_hz, gradient=True)
-        except NumericalError:
+        except (NumericalError, UnstableSystemError):  # no margin there: violated
             m = speeds.size * nb
             return -np.ones(m), np.zeros((m, 2 * nb))
         values = 1.0 - np.asarray(found.peak).reshape(-1) / limit

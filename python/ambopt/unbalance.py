@@ -279,7 +279,7 @@ def unbalance_response(
     ----------
     system : RotorSystem
     speeds_rpm : sequence
-        Rotor speeds [rpm].
+        Rotor speeds [rpm] (the response lists them sorted, without repeats).
     unbalances : Unbalance or list of Unbalance
     kp, kd : sequences, optional
         Gains per bearing (default: the model's).
@@ -287,8 +287,13 @@ def unbalance_response(
         Model nodes where the orbits are wanted (default: the bearings' nodes).
     threads : int
         C++ threads over the speeds (0: all cores).
+
+    Raises
+    ------
+    UnstableSystemError
+        If the closed loop is unstable at a speed (no steady state exists).
     """
-    speeds = check_speeds(speeds_rpm)
+    speeds = np.unique(check_speeds(speeds_rpm))  # ascending: peaks are by neighbours
     items = [unbalances] if isinstance(unbalances, Unbalance) else list(unbalances)
     if not items or not all(isinstance(u, Unbalance) for u in items):
         raise ValueError("unbalances must be an Unbalance or a non-empty list of them")

@@ -46,7 +46,9 @@ MatrixXcd bearing_receptance(const Rotor& rotor, double omega,
                              const Eigen::Ref<const VectorXd>& gains, Complex s,
                              bool closed);
 
-// S_b(j w) of every bearing (columns) at the frequencies w [rad/s] (rows).
+// S_b(j w) of every bearing (columns) at the frequencies w [rad/s] (rows). All
+// functions here first require a stable closed loop (the energy certificate, or the
+// largest Re lambda of all modes < 0) and throw UnstableError otherwise.
 MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
                            const Eigen::Ref<const VectorXd>& gains,
                            const Eigen::Ref<const VectorXd>& frequencies);
@@ -71,6 +73,7 @@ struct SensitivityPeaks {
   // gradient[i] is (nb, n_gains): d peak_b / d k_m (empty without `gradient`)
   std::vector<MatrixXd> gradient;
   std::vector<std::string> error;  // per point: empty, or why it failed
+  std::vector<int> unstable;       // per point: 1 if it failed as unstable
 };
 SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
                                    const Eigen::Ref<const VectorXd>& omegas,

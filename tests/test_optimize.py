@@ -259,4 +259,4 @@ def test_trial_gains_beyond_the_solvers_range_are_an_unstable_point(flywheel_sys
     assert not r.converged and "left the stable region" in r.reason
     assert "allowed range" in r.reason
     r = optimize(flywheel_system, 5000.0, method="armijo", alpha_p=1e12, max_iter=3)
-    assert r.J < r.J_start  # backtracked to a decrease
+    assert r.J_start > r.J  # backtracked to a decrease

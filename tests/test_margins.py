@@ -373,7 +373,7 @@ def test_zones_limits_worst_dict_and_table(flywheel_system):
         "bearing": 2,
         "axis": "y",
         "peak": p2,
-        "peak_db": 20 * math.log10(p2),
+        "peak_db": pytest.approx(20 * math.log10(p2), rel=1e-15),
         "frequency_hz": m.axes[2].frequency_hz,
         "zone": "B",
     }

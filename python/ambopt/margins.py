@@ -129,7 +129,7 @@ class AxisPeak:
 
     @property
     def peak_db(self) -> float:
-        return float(to_db(self.peak))
+        return 20.0 * math.log10(self.peak)
 
     def to_dict(self) -> dict[str, Any]:
         return {

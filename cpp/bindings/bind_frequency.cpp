@@ -43,7 +43,7 @@ void bind_frequency(py::module_& m) {
         return sensitivity_peaks(rotor, omegas, gains, w_low, w_high, grid, n_poles,
                                  gradient, threads);
       },
-      "rotor"_a, "omegas"_a, "gains"_a, "w_low"_a, "w_high"_a, "grid"_a = 120,
+      "rotor"_a, "omegas"_a, "gains"_a, "w_low"_a, "w_high"_a, "grid"_a = 80,
       "n_poles"_a = 20, "gradient"_a = false, "threads"_a = 0,
       "SensitivityPeaks at each point (speed omegas[i] [rad/s], gains[i]) over "
       "[w_low, w_high] [rad/s]");

@@ -270,7 +270,7 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
       const double half = std::abs(poles.values(k).real());  // half-power half-width
       // a resonance wider than the log spacing is resolved by the log grid
       if (!(centre > lo && centre < hi) || half > 0.5 * spacing * centre) continue;
-      for (int t = -3; t <= 3; ++t) {
+      for (int t = -2; t <= 2; ++t) {  // a peak between two is >= 0.89 of its top
         const double v = centre + t * half;
         if (v > lo && v < hi) w.push_back(v);
       }
@@ -283,7 +283,7 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
 
 // Maximizes |S_b| on [a, c] from the grid maximum b: Brent's method on -|S_b|
 // (parabolic steps through the three best points, golden-section steps where a
-// parabola is not trusted), to 1e-9 relative in w.
+// parabola is not trusted), to 1e-8 relative in w (the peak value then to ~1e-16).
 double refine_peak(const AxisResponse& response, Index bearing, double a, double b,
                    double c, double fb) {
   const double golden = 0.5 * (3.0 - std::sqrt(5.0));  // 0.381966
@@ -293,7 +293,7 @@ double refine_peak(const AxisResponse& response, Index bearing, double a, double
   double d = 0.0, e = 0.0;
   for (int it = 0; it < 100; ++it) {
     const double xm = 0.5 * (lo + hi);
-    const double tol1 = 1e-9 * std::abs(x) + 1e-300, tol2 = 2.0 * tol1;
+    const double tol1 = 1e-8 * std::abs(x) + 1e-300, tol2 = 2.0 * tol1;
     if (std::abs(x - xm) <= tol2 - 0.5 * (hi - lo)) break;
     bool parabolic = false;
     if (std::abs(e) > tol1) {

@@ -27,10 +27,10 @@ limits of ISO 14839-3:2006 as commonly quoted in the AMB literature (the standar
 itself is not reproduced here); pass ``limits=`` for others, e.g. a purchaser's.
 
 The peak is found by the core (``_core.sensitivity_peaks``, many speeds in one call
-on C++ threads): a logarithmic scan of the band joined by 7 points across the
+on C++ threads): a logarithmic scan of the band joined by 5 points across the
 half-power band of every closed-loop pole in it (so that a resonance narrower than
 the log spacing is bracketed), then refinement by Brent's method of the local maxima
-of the scan, largest first, to 1e-9 relative in frequency, until one is below 0.8
+of the scan, largest first, to 1e-8 relative in frequency, until one is below 0.8
 of the best peak found (it cannot exceed it).
 """
 

@@ -184,6 +184,8 @@ class PerformanceIndex:
                 f"and the start gains {start.tolist()}"
             )
         self._start = start_modes
+        # the evaluations of objectives with the same key share a batched core call
+        self._batch_key = (system._core, self.control == "kappa", self.z0 == "impulse")
         self._scale = np.where(start != 0, np.abs(start), 1.0)
         # Stable points whose modes new evaluations continue from (the nearest one),
         # with their gains scaled by the start's.
@@ -204,10 +206,6 @@ class PerformanceIndex:
         if isinstance(out, NumericalError):
             raise out
         return out
-
-    def _batch_request(self, g: np.ndarray) -> tuple[Any, float, np.ndarray]:
-        """(anchor modes, Omega [rad/s], gains): this point's row of a batch."""
-        return self._anchor_for(g), self._omega, g
 
     def _from_batch(self, g: np.ndarray, row: Any) -> Evaluation:
         """The evaluation at g from its row of ``_core.evaluate_batch``; where the
@@ -408,15 +406,13 @@ def evaluate_many(
         if beyond:  # a trial point of a descent out there is no stable point
             out[i] = Evaluation(f.speed_rpm, g, math.inf, None, math.nan, beyond, None)
             continue
-        key = (f.system._core, f.control == "kappa", f.z0 == "impulse")
-        groups.setdefault(key, []).append((i, f, g))
+        groups.setdefault(f._batch_key, []).append((i, f, g))
     for (core, kappa, impulse), members in groups.items():
-        rows = [f._batch_request(g) for _, f, g in members]
         results = _core.evaluate_batch(
             core,
-            [r[0] for r in rows],
-            np.array([r[1] for r in rows], dtype=float),
-            np.array([r[2] for r in rows], dtype=float),
+            [f._anchor_for(g) for _, f, g in members],
+            np.array([f._omega for _, f, _ in members]),
+            np.array([g for _, _, g in members]),
             [f.weights.S1 for _, f, _ in members],
             [f.weights.S2 for _, f, _ in members],
             [f.weights.T for _, f, _ in members],

@@ -56,6 +56,8 @@ class RotorSystem:
 
     def __init__(self, model: RotorModel) -> None:
         self.model = model
+        # kappa of each gain's bearing, in gain order [kp1 .. kd_nb]
+        self._kappa = np.tile([b.kappa for b in model.bearings], 2)
         elements, bodies, bearings = model._core_arrays()
         self._core = _core.Rotor(
             elements,
@@ -150,6 +152,8 @@ class RotorSystem:
         Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
         double-precision eigen-solvers can resolve next to the FE matrices. A
         descent whose trial gains get there treats them as an unstable point."""
+        if not (np.abs(g) * self._kappa > MAX_BEARING_COEFFICIENT).any():
+            return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
         for b, bearing in enumerate(self.model.bearings):
             for name, value, unit in (

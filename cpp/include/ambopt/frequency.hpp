@@ -56,12 +56,12 @@ MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
 // The peak of |S_b(j w)| over [w_low, w_high] for each bearing, at many points:
 // point i is speed omegas(i) [rad/s] with gains gains.row(i).
 // The scan grid is `grid` points spaced logarithmically over the band, joined by
-// 7 points across the half-power band of every closed-loop pole in it narrower
+// 5 points across the half-power band of every closed-loop pole in it narrower
 // than the log spacing (shift-invert Arnoldi for the lowest `n_poles` modes, twice
 // as many while they do not reach the band's top; a resonant peak narrower than the log
 // spacing is bracketed so: its grid value is at least ~0.9 of its peak), and the
 // local maxima of the grid, largest first, are refined by Brent's method to
-// 1e-9 relative in w until one is below 0.8 of the best peak found. The scan uses
+// 1e-8 relative in w until one is below 0.8 of the best peak found. The scan uses
 // plain band solves (|S| to ~1e-10); the refinement and the gradient add a step of
 // iterative refinement with a long-double residual (~1e-14). With
 // `gradient`, d|S_b|/dk at the peak: the peak frequency moves with the gains, but

@@ -21,10 +21,14 @@ isotropic rotor the y and z axes of a bearing have the same sensitivity function
 diagonal the input-side sensitivity (I + C G)^-1 has the same diagonal. Both are
 tested against a real-coordinate model.
 
-Zones. The peak |S| of each axis places the machine in a zone: A below 3 (9.5 dB),
-B up to 4 (12 dB), C up to 5 (14 dB), D above. These are the evaluation-zone
-limits of ISO 14839-3:2006 as commonly quoted in the AMB literature (the standard
-itself is not reproduced here); pass ``limits=`` for others, e.g. a purchaser's.
+Zones. The peak |S| of each axis places the machine in a zone: A up to 3 (9.5 dB),
+B up to 4 (12 dB), C up to 5 (14 dB), D above. Source: the evaluation zones of
+ISO 14839-3:2006 (Mechanical vibration - Vibration of rotating machinery equipped
+with active magnetic bearings - Part 3: Evaluation of stability margin) for the peak
+of the sensitivity function, with the boundaries 3 / 4 / 5 as they are commonly
+quoted (and as the project's issue states them); the standard's text was not
+available here to check, so they are defaults: pass ``limits=`` for others, e.g. a
+purchaser's.
 
 The peak is found by the core (``_core.sensitivity_peaks``, many speeds in one call
 on C++ threads): a logarithmic scan of the band joined by 5 points across the

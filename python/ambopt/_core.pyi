@@ -250,3 +250,49 @@ def evaluate_batch(
     impulse_z0: bool = True,
     threads: int = 0,
 ) -> list[BatchResult]: ...
+
+class SensitivityPeaks:
+    @property
+    def peak(self) -> NDArray[np.float64]: ...
+    @property
+    def frequency(self) -> NDArray[np.float64]: ...
+    @property
+    def gradient(self) -> list[NDArray[np.float64]]: ...
+    @property
+    def error(self) -> list[str]: ...
+    @property
+    def unstable(self) -> list[int]: ...
+
+def bearing_receptance(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    s: complex,
+    closed: bool = True,
+) -> NDArray[np.complex128]: ...
+def axis_sensitivity(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    frequencies: NDArray[np.float64],
+) -> NDArray[np.complex128]: ...
+def sensitivity_peaks(
+    rotor: Rotor,
+    omegas: NDArray[np.float64],
+    gains: NDArray[np.float64],
+    w_low: float,
+    w_high: float,
+    grid: int = 80,
+    n_poles: int = 20,
+    gradient: bool = False,
+    threads: int = 0,
+) -> SensitivityPeaks: ...
+def unbalance_response(
+    rotor: Rotor,
+    omegas: NDArray[np.float64],
+    gains: NDArray[np.float64],
+    nodes: NDArray[np.int32],
+    unbalances: NDArray[np.complex128],
+    dofs: NDArray[np.int32],
+    threads: int = 0,
+) -> NDArray[np.complex128]: ...

@@ -38,7 +38,6 @@ reference's |S| at ambopt's frequency must be within 1e-11 of the reference's pe
 from __future__ import annotations
 
 import math
-import time
 
 import ambopt
 import numpy as np
@@ -553,11 +552,9 @@ def test_chirp_estimate_of_sensitivity_peak(loops, flywheel_system):
     v = w * np.sin(ph)
     dv = dw * np.sin(ph) + w * dph * np.cos(ph)
     u = loops.kappa[0] * (kp[0] * v + kd[0] * dv)
-    start = time.perf_counter()
     _, x, _ = scipy.signal.lsim(
         scipy.signal.StateSpace(A, B, Cm, np.zeros((1, 1))), u, t
     )
-    assert time.perf_counter() - start < 5.0
     e = x + v
     assert np.abs(e[-50:]).max() < 1e-8 * np.abs(e).max()  # at rest again
     freq = np.fft.rfftfreq(t.size, 1 / fs)

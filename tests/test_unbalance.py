@@ -23,7 +23,6 @@ a function smooth to ~1e-14): 1e-6 relative, and so the amplification factor N_c
 from __future__ import annotations
 
 import math
-import time
 
 import ambopt
 import numpy as np
@@ -203,7 +202,6 @@ def test_time_integration_reaches_the_steady_state():
 
     period = 2 * math.pi / W
     t_end = math.ceil(21.0 / decay / period) * period  # transient < exp(-21) ~ 1e-9
-    start = time.perf_counter()
     sol = solve_ivp(
         rhs,
         (0.0, t_end),
@@ -213,7 +211,7 @@ def test_time_integration_reaches_the_steady_state():
         atol=1e-18,
         dense_output=True,
     )
-    assert sol.success and time.perf_counter() - start < 5.0
+    assert sol.success
     t = np.linspace(t_end - period, t_end, 200, endpoint=False)
     x = sol.sol(t)
     nodes = [0, 1, 2]

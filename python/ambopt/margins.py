@@ -116,11 +116,6 @@ def zone(peak: float, limits: Sequence[float] = ZONE_LIMITS) -> str:
     return "A" if peak <= a else "B" if peak <= b else "C" if peak <= c else "D"
 
 
-def to_db(value: float | np.ndarray) -> Any:
-    """20 log10 |value| [dB]."""
-    return 20.0 * np.log10(np.abs(value))
-
-
 @dataclass(frozen=True)
 class AxisPeak:
     """The peak of one control axis's sensitivity function."""

@@ -136,10 +136,12 @@ def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:
 
 def check_bearing(bearing: Any, n_bearings: int) -> int:
     """A bearing number in [1, n_bearings]; returns its index (from 0)."""
-    if not _is_integer(bearing) or not 1 <= bearing <= n_bearings:
+    if not _is_integer(bearing):
         raise ValueError(
             f"bearing must be an integer in [1, {n_bearings}], got {bearing!r}"
         )
+    if not 1 <= bearing <= n_bearings:
+        raise ValueError(f"bearing must be in [1, {n_bearings}], got {bearing}")
     return int(bearing) - 1
 
 

@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ambopt.checks import check_bearing
+
 if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
     from ambopt.margins import AxisResponses
@@ -257,10 +259,7 @@ def plot_responses(
     if not cases or not cases[0][1]:
         raise ValueError("cases must hold at least one (label, [responses]) pair")
     nb = cases[0][1][0].displacement.shape[0]
-    if isinstance(bearing, bool) or not isinstance(bearing, (int, np.integer)):
-        raise ValueError(f"bearing must be an integer in [1, {nb}], got {bearing!r}")
-    if not 1 <= bearing <= nb:
-        raise ValueError(f"bearing must be in [1, {nb}], got {bearing}")
+    check_bearing(bearing, nb)
     n_rows = len(cases[0][1])
     fig, axes = plt.subplots(
         n_rows, 1, figsize=(7.0, 3.2 * n_rows), dpi=120, squeeze=False

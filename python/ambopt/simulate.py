@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ambopt.checks import check_bearing, check_real
 from ambopt.errors import UnstableSystemError
 
 if TYPE_CHECKING:
@@ -160,19 +161,8 @@ def _json_floats(rows: list[dict[str, float]]) -> list[dict[str, Any]]:
 MAX_SAMPLES = 200_000  # per response: modes x samples complex exponentials
 
 
-def _real(name: str, value: Any, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(
-        value, (int, float, np.integer, np.floating)
-    ):
-        raise ValueError(f"{name} must be a real number [{unit}], got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite [{unit}], got {v}")
-    return v
-
-
 def _times(duration: float, samples: int) -> np.ndarray:
-    d = _real("duration", duration, "s")
+    d = check_real("duration", duration, "s")
     if not d > 0:
         raise ValueError(f"duration must be > 0 [s], got {d}")
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
@@ -227,7 +217,7 @@ def response(
     if scenario not in (*SCENARIOS, "custom"):
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, custom")
     if reference is not None:
-        reference = _real("reference", reference, "m")
+        reference = check_real("reference", reference, "m")
         if not reference > 0:
             raise ValueError(f"reference must be > 0 [m], got {reference}")
     arrays = {}
@@ -289,16 +279,12 @@ def response(
 
 
 def _bearing(system: RotorSystem, bearing: int) -> int:
-    nb = system.n_bearings
-    if isinstance(bearing, bool) or not isinstance(bearing, (int, np.integer)):
-        raise ValueError(f"bearing must be an integer in [1, {nb}], got {bearing!r}")
-    if not 1 <= int(bearing) <= nb:
-        raise ValueError(f"bearing must be in [1, {nb}], got {bearing}")
-    return int(system.bearing_dofs[int(bearing) - 1])
+    """The DOF of bearing number ``bearing`` (from 1), checked."""
+    return int(system.bearing_dofs[check_bearing(bearing, system.n_bearings)])
 
 
 def _size(name: str, value: float, unit: str) -> float:
-    v = _real(name, value, unit)
+    v = check_real(name, value, unit)
     if not abs(v) >= 1e-100:
         raise ValueError(
             f"{name} must be nonzero (|{name}| >= 1e-100) [{unit}], got {v}"

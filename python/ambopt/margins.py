@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_count, check_speeds, check_threads
+from ambopt.checks import RPM, check_count, check_speed, check_speeds, check_threads
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.plot import plot_axis_responses
 
@@ -324,7 +324,7 @@ def axis_responses(
 ) -> AxisResponses:
     """S, T and G_o of every control axis at the frequencies [Hz] (default: 1000
     points, logarithmic over 1 Hz .. 10 kHz)."""
-    speed = float(check_speeds([speed_rpm], "speed_rpm")[0])
+    speed = check_speed(speed_rpm)
     g = system.gains(kp, kd)
     if frequency_hz is None:
         f = np.geomspace(*BAND_HZ, 1000)

@@ -43,6 +43,7 @@ message(STATUS "ambopt: Eigen ${Eigen3_VERSION} from Eigen3_DIR=${Eigen3_DIR}")
 add_library(ambopt_core STATIC
   cpp/src/types.cpp
   cpp/src/beam.cpp
+  cpp/src/controller.cpp
   cpp/src/assembly.cpp
   cpp/src/bordered.cpp
   cpp/src/modal.cpp

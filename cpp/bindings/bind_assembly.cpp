@@ -1,5 +1,7 @@
 #include <cmath>
 #include <sstream>
+#include <tuple>
+#include <vector>
 
 #include "ambopt/assembly.hpp"
 #include "pybind.hpp"
@@ -20,10 +22,14 @@ Index as_node(double v, const char* what, Index row) {
   return static_cast<Index>(v);
 }
 
+// One bearing's controller from Python: (derivative_filter [rad/s], A, b, c, d).
+using ControllerTuple = std::tuple<double, MatrixXd, VectorXd, VectorXd, double>;
+
 Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bodies,
                  const Eigen::Ref<const RowMatrix>& bearings, bool rotary_inertia,
-                 bool shear, double structural_damping) {
+                 bool shear, double structural_damping,
+                 const std::vector<ControllerTuple>& controllers) {
   require_shape("elements", elements.rows(), elements.cols(), elements.rows(), 6);
   require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
   require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
@@ -43,6 +49,8 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   spec.rotary_inertia = rotary_inertia;
   spec.shear = shear;
   spec.structural_damping = structural_damping;
+  for (const auto& [w_d, A, b, c, d] : controllers)
+    spec.controllers.push_back(Controller{w_d, A, b, c, d});
   return Rotor(std::move(spec));
 }
 
@@ -53,12 +61,32 @@ void bind_assembly(py::module_& m) {
       m, "Rotor", "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
       .def(py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
            "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
+           "controllers"_a = std::vector<ControllerTuple>{},
            "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
-           "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]")
+           "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
+           "bearings) or one (derivative_filter [rad/s], A, b, c, d) per bearing, "
+           "F(s) = c (sI - A)^-1 b + d (controller.hpp)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)
       .def_property_readonly("n_gains", &Rotor::n_gains)
+      .def_property_readonly("controlled", &Rotor::controlled)
+      .def("n_modes", &Rotor::n_modes, "gains"_a,
+           "number of closed-loop eigenvalues at the gains (2 n_dof + controller states)")
+      .def(
+          "controller_transfer",
+          [](const Rotor& r, Index b, const VectorXd& gains, Complex s) {
+            r.check_gains(gains);
+            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
+            if (b < 0 || b >= r.n_bearings())
+              throw InvalidArgument("bearing index out of range");
+            std::vector<Jet> z;
+            r.controller_terms(gains, s, z);
+            const Jet& t = z[static_cast<std::size_t>(b)];
+            return py::make_tuple(t.value, t.d1, t.d2);
+          },
+          "bearing"_a, "gains"_a, "s"_a,
+          "kappa_b C_b(s) and its first two s-derivatives (controlled rotors)")
       .def_property_readonly("bandwidth",
                              [](const Rotor& r) { return r.mass().bandwidth(); })
       .def_property_readonly("bearing_dofs",

@@ -32,6 +32,30 @@ void bind_modal(py::module_& m) {
       "all eigenpairs of (lambda^2 M + lambda D + K) u = 0 (eq. 2-12), unsorted, "
       "vectors not normalized");
   m.def(
+      "solve_closed_loop",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         bool vectors) {
+        QuadraticEigen qe;
+        {
+          py::gil_scoped_release release;
+          qe = solve_closed_loop(rotor, omega, gains, vectors);
+        }
+        return py::make_tuple(qe.values, qe.vectors);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "vectors"_a = true,
+      "all 2 n + n_x eigenvalues of the closed loop (controller states included), "
+      "unsorted, with the rotor parts of the eigenvectors (not normalized)");
+  m.def(
+      "controller_share",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         Complex lambda, const Eigen::Ref<const VectorXcd>& u) {
+        rotor.check_gains(gains);
+        require_shape("u", u.rows(), u.cols(), rotor.n_dof(), 1);
+        return controller_share(rotor, omega, gains, lambda, u);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "value"_a, "u"_a,
+      "the controller states' participation in a mode (0 .. 1; > 0.5: a C mode)");
+  m.def(
       "normalize_modes",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXcd>& D,
          const Eigen::Ref<const VectorXcd>& values, MatrixXcd U) {
@@ -47,7 +71,7 @@ void bind_modal(py::module_& m) {
         const ModeLabels l = label_modes(values);
         return py::make_tuple(l.whirl, l.number, l.order);
       },
-      "values"_a, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating");
+      "values"_a, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating, 2 controller");
   m.def(
       "rotor_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

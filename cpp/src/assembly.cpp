@@ -79,6 +79,18 @@ void validate_spec(const RotorSpec& spec) {
       }
     }
   }
+  if (!spec.controllers.empty()) {
+    if (spec.controllers.size() != spec.bearings.size()) {
+      std::ostringstream msg;
+      msg << "controllers must be empty or one per bearing (" << spec.bearings.size()
+          << "), got " << spec.controllers.size();
+      throw InvalidArgument(msg.str());
+    }
+    for (std::size_t i = 0; i < spec.controllers.size(); ++i) {
+      const std::string where = "bearing " + std::to_string(i) + " controller";
+      validate(spec.controllers[i], where.c_str());
+    }
+  }
   if (!(std::isfinite(spec.structural_damping) && spec.structural_damping >= 0.0)) {
     std::ostringstream msg;
     msg << "structural_damping must be finite and >= 0 [s], got "
@@ -143,7 +155,9 @@ void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
   if (gains.size() != n_gains()) {
     std::ostringstream msg;
     msg << "gains must have " << n_gains() << " entries [kp_1..kp_" << n_bearings()
-        << ", kd_1..kd_" << n_bearings() << "], got " << gains.size();
+        << ", kd_1..kd_" << n_bearings();
+    if (controlled()) msg << ", ki_1..ki_" << n_bearings();
+    msg << "], got " << gains.size();
     throw InvalidArgument(msg.str());
   }
   require_finite("gains", gains.data(), gains.size());
@@ -154,12 +168,51 @@ VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const
   VectorXd k(n_bearings());
   for (Index b = 0; b < n_bearings(); ++b) {
     const Bearing& brg = m_spec.bearings[b];
-    k(b) = brg.position_stiffness + brg.kappa * gains(b);
+    k(b) = brg.position_stiffness + (controlled() ? 0.0 : brg.kappa * gains(b));
   }
   return k;
 }
 
+void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
+                             std::vector<Jet>& out) const {
+  out.clear();
+  if (!controlled()) return;
+  const Index nb = n_bearings();
+  out.resize(static_cast<std::size_t>(nb));
+  for (Index b = 0; b < nb; ++b) {
+    const double kappa = m_spec.bearings[b].kappa;
+    const Jet c = controller_basis(m_spec.controllers[b], s)
+                      .combine(gains(b), gains(nb + b), gains(2 * nb + b));
+    out[b] = Jet{kappa * c.value, kappa * c.d1, kappa * c.d2};
+  }
+}
+
+Jet Rotor::controller_gain_term(Index m, Complex s) const {
+  gain_dof(m);  // range check
+  const Index nb = n_bearings(), b = m % nb;
+  const ControllerBasis basis = controller_basis(m_spec.controllers[b], s);
+  const Jet& phi = m < nb ? basis.kp : (m < 2 * nb ? basis.kd : basis.ki);
+  const double kappa = m_spec.bearings[b].kappa;
+  return Jet{kappa * phi.value, kappa * phi.d1, kappa * phi.d2};
+}
+
+Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {
+  check_gains(gains);
+  Index m = 2 * n_dof();
+  if (controlled()) {
+    for (Index b = 0; b < n_bearings(); ++b) m += controller_realization(b, gains).A.rows();
+  }
+  return m;
+}
+
+Realization Rotor::controller_realization(Index b,
+                                          const Eigen::Ref<const VectorXd>& gains) const {
+  const Index nb = n_bearings();
+  return realize(m_spec.controllers[b], gains(b), gains(nb + b), gains(2 * nb + b));
+}
+
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
+  if (controlled()) return false;  // the energy argument needs a static PD law
   const VectorXd c = bearing_damping(gains);
   if (m_spec.structural_damping < 0.0 || (c.size() && c.minCoeff() < 0.0)) return false;
   return stiffness_positive_definite(gains);
@@ -174,6 +227,7 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
   // alone do not certify K: a singular K (a free rotor) can factor. K is certified
   // only if its smallest eigenvalue, estimated by inverse iteration with the
   // factor, exceeds that bound 100-fold.
+  if (controlled()) return false;
   const VectorXd k = bearing_stiffness(gains);
   const Index n = n_dof(), bw = m_K.bandwidth();
   MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
@@ -230,7 +284,7 @@ VectorXd Rotor::bearing_damping(const Eigen::Ref<const VectorXd>& gains) const {
   check_gains(gains);
   VectorXd c(n_bearings());
   for (Index b = 0; b < n_bearings(); ++b) {
-    c(b) = m_spec.bearings[b].kappa * gains(n_bearings() + b);
+    c(b) = controlled() ? 0.0 : m_spec.bearings[b].kappa * gains(n_bearings() + b);
   }
   return c;
 }

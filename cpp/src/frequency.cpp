@@ -24,7 +24,9 @@ constexpr double kCandidateRatio = 0.8;
 class ShiftedBand {
  public:
   ShiftedBand(const Rotor& rotor, double omega, const VectorXd& gains)
-      : m_n(rotor.n_dof()),
+      : m_rotor(rotor),
+        m_gains(gains),
+        m_n(rotor.n_dof()),
         m_bw(rotor.mass().bandwidth()),
         m_M(2 * m_bw + 1, m_n),
         m_D(2 * m_bw + 1, m_n),
@@ -58,6 +60,12 @@ class ShiftedBand {
     m_lu.setZero();
     const Complex s2 = s * s;
     m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K.cast<Complex>();
+    // a controlled rotor's kappa_b C_b(s) at its bearings (controller.hpp)
+    m_rotor.controller_terms(m_gains, s, m_z);
+    for (std::size_t b = 0; b < m_z.size(); ++b) {
+      const Index i = m_rotor.bearing_dof(static_cast<Index>(b));
+      m_lu(kv, i) += m_z[b].value;
+    }
     Index ju = 0;
     for (Index j = 0; j < m_n; ++j) {
       const Index km = std::min(kl, m_n - 1 - j);
@@ -107,6 +115,11 @@ class ShiftedBand {
                        static_cast<long double>(m_K(r, j));
           acc -= p * LC(X(j, c).real(), X(j, c).imag());
         }
+        for (std::size_t b = 0; b < m_z.size(); ++b) {
+          if (m_rotor.bearing_dof(static_cast<Index>(b)) != i) continue;
+          const LC z(m_z[b].value.real(), m_z[b].value.imag());
+          acc -= z * LC(X(i, c).real(), X(i, c).imag());
+        }
         R(i, c) = Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
       }
     }
@@ -133,6 +146,9 @@ class ShiftedBand {
   Complex& at(Index i, Index j) { return m_lu(2 * m_bw + i - j, j); }
   const Complex& at(Index i, Index j) const { return m_lu(2 * m_bw + i - j, j); }
 
+  const Rotor& m_rotor;
+  VectorXd m_gains;
+  std::vector<Jet> m_z;  // the controller terms at m_s
   Index m_n, m_bw;
   Complex m_s;
   MatrixXd m_M;
@@ -200,9 +216,12 @@ class AxisResponse {
     p.Hm = solve_at(m_P, Complex(0.0, -w), m_work, m_E, m_rows, refined);
     p.c.resize(nb);
     p.S.resize(nb);
+    std::vector<Jet> z;  // a controlled rotor: c_b = kappa C_b(j w)
+    m_rotor.controller_terms(m_gains, Complex(0.0, w), z);
     for (Index b = 0; b < nb; ++b) {
       const double kappa = m_rotor.spec().bearings[b].kappa;
-      p.c(b) = kappa * (m_gains(b) + m_gains(nb + b) * kJ * w);
+      p.c(b) = z.empty() ? kappa * (m_gains(b) + m_gains(nb + b) * kJ * w)
+                         : z[static_cast<std::size_t>(b)].value;
       const Complex A = 0.5 * (p.Hp(b, b) + std::conj(p.Hm(b, b)));
       p.S(b) = 1.0 - A * p.c(b);
     }
@@ -212,22 +231,32 @@ class AxisResponse {
   // d|S_b|/dk_m at w (columns m in gain order), from the point's receptances.
   MatrixXd gradient(double w, const AxisPoint& p) const {
     const Index nb = m_rotor.n_bearings();
-    MatrixXd out = MatrixXd::Zero(nb, 2 * nb);
+    const Index ng = m_rotor.n_gains();
+    MatrixXd out = MatrixXd::Zero(nb, ng);
     const Complex s(0.0, w);
     for (Index b = 0; b < nb; ++b) {
       const Complex A = 0.5 * (p.Hp(b, b) + std::conj(p.Hm(b, b)));
       const double size = std::abs(p.S(b));
       if (!(size > 0.0)) continue;  // |S| has no derivative at 0 (not a peak)
-      for (Index m = 0; m < 2 * nb; ++m) {
+      for (Index m = 0; m < ng; ++m) {
         const Index q = m % nb;  // the bearing of gain m
-        const double kappa = m_rotor.spec().bearings[q].kappa;
-        const bool kd = m >= nb;
-        // eq. 2-22: dP/dkp_q = kappa_q e e^T, dP/dkd_q = s kappa_q e e^T, so
-        // dH_bb(s)/dk = -(1 or s) kappa_q H(b, q) H(q, b)
-        const Complex dHp = -(kd ? s : 1.0) * kappa * p.Hp(b, q) * p.Hp(q, b);
-        const Complex dHm = -(kd ? -s : 1.0) * kappa * p.Hm(b, q) * p.Hm(q, b);
+        // dP/dk_m(s) = t(s) e_q e_q^T: eq. 2-22 (kappa, or s kappa for kd), or
+        // kappa phi_m(s) for a controlled rotor, so that
+        // dH_bb(s)/dk = -t(s) H(b, q) H(q, b) and dc_b/dk_m = t(j w) if q = b.
+        Complex tp, tm;
+        if (m_rotor.controlled()) {
+          tp = m_rotor.controller_gain_term(m, s).value;
+          tm = m_rotor.controller_gain_term(m, -s).value;
+        } else {
+          const double kappa = m_rotor.spec().bearings[q].kappa;
+          const bool kd = m >= nb;
+          tp = (kd ? s : 1.0) * kappa;
+          tm = (kd ? -s : 1.0) * kappa;
+        }
+        const Complex dHp = -tp * p.Hp(b, q) * p.Hp(q, b);
+        const Complex dHm = -tm * p.Hm(b, q) * p.Hm(q, b);
         const Complex dA = 0.5 * (dHp + std::conj(dHm));
-        const Complex dc = q == b ? (kd ? s : 1.0) * kappa : Complex(0.0);
+        const Complex dc = q == b ? tp : Complex(0.0);
         const Complex dS = -(dA * p.c(b) + A * dc);
         out(b, m) = std::real(std::conj(p.S(b)) * dS) / size;
       }
@@ -256,6 +285,13 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   // The poles in the band: the lowest n_poles modes, twice as many while the
   // highest of them is still below the band's top.
   LowModes poles;
+  if (rotor.controlled() && n_poles > 0) {
+    // the closed loop with its controller states (dense; controlled rotors have
+    // no Krylov path yet): all poles
+    poles.values = solve_closed_loop(rotor, omega, gains, false).values;
+    poles.ok = true;
+    n_poles = 0;
+  }
   for (Index count = std::min(n_poles, rotor.n_dof() * 2); count > 0;) {
     poles = lowest_modes_arnoldi(rotor, omega, gains, count);
     if (!poles.ok || poles.values.cwiseAbs().maxCoeff() >= hi ||
@@ -426,7 +462,7 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
       for (Index k = 0; k < m; ++k) {
         size.row(k) = response.at(w[k], false).S.cwiseAbs().transpose();
       }
-      MatrixXd grad(nb, 2 * nb);
+      MatrixXd grad(nb, rotor.n_gains());
       for (Index b = 0; b < nb; ++b) {
         // local maxima of the grid, largest first
         std::vector<std::pair<double, Index>> candidates;

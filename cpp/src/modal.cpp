@@ -78,6 +78,130 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
   return out;
 }
 
+namespace {
+
+// Diagonal similarity D^-1 A D (powers of 2, exact) that evens the row and column
+// norms of the rows/columns `first`.. of A (the controller states, whose units are
+// arbitrary), as LAPACK's gebal does for all of them. Returns the scaling d.
+void balance_tail(MatrixXcd& A, Index first) {
+  const Index n = A.rows();
+  for (int sweep = 0; sweep < 20; ++sweep) {
+    bool changed = false;
+    for (Index i = first; i < n; ++i) {
+      double c = 0.0, r = 0.0;
+      for (Index k = 0; k < n; ++k) {
+        if (k == i) continue;
+        c += std::abs(A(k, i));
+        r += std::abs(A(i, k));
+      }
+      if (c == 0.0 || r == 0.0) continue;
+      double f = 1.0;
+      const double g = r / 2.0, h = r * 2.0;
+      while (c < g) {
+        c *= 4.0;  // column times 2 (f^2 on the ratio)
+        f *= 2.0;
+        if (f > 1e150) break;
+      }
+      while (c >= h) {
+        c /= 4.0;
+        f /= 2.0;
+        if (f < 1e-150) break;
+      }
+      if (f != 1.0) {
+        A.col(i) *= f;
+        A.row(i) /= f;
+        changed = true;
+      }
+    }
+    if (!changed) break;
+  }
+}
+
+}  // namespace
+
+QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
+                                 const Eigen::Ref<const VectorXd>& gains, bool vectors) {
+  rotor.check_gains(gains);
+  if (!rotor.controlled()) return solve_quadratic(rotor.M(), rotor.D(omega, gains),
+                                                  rotor.K(gains), vectors);
+  const Index n = rotor.n_dof(), nb = rotor.n_bearings();
+  const MatrixXd M = rotor.M();
+  const Eigen::LLT<MatrixXd> llt(M);
+  if (llt.info() != Eigen::Success) {
+    throw NumericalError("M is not positive definite (Cholesky factorization failed)");
+  }
+  const MatrixXcd L = MatrixXd(llt.matrixL()).cast<Complex>();
+  const auto Lt = L.triangularView<Eigen::Lower>();
+  const auto congruence = [&](const Eigen::Ref<const MatrixXcd>& X) -> MatrixXcd {
+    const MatrixXcd Y = Lt.solve(X);
+    return Lt.solve(Y.transpose()).transpose();
+  };
+  // The controllers, and l_b = L^-1 e_b: p_b = l_b^T y for y = L^T u.
+  std::vector<Realization> ctl;
+  Index nx = 0;
+  for (Index b = 0; b < nb; ++b) {
+    ctl.push_back(rotor.controller_realization(b, gains));
+    nx += ctl.back().A.rows();
+  }
+  MatrixXcd E = MatrixXcd::Zero(n, nb);
+  for (Index b = 0; b < nb; ++b) E(rotor.bearing_dof(b), b) = 1.0;
+  const MatrixXcd Lb = Lt.solve(E);  // columns l_b
+  MatrixXcd Kt = congruence(rotor.K(gains));
+  MatrixXcd Dt = congruence(rotor.D(omega, gains));
+  for (Index b = 0; b < nb; ++b) {  // static and velocity feedthrough d0, d1
+    const double kappa = rotor.spec().bearings[b].kappa;
+    Kt += (kappa * ctl[b].d0) * Lb.col(b) * Lb.col(b).transpose();
+    Dt += (kappa * ctl[b].d1) * Lb.col(b) * Lb.col(b).transpose();
+  }
+  double s = std::sqrt(Kt.cwiseAbs().rowwise().sum().maxCoeff());
+  if (!(s > 0.0)) s = 1.0;
+  // State [y; lambda y / s; x_1; ..; x_nb]:
+  //   lambda^2 y + lambda Dt y + Kt y + sum_b kappa_b l_b c_b^T x_b = 0,
+  //   x_b' = A_b x_b + b_b l_b^T y.
+  const Index N = 2 * n + nx;
+  MatrixXcd A = MatrixXcd::Zero(N, N);
+  A.block(0, n, n, n).diagonal().setConstant(s);
+  A.block(n, 0, n, n) = -Kt / s;
+  A.block(n, n, n, n) = -Dt;
+  Index at = 2 * n;
+  for (Index b = 0; b < nb; ++b) {
+    const Realization& r = ctl[b];
+    const Index k = r.A.rows();
+    if (k == 0) continue;
+    const double kappa = rotor.spec().bearings[b].kappa;
+    A.block(n, at, n, k) = -(kappa / s) * Lb.col(b) * r.c.transpose().cast<Complex>();
+    A.block(at, 0, k, n) = r.b.cast<Complex>() * Lb.col(b).transpose();
+    A.block(at, at, k, k) = r.A.cast<Complex>();
+    at += k;
+  }
+  if (!A.allFinite()) {
+    throw InvalidArgument("the closed loop overflows: speed or gains too large");
+  }
+  balance_tail(A, 2 * n);
+  Eigen::ComplexEigenSolver<MatrixXcd> es(A, vectors);
+  if (es.info() != Eigen::Success) {
+    throw NumericalError("complex eigen-solver (QR iteration) did not converge");
+  }
+  QuadraticEigen out;
+  out.scale = s;
+  out.values = es.eigenvalues();
+  if (vectors) {
+    const MatrixXcd& Z = es.eigenvectors();
+    MatrixXcd Y(n, N);
+    for (Index k = 0; k < N; ++k) {
+      const Complex lam = out.values(k);
+      // the better conditioned half (the scaling only touches the x block)
+      if (std::abs(lam) <= s) {
+        Y.col(k) = Z.col(k).head(n);
+      } else {
+        Y.col(k) = Z.col(k).segment(n, n) * (s / lam);
+      }
+    }
+    out.vectors = Lt.transpose().solve(Y);
+  }
+  return out;
+}
+
 double infinity_norm(const Eigen::Ref<const MatrixXd>& A) {
   return A.cwiseAbs().rowwise().sum().maxCoeff();
 }
@@ -111,6 +235,43 @@ bool fix_sign(Eigen::Ref<VectorXcd> u) {
   return false;
 }
 
+bool normalize_mode(const Rotor& rotor, double omega,
+                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                    Eigen::Ref<VectorXcd> u) {
+  // u^T T'(lambda) u = 1, T' = 2 lambda M + D + diag(kappa C'(lambda)) (controller.hpp)
+  VectorXcd w;
+  Complex half;
+  derivative_products(rotor, omega, gains, lambda, u, w, half);
+  const Complex q = u.transpose() * w;
+  const double scale = w.cwiseAbs().maxCoeff() * u.cwiseAbs().maxCoeff();
+  if (!(std::abs(q) > 1e-11 * scale) || !std::isfinite(std::abs(q))) return false;
+  u /= std::sqrt(q);
+  fix_sign(u);
+  return true;
+}
+
+double controller_share(const Rotor& rotor, double omega,
+                        const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                        const Eigen::Ref<const VectorXcd>& u) {
+  std::vector<Jet> z;
+  rotor.controller_terms(gains, lambda, z);
+  if (z.empty()) return 0.0;
+  VectorXcd w;
+  Complex half;
+  derivative_products(rotor, omega, gains, lambda, u, w, half);
+  // The states' part of kappa C'(lambda): without the feedthrough d1 of an ideal
+  // derivative (kd F(inf) s is no state).
+  Complex ctl = 0.0;
+  for (std::size_t b = 0; b < z.size(); ++b) {
+    const Index bi = static_cast<Index>(b), i = rotor.bearing_dof(bi);
+    const double d1 = rotor.controller_realization(bi, gains).d1;
+    ctl += (z[b].d1 - rotor.spec().bearings[b].kappa * d1) * u(i) * u(i);
+  }
+  const Complex rotor_part = Complex(u.transpose() * w) - ctl;
+  const double a = std::abs(ctl), r = std::abs(rotor_part);
+  return a + r > 0.0 ? a / (a + r) : 0.0;
+}
+
 void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
                      const Eigen::Ref<const MatrixXcd>& D,
                      const Eigen::Ref<const VectorXcd>& values, MatrixXcd& U) {
@@ -131,13 +292,16 @@ void normalize_modes(const Eigen::Ref<const MatrixXd>& M,
   }
 }
 
-ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
+ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values,
+                       const std::vector<bool>& controller) {
   const Index m = values.size();
   require_finite("values", values.data(), m);  // NaN has no whirl direction
+  if (!controller.empty() && static_cast<Index>(controller.size()) != m)
+    throw InvalidArgument("controller mask must have one entry per mode");
   ModeLabels out;
   out.whirl.resize(m);
   out.number.resize(m);
-  std::vector<Index> sets[3];  // backward, non-oscillating, forward
+  std::vector<Index> sets[4];  // backward, non-oscillating, forward, controller
   for (Index k = 0; k < m; ++k) {
     const Complex lam = values(k);
     int w = 0;
@@ -146,6 +310,7 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
     // gyroscopic coupling at speed adds a tiny imaginary part).
     if (lam.imag() > 0.02 * std::abs(lam.real())) w = 1;
     if (lam.imag() < -0.02 * std::abs(lam.real())) w = -1;
+    if (!controller.empty() && controller[static_cast<std::size_t>(k)]) w = 2;
     out.whirl(k) = w;
     sets[w + 1].push_back(k);
   }
@@ -155,11 +320,14 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
     return values(a).real() < values(b).real();
   };
   const auto by_modulus = [&](Index a, Index b) {
-    return std::abs(values(a)) < std::abs(values(b));
+    const double ma = std::abs(values(a)), mb = std::abs(values(b));
+    if (ma != mb) return ma < mb;
+    return values(a).imag() < values(b).imag();
   };
   std::stable_sort(sets[0].begin(), sets[0].end(), by_frequency);
   std::stable_sort(sets[2].begin(), sets[2].end(), by_frequency);
   std::stable_sort(sets[1].begin(), sets[1].end(), by_modulus);
+  std::stable_sort(sets[3].begin(), sets[3].end(), by_modulus);
   for (auto& set : sets) {
     for (std::size_t r = 0; r < set.size(); ++r)
       out.number(set[r]) = static_cast<int>(r) + 1;
@@ -172,15 +340,16 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values) {
     if (r < sets[2].size()) out.order(pos++) = static_cast<int>(sets[2][r]);
   }
   for (Index k : sets[1]) out.order(pos++) = static_cast<int>(k);
+  for (Index k : sets[3]) out.order(pos++) = static_cast<int>(k);
   return out;
 }
 
 std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values,
-                                Index count) {
+                                Index count, const std::vector<bool>& controller) {
   const Index m = values.size();
   if (count < 0 || count > m) throw InvalidArgument("count out of range");
   // rank in label order, the tie-break of equal moduli (B and F at rest)
-  const ModeLabels labels = label_modes(values);
+  const ModeLabels labels = label_modes(values, controller);
   std::vector<Index> rank(m);
   for (Index r = 0; r < m; ++r) rank[labels.order(r)] = r;
   std::vector<Index> idx(m);
@@ -196,8 +365,9 @@ std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values,
 
 namespace {
 
-ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors) {
-  const ModeLabels labels = label_modes(values);
+ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
+                             const std::vector<bool>& controller = {}) {
+  const ModeLabels labels = label_modes(values, controller);
   const Index m = values.size();
   ModalSolution out;
   out.values.resize(m);
@@ -281,7 +451,10 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   const Index all = 2 * rotor.n_dof();
   // A few of many modes: Krylov (and the only way for models beyond the dense
   // limit); the dense solve if it cannot certify its selection.
-  if (max_modes > 0 && max_modes < all &&
+  // (Not for a controlled rotor: its Krylov space would need the controller
+  // states; the dense closed loop below has them.)
+  const bool ctl = rotor.controlled();
+  if (!ctl && max_modes > 0 && max_modes < all &&
       (rotor.n_dof() > kMaxDenseDof || 2 * max_modes + 20 < all)) {
     ModalSolution s;
     if (krylov_modes(rotor, omega, gains, max_modes, vectors, s)) return s;
@@ -301,13 +474,23 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   const MatrixXd M = rotor.M();
   const MatrixXcd D = rotor.D(omega, gains);
   const MatrixXcd K = rotor.K(gains);
-  const QuadraticEigen schur = solve_quadratic(M, D, K, false);
+  // The dense solve and the normalization u^T T'(lambda) u = 1 (eq. 2-13): of the
+  // QEP, or of a controlled rotor's closed loop with its controller states.
+  const auto dense_solve = [&](bool with_vectors) {
+    return ctl ? solve_closed_loop(rotor, omega, gains, with_vectors)
+               : solve_quadratic(M, D, K, with_vectors);
+  };
+  const QuadraticEigen schur = dense_solve(false);
   const Index n = rotor.n_dof(), m = schur.values.size();
   VectorXcd values = schur.values;
   MatrixXcd U = MatrixXcd::Zero(n, m);
   std::vector<bool> refined(m, false);
   QuadraticEigen dense;  // companion eigenvectors, computed only if needed
   const double normM = infinity_norm(M), normD = infinity_norm(D);
+  const auto normalize = [&](Complex lam, Eigen::Ref<VectorXcd> u) {
+    return ctl ? normalize_mode(rotor, omega, gains, lam, u)
+               : normalize_mode(M, D, lam, u, normM, normD);
+  };
 
   // The dense eigenvector of Schur eigenvalue j: column j when the solve with
   // vectors ordered its eigenvalues alike (the same QR iteration), so that the
@@ -343,19 +526,21 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // With K positive definite there is no zero eigenvalue: a tiny one is genuine
   // (e.g. a slow overdamped mode on soft, heavily damped bearings), whether it
   // refines or not.
-  const bool can_be_zero = !rotor.stiffness_positive_definite(gains);
+  // (A controlled rotor: no rigid-body zero is assumed; a tiny eigenvalue is
+  // refined like any other, e.g. a slow integrator mode.)
+  const bool can_be_zero = !ctl && !rotor.stiffness_positive_definite(gains);
   for (const Index k : selected) {
     // A tiny eigenvalue is either genuine (it refines like any other) or the
     // defective double zero of a rigid-body mode (it cannot be refined).
     const bool tiny = can_be_zero && std::abs(values(k)) <= zero;
     VectorXcd u;
     if (null_vector(rotor, omega, gains, values(k), u) &&
-        normalize_mode(M, D, values(k), u, normM, normD) && accept(k, values(k), u)) {
+        normalize(values(k), u) && accept(k, values(k), u)) {
       continue;
     }
-    if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
+    if (dense.vectors.size() == 0) dense = dense_solve(true);
     u = dense.vectors.col(dense_column(dense, k));
-    const bool normalized = normalize_mode(M, D, schur.values(k), u, normM, normD);
+    const bool normalized = normalize(schur.values(k), u);
     if (normalized && accept(k, schur.values(k), u)) continue;
     if (normalized && !tiny) {
       U.col(k) = u;  // unrefined but normalized
@@ -385,9 +570,10 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // u_k^T ((lambda_k + lambda_l) M + D) u_l: 0 for two modes, 1 for one. Keep their
   // Schur eigenvalues and distinct dense eigenvectors instead, the second made
   // bi-orthogonal to the first (exact for a double eigenvalue, eq. 2-13).
+  // (The bi-orthogonality product is that of the QEP: not for a controlled rotor.)
   for (const Index k : selected) {
     for (const Index l : selected) {
-      if (l <= k || !refined[k] || !refined[l]) continue;
+      if (ctl || l <= k || !refined[k] || !refined[l]) continue;
       const double size = std::max(std::abs(values(k)), 1.0);
       if (std::abs(values(k) - values(l)) >= 1e-10 * size) continue;
       const Complex overlap =
@@ -395,7 +581,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       if (std::abs(schur.values(k) - schur.values(l)) <= 1e-7 * size &&
           std::abs(overlap) < 0.5)
         continue;  // two modes of one double eigenvalue, already apart
-      if (dense.vectors.size() == 0) dense = solve_quadratic(M, D, K, true);
+      if (dense.vectors.size() == 0) dense = dense_solve(true);
       const Index src_k = dense_column(dense, k);
       Index src_l = dense_column(dense, l);
       if (src_l == src_k) {
@@ -407,11 +593,11 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       values(l) = schur.values(l);
       U.col(k) = dense.vectors.col(src_k);
       U.col(l) = dense.vectors.col(src_l);
-      normalize_mode(M, D, values(k), U.col(k), normM, normD);
+      normalize(values(k), U.col(k));
       const Complex c =
           U.col(k).transpose() * (((values(k) + values(l)) * M + D) * U.col(l));
       U.col(l) -= c * U.col(k);
-      normalize_mode(M, D, values(l), U.col(l), normM, normD);
+      normalize(values(l), U.col(l));
       refined[k] = refined[l] = false;
       // Newton from these distinct starts; kept only if the two stay apart
       Complex lk = values(k), ll = values(l);
@@ -432,15 +618,31 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       }
     }
   }
+  // Controller modes (controlled rotors): by their share of u^T T' u, from the
+  // mode's vector, or for a mode not selected from its null vector.
+  std::vector<bool> mask;
+  if (ctl && !selected.empty()) {
+    mask.assign(static_cast<std::size_t>(m), false);
+    std::vector<bool> chosen(m, false);
+    for (const Index k : selected) chosen[k] = true;
+    for (Index k = 0; k < m; ++k) {
+      VectorXcd u = U.col(k);
+      if (!chosen[k] && !(null_vector(rotor, omega, gains, values(k), u) &&
+                          normalize(values(k), u)))
+        continue;
+      if (!(u.cwiseAbs().maxCoeff() > 0.0)) continue;
+      mask[k] = controller_share(rotor, omega, gains, values(k), u) > kControllerShare;
+    }
+  }
   ModalSolution out;
   if (static_cast<Index>(selected.size()) == m) {
-    out = in_label_order(values, vectors ? &U : nullptr);
+    out = in_label_order(values, vectors ? &U : nullptr, mask);
   } else {
     // Label order of the whole set (with the refined values), restricted to the
     // selected modes.
     std::vector<bool> chosen(m, false);
     for (const Index k : selected) chosen[k] = true;
-    const ModeLabels labels = label_modes(values);
+    const ModeLabels labels = label_modes(values, mask);
     const Index r = static_cast<Index>(selected.size());
     out.values.resize(r);
     out.whirl.resize(r);
@@ -466,7 +668,8 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
   require_finite("speeds", omegas.data(), omegas.size());
   require_dense_size(rotor);
   rotor.check_gains(gains);
-  const Index m = 2 * rotor.n_dof();
+  // (a controlled rotor: as many as its closed loop has at the gains)
+  const Index m = rotor.n_modes(gains);
   SpeedSweep out;
   out.values.resize(omegas.size(), m);
   out.whirl.resize(omegas.size(), m);
@@ -474,8 +677,7 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
   for (Index s = 0; s < omegas.size(); ++s) {
     // Unrefined Schur eigenvalues (~1e-8 relative for the rigid modes, plenty for
     // a diagram); rigid-body zeros as in rotor_modes().
-    const QuadraticEigen qe =
-        solve_quadratic(rotor.M(), rotor.D(omegas(s), gains), rotor.K(gains), false);
+    const QuadraticEigen qe = solve_closed_loop(rotor, omegas(s), gains, false);
     VectorXcd values = qe.values;
     for (Index k = 0; k < values.size(); ++k) {
       if (std::abs(values(k)) > 1e-7 * qe.scale) continue;
@@ -485,7 +687,18 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
                       refine_mode(rotor, omegas(s), gains, lam, u).converged;
       values(k) = ok ? lam : Complex(0.0);
     }
-    const ModalSolution sol = in_label_order(values, nullptr);
+    std::vector<bool> mask;  // controller modes, from their null vectors
+    if (rotor.controlled()) {
+      mask.assign(static_cast<std::size_t>(values.size()), false);
+      for (Index k = 0; k < values.size(); ++k) {
+        VectorXcd u;
+        if (null_vector(rotor, omegas(s), gains, values(k), u) &&
+            normalize_mode(rotor, omegas(s), gains, values(k), u))
+          mask[k] = controller_share(rotor, omegas(s), gains, values(k), u) >
+                    kControllerShare;
+      }
+    }
+    const ModalSolution sol = in_label_order(values, nullptr, mask);
     out.values.row(s) = sol.values.transpose();
     out.whirl.row(s) = sol.whirl.transpose();
     out.number.row(s) = sol.number.transpose();

@@ -70,14 +70,41 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   for (Index b = 0; b < nb; ++b) {
     c(b) = options.kappa_in_control ? rotor.spec().bearings[b].kappa : 1.0;
   }
+  const bool ctl = rotor.controlled();
   MatrixXd G = MatrixXd::Zero(nb, 2 * nb);
-  for (Index b = 0; b < nb; ++b) {
-    G(b, b) = c(b) * modes.gains(b);
-    G(b, nb + b) = c(b) * modes.gains(nb + b);
+  MatrixXd W;
+  // A controlled rotor: the control force of mode k at bearing b is
+  // u = c_b C_b(lambda_k) p_b (the controller output, controller.hpp), a third block
+  // of Y with the weight T: Y = [C_R; C_R A_R; U], W = blockdiag(S1, S2, T). In the
+  // PD limit C_b(lambda) = kp + kd lambda, the same J as G above.
+  std::vector<ControllerBasis> basis;  // (b, k) at b + nb k
+  if (ctl) {
+    basis.reserve(static_cast<std::size_t>(nb * r));
+    for (Index k = 0; k < r; ++k) {
+      for (Index b = 0; b < nb; ++b)
+        basis.push_back(controller_basis(rotor.spec().controllers[b], lam(k)));
+    }
+    const auto transfer = [&](Index b, Index k) {
+      return basis[static_cast<std::size_t>(b + nb * k)].combine(
+          modes.gains(b), modes.gains(nb + b), modes.gains(2 * nb + b));
+    };
+    Y.conservativeResize(3 * nb, r);
+    for (Index k = 0; k < r; ++k) {
+      for (Index b = 0; b < nb; ++b) Y(2 * nb + b, k) = c(b) * transfer(b, k).value * C(b, k);
+    }
+    W = MatrixXd::Zero(3 * nb, 3 * nb);
+    W.topLeftCorner(nb, nb) = options.S1;
+    W.block(nb, nb, nb, nb) = options.S2;
+    W.bottomRightCorner(nb, nb) = options.T;
+  } else {
+    for (Index b = 0; b < nb; ++b) {
+      G(b, b) = c(b) * modes.gains(b);
+      G(b, nb + b) = c(b) * modes.gains(nb + b);
+    }
+    W = G.transpose() * options.T * G;
+    W.topLeftCorner(nb, nb) += options.S1;
+    W.bottomRightCorner(nb, nb) += options.S2;
   }
-  MatrixXd W = G.transpose() * options.T * G;
-  W.topLeftCorner(nb, nb) += options.S1;
-  W.bottomRightCorner(nb, nb) += options.S2;
 
   const MatrixXcd WY = W.cast<Complex>() * Y;
   const MatrixXcd Q = Y.adjoint() * WY;          // Q_f (eq. 3-3)
@@ -98,7 +125,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   if (!gradient) return out;
 
   out.gradient.resize(ng);
-  MatrixXcd dC(nb, r), dY(2 * nb, r);
+  MatrixXcd dC(nb, r), dY(Y.rows(), r);
   for (Index m = 0; m < ng; ++m) {
     // Eigenpair sensitivities (eq. 2-23): dA_R = diag(dlambda), dC_R from du.
     VectorXcd dlam(r);
@@ -109,16 +136,38 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
       }
     }
     dY.topRows(nb) = dC;
-    dY.bottomRows(nb) = dC * lam.asDiagonal() + C * dlam.asDiagonal();
-    // dW = dG^T T G + G^T T dG; dG has one entry, c_b at (b, m).
+    dY.middleRows(nb, nb) = dC * lam.asDiagonal() + C * dlam.asDiagonal();
     const Index b = m % nb;
-    MatrixXd dG = MatrixXd::Zero(nb, 2 * nb);
-    dG(b, m) = c(b);
-    const MatrixXd TG = options.T * G;
-    const MatrixXd dW = dG.transpose() * TG + TG.transpose() * dG;
-    // dQ = dY^* W Y + Y^* W dY + Y^* dW Y
-    const MatrixXcd dYWY = dY.adjoint() * WY;
-    const MatrixXcd dQ = dYWY + dYWY.adjoint() + Y.adjoint() * dW.cast<Complex>() * Y;
+    MatrixXcd dQ;
+    if (ctl) {
+      // dU(b', k) = c_b' (C_b'' dlambda_k p + [b' = b] phi_m(lambda_k) p + C_b' dp),
+      // with W constant.
+      const Index kind = m / nb;  // kp, kd, ki
+      for (Index k = 0; k < r; ++k) {
+        for (Index bb = 0; bb < nb; ++bb) {
+          const ControllerBasis& cb = basis[static_cast<std::size_t>(bb + nb * k)];
+          const Jet t = cb.combine(modes.gains(bb), modes.gains(nb + bb),
+                                   modes.gains(2 * nb + bb));
+          Complex v = t.d1 * dlam(k) * C(bb, k) + t.value * dC(bb, k);
+          if (bb == b) {
+            const Jet& phi = kind == 0 ? cb.kp : (kind == 1 ? cb.kd : cb.ki);
+            v += phi.value * C(bb, k);
+          }
+          dY(2 * nb + bb, k) = c(bb) * v;
+        }
+      }
+      const MatrixXcd dYWY = dY.adjoint() * WY;
+      dQ = dYWY + dYWY.adjoint();
+    } else {
+      // dW = dG^T T G + G^T T dG; dG has one entry, c_b at (b, m).
+      MatrixXd dG = MatrixXd::Zero(nb, 2 * nb);
+      dG(b, m) = c(b);
+      const MatrixXd TG = options.T * G;
+      const MatrixXd dW = dG.transpose() * TG + TG.transpose() * dG;
+      // dQ = dY^* W Y + Y^* W dY + Y^* dW Y
+      const MatrixXcd dYWY = dY.adjoint() * WY;
+      dQ = dYWY + dYWY.adjoint() + Y.adjoint() * dW.cast<Complex>() * Y;
+    }
     // Eq. 3-9: A_R^* dP + dP A_R + (dA_R^* P + P dA_R + dQ) = 0.
     const MatrixXcd R = dlam.conjugate().asDiagonal() * P + P * dlam.asDiagonal() + dQ;
     const MatrixXcd dP = lyapunov_adjoint(lam, R);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <vector>
 
 namespace ambopt {
 namespace {
@@ -36,6 +37,7 @@ double max_mag(const Eigen::Ref<const VectorXcd>& z) {
 struct Pieces {  // everything the residual needs, at one speed and gains
   VectorXd kb, cb;
   double omega;
+  VectorXd gains;  // for the controller terms of a controlled rotor
 };
 
 VectorXcd to_double(const LVector& v) {
@@ -82,7 +84,20 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     const Index i = rotor.bearing_dof(b);
     Du(i) += pc.cb(b) * u(i);
   }
-  r = (lambda * lambda) * Mu + lambda * Du;
+  // A controlled rotor adds kappa_b C_b(lambda) at its bearings:
+  // r = T(lambda) u, w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (controller.hpp).
+  std::vector<Jet> z;
+  rotor.controller_terms(pc.gains, lambda, z);
+  VectorXcd Zu = VectorXcd::Zero(n);  // the controller terms' share of r
+  w = (2.0 * lambda) * Mu + Du;
+  uMu = (u.transpose() * Mu)(0);
+  for (std::size_t b = 0; b < z.size(); ++b) {
+    const Index i = rotor.bearing_dof(static_cast<Index>(b));
+    Zu(i) += z[b].value * u(i);
+    w(i) += z[b].d1 * u(i);
+    uMu += 0.5 * z[b].d2 * u(i) * u(i);
+  }
+  r = (lambda * lambda) * Mu + lambda * Du + Zu;
   if (extended) {
     LVector rl = LVector::Zero(n);
     band_apply(rotor.structural_stiffness(), u, rl);
@@ -99,13 +114,12 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
     r += Ku;
   }
-  w = (2.0 * lambda) * Mu + Du;
-  uMu = (u.transpose() * Mu)(0);
 }
 
 Pieces pieces(const Rotor& rotor, double omega,
               const Eigen::Ref<const VectorXd>& gains) {
-  return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega};
+  return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega,
+                gains};
 }
 
 }  // namespace
@@ -140,6 +154,12 @@ ComplexBand pencil(const Rotor& rotor, double omega,
     const Index i = rotor.bearing_dof(b);
     P(i, i) += lambda * pc.cb(b) + pc.kb(b);
   }
+  std::vector<Jet> z;  // a controlled rotor's kappa C(lambda)
+  rotor.controller_terms(pc.gains, lambda, z);
+  for (std::size_t b = 0; b < z.size(); ++b) {
+    const Index i = rotor.bearing_dof(static_cast<Index>(b));
+    P(i, i) += z[b].value;
+  }
   return P;
 }
 
@@ -170,7 +190,12 @@ double relative_residual(const Rotor& rotor, double omega,
   const auto& nrm = rotor.norms();
   const double normD = nrm.C + std::abs(omega) * nrm.G +
                        (pc.cb.size() ? pc.cb.cwiseAbs().maxCoeff() : 0.0);
-  const double normK = nrm.K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
+  double normK = nrm.K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
+  std::vector<Jet> z;
+  rotor.controller_terms(pc.gains, lambda, z);
+  double largest = 0.0;
+  for (const Jet& t : z) largest = std::max(largest, std::abs(t.value));
+  normK += largest;
   const double denom = (a * a * nrm.M + a * normD + normK) * u.cwiseAbs().maxCoeff();
   return r.cwiseAbs().maxCoeff() / denom;
 }

@@ -24,6 +24,13 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
   for (Index m = 0; m < ng; ++m) {
     const Index dof = rotor.gain_dof(m);
+    if (rotor.controlled()) {
+      // T_,m = kappa phi_m(lambda) e e^T, T'_,m = kappa phi_m'(lambda) e e^T
+      const Jet t = rotor.controller_gain_term(m, lambda);
+      rhs(dof, m) = -t.value * u(dof);
+      rhs(n, m) = -0.5 * last_row * t.d1 * u(dof) * u(dof);
+      continue;
+    }
     const double kappa = rotor.gain_derivative(m);
     const bool is_kd = m >= nb;  // D_,m = kappa e e^T for kd, K_,m for kp (eq. 2-22)
     rhs(dof, m) = -(is_kd ? lambda : Complex(1.0)) * kappa * u(dof);

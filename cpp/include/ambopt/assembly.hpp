@@ -13,12 +13,18 @@
 // dD/dkd_i = kappa_i e_i e_i^T (eq. 2-22).
 // Gains are ordered [kp_1 .. kp_nb, kd_1 .. kd_nb] (for two bearings
 // [kp1, kp2, kd1, kd2]).
+//
+// A controlled rotor (RotorSpec::controllers given, controller.hpp) has the gains
+// [kp_1 .. kp_nb, kd_1 .. kd_nb, ki_1 .. ki_nb]; its K and D hold k_y only, and
+// every bearing adds the frequency-dependent kappa_b C_b(lambda) of
+// controller_terms() to the diagonal of T(lambda) at its DOF.
 #pragma once
 
 #include <utility>
 #include <vector>
 
 #include "ambopt/beam.hpp"
+#include "ambopt/controller.hpp"
 #include "ambopt/types.hpp"
 
 namespace ambopt {
@@ -60,6 +66,8 @@ struct RotorSpec {
   bool rotary_inertia = true;         // Rayleigh (true) or Euler-Bernoulli beam
   bool shear = false;                 // Timoshenko shear correction
   double structural_damping = 0.0;    // Cc = eta Kc, eta [s]
+  // Empty: the paper's PD bearings. Else one per bearing (controller.hpp).
+  std::vector<Controller> controllers;
 };
 
 class Rotor {
@@ -70,7 +78,9 @@ class Rotor {
   Index n_nodes() const { return static_cast<Index>(m_spec.elements.size()) + 1; }
   Index n_dof() const { return 2 * n_nodes(); }
   Index n_bearings() const { return static_cast<Index>(m_spec.bearings.size()); }
-  Index n_gains() const { return 2 * n_bearings(); }
+  // True if the bearings have controllers (controller.hpp); gains then include ki.
+  bool controlled() const { return !m_spec.controllers.empty(); }
+  Index n_gains() const { return (controlled() ? 3 : 2) * n_bearings(); }
   const RotorSpec& spec() const { return m_spec; }
 
   const SymBand& mass() const { return m_M; }
@@ -87,9 +97,23 @@ class Rotor {
   Index bearing_dof(Index b) const { return 2 * m_spec.bearings[b].node; }
   // Throws InvalidArgument unless gains has n_gains() finite entries.
   void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
-  // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m].
+  // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m]
+  // (k_y and 0 for a controlled rotor: its gains act through controller_terms()).
   VectorXd bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const;
   VectorXd bearing_damping(const Eigen::Ref<const VectorXd>& gains) const;
+  // kappa_b C_b(s) and its first two s-derivatives for each bearing of a controlled
+  // rotor at the gains; `out` is resized to n_bearings (left empty if the rotor is
+  // not controlled). Unchecked gains (the callers check them once).
+  void controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
+                        std::vector<Jet>& out) const;
+  // d(kappa_b C_b)/d(gain m) at s with its s-derivative, b = m % nb (controlled).
+  Jet controller_gain_term(Index m, Complex s) const;
+  // Number of closed-loop eigenvalues at the gains: 2 n_dof plus the controller
+  // states of a controlled rotor (controller_realization()).
+  Index n_modes(const Eigen::Ref<const VectorXd>& gains) const;
+  // The controller realization of bearing b at the gains (controlled rotors).
+  Realization controller_realization(Index b,
+                                     const Eigen::Ref<const VectorXd>& gains) const;
 
   // True if K = Kc + Kb(kp) is positive definite and C = Cc + Cb(kd) positive
   // semi-definite. Then no mode grows, at any speed: for an eigenpair (lambda, u),
@@ -99,16 +123,18 @@ class Rotor {
   // with equality only for a mode that C does not damp (a node at every bearing
   // and no structural damping). This holds for the model class of this core
   // (symmetric M, C, G, K; collocated, decentralized PD bearings); controller states
-  // or cross-coupled bearings would need an eigenvalue test instead.
+  // or cross-coupled bearings would need an eigenvalue test instead: false for a
+  // controlled rotor.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
   // K = Kc + Kb(kp) positive definite, certified in floating point (band Cholesky
   // of K scaled to a unit diagonal, and its smallest eigenvalue by inverse
   // iteration 100x above the factor's backward error): then lambda = 0 is no
   // eigenvalue (the rotor is held in every direction). False also when K is too
-  // close to singular to tell.
+  // close to singular to tell, and for a controlled rotor (not decided here).
   bool stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const;
 
-  // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains.
+  // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains
+  // (for a controlled rotor without the controllers: k_y only).
   MatrixXd M() const;
   MatrixXcd D(double omega, const Eigen::Ref<const VectorXd>& gains) const;
   MatrixXcd K(const Eigen::Ref<const VectorXd>& gains) const;

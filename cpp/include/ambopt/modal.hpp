@@ -42,25 +42,56 @@ double infinity_norm(const Eigen::Ref<const MatrixXd>& A);
 double infinity_norm(const Eigen::Ref<const MatrixXcd>& A);
 bool fix_sign(Eigen::Ref<VectorXcd> u);
 
+// All 2 n + n_x eigenvalues of a controlled rotor's closed loop (controller.hpp),
+// its n_x controller states included, from the Schur form of a first-order
+// realization (as solve_quadratic(), the controller states balanced), with the
+// rotor parts u of the eigenvectors (not normalized) if requested. For a rotor
+// without controllers this is solve_quadratic() of its M, D, K.
+QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
+                                 const Eigen::Ref<const VectorXd>& gains, bool vectors);
+
+// A mode of any rotor normalized by u^T T'(lambda) u = 1 (eq. 2-13 with T' =
+// 2 lambda M + D for PD bearings), with the sign rule; false if the product vanishes.
+bool normalize_mode(const Rotor& rotor, double omega,
+                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                    Eigen::Ref<VectorXcd> u);
+
+// The controllers' share of a mode of a controlled rotor: the participation of the
+// controller states in the mode. With the realization of controller.hpp, C(s) =
+// c^T (sI - A)^-1 b + d0 + d1 s, the left and right eigenvectors of the first-order
+// closed loop, restricted to the states x_b, give the product
+//   p_x = sum_b kappa_b (C_b'(lambda) - d1_b) u_b^2
+// and the rotor's p_r = u^T T'(lambda) u - p_x (p_r + p_x = 1 for a normalized u).
+// The share is |p_x| / (|p_x| + |p_r|) (0 without controllers); a mode with share
+// > 1/2 is a controller mode (labelled C).
+double controller_share(const Rotor& rotor, double omega,
+                        const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                        const Eigen::Ref<const VectorXcd>& u);
+constexpr double kControllerShare = 0.5;
+
 // Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
 // +1 forward (Im lambda > 0), 0 non-oscillating (|Im lambda| <= 0.02 |Re lambda|:
 // overdamped or real unstable modes, whose gyroscopic coupling adds a tiny Im). Modes
 // are numbered 1, 2, ... by |Im lambda| within the backward and forward sets (by
 // |lambda| within the non-oscillating set). `order` lists the modes in label order 1B,
-// 1F, 2B, 2F, ... with non-oscillating modes 1R, 2R, ... last.
+// 1F, 2B, 2F, ... with non-oscillating modes 1R, 2R, ... after them. With a
+// `controller` mask (one entry per mode, controlled rotors), the modes it marks are
+// controller modes: whirl = 2, numbered 1C, 2C, ... by |lambda|, listed last.
 struct ModeLabels {
   VectorXi whirl;
   VectorXi number;
   VectorXi order;
 };
-ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values);
+ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values,
+                       const std::vector<bool>& controller = {});
 
 // The "lowest" `count` modes, the ones a reduced model retains: the smallest
 // |lambda| (undamped natural frequency), ties broken by label order. For the
 // flywheel's 10 this is 1B .. 5F, as in the paper; unlike the first 10 in label
 // order it stays the same set when a heavily damped rigid-body pair turns into
 // two real (R) modes, which label order would list last.
-std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values, Index count);
+std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values, Index count,
+                                const std::vector<bool>& controller = {});
 
 // Largest model for the dense full eigen-solve (a 2000 x 2000 complex Schur form:
 // a few minutes on one core); rotor_modes() and sweep_speeds() refuse larger ones.

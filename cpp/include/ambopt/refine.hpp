@@ -14,7 +14,9 @@ namespace ambopt {
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda);
 
-// w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces.
+// w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces. For a
+// controlled rotor (controller.hpp) everything here is of T(lambda): P(lambda) is
+// T(lambda), w = T'(lambda) u and uMu = u^T T''(lambda) u / 2.
 void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,

@@ -1,0 +1,74 @@
+// Bearing controllers as they are built (issue 14): the paper's PD law with an
+// integrator, a filtered derivative and a chain of filters.
+//
+// Bearing b measures the displacement p_b of its own node (collocated sensor) and
+// its controller gives v_b = C_b(s) p_b; the bearing force on the rotor is
+// -(k_y p_b + kappa v_b), kappa = k_i k_s k_c (eq. 2-21). The controller is
+//   C(s) = F(s) (kp + ki / s + kd s w_d / (s + w_d)),
+// w_d the derivative filter's corner [rad/s] (infinite: the ideal kd s), and
+//   F(s) = c^T (s I - A)^-1 b + d
+// the power amplifier, low-pass and notch filters, a Pade delay and any general
+// entry in series, as one real state-space realization (built by the model layer,
+// ambopt.controllers). In the paper's limit (F = 1, w_d infinite, ki = 0),
+// C(s) = kp + kd s: the bearing adds k_y + kappa kp to K and kappa kd to D.
+//
+// Because C_b acts on the complex coordinate p = y + j z as it acts on each real
+// axis (real coefficients), a controlled rotor stays one complex model: its
+// eigenproblem is the rational one
+//   T(lambda) u = (lambda^2 M + lambda D + K + sum_b kappa_b C_b(lambda) e_b e_b^T) u = 0
+// (D, K with k_y only), complex symmetric like the PD one. The controller states
+// are eliminated; they are x_b = (lambda I - A_b)^-1 [..] p_b of the mode, and the
+// closed loop has 2 n + sum_b n_x,b eigenvalues. Newton, the bordered sensitivity
+// system and the modal model carry over with lambda^2 M + lambda D + K replaced by
+// T(lambda), 2 lambda M + D by T'(lambda) and 2 M by T''(lambda).
+#pragma once
+
+#include <limits>
+
+#include "ambopt/types.hpp"
+
+namespace ambopt {
+
+struct Controller {
+  // Corner of the derivative filter w_d [rad/s]; infinite for an ideal derivative.
+  double derivative_filter = std::numeric_limits<double>::infinity();
+  // F(s) = c^T (s I - A)^-1 b + d; an empty A means F = d.
+  MatrixXd A;
+  VectorXd b, c;
+  double d = 1.0;
+
+  Index n_filter_states() const { return A.rows(); }
+};
+
+// Throws InvalidArgument naming `where` (e.g. "bearing 1 controller") for shapes
+// that do not match or values that are not finite / not positive.
+void validate(const Controller& c, const char* where);
+
+// A function of s with its first two derivatives.
+struct Jet {
+  Complex value{0.0}, d1{0.0}, d2{0.0};
+};
+
+// dC/dkp = F, dC/dkd = F s w_d / (s + w_d) (F s if ideal), dC/dki = F / s: the
+// transfer function is linear in the gains, C = kp phi_kp + kd phi_kd + ki phi_ki.
+struct ControllerBasis {
+  Jet kp, kd, ki;
+  Jet combine(double kp_gain, double kd_gain, double ki_gain) const;
+};
+ControllerBasis controller_basis(const Controller& c, Complex s);
+
+// A real realization of C(s) with the gains: x' = A x + b y,
+// v = c^T x + d0 y + d1 y' (d1 = kd F(inf) only for an ideal derivative). States:
+// F's, then the integrator (of F's output), then the derivative filter; minimal for
+// these gains as far as the structure goes: the integrator only if ki != 0, the
+// derivative filter only if kd != 0, F's states only if a gain is nonzero (else
+// C = 0 and no state at all), so that the dense closed loop has exactly the
+// eigenvalues of T(lambda).
+struct Realization {
+  MatrixXd A;
+  VectorXd b, c;
+  double d0 = 0.0, d1 = 0.0;
+};
+Realization realize(const Controller& c, double kp, double kd, double ki);
+
+}  // namespace ambopt

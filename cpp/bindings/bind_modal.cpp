@@ -56,6 +56,21 @@ void bind_modal(py::module_& m) {
       "rotor"_a, "omega"_a, "gains"_a, "value"_a, "u"_a,
       "the controller states' participation in a mode (0 .. 1; > 0.5: a C mode)");
   m.def(
+      "controller_modes",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         const Eigen::Ref<const VectorXcd>& values, const Eigen::Ref<const MatrixXcd>& U) {
+        rotor.check_gains(gains);
+        require_shape("vectors", U.rows(), U.cols(), rotor.n_dof(), values.size());
+        std::vector<bool> mask(static_cast<std::size_t>(values.size()), false);
+        for (Index k = 0; k < values.size(); ++k)
+          mask[static_cast<std::size_t>(k)] =
+              controller_share(rotor, omega, gains, values(k), U.col(k)) > kControllerShare;
+        return mask;
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "vectors"_a,
+      "which of the normalized modes (columns) are controller modes (all False "
+      "without controllers): the label_modes mask");
+  m.def(
       "normalize_modes",
       [](const Eigen::Ref<const MatrixXd>& M, const Eigen::Ref<const MatrixXcd>& D,
          const Eigen::Ref<const VectorXcd>& values, MatrixXcd U) {
@@ -67,11 +82,11 @@ void bind_modal(py::module_& m) {
       "M"_a, "D"_a, "values"_a, "U"_a, "u^T (2 lambda M + D) u = 1 (eq. 2-13)");
   m.def(
       "label_modes",
-      [](const Eigen::Ref<const VectorXcd>& values) {
-        const ModeLabels l = label_modes(values);
+      [](const Eigen::Ref<const VectorXcd>& values, const std::vector<bool>& controller) {
+        const ModeLabels l = label_modes(values, controller);
         return py::make_tuple(l.whirl, l.number, l.order);
       },
-      "values"_a, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating, 2 controller");
+      "values"_a, "controller"_a = std::vector<bool>{}, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating, 2 controller");
   m.def(
       "rotor_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

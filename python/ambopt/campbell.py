@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_count, check_speeds
+from ambopt.checks import RPM, check_count, check_speeds, gain_dict
 from ambopt.modal import damped_frequency_hz, damping_ratio, mode_labels
 from ambopt.plot import plot_campbell
 
@@ -40,6 +40,13 @@ class CampbellDiagram:
     eigenvalues: np.ndarray
     whirl: np.ndarray
     number: np.ndarray
+    n_bearings: int = -1  # -1: two gains per bearing
+
+    @property
+    def gain_dict(self) -> dict[str, list[float]]:
+        """The gains as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``)."""
+        nb = len(self.gains) // 2 if self.n_bearings < 0 else self.n_bearings
+        return gain_dict(self.gains, nb)
 
     @property
     def frequencies_hz(self) -> np.ndarray:
@@ -94,11 +101,9 @@ class CampbellDiagram:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready data: speeds, gains and per-label frequency curves."""
-        nb = len(self.gains) // 2
         return {
             "speeds_rpm": [float(s) for s in self.speeds_rpm],
-            "kp": [float(x) for x in self.gains[:nb]],
-            "kd": [float(x) for x in self.gains[nb:]],
+            **self.gain_dict,
             "modes": [
                 {"label": lab, "speeds_rpm": x.tolist(), "frequency_hz": y.tolist()}
                 for lab, (x, y) in self.curves().items()
@@ -119,13 +124,16 @@ def campbell_diagram(
     kp: Gains | None = None,
     kd: Gains | None = None,
     n_modes: int = 10,
+    *,
+    ki: Gains | None = None,
 ) -> CampbellDiagram:
     """The lowest ``n_modes`` modes of ``system`` at every speed [rpm] (see
     :meth:`RotorSystem.campbell`)."""
     speeds = check_speeds(speeds_rpm)
     n_modes = check_count("n_modes", n_modes, 2 * system.n_dof)
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     values, whirl, number = _core.sweep_speeds(system._core, speeds * RPM, g)
     return CampbellDiagram(
-        speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes]
-    )
+        speeds, g, values[:, :n_modes], whirl[:, :n_modes], number[:, :n_modes],
+        system.n_bearings,
+    )  # fmt: skip

@@ -26,6 +26,9 @@ __all__ = [
     "check_speed",
     "check_speeds",
     "check_threads",
+    "gain_dict",
+    "gain_labels",
+    "gain_parts",
     "rpm_to_rad_s",
 ]
 
@@ -145,27 +148,63 @@ def check_bearing(bearing: Any, n_bearings: int) -> int:
     return int(bearing) - 1
 
 
-def check_gain_vector(x: Any, n_bearings: int) -> np.ndarray:
-    """A gain vector [kp1 .. kp_nb, kd1 .. kd_nb] as a flat float array."""
+GAIN_KINDS = ("kp", "kd", "ki")
+
+
+def gain_labels(n_bearings: int, n_gains: int | None = None) -> list[str]:
+    """kp1 .. kp_nb, kd1 .. kd_nb (then ki1 .. ki_nb for 3 per bearing)."""
     nb = n_bearings
+    kinds = GAIN_KINDS[: (2 * nb if n_gains is None else n_gains) // max(nb, 1)]
+    return [f"{k}{b + 1}" for k in kinds for b in range(nb)]
+
+
+def gain_parts(
+    g: np.ndarray, n_bearings: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(kp, kd, ki) of a gain vector; ki is None for 2 gains per bearing."""
+    nb = n_bearings
+    ki = g[2 * nb : 3 * nb] if g.size == 3 * nb and nb else None
+    return g[:nb], g[nb : 2 * nb], ki
+
+
+def gain_dict(
+    g: np.ndarray | Sequence[float], n_bearings: int
+) -> dict[str, list[float]]:
+    """A gain vector as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``), for output."""
+    g = np.asarray(g, dtype=float)
+    nb = n_bearings
+    kinds = GAIN_KINDS[: g.size // max(nb, 1)]
+    return {
+        k: [float(x) for x in g[i * nb : (i + 1) * nb]] for i, k in enumerate(kinds)
+    }
+
+
+def check_gain_vector(
+    x: Any, n_bearings: int, n_gains: int | None = None
+) -> np.ndarray:
+    """A gain vector [kp1 .. kp_nb, kd1 .. kd_nb (, ki1 .. ki_nb)] as a flat float
+    array of ``n_gains`` entries (default 2 per bearing)."""
+    nb = n_bearings
+    n = 2 * nb if n_gains is None else n_gains
     if (
         isinstance(x, np.ndarray)
         and x.dtype == np.float64
-        and x.shape == (2 * nb,)
+        and x.shape == (n,)
         and np.isfinite(x).all()
     ):
         return x.copy()  # the common case, fast (a descent's own trial points)
+    names = gain_labels(nb, n)
+    span = f"[{names[0]} .. {names[-1]}]" if names else "[]"
     try:
         g = np.array(x, dtype=float)
         if g.ndim != 1:
             raise ValueError
     except (TypeError, ValueError):
         raise ValueError(
-            f"gains must be a flat list of {2 * nb} numbers [kp1 .. kd{nb}], got {x!r}"
+            f"gains must be a flat list of {n} numbers {span}, got {x!r}"
         ) from None
-    if g.size != 2 * nb or not np.all(np.isfinite(g)):
+    if g.size != n or not np.all(np.isfinite(g)):
         raise ValueError(
-            f"gains must be {2 * nb} finite numbers [kp1 .. kd{nb}], got "
-            f"{[float(v) for v in g]}"
+            f"gains must be {n} finite numbers {span}, got {[float(v) for v in g]}"
         )
     return g

@@ -49,7 +49,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_count, check_speed, check_speeds, check_threads
+from ambopt.checks import (
+    RPM,
+    check_count,
+    check_speed,
+    check_speeds,
+    check_threads,
+    gain_dict,
+)
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.plot import plot_axis_responses
 
@@ -161,11 +168,10 @@ class Margins:
 
     def to_dict(self) -> dict[str, Any]:
         """``{"speed_rpm", "kp", "kd", "limits": {"A/B", "B/C", "C/D"}, "axes"}``."""
-        nb = len(self.gains) // 2
+        nb = max((a.bearing for a in self.axes), default=len(self.gains) // 2)
         return {
             "speed_rpm": self.speed_rpm,
-            "kp": self.gains[:nb].tolist(),
-            "kd": self.gains[nb:].tolist(),
+            **gain_dict(self.gains, nb),
             "limits": dict(zip(("A/B", "B/C", "C/D"), self.limits)),
             "axes": [a.to_dict() for a in self.axes],
         }
@@ -219,6 +225,7 @@ def sensitivity_margins(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
+    ki: Gains | None = None,
     limits: Sequence[float] = ZONE_LIMITS,
     band_hz: Sequence[float] = BAND_HZ,
     threads: int = 0,
@@ -246,7 +253,7 @@ def sensitivity_margins(
     """
     speeds = check_speeds(speeds_rpm)
     lim = check_limits(limits)
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     found = peaks(system, speeds, g, band_hz, threads=threads)
     peak, freq = np.asarray(found.peak), np.asarray(found.frequency) / (2 * math.pi)
     return [
@@ -319,13 +326,14 @@ def axis_responses(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
+    ki: Gains | None = None,
     frequency_hz: Sequence[float] | np.ndarray | None = None,
     limits: Sequence[float] = ZONE_LIMITS,
 ) -> AxisResponses:
     """S, T and G_o of every control axis at the frequencies [Hz] (default: 1000
     points, logarithmic over 1 Hz .. 10 kHz)."""
     speed = check_speed(speed_rpm)
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     if frequency_hz is None:
         f = np.geomspace(*BAND_HZ, 1000)
     else:

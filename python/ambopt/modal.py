@@ -9,14 +9,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_count, check_speed
+from ambopt.checks import RPM, check_count, check_speed, gain_dict
 
 if TYPE_CHECKING:
     from ambopt.system import Gains, RotorSystem
 
 __all__ = ["Modes", "mode_labels", "rotor_modes", "take_nearest"]
 
-_WHIRL = {-1: "B", 1: "F", 0: "R"}
+_WHIRL = {-1: "B", 1: "F", 0: "R", 2: "C"}
 
 
 def _count(n: Any, total: int) -> int:
@@ -37,7 +37,8 @@ def damping_ratio(values: np.ndarray) -> np.ndarray:
 
 
 def mode_labels(whirl: np.ndarray, number: np.ndarray) -> list[str]:
-    """Labels such as '1B', '1F' from whirl codes (-1 B, +1 F, 0 R) and numbers."""
+    """Labels such as '1B', '1F' from whirl codes (-1 B, +1 F, 0 R, 2 C) and
+    numbers."""
     return [f"{int(n)}{_WHIRL[int(w)]}" for w, n in zip(whirl, number)]
 
 
@@ -46,8 +47,13 @@ class Modes:
     """Modes at one speed and set of gains, in label order 1B, 1F, 2B, 2F, ...
 
     Backward modes (B) have Im lambda < 0 and forward modes (F) Im lambda > 0; each
-    set is numbered by |Im lambda|. Non-oscillating modes (|Im lambda| <= 1e-9
-    |lambda|, e.g. overdamped) are labelled 1R, 2R, ... and listed last.
+    set is numbered by |Im lambda|. Non-oscillating modes (|Im lambda| <= 0.02
+    |Re lambda|, e.g. overdamped) are labelled 1R, 2R, ... and listed after them.
+    A controlled model (:mod:`ambopt.controllers`) also has controller modes,
+    those in which the controller states participate more than the rotor (an
+    integrator's, an amplifier's, a filter's): 1C, 2C, ... by |lambda|, listed last.
+    Eigenvectors are then normalized by u^T T'(lambda) u = 1, T(lambda) = lambda^2 M
+    + lambda D + K + diag(kappa C(lambda)) at the bearings.
 
     Attributes
     ----------
@@ -62,9 +68,11 @@ class Modes:
         normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13). None when only
         eigenvalues were computed.
     whirl : ndarray of int
-        -1 backward, +1 forward, 0 non-oscillating.
+        -1 backward, +1 forward, 0 non-oscillating, 2 controller mode (C).
     number : ndarray of int
         Mode number within its set.
+    n_bearings : int
+        Bearings of the model (the gain vector has 2 or 3 entries per bearing).
     """
 
     speed_rpm: float
@@ -73,6 +81,13 @@ class Modes:
     vectors: np.ndarray | None
     whirl: np.ndarray
     number: np.ndarray
+    n_bearings: int = -1  # -1: two gains per bearing (len(gains) // 2)
+
+    @property
+    def gain_dict(self) -> dict[str, list[float]]:
+        """The gains as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``)."""
+        nb = len(self.gains) // 2 if self.n_bearings < 0 else self.n_bearings
+        return gain_dict(self.gains, nb)
 
     def __len__(self) -> int:
         return len(self.eigenvalues)
@@ -154,6 +169,7 @@ class Modes:
             None if self.vectors is None else self.vectors[:, keep],
             self.whirl[keep],
             self.number[keep],
+            self.n_bearings,
         )
 
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
@@ -163,11 +179,9 @@ class Modes:
         "damping_ratio"}``, lambda in rad/s, frequency the damped one.
         """
         n = len(self) if n_modes is None else _count(n_modes, len(self))
-        nb = len(self.gains) // 2
         return {
             "speed_rpm": self.speed_rpm,
-            "kp": [float(x) for x in self.gains[:nb]],
-            "kd": [float(x) for x in self.gains[nb:]],
+            **self.gain_dict,
             "modes": [
                 {
                     "label": lab,
@@ -221,19 +235,39 @@ def rotor_modes(
     kd: Gains | None = None,
     n_modes: int | None = None,
     vectors: bool = True,
+    *,
+    ki: Gains | None = None,
 ) -> Modes:
     """The modes of ``system`` at a speed [rpm] and gains, in label order (see
     :meth:`RotorSystem.modes`); without ``vectors`` only the eigenvalues, of all
     modes."""
     speed = check_speed(speed_rpm)
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     count = -1 if n_modes is None else check_count("n_modes", n_modes, 2 * system.n_dof)
     s = _core.rotor_modes(system._core, speed * RPM, g, vectors, count)
     # copies: the caller may change them (the core's arrays are read-only views)
     return Modes(
         speed, g, np.array(s.values), np.array(s.vectors) if vectors else None,
-        np.array(s.whirl), np.array(s.number),
+        np.array(s.whirl), np.array(s.number), system.n_bearings,
     )  # fmt: skip
+
+
+def label(
+    system: RotorSystem,
+    speed_rpm: float,
+    gains: np.ndarray,
+    values: np.ndarray,
+    vectors: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(whirl, number, order) of eigenpairs, controller modes told by their
+    vectors (a controlled model), as the core's full solve labels them."""
+    mask: list[bool] = []
+    if system.controlled:
+        mask = _core.controller_modes(
+            system._core, speed_rpm * RPM, gains, values, vectors
+        )
+    whirl, number, order = _core.label_modes(values, mask)
+    return np.asarray(whirl), np.asarray(number), np.asarray(order)
 
 
 def take_nearest(

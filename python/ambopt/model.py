@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ambopt import _core
+from ambopt.controllers import Controller
 from ambopt.errors import ModelError
 from ambopt.system import RotorSystem
 
@@ -33,6 +34,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = [
+    "Controller",
     "Disk",
     "MagneticBearing",
     "Ring",
@@ -257,6 +259,8 @@ class MagneticBearing:
 
     With PD gains kp, kd its equivalent stiffness is k_y + kappa kp [N/m] and its
     damping kappa kd [N s/m], kappa = k_i k_s k_c (eq. 2-21). Sensors are collocated.
+    With a ``controller`` (:class:`~ambopt.controllers.Controller`) the force is
+    -(k_y p + kappa C(s) p) with C(s) the filtered PID and its filters.
 
     Parameters
     ----------
@@ -271,6 +275,9 @@ class MagneticBearing:
     amplifier_gain : float
         k_c [A/V], > 0.
     name : str, optional
+    controller : Controller, optional
+        The loop as built; absent, the paper's ideal PD (or, in a model with
+        integral gains, the ideal PID).
     """
 
     node: int
@@ -279,6 +286,7 @@ class MagneticBearing:
     sensor_gain: float
     amplifier_gain: float
     name: str = ""
+    controller: Controller | None = None
 
     @property
     def kappa(self) -> float:
@@ -296,6 +304,12 @@ class MagneticBearing:
             )
         _positive(f"{where}.sensor_gain", self.sensor_gain, "V/m")
         _positive(f"{where}.amplifier_gain", self.amplifier_gain, "A/V")
+        if self.controller is not None:
+            if not isinstance(self.controller, Controller):
+                raise ModelError(
+                    f"{where}.controller must be a Controller, got {self.controller!r}"
+                )
+            self.controller.validate(f"{where}.controller", self.node, n_nodes)
 
 
 # --- the rotor ---------------------------------------------------------------------
@@ -322,7 +336,12 @@ class RotorModel:
     structural_damping : float, optional
         Stiffness-proportional structural damping Cc = eta Kc, eta [s], >= 0.
     gains : mapping, optional
-        Nominal gains {"kp": [...], "kd": [...]}, one per bearing; used as defaults.
+        Nominal gains {"kp": [...], "kd": [...]} and optionally "ki" [1/s], one per
+        bearing; used as defaults.
+
+    A model whose gains have "ki" or whose bearings have a ``controller`` is
+    *controlled*: its gain vector is [kp.., kd.., ki..] and every bearing acts
+    through its C(s) (:mod:`ambopt.controllers`).
     """
 
     sections: Sequence[ShaftSection]
@@ -394,12 +413,17 @@ class RotorModel:
             object.__setattr__(self, "gains", self._checked_gains(self.gains))
 
     def _checked_gains(self, gains: Any) -> dict[str, tuple[float, ...]]:
-        if not isinstance(gains, Mapping) or set(gains) != {"kp", "kd"}:
+        if not isinstance(gains, Mapping) or not (
+            {"kp", "kd"} <= set(gains) <= {"kp", "kd", "ki"}
+        ):
             raise ModelError(
-                f"gains must have exactly the keys 'kp' and 'kd', got {gains!r}"
+                "gains must have the keys 'kp' and 'kd' (and optionally 'ki'), "
+                f"got {gains!r}"
             )
         out = {}
-        for key in ("kp", "kd"):
+        for key in ("kp", "kd", "ki"):
+            if key not in gains:
+                continue
             values = gains[key]
             if (
                 isinstance(values, (str, bytes))
@@ -416,6 +440,14 @@ class RotorModel:
         return out
 
     # --- derived geometry ---
+
+    @property
+    def controlled(self) -> bool:
+        """True if the gains have "ki" or a bearing has a controller: the gain
+        vector is then [kp.., kd.., ki..]."""
+        return any(b.controller is not None for b in self.bearings) or bool(
+            self.gains is not None and "ki" in self.gains
+        )
 
     @property
     def n_elements(self) -> int:
@@ -477,6 +509,8 @@ class RotorModel:
 
         def part(obj: Any) -> dict[str, Any]:
             d = {f.name: getattr(obj, f.name) for f in fields(obj)}
+            if isinstance(d.get("controller"), Controller):
+                d["controller"] = d["controller"].to_dict()
             return {k: v for k, v in d.items() if v is not None and v != ""}
 
         out: dict[str, Any] = {
@@ -546,6 +580,11 @@ class RotorModel:
                     out.append(Disk.from_geometry(**item, where=where))
                     continue
                 _check_keys(where, item, required=required, allowed=allowed)
+                if kind is MagneticBearing and "controller" in item:
+                    item = dict(item)
+                    item["controller"] = Controller.from_dict(
+                        item["controller"], f"{where}.controller"
+                    )
                 out.append(kind(**item))
             return out
 
@@ -622,6 +661,8 @@ def _toml_value(v: Any) -> str:
         return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):  # an inline table (a bearing's controller)
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     return repr(float(v)) if isinstance(v, float) else str(v)
 
 

@@ -34,9 +34,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_choice, check_count, check_gain_vector, check_speed
+from ambopt.checks import (
+    RPM,
+    check_choice,
+    check_count,
+    check_gain_vector,
+    check_speed,
+    gain_parts,
+)
 from ambopt.errors import NumericalError, UnstableSystemError
-from ambopt.modal import Modes, mode_labels, rotor_modes, take_nearest
+from ambopt.modal import Modes, label, mode_labels, rotor_modes, take_nearest
 from ambopt.weights import Weights, check_weights
 
 if TYPE_CHECKING:
@@ -87,6 +94,7 @@ class Evaluation:
     max_real: float
     reason: str
     tracked: Any = field(repr=False)
+    system: Any = field(default=None, repr=False, compare=False)
 
     @property
     def stable(self) -> bool:
@@ -96,7 +104,7 @@ class Evaluation:
     def modes(self) -> Modes | None:
         if self.tracked is None:
             return None
-        return _modes_of(self.speed_rpm, self.gains, self.tracked)
+        return _modes_of(self.system, self.speed_rpm, self.gains, self.tracked)
 
 
 class PerformanceIndex:
@@ -144,6 +152,7 @@ class PerformanceIndex:
         kp: Gains | None = None,
         kd: Gains | None = None,
         *,
+        ki: Gains | None = None,
         start_modes: Any = None,
     ) -> None:
         self.system = system
@@ -155,7 +164,7 @@ class PerformanceIndex:
         self.n_evaluations = 0  # distinct gain vectors evaluated
         self.n_full_solves = 0  # full eigen-solves (the start and fallbacks)
         self._omega = self.speed_rpm * RPM
-        start = system.gains(kp, kd)
+        start = system.gains(kp, kd, ki)
         if start_modes is None:
             solution = _core.rotor_modes(
                 system._core, self._omega, start, True, self.n_modes
@@ -198,7 +207,7 @@ class PerformanceIndex:
 
     def check_gains(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """The gain vector as a float array of the right length, checked."""
-        return check_gain_vector(x, self.system.n_bearings)
+        return check_gain_vector(x, self.system.n_bearings, self.system.n_gains)
 
     def evaluate(self, x: Sequence[float] | np.ndarray) -> Evaluation:
         """J, its gradient and the retained modes at gains ``x``."""
@@ -225,8 +234,9 @@ class PerformanceIndex:
         unstable_full, max_real_full = self._full_model_unstable(g)
         if unstable_full:
             ev = Evaluation(
-                self.speed_rpm, g, math.inf, None, max_real_full, unstable_full, None
-            )
+                self.speed_rpm, g, math.inf, None, max_real_full, unstable_full, None,
+                self.system,
+            )  # fmt: skip
             self._remember(ev)
             return ev
         tracked = self._track(g, tracked)
@@ -260,17 +270,20 @@ class PerformanceIndex:
         elif cost.unstable_mode < 0:
             raise NumericalError(f"J is not finite at gains {g.tolist()}")
         else:
-            whirl, number, _ = _core.label_modes(tracked.values)
+            whirl, number, _ = label(
+                self.system, self.speed_rpm, g, np.asarray(tracked.values),
+                np.asarray(tracked.vectors),
+            )  # fmt: skip
             k = int(cost.unstable_mode)
             lam = complex(tracked.values[k])
-            label = mode_labels(np.asarray(whirl), np.asarray(number))[k]
+            name = mode_labels(whirl, number)[k]
             reason = (
-                f"retained mode {label} is unstable (Re lambda = {lam.real:.6g} "
+                f"retained mode {name} is unstable (Re lambda = {lam.real:.6g} "
                 f"1/s >= 0) at gains {g.tolist()}"
             )
         ev = Evaluation(
             self.speed_rpm, g, float(cost.J), gradient, float(cost.max_real), reason,
-            tracked,
+            tracked, self.system,
         )  # fmt: skip
         self._remember(ev)
         return ev
@@ -296,12 +309,12 @@ class PerformanceIndex:
         self.n_full_solves += 1
         if max_real < 0:
             return "", math.nan
-        k = core.bearing_stiffness(g)
-        return (
-            f"the full model is unstable (a mode has Re lambda = {max_real:.6g} 1/s "
-            f">= 0) at gains {g.tolist()}; bearing stiffnesses k_y + kappa kp = "
-            f"{[float(x) for x in k]} N/m"
-        ), float(max_real)
+        why = f"the full model is unstable (a mode has Re lambda = {max_real:.6g} 1/s "
+        why += f">= 0) at gains {g.tolist()}"
+        if not self.system.controlled:
+            k = core.bearing_stiffness(g)
+            why += f"; bearing stiffnesses k_y + kappa kp = {[float(x) for x in k]} N/m"
+        return why, float(max_real)
 
     def _anchor_for(self, g: np.ndarray) -> Any:
         """The stable point nearest to g (in gains relative to the start's)."""
@@ -324,7 +337,8 @@ class PerformanceIndex:
             return tracked
         nb = self.system.n_bearings
         count = min(2 * self.n_modes, 2 * self.system.n_dof)
-        full = rotor_modes(self.system, self.speed_rpm, g[:nb], g[nb:], count)
+        kp, kd, ki = gain_parts(g, nb)
+        full = rotor_modes(self.system, self.speed_rpm, kp, kd, count, ki=ki)
         self.n_full_solves += 1
         assert full.vectors is not None
         delta = g - np.asarray(anchor.gains)
@@ -404,7 +418,9 @@ def evaluate_many(
             continue
         beyond = f.system.out_of_range(g)
         if beyond:  # a trial point of a descent out there is no stable point
-            out[i] = Evaluation(f.speed_rpm, g, math.inf, None, math.nan, beyond, None)
+            out[i] = Evaluation(
+                f.speed_rpm, g, math.inf, None, math.nan, beyond, None, f.system
+            )
             continue
         groups.setdefault(f._batch_key, []).append((i, f, g))
     for (core, kappa, impulse), members in groups.items():
@@ -442,16 +458,17 @@ def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
     return bool(np.allclose(fresh, current, rtol=1e-2, atol=0.0))
 
 
-def _modes_of(speed_rpm: float, gains: np.ndarray, tracked: Any) -> Modes:
+def _modes_of(system: Any, speed_rpm: float, gains: np.ndarray, tracked: Any) -> Modes:
     """The tracked eigenpairs as Modes in label order."""
     values = np.asarray(tracked.values)
-    whirl, number, order_ = _core.label_modes(values)
-    order = np.asarray(order_)
+    vectors = np.asarray(tracked.vectors)
+    whirl, number, order = label(system, speed_rpm, gains, values, vectors)
     return Modes(
         speed_rpm,
         gains,
         values[order],
-        np.asarray(tracked.vectors)[:, order],
-        np.asarray(whirl)[order],
-        np.asarray(number)[order],
+        vectors[:, order],
+        whirl[order],
+        number[order],
+        system.n_bearings,
     )

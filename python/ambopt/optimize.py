@@ -31,7 +31,7 @@ single optimization by construction.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -44,6 +44,8 @@ from ambopt.checks import (
     check_count,
     check_positive,
     check_speeds,
+    gain_dict,
+    gain_parts,
 )
 from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, SlsqpStep, Stepper
 from ambopt.errors import NumericalError, UnstableSystemError
@@ -134,14 +136,24 @@ class OptimizationResult:
     settings: dict[str, Any] = field(default_factory=dict)
     max_sensitivity: float | None = None
     active: list[dict[str, Any]] = field(default_factory=list)
+    n_bearings: int = -1  # -1: two gains per bearing
+
+    @property
+    def _nb(self) -> int:
+        return len(self.gains) // 2 if self.n_bearings < 0 else self.n_bearings
 
     @property
     def kp(self) -> np.ndarray:
-        return self.gains[: len(self.gains) // 2]
+        return gain_parts(self.gains, self._nb)[0]
 
     @property
     def kd(self) -> np.ndarray:
-        return self.gains[len(self.gains) // 2 :]
+        return gain_parts(self.gains, self._nb)[1]
+
+    @property
+    def ki(self) -> np.ndarray | None:
+        """The integral gains [1/s] of a controlled model (else None)."""
+        return gain_parts(self.gains, self._nb)[2]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: "kp", "kd", "J", "iterations", "evaluations", "converged",
@@ -149,8 +161,7 @@ class OptimizationResult:
         return {
             "method": self.method,
             "speed_rpm": self.speed_rpm,
-            "kp": [float(x) for x in self.kp],
-            "kd": [float(x) for x in self.kd],
+            **gain_dict(self.gains, self._nb),
             "J": float(self.J),
             "J_start": float(self.J_start),
             "gradient": [float(x) for x in self.gradient],
@@ -184,10 +195,13 @@ class OptimizationResult:
         ]
         start = self.history[0]
         for i in range(nb):
-            lines.append(
+            line = (
                 f"  bearing {i + 1}: kp {start['kp'][i]:.4g} -> {self.kp[i]:.4g}, "
                 f"kd {start['kd'][i]:.4g} -> {self.kd[i]:.4g} s"
             )
+            if self.ki is not None:
+                line += f", ki {start['ki'][i]:.4g} -> {self.ki[i]:.4g} 1/s"
+            lines.append(line)
         full = (
             "no growing mode (energy certificate)"
             if self.max_real_full is None
@@ -224,6 +238,9 @@ class Settings(NamedTuple):
     max_sensitivity: float | None = None  # ISO 14839-3 limit on every axis's peak
     sensitivity_speeds_rpm: tuple[float, ...] | None = None  # None: the design speed
     band_hz: tuple[float, float] = BAND_HZ  # where the peaks are searched [Hz]
+    # The free gains, e.g. ("kp", "kd", "ki") or ("kp1", "kd2"); None: kp and kd.
+    params: tuple[str, ...] | None = None
+    alpha_i: float = 0.7  # the step of the integral gains ("paper", "armijo")
 
     @classmethod
     def checked(cls, system: RotorSystem, **values: Any) -> Settings:
@@ -261,6 +278,8 @@ class Settings(NamedTuple):
                 float(v) for v in check_speeds(speeds, "sensitivity_speeds_rpm")
             )
         return cls(
+            params=_check_params(system, s.params),
+            alpha_i=check_positive("alpha_i", s.alpha_i),
             method=method,
             n_modes=check_count("n_modes", s.n_modes, 2 * system.n_dof),
             control=check_choice("control", s.control, CONTROL_CONVENTIONS),
@@ -275,9 +294,16 @@ class Settings(NamedTuple):
             band_hz=check_band(s.band_hz),
         )
 
-    def scale(self, n_bearings: int) -> np.ndarray:
-        """alpha_p for each P gain, then alpha_d for each D gain."""
-        return np.repeat([self.alpha_p, self.alpha_d], n_bearings)
+    def scale(self, names: Sequence[str]) -> np.ndarray:
+        """alpha_p for each free P gain, alpha_d for each free D gain, alpha_i for
+        each free I gain, 0 for a fixed one (``names``: the gain vector's)."""
+        alpha = {"kp": self.alpha_p, "kd": self.alpha_d, "ki": self.alpha_i}
+        return np.array([alpha[n[:2]] for n in names]) * self.free(names)
+
+    def free(self, names: Sequence[str]) -> np.ndarray:
+        """1.0 for each free gain of the gain vector ``names``, 0.0 for a fixed one."""
+        params = self.params if self.params is not None else _DEFAULT_PARAMS
+        return np.array([1.0 if n in params or n[:2] in params else 0.0 for n in names])
 
     def to_dict(self) -> dict[str, Any]:
         """The entries that apply to the method (for results and reports)."""
@@ -287,10 +313,19 @@ class Settings(NamedTuple):
             "z0": self.z0,
             "max_iter": self.max_iter,
         }
+        if self.params is not None:
+            out["params"] = list(self.params)
+        ki = (
+            {"alpha_i": self.alpha_i}
+            if self.params and any(p.startswith("ki") for p in self.params)
+            else {}
+        )
         if self.method == "paper":
-            out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, eps_r=self.eps_r)
+            out.update(
+                alpha_p=self.alpha_p, alpha_d=self.alpha_d, eps_r=self.eps_r, **ki
+            )
         elif self.method == "armijo":
-            out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, tol=self.tol)
+            out.update(alpha_p=self.alpha_p, alpha_d=self.alpha_d, tol=self.tol, **ki)
         else:
             out.update(tol=self.tol)
         if self.method == "constrained":
@@ -302,13 +337,36 @@ class Settings(NamedTuple):
         return out
 
 
+_DEFAULT_PARAMS = ("kp", "kd")
+
+
+def _check_params(system: RotorSystem, params: Any) -> tuple[str, ...] | None:
+    """The free gains as listed (kinds "kp", "kd", "ki" or names "kp1", ...),
+    checked against the gain vector; None stays None (kp and kd free)."""
+    if params is None:
+        return None
+    if isinstance(params, str):
+        params = [p.strip() for p in params.split(",")]
+    names = system.gain_names
+    kinds = sorted({n[:2] for n in names}, key=["kp", "kd", "ki"].index)
+    allowed = [*kinds, *names]
+    out = []
+    for p in params:
+        if p not in allowed:
+            raise ValueError(
+                f"params: {p!r} is not a gain of this model; allowed: "
+                f"{', '.join(allowed)}"
+            )
+        out.append(p)
+    if not out:
+        raise ValueError(
+            f"params must name at least one gain; allowed: {', '.join(allowed)}"
+        )
+    return tuple(out)
+
+
 def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
-    return {
-        "iteration": i,
-        "J": float(ev.J),
-        "kp": ev.gains[:nb].tolist(),
-        "kd": ev.gains[nb:].tolist(),
-    }
+    return {"iteration": i, "J": float(ev.J), **gain_dict(ev.gains, nb)}
 
 
 class Optimization:
@@ -379,15 +437,18 @@ class Optimization:
         self._last: Stepper | None = None  # the last stepper that finished
         self._counts = [0, 0]  # evaluations, full solves of retired objectives
         self._nb = nb
+        self._free = settings.free(system.gain_names)
+        self._scale = settings.scale(system.gain_names)
         self._last_constraints: tuple[bytes, Any] = (b"", None)
 
     def _objective(
         self, speed_rpm: float, weights: Weights | None, g: np.ndarray, modes: Any
     ) -> PerformanceIndex:
         s, nb = self.settings, self.system.n_bearings
+        kp, kd, ki = gain_parts(g, nb)
         return PerformanceIndex(
             self.system, speed_rpm, weights, s.n_modes, s.control, s.z0,
-            kp=g[:nb], kd=g[nb:], start_modes=modes,
+            kp=kp, kd=kd, ki=ki, start_modes=modes,
         )  # fmt: skip
 
     def ask(self) -> np.ndarray:
@@ -400,6 +461,9 @@ class Optimization:
         if isinstance(ev, NumericalError):
             self._fail(ev)
             return
+        if ev.gradient is not None and not self._free.all():
+            # fixed gains: the steppers see no slope along them
+            ev = replace(ev, gradient=ev.gradient * self._free)
         try:
             if self._stepper is None:
                 self._begin(ev)
@@ -435,13 +499,13 @@ class Optimization:
             self.iterations,
         )
         if s.method == "paper":
-            return PaperStep(
-                start, s.scale(self._nb), s.eps_r, left, self._note, offset
-            )
+            return PaperStep(start, self._scale, s.eps_r, left, self._note, offset)
         if s.method == "armijo":
-            return ArmijoStep(start, s.scale(self._nb), s.tol, left, self._note, offset)
+            return ArmijoStep(start, self._scale, s.tol, left, self._note, offset)
         if self._bounds is None:  # checked once the start is known to be stable
             self._bounds = _bounds(self.system, self.start, self._bounds_asked)
+            fixed = self._free == 0  # a fixed gain: low = high = its start
+            self._bounds[fixed] = self.start[fixed, None]
         if s.method == "lbfgsb":
             return LbfgsbStep(start, self._bounds, s.tol, left, self._note, offset)
         return SlsqpStep(
@@ -470,7 +534,7 @@ class Optimization:
             found = peaks(self.system, speeds, g, self.settings.band_hz, gradient=True)
         except (NumericalError, UnstableSystemError):  # no margin there: violated
             m = speeds.size * nb
-            return -np.ones(m), np.zeros((m, 2 * nb))
+            return -np.ones(m), np.zeros((m, self.system.n_gains))
         values = 1.0 - np.asarray(found.peak).reshape(-1) / limit
         jac = -np.vstack([np.asarray(d) for d in found.gradient]) / limit
         self._last_constraints = (key, (values, jac))
@@ -573,6 +637,7 @@ class Optimization:
             settings=settings,
             max_sensitivity=achieved,
             active=active,
+            n_bearings=self._nb,
         )
         self.state = "done"
 
@@ -583,6 +648,7 @@ def optimize(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
+    ki: Gains | None = None,
     method: str | None = None,
     weights: Weights | None = None,
     n_modes: int = 10,
@@ -600,6 +666,8 @@ def optimize(
     max_sensitivity: float | None = None,
     sensitivity_speeds_rpm: Sequence[float] | None = None,
     band_hz: Sequence[float] = BAND_HZ,
+    params: Sequence[str] | str | None = None,
+    alpha_i: float = 0.7,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
 
@@ -610,6 +678,8 @@ def optimize(
         Rotor speed [rpm].
     kp, kd : sequences, optional
         Start gains per bearing (default: the model's nominal gains).
+    ki : sequence, optional
+        Start integral gains [1/s] of a controlled model (default: nominal, or 0).
     method : {"paper", "armijo", "lbfgsb", "constrained"}, optional
         See the module docstring. Default: "paper", or "constrained" when
         ``max_sensitivity`` is given (the only method that honours it).
@@ -648,6 +718,12 @@ def optimize(
         Speeds [rpm] where the limit holds (default: the design speed).
     band_hz : (low, high)
         Frequencies searched for the peaks [Hz].
+    params : sequence of str or str, optional
+        The free gains: kinds ("kp", "kd", "ki": every bearing's) or single gains
+        ("kp1", "ki2"), or a comma-separated string; the others stay at their
+        start. Default: kp and kd (the paper's).
+    alpha_i : float
+        Step of the integral gains, like alpha_p (``"paper"``, ``"armijo"``).
 
     Raises
     ------
@@ -662,10 +738,10 @@ def optimize(
         system, method=method, n_modes=n_modes, control=control, z0=z0,
         alpha_p=alpha_p, alpha_d=alpha_d, eps_r=eps_r, tol=tol, max_iter=max_iter,
         max_sensitivity=max_sensitivity, band_hz=band_hz,
-        sensitivity_speeds_rpm=sensitivity_speeds_rpm,
+        sensitivity_speeds_rpm=sensitivity_speeds_rpm, params=params, alpha_i=alpha_i,
     )  # fmt: skip
     run = Optimization(
-        system, speed_rpm, system.gains(kp, kd), weights, settings,
+        system, speed_rpm, system.gains(kp, kd, ki), weights, settings,
         start_modes=start_modes, bounds=bounds, full_margin=full_margin,
         callback=callback,
     )  # fmt: skip
@@ -681,16 +757,17 @@ def _bounds(
     g0: np.ndarray,
     bounds: Sequence[tuple[float, float]] | None,
 ) -> np.ndarray:
-    nb = system.n_bearings
+    nb, n = system.n_bearings, system.n_gains
     if bounds is None:
         # [0.25, 4] x the start gain; a zero start gain gets [0, 4 x] the largest
-        # start gain of its kind (P or D)
+        # start gain of its kind (P, D or I); integral gains all zero get [0, 4 x
+        # 2 pi 10 Hz x] the largest P gain (an integral corner up to 40 Hz)
         size = np.abs(g0).copy()
-        for part in (slice(0, nb), slice(nb, 2 * nb)):
+        for k in range(n // max(nb, 1)):
+            part = slice(k * nb, (k + 1) * nb)
             zero = size[part] == 0
-            size[part][zero] = np.abs(g0[part]).max() or (
-                1.0 if part.start == 0 else 1e-3
-            )
+            fallback = (1.0, 1e-3, 2 * np.pi * 10 * (np.abs(g0[:nb]).max() or 1.0))[k]
+            size[part][zero] = np.abs(g0[part]).max() or fallback
         low = np.where(g0 == 0, 0.0, 0.25 * size)
         high = 4.0 * size
         for b, bearing in enumerate(system.model.bearings):
@@ -703,9 +780,9 @@ def _bounds(
             out = np.array(bounds, dtype=float)
         except (TypeError, ValueError):
             out = np.zeros((0, 0))
-        if out.shape != (2 * nb, 2) or not np.all(np.isfinite(out)):
+        if out.shape != (n, 2) or not np.all(np.isfinite(out)):
             raise ValueError(
-                f"bounds must be {2 * nb} finite (low, high) pairs, got {bounds!r}"
+                f"bounds must be {n} finite (low, high) pairs, got {bounds!r}"
             )
     if not np.all(out[:, 0] < out[:, 1]):
         raise ValueError(f"bounds need low < high, got {out.tolist()}")

@@ -79,10 +79,11 @@ def plot_campbell(
             ax.plot([c], [abs(c) / 60.0], "o", ms=6, mfc="none", color="k")
     ax.set_xlabel("rotor speed [rpm]")
     ax.set_ylabel("damped natural frequency [Hz]")
-    nb = len(diagram.gains) // 2
-    kp = ", ".join(f"{g:g}" for g in diagram.gains[:nb])
-    kd = ", ".join(f"{g:g}" for g in diagram.gains[nb:])
-    ax.set_title(title or f"Campbell diagram (kp = [{kp}], kd = [{kd}])")
+    gains = "; ".join(
+        f"{k} = [{', '.join(f'{g:g}' for g in v)}]"
+        for k, v in diagram.gain_dict.items()
+    )
+    ax.set_title(title or f"Campbell diagram ({gains})")
     ax.grid(True, alpha=0.3)
     ax.set_xlim(s.min(), s.max())
     ax.set_ylim(bottom=0)

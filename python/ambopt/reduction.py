@@ -177,6 +177,8 @@ def modal_model(
     kd: Gains | None = None,
     n_modes: int | None = None,
     cutoff_hz: float | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> ModalModel:
     """The modal model of ``system`` (eq. 2-3), reduced to ``n_modes`` or below
     ``cutoff_hz`` (eq. 2-5); all modes when neither is given."""
@@ -192,6 +194,8 @@ def h2_table(
     kp: Gains | None = None,
     kd: Gains | None = None,
     max_modes: int = 20,
+    *,
+    ki: Gains | None = None,
 ) -> H2Table:
     """H2 norms of the full model and of the reduction errors for 2, 4, ...,
     ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""

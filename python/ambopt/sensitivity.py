@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_choice, check_speed
-from ambopt.modal import Modes, rotor_modes, take_nearest
+from ambopt.checks import RPM, check_choice, check_speed, gain_labels, gain_parts
+from ambopt.modal import Modes, label, rotor_modes, take_nearest
 from ambopt.plot import plot_gain_scan
 
 if TYPE_CHECKING:
@@ -20,17 +20,9 @@ __all__ = [
     "EigenSensitivities",
     "GainScan",
     "continue_modes",
-    "gain_names",
     "gain_scan",
     "sensitivities",
 ]
-
-
-def gain_names(n_bearings: int) -> list[str]:
-    """['kp1', 'kp2', 'kd1', 'kd2'] for two bearings."""
-    return [f"kp{i + 1}" for i in range(n_bearings)] + [
-        f"kd{i + 1}" for i in range(n_bearings)
-    ]
 
 
 @dataclass(frozen=True)
@@ -84,14 +76,24 @@ class EigenSensitivities:
         kp: Sequence[float] | np.ndarray,
         kd: Sequence[float] | np.ndarray,
         speed_rpm: float | None = None,
+        *,
+        ki: Sequence[float] | np.ndarray | None = None,
     ) -> np.ndarray:
         """First-order eigenvalues at other gains (eq. 2-19, with the increments
-        Delta k_m that the paper's typo writes as k_m) and, optionally, speed."""
-        g = np.concatenate([np.asarray(kp, float), np.asarray(kd, float)])
-        if g.shape != self.modes.gains.shape:
-            raise ValueError(
-                f"kp and kd must have {len(self.modes.gains) // 2} entries each"
+        Delta k_m that the paper's typo writes as k_m) and, optionally, speed.
+        ``ki`` (a controlled model) defaults to the modes' own."""
+        parts = [np.asarray(kp, float), np.asarray(kd, float)]
+        n = len(self.modes.gains)
+        if n != 2 * parts[0].size:  # a controlled model: kp, kd, ki
+            parts.append(
+                self.modes.gains[2 * parts[0].size :]
+                if ki is None
+                else np.asarray(ki, float)
             )
+        g = np.concatenate(parts)
+        if g.shape != self.modes.gains.shape:
+            names = ", ".join(sorted({x[:2] for x in self.gain_names}))
+            raise ValueError(f"{names} must have one entry per bearing each")
         lam = self.modes.eigenvalues + self.dlambda @ (g - self.modes.gains)
         if speed_rpm is not None:
             lam = lam + self.dlambda_dspeed * (float(speed_rpm) - self.modes.speed_rpm)
@@ -100,12 +102,10 @@ class EigenSensitivities:
     def to_dict(self) -> dict[str, Any]:
         """``{"speed_rpm", "kp", "kd", "sensitivities": [{"label", "lambda",
         "dlambda": {"kp1": [re, im], ...}}]}`` (lambda in rad/s)."""
-        names = gain_names(len(self.modes.gains) // 2)
-        nb = len(names) // 2
+        names = self.gain_names
         return {
             "speed_rpm": self.modes.speed_rpm,
-            "kp": [float(x) for x in self.modes.gains[:nb]],
-            "kd": [float(x) for x in self.modes.gains[nb:]],
+            **self.modes.gain_dict,
             "sensitivities": [
                 {
                     "label": lab,
@@ -124,8 +124,18 @@ class EigenSensitivities:
             ],
         }
 
+    @property
+    def gain_names(self) -> list[str]:
+        """kp1, kp2, kd1, kd2 (ki1, ki2): the columns of dlambda."""
+        nb = (
+            len(self.modes.gains) // 2
+            if self.modes.n_bearings < 0
+            else self.modes.n_bearings
+        )
+        return gain_labels(nb, len(self.modes.gains))
+
     def table(self) -> str:
-        names = gain_names(len(self.modes.gains) // 2)
+        names = self.gain_names
         head = f"{'mode':>5} {'lambda [rad/s]':>24} " + " ".join(
             f"{'dlambda/d' + n:>24}" for n in names
         )
@@ -150,6 +160,8 @@ def sensitivities(
     kp: Gains | None = None,
     kd: Gains | None = None,
     n_modes: int = 10,
+    *,
+    ki: Gains | None = None,
 ) -> EigenSensitivities:
     """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
     modes = rotor_modes(system, speed_rpm, kp, kd).retained(n_modes=n_modes)
@@ -163,6 +175,8 @@ def continue_modes(
     kp: Gains | None = None,
     kd: Gains | None = None,
     info: bool = False,
+    *,
+    ki: Gains | None = None,
 ) -> Modes | tuple[Modes, dict[str, Any]]:
     """Continue eigenpairs to a new speed [rpm] and gains (see
     :meth:`RotorSystem.continue_modes`); arguments left out keep those of
@@ -171,9 +185,11 @@ def continue_modes(
         raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
     nb = system.n_bearings
     speed = modes.speed_rpm if speed_rpm is None else check_speed(speed_rpm)
+    kp0, kd0, ki0 = gain_parts(modes.gains, nb)
     gains = system.gains(
-        modes.gains[:nb] if kp is None else kp,
-        modes.gains[nb:] if kd is None else kd,
+        kp0 if kp is None else kp,
+        kd0 if kd is None else kd,
+        ki0 if ki is None else ki,
     )
     c = _core.continue_modes(
         system._core,
@@ -187,20 +203,21 @@ def continue_modes(
     values, vectors, ok = np.array(c.values), np.array(c.vectors), np.asarray(c.ok)
     if not ok.all():
         # Fall back to a full solve for the modes whose continuation failed.
-        full = rotor_modes(system, speed, gains[:nb], gains[nb:])
+        kp1, kd1, ki1 = gain_parts(gains, nb)
+        full = rotor_modes(system, speed, kp1, kd1, ki=ki1)
         predicted = EigenSensitivities.compute(system, modes).predict(
-            gains[:nb], gains[nb:], speed
+            kp1, kd1, speed, ki=ki1
         )
         take_nearest(full, values, vectors, ok, predicted)
-    whirl, number, order_ = _core.label_modes(values)
-    order = np.asarray(order_)
+    whirl, number, order = label(system, speed, gains, values, vectors)
     out = Modes(
         float(speed),
         gains,
         values[order],
         vectors[:, order],
-        np.asarray(whirl)[order],
-        np.asarray(number)[order],
+        whirl[order],
+        number[order],
+        nb,
     )
     if not info:
         return out
@@ -263,11 +280,13 @@ def gain_scan(
     speed_rpm: float = 5000.0,
     kp: Gains | None = None,
     kd: Gains | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> GainScan:
     """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4; see
     :meth:`RotorSystem.gain_scan`)."""
-    gains = system.gains(kp, kd)
-    names = gain_names(system.n_bearings)
+    gains = system.gains(kp, kd, ki)
+    names = system.gain_names
     m = names.index(check_choice("gain", gain, names))
     speed = check_speed(speed_rpm)
     if values is None:
@@ -276,11 +295,15 @@ def gain_scan(
     if vals.size == 0 or not np.all(np.isfinite(vals)):
         raise ValueError("values must be a non-empty list of finite gains")
     nb = system.n_bearings
-    nominal = rotor_modes(system, speed, gains[:nb], gains[nb:])
+    kp0, kd0, ki0 = gain_parts(gains, nb)
+    nominal = rotor_modes(system, speed, kp0, kd0, ki=ki0)
     k = nominal.index(label)
     sens = EigenSensitivities.compute(system, nominal.retained(n_modes=k + 1))
     first = np.array(
-        [sens.predict(g[:nb], g[nb:])[k] for g in (_with(gains, m, v) for v in vals)]
+        [
+            sens.predict(*gain_parts(g, nb)[:2], ki=gain_parts(g, nb)[2])[k]
+            for g in (_with(gains, m, v) for v in vals)
+        ]
     )
     # "Exact": the same branch followed by continuation (Newton-corrected steps) out
     # from the nominal gain in both directions; picking the mode by label at every
@@ -297,7 +320,8 @@ def gain_scan(
         modes = start
         for i in order:
             g = _with(gains, m, vals[i])
-            modes = continue_modes(system, modes, speed, g[:nb], g[nb:])  # type: ignore[assignment]
+            kp1, kd1, ki1 = gain_parts(g, nb)
+            modes = continue_modes(system, modes, speed, kp1, kd1, ki=ki1)  # type: ignore[assignment]
             j = int(np.argmin(np.abs(modes.eigenvalues - first[i])))
             exact[i] = modes.eigenvalues[j]
     return GainScan(label, gain, speed, float(gains[m]), vals, exact, first)

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt.checks import check_bearing, check_real
+from ambopt.checks import check_bearing, check_real, gain_dict
 from ambopt.errors import UnstableSystemError
 
 if TYPE_CHECKING:
@@ -129,12 +129,11 @@ class TimeResponse:
         return out
 
     def to_dict(self, samples: bool = False) -> dict[str, Any]:
-        nb = len(self.gains) // 2
+        nb = self.displacement.shape[0]
         out: dict[str, Any] = {
             "scenario": self.scenario,
             "speed_rpm": self.speed_rpm,
-            "kp": [float(x) for x in self.gains[:nb]],
-            "kd": [float(x) for x in self.gains[nb:]],
+            **gain_dict(self.gains, nb),
             "n_modes": self.n_modes,
             "duration_s": float(self.t[-1]),
             "reference_m": [float(x) for x in self.reference],
@@ -198,6 +197,8 @@ def response(
     n_modes: int | None = None,
     scenario: str = "custom",
     reference: float | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> TimeResponse:
     """Response to initial conditions p(0) = p0, p'(0) = v0 (complex, one per DOF
     [m], [m/s]) and an optional constant force (complex, one per DOF [N]), at times
@@ -211,8 +212,14 @@ def response(
         If a superposed mode is unstable (the response grows without bound).
     """
     n = system.n_dof
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     nb = system.n_bearings
+    if system.controlled:
+        raise ValueError(
+            "time responses of a controlled model (bearing controllers, "
+            "ambopt.controllers) are not available yet: the superposition needs the "
+            "controller states' initial values and the force path through C(s)"
+        )
     t = _check_t(t)
     if scenario not in (*SCENARIOS, "custom"):
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, custom")
@@ -301,6 +308,8 @@ def levitation(
     duration: float = 0.3,
     samples: int = 6001,
     n_modes: int | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> TimeResponse:
     """Levitation: the rotor at rest, offset by ``offset`` [m] in y (a rigid
     translation: every node, both bearings), released under control at t = 0."""
@@ -324,6 +333,8 @@ def impulse(
     duration: float = 0.3,
     samples: int = 6001,
     n_modes: int | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> TimeResponse:
     """An impulse ``impulse`` [N s] in y at ``bearing`` (1-based) of the centred
     rotor at rest: p'(0+) = M^-1 e_b I."""
@@ -349,6 +360,8 @@ def step(
     duration: float = 0.3,
     samples: int = 6001,
     n_modes: int | None = None,
+    *,
+    ki: Gains | None = None,
 ) -> TimeResponse:
     """A constant force ``force`` [N] in y at ``bearing`` from t = 0, the rotor
     centred and at rest; it settles at the static deflection K^-1 F."""

@@ -42,6 +42,7 @@ from ambopt.checks import (
     check_count,
     check_speeds,
     check_threads,
+    gain_labels,
 )
 from ambopt.descent import one_blas_thread
 from ambopt.lockstep import drive
@@ -67,10 +68,10 @@ Point = tuple[int, float]  # (weight set, speed [rpm])
 Starts = dict[Point, tuple[np.ndarray, Any]]
 
 
-def columns(n_bearings: int) -> tuple[str, ...]:
-    """The columns of a schedule's rows for ``n_bearings`` bearings."""
-    gains = [f"kp{b + 1}" for b in range(n_bearings)]
-    gains += [f"kd{b + 1}" for b in range(n_bearings)]
+def columns(n_bearings: int, n_gains: int | None = None) -> tuple[str, ...]:
+    """The columns of a schedule's rows for ``n_bearings`` bearings (and
+    ``n_gains`` gains: 3 per bearing for a controlled model)."""
+    gains = gain_labels(n_bearings, n_gains)
     return (
         "weight_set", "speed_rpm", *gains, "J", "iterations", "converged", "reason",
         "max_sensitivity", "zone",
@@ -99,7 +100,9 @@ class GainSchedule:
     @property
     def columns(self) -> tuple[str, ...]:
         """The keys of every row, in order (:func:`columns`)."""
-        return columns(self.weights[0].n_bearings)
+        nb = self.weights[0].n_bearings
+        controlled = bool(self.rows) and "ki1" in self.rows[0]
+        return columns(nb, 3 * nb if controlled else None)
 
     def table(self, weight_set: int = 0) -> list[dict[str, Any]]:
         return [r for r in self.rows if r["weight_set"] == weight_set]
@@ -178,6 +181,7 @@ def sweep(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
+    ki: Gains | None = None,
     threads: int = 0,
     checkpoint: str | Path | None = None,
     resume: bool = False,
@@ -240,7 +244,7 @@ def sweep(
             "warm_start runs the speeds one after another: it cannot be combined "
             "with client (run the weight sets as separate sweeps instead)"
         )
-    g0 = system.gains(kp, kd)
+    g0 = system.gains(kp, kd, ki)
     job = _Sweep(
         system, sets, settings, threads, progress, check_bool("margins", margins)
     )
@@ -358,11 +362,8 @@ class _Sweep:
         row: dict[str, Any] = {"weight_set": w, "speed_rpm": speed}
         result = run.result
         gains = run.start if result is None else result.gains
-        nb = len(gains) // 2
-        for b in range(nb):
-            row[f"kp{b + 1}"] = float(gains[b])
-        for b in range(nb):
-            row[f"kd{b + 1}"] = float(gains[nb + b])
+        for name, value in zip(run.system.gain_names, gains):
+            row[name] = float(value)
         if result is None:
             # this point failed (its start is unstable, or a solve failed): a row
             # that says so, and the sweep goes on

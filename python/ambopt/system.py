@@ -9,7 +9,8 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.campbell import CampbellDiagram, campbell_diagram
-from ambopt.checks import RPM, check_speed, rpm_to_rad_s
+from ambopt.checks import RPM, check_speed, gain_labels, rpm_to_rad_s
+from ambopt.controllers import controllers_tuple
 from ambopt.margins import (
     BAND_HZ,
     ZONE_LIMITS,
@@ -56,8 +57,10 @@ class RotorSystem:
 
     def __init__(self, model: RotorModel) -> None:
         self.model = model
-        # kappa of each gain's bearing, in gain order [kp1 .. kd_nb]
-        self._kappa = np.tile([b.kappa for b in model.bearings], 2)
+        # kappa of each gain's bearing, in gain order [kp1 .. kd_nb (.. ki_nb)]
+        self._kappa = np.tile(
+            [b.kappa for b in model.bearings], 3 if model.controlled else 2
+        )
         elements, bodies, bearings = model._core_arrays()
         self._core = _core.Rotor(
             elements,
@@ -66,6 +69,9 @@ class RotorSystem:
             rotary_inertia=model.rotary_inertia,
             shear=model.shear,
             structural_damping=model.structural_damping,
+            controllers=controllers_tuple([b.controller for b in model.bearings])
+            if model.controlled
+            else [],
         )
 
     def __repr__(self) -> str:
@@ -97,29 +103,47 @@ class RotorSystem:
         """Half-bandwidth of the structural matrices."""
         return int(self._core.bandwidth)
 
-    def gains(self, kp: Gains | None = None, kd: Gains | None = None) -> np.ndarray:
-        """The gain vector [kp_1 .. kp_nb, kd_1 .. kd_nb], checked.
+    def gains(
+        self,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        ki: Gains | None = None,
+    ) -> np.ndarray:
+        """The gain vector [kp_1 .. kp_nb, kd_1 .. kd_nb] (then ki_1 .. ki_nb [1/s]
+        for a controlled model), checked.
 
-        Missing ``kp`` or ``kd`` default to the model's nominal gains.
+        Missing ``kp``, ``kd`` or ``ki`` default to the model's nominal gains
+        (``ki`` to zeros if the model has none).
 
         Raises
         ------
         ValueError
-            If a gain list has the wrong length or a non-finite entry, or no gains
-            are given and the model has no nominal gains.
+            If a gain list has the wrong length or a non-finite entry, no gains
+            are given and the model has no nominal gains, or ``ki`` is given for a
+            model without controllers.
         """
         nominal = self.model.gains
         if self.n_bearings == 0 and kp is None and kd is None:
             return np.zeros(0)
+        if ki is not None and not self.controlled:
+            raise ValueError(
+                f"ki is given but the model '{self.model.name}' has no controllers: "
+                "add gains.ki or a bearing controller to the model "
+                "(see ambopt.controllers)"
+            )
         out = []
-        for name, values in (("kp", kp), ("kd", kd)):
+        kinds = (("kp", kp), ("kd", kd)) + ((("ki", ki),) if self.controlled else ())
+        for name, values in kinds:
             if values is None:
-                if nominal is None:
+                if name == "ki" and (nominal is None or "ki" not in nominal):
+                    values = np.zeros(self.n_bearings)
+                elif nominal is None:
                     raise ValueError(
                         f"{name} is needed: the model '{self.model.name}' "
                         "has no nominal gains"
                     )
-                values = nominal[name]
+                else:
+                    values = nominal[name]
             if isinstance(values, (str, bytes)) or np.iscomplexobj(values):
                 raise ValueError(
                     f"{name} must be a list of real numbers, got {values!r}"
@@ -146,6 +170,22 @@ class RotorSystem:
             raise ValueError(problem)
         return g
 
+    @property
+    def controlled(self) -> bool:
+        """True if the bearings have controllers (:mod:`ambopt.controllers`): the
+        gain vector is then [kp.., kd.., ki..]."""
+        return bool(self._core.controlled)
+
+    @property
+    def n_gains(self) -> int:
+        """Length of the gain vector (2 or 3 per bearing)."""
+        return int(self._core.n_gains)
+
+    @property
+    def gain_names(self) -> list[str]:
+        """Names of the gain vector's entries: kp1, kp2, kd1, kd2 (ki1, ki2)."""
+        return gain_labels(self.n_bearings, self.n_gains)
+
     def out_of_range(self, g: np.ndarray) -> str:
         """Why the gain vector g is beyond what the solvers resolve, or "".
 
@@ -155,18 +195,16 @@ class RotorSystem:
         if not (np.abs(g) * self._kappa > MAX_BEARING_COEFFICIENT).any():
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
-        for b, bearing in enumerate(self.model.bearings):
-            for name, value, unit in (
-                ("kp", bearing.kappa * g[b], "N/m"),
-                ("kd", bearing.kappa * g[nb + b], "N s/m"),
-            ):
-                if abs(value) > MAX_BEARING_COEFFICIENT:
-                    return (
-                        f"{name}{b + 1} = {float(g[b if name == 'kp' else nb + b]):g} "
-                        f"gives a bearing coefficient kappa * {name} = {value:.3g} "
-                        f"{unit}; the allowed range is |kappa * {name}| <= "
-                        f"{MAX_BEARING_COEFFICIENT:g}"
-                    )
+        units = {"kp": "N/m", "kd": "N s/m", "ki": "N/(m s)"}
+        for m, name in enumerate(self.gain_names):
+            kind, b = name[:2], m % nb
+            value = self.model.bearings[b].kappa * g[m]
+            if abs(value) > MAX_BEARING_COEFFICIENT:
+                return (
+                    f"{name} = {float(g[m]):g} gives a bearing coefficient "
+                    f"kappa * {kind} = {value:.3g} {units[kind]}; the allowed range "
+                    f"is |kappa * {kind}| <= {MAX_BEARING_COEFFICIENT:g}"
+                )
         return ""
 
     # --- matrices ---
@@ -176,13 +214,22 @@ class RotorSystem:
         speed_rpm: float = 0.0,
         kp: Gains | None = None,
         kd: Gains | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains."""
-        g = self.gains(kp, kd)
+        """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains (for a controlled
+        model with k_y only: its controllers act through C(s))."""
+        g = self.gains(kp, kd, ki)
         omega = check_speed(speed_rpm) * RPM
         return self._core.M(), self._core.D(omega, g), self._core.K(g)
 
-    def energy_stable(self, kp: Gains | None = None, kd: Gains | None = None) -> bool:
+    def energy_stable(
+        self,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        *,
+        ki: Gains | None = None,
+    ) -> bool:
         """True if no mode of the full model can grow, at any speed.
 
         Checks that K = Kc + Kb(kp) is positive definite (every bearing stiffness
@@ -192,7 +239,7 @@ class RotorSystem:
         band Cholesky, O(n); the converse does not hold in general (gyroscopic
         stabilization), so False means "not certified", see :meth:`eigenvalues`.
         """
-        return bool(self._core.energy_stable(self.gains(kp, kd)))
+        return bool(self._core.energy_stable(self.gains(kp, kd, ki)))
 
     def gyroscopic(self) -> np.ndarray:
         """Gyroscopic matrix G (dense); D contains -j Omega G."""
@@ -209,6 +256,11 @@ class RotorSystem:
         (eq. 2-22).
         """
         nb = self.n_bearings
+        if self.controlled:
+            raise ValueError(
+                "gain_derivatives: a controlled model's gains act through C(s), not "
+                "through K and D (see ambopt.controllers)"
+            )
         return [
             (
                 "K" if m < nb else "D",
@@ -226,6 +278,8 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         n_modes: int | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> Modes:
         """All modes at a speed [rpm] and gains, labelled 1B, 1F, 2B, ...
 
@@ -239,16 +293,18 @@ class RotorSystem:
             If a mode cannot be normalized (e.g. rigid-body modes of a rotor without
             bearings: use :meth:`eigenvalues` there).
         """
-        return rotor_modes(self, speed_rpm, kp, kd, n_modes)
+        return rotor_modes(self, speed_rpm, kp, kd, n_modes, ki=ki)
 
     def eigenvalues(
         self,
         speed_rpm: float = 0.0,
         kp: Gains | None = None,
         kd: Gains | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> Modes:
         """Like :meth:`modes` without eigenvectors (works for free rotors too)."""
-        return rotor_modes(self, speed_rpm, kp, kd, vectors=False)
+        return rotor_modes(self, speed_rpm, kp, kd, vectors=False, ki=ki)
 
     def campbell(
         self,
@@ -256,9 +312,11 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         n_modes: int = 10,
+        *,
+        ki: Gains | None = None,
     ) -> CampbellDiagram:
         """Damped frequencies of the lowest ``n_modes`` modes vs speed [rpm]."""
-        return campbell_diagram(self, speeds_rpm, kp, kd, n_modes)
+        return campbell_diagram(self, speeds_rpm, kp, kd, n_modes, ki=ki)
 
     def modal_model(
         self,
@@ -267,10 +325,12 @@ class RotorSystem:
         kd: Gains | None = None,
         n_modes: int | None = None,
         cutoff_hz: float | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> ModalModel:
         """Modal model (eq. 2-3), reduced to ``n_modes`` or below ``cutoff_hz``
         (eq. 2-5); all modes when neither is given."""
-        return modal_model(self, speed_rpm, kp, kd, n_modes, cutoff_hz)
+        return modal_model(self, speed_rpm, kp, kd, n_modes, cutoff_hz, ki=ki)
 
     def h2_table(
         self,
@@ -278,10 +338,12 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         max_modes: int = 20,
+        *,
+        ki: Gains | None = None,
     ) -> H2Table:
         """H2 norm of the full model and of the reduction error for 2, 4, ...,
         ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
-        return h2_table(self, speed_rpm, kp, kd, max_modes)
+        return h2_table(self, speed_rpm, kp, kd, max_modes, ki=ki)
 
     def sensitivities(
         self,
@@ -289,9 +351,11 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         n_modes: int = 10,
+        *,
+        ki: Gains | None = None,
     ) -> EigenSensitivities:
         """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
-        return sensitivities(self, speed_rpm, kp, kd, n_modes)
+        return sensitivities(self, speed_rpm, kp, kd, n_modes, ki=ki)
 
     def continue_modes(
         self,
@@ -300,6 +364,8 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         info: bool = False,
+        *,
+        ki: Gains | None = None,
     ) -> Modes | tuple[Modes, dict]:
         """Continue eigenpairs to a new speed [rpm] and gains without an eigen-solve.
 
@@ -309,7 +375,7 @@ class RotorSystem:
         keep the values of ``modes``. With ``info`` also returns
         ``{"fallbacks", "substeps"}``.
         """
-        return continue_modes(self, modes, speed_rpm, kp, kd, info)
+        return continue_modes(self, modes, speed_rpm, kp, kd, info, ki=ki)
 
     def gain_scan(
         self,
@@ -319,12 +385,14 @@ class RotorSystem:
         speed_rpm: float = 5000.0,
         kp: Gains | None = None,
         kd: Gains | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> GainScan:
         """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4).
 
         ``values`` default to the nominal gain x [0.5, 1.5] (41 points).
         """
-        return gain_scan(self, label, gain, values, speed_rpm, kp, kd)
+        return gain_scan(self, label, gain, values, speed_rpm, kp, kd, ki=ki)
 
     # --- acceptance numbers (ISO 14839-3, unbalance response) ---
 
@@ -334,13 +402,14 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         *,
+        ki: Gains | None = None,
         limits: Sequence[float] = ZONE_LIMITS,
         band_hz: Sequence[float] = BAND_HZ,
     ) -> list[Margins]:
         """ISO 14839-3 sensitivity peak and zone of every control axis at each speed
         [rpm] (see :mod:`ambopt.margins`)."""
         return sensitivity_margins(
-            self, speeds_rpm, kp, kd, limits=limits, band_hz=band_hz
+            self, speeds_rpm, kp, kd, ki=ki, limits=limits, band_hz=band_hz
         )
 
     def axis_responses(
@@ -349,9 +418,11 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         frequency_hz: Sequence[float] | np.ndarray | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> AxisResponses:
         """S, T and G_o of the control axes vs frequency [Hz] (Bode plots)."""
-        return axis_responses(self, speed_rpm, kp, kd, frequency_hz=frequency_hz)
+        return axis_responses(self, speed_rpm, kp, kd, frequency_hz=frequency_hz, ki=ki)
 
     def unbalance_response(
         self,
@@ -360,7 +431,11 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         nodes: Sequence[int] | None = None,
+        *,
+        ki: Gains | None = None,
     ) -> UnbalanceResponse:
         """Steady-state unbalance response vs speed [rpm] (see
         :mod:`ambopt.unbalance`)."""
-        return unbalance_response(self, speeds_rpm, unbalances, kp, kd, nodes=nodes)
+        return unbalance_response(
+            self, speeds_rpm, unbalances, kp, kd, nodes=nodes, ki=ki
+        )

@@ -270,6 +270,7 @@ def unbalance_response(
     kp: Gains | None = None,
     kd: Gains | None = None,
     *,
+    ki: Gains | None = None,
     nodes: Sequence[int] | None = None,
     threads: int = 0,
 ) -> UnbalanceResponse:
@@ -298,7 +299,7 @@ def unbalance_response(
     if not items or not all(isinstance(u, Unbalance) for u in items):
         raise ValueError("unbalances must be an Unbalance or a non-empty list of them")
     items = [u.checked(system.n_nodes) for u in items]
-    g = system.gains(kp, kd)
+    g = system.gains(kp, kd, ki)
     bearing_nodes = [int(d) // 2 for d in system.bearing_dofs]
     at = bearing_nodes if nodes is None else list(nodes)
     for node in at:

@@ -1,0 +1,469 @@
+"""Bearing controllers as they are built: filtered PID, amplifier, filters, delay.
+
+The paper's bearing is an ideal PD law, v = kp p + kd p'. A real AMB loop adds an
+integrator, a filtered derivative, a power amplifier of finite bandwidth, low-pass
+and notch filters and a sampling delay. With a :class:`Controller` on a bearing, its
+controller output is ``v = C(s) p`` with (s in rad/s)::
+
+    C(s) = F(s) (kp + ki / s + kd s w_d / (s + w_d)),   w_d = 2 pi derivative_filter_hz
+    F(s) = A(s) * lowpass filters * notch filters * delay * transfer * state_space
+
+and the force on the rotor is ``-(k_y p + kappa v)`` as for the PD bearing (kappa
+= k_i k_s k_c). Without a derivative filter the derivative is ideal (kd s). The
+factors of F (each optional, absent = 1):
+
+- amplifier: ``w_a / (s + w_a)``, ``w_a = 2 pi amplifier_hz``;
+- :class:`Lowpass` of order 1, ``w / (s + w)``, or 2,
+  ``w^2 / (s^2 + 2 zeta w s + w^2)`` (``zeta = damping``, default 1/sqrt(2));
+- :class:`Notch`: ``(s^2 + 2 zeta g w s + w^2) / (s^2 + 2 zeta w s + w^2)`` with
+  ``w = 2 pi hz``, ``zeta = width_hz / (2 hz)`` (``width_hz`` is the notch's -3 dB
+  width when full) and ``g = 10^(-depth/20)`` the gain at the centre (``depth`` the
+  attenuation in dB; absent, a full notch, g = 0);
+- delay ``delay_s`` as the (n, n) Pade approximant of exp(-s tau),
+  n = ``pade_order`` (default 3);
+- ``transfer``: a general rational factor ``num(s) / den(s)`` (coefficients in
+  descending powers of s, proper);
+- ``state_space``: a general SISO factor ``c (sI - a)^-1 b + d``.
+
+F is realized here once, as one real state-space system (the factors in series,
+each in controllable companion form), and handed to the compiled core with the
+derivative filter's corner; the core adds the integrator and the derivative filter
+and evaluates C(s) and its derivatives (``cpp/include/ambopt/controller.hpp``).
+
+The sensor is collocated with the actuator. ``sensor_node`` is part of the model
+file's layout, but a sensor at another node makes the closed loop non-symmetric
+(left and right eigenvectors differ), which the core does not handle yet: such a
+model is rejected with a message that says so.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ambopt.errors import ModelError
+
+__all__ = ["Controller", "Lowpass", "Notch", "pade_coefficients"]
+
+MAX_PADE_ORDER = 8
+MAX_FILTER_ORDER = 40  # states of F, all factors together
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise ModelError(f"{where} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ModelError(f"{where} must be finite, got {v}")
+    return v
+
+
+def _positive(where: str, value: Any, unit: str) -> float:
+    v = _number(where, value)
+    if not v > 0.0:
+        raise ModelError(f"{where} must be > 0 [{unit}], got {v}")
+    return v
+
+
+def _integer(where: str, value: Any, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ModelError(
+            f"{where} must be an integer in [{low}, {high}], got {value!r}"
+        )
+    if not low <= int(value) <= high:
+        raise ModelError(f"{where} must be in [{low}, {high}], got {value}")
+    return int(value)
+
+
+def _check_keys(
+    where: str, data: Mapping[str, Any], required: set[str], allowed: set[str]
+) -> None:
+    if not isinstance(data, Mapping):
+        raise ModelError(f"{where} must be a table/object, got {data!r}")
+    missing = sorted(required - set(data))
+    if missing:
+        raise ModelError(f"{where}: missing key(s) {', '.join(missing)}")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ModelError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+            f"{', '.join(sorted(allowed))}"
+        )
+
+
+@dataclass(frozen=True)
+class Lowpass:
+    """A low-pass filter on the controller output.
+
+    Parameters
+    ----------
+    hz : float
+        Corner frequency [Hz], > 0.
+    order : int
+        1 or 2.
+    damping : float
+        Damping ratio of a second-order filter, > 0 (default 1/sqrt(2)).
+    """
+
+    hz: float
+    order: int = 2
+    damping: float = 1.0 / math.sqrt(2.0)
+
+    def _validate(self, where: str) -> None:
+        _positive(f"{where}.hz", self.hz, "Hz")
+        _integer(f"{where}.order", self.order, 1, 2)
+        _positive(f"{where}.damping", self.damping, "-")
+
+    def polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        w = 2.0 * math.pi * self.hz
+        if self.order == 1:
+            return np.array([w]), np.array([1.0, w])
+        return np.array([w * w]), np.array([1.0, 2.0 * self.damping * w, w * w])
+
+
+@dataclass(frozen=True)
+class Notch:
+    """A notch filter on the controller output.
+
+    Parameters
+    ----------
+    hz : float
+        Centre frequency [Hz], > 0.
+    width_hz : float
+        Width [Hz], > 0: the -3 dB width of a full notch (zeta = width / (2 hz)).
+    depth : float, optional
+        Attenuation at the centre [dB], > 0; absent, a full notch (zero gain).
+    """
+
+    hz: float
+    width_hz: float
+    depth: float | None = None
+
+    def _validate(self, where: str) -> None:
+        _positive(f"{where}.hz", self.hz, "Hz")
+        _positive(f"{where}.width_hz", self.width_hz, "Hz")
+        if self.depth is not None:
+            _positive(f"{where}.depth", self.depth, "dB")
+
+    def polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        w = 2.0 * math.pi * self.hz
+        zeta = self.width_hz / (2.0 * self.hz)
+        g = 0.0 if self.depth is None else 10.0 ** (-self.depth / 20.0)
+        return (
+            np.array([1.0, 2.0 * zeta * g * w, w * w]),
+            np.array([1.0, 2.0 * zeta * w, w * w]),
+        )
+
+
+def pade_coefficients(order: int) -> np.ndarray:
+    """c_k of the (n, n) Pade approximant exp(-x) ~ N(-x) / N(x), N(x) = sum c_k x^k,
+    c_k = (2n - k)! n! / ((2n)! k! (n - k)!), k = 0 .. n (ascending)."""
+    n = order
+    f = math.factorial
+    return np.array(
+        [f(2 * n - k) * f(n) / (f(2 * n) * f(k) * f(n - k)) for k in range(n + 1)]
+    )
+
+
+@dataclass(frozen=True)
+class Controller:
+    """The controller of one bearing (see the module docstring for C(s)).
+
+    Every field is optional; a Controller with none is the ideal PID
+    kp + ki / s + kd s. Gains are not part of it: they are the model's or the
+    optimizer's ``kp``, ``kd``, ``ki`` per bearing.
+
+    Parameters
+    ----------
+    derivative_filter_hz : float, optional
+        Corner of the derivative filter [Hz], > 0.
+    amplifier_hz : float, optional
+        Bandwidth of the power amplifier (first order) [Hz], > 0.
+    delay_s : float, optional
+        Delay [s], >= 0, as a Pade approximant of order ``pade_order``.
+    pade_order : int
+        1 .. 8 (default 3).
+    sensor_node : int, optional
+        The sensor's node; only the bearing's own node is supported.
+    lowpass, notch : sequences of Lowpass, Notch
+    transfer : mapping, optional
+        ``{"num": [...], "den": [...]}``, descending powers of s, proper.
+    state_space : mapping, optional
+        ``{"a": [[...]], "b": [...], "c": [...], "d": float}``.
+    """
+
+    derivative_filter_hz: float | None = None
+    amplifier_hz: float | None = None
+    delay_s: float | None = None
+    pade_order: int = 3
+    sensor_node: int | None = None
+    lowpass: tuple[Lowpass, ...] = field(default_factory=tuple)
+    notch: tuple[Notch, ...] = field(default_factory=tuple)
+    transfer: Mapping[str, Any] | None = None
+    state_space: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lowpass", tuple(self.lowpass))
+        object.__setattr__(self, "notch", tuple(self.notch))
+
+    # --- files ---
+
+    @classmethod
+    def from_dict(
+        cls, data: Mapping[str, Any], where: str = "controller"
+    ) -> Controller:
+        """From the model file's ``controller`` table (fields as the parameters)."""
+        allowed = {
+            "derivative_filter_hz",
+            "amplifier_hz",
+            "delay_s",
+            "pade_order",
+            "sensor_node",
+            "lowpass",
+            "notch",
+            "transfer",
+            "state_space",
+        }
+        _check_keys(where, data, set(), allowed)
+        kwargs = dict(data)
+        for key, kind, required, optional in (
+            ("lowpass", Lowpass, {"hz"}, {"order", "damping"}),
+            ("notch", Notch, {"hz", "width_hz"}, {"depth"}),
+        ):
+            items = kwargs.get(key, [])
+            if not isinstance(items, list):
+                raise ModelError(
+                    f"{where}.{key} must be a list of tables, got {items!r}"
+                )
+            for i, item in enumerate(items):
+                _check_keys(f"{where}.{key}[{i}]", item, required, required | optional)
+            kwargs[key] = tuple(kind(**item) for item in items)
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model file's ``controller`` table."""
+        out: dict[str, Any] = {}
+        for key in ("derivative_filter_hz", "amplifier_hz", "delay_s", "sensor_node"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        if self.delay_s is not None:
+            out["pade_order"] = self.pade_order
+        if self.lowpass:
+            out["lowpass"] = [
+                {"hz": f.hz, "order": f.order, "damping": f.damping}
+                for f in self.lowpass
+            ]
+        if self.notch:
+            out["notch"] = [
+                {
+                    k: v
+                    for k, v in (
+                        ("hz", f.hz),
+                        ("width_hz", f.width_hz),
+                        ("depth", f.depth),
+                    )
+                    if v is not None
+                }
+                for f in self.notch
+            ]
+        if self.transfer is not None:
+            out["transfer"] = {k: list(v) for k, v in self.transfer.items()}
+        if self.state_space is not None:
+            ss = self.state_space
+            out["state_space"] = {
+                "a": np.asarray(ss["a"], float).tolist(),
+                "b": np.asarray(ss["b"], float).ravel().tolist(),
+                "c": np.asarray(ss["c"], float).ravel().tolist(),
+                "d": float(ss.get("d", 0.0)),
+            }
+        return out
+
+    # --- checks and realization ---
+
+    def validate(self, where: str, node: int, n_nodes: int) -> None:
+        """Check every field; ``node`` is the bearing's node. Raises ModelError."""
+        if self.derivative_filter_hz is not None:
+            _positive(f"{where}.derivative_filter_hz", self.derivative_filter_hz, "Hz")
+        if self.amplifier_hz is not None:
+            _positive(f"{where}.amplifier_hz", self.amplifier_hz, "Hz")
+        if self.delay_s is not None:
+            tau = _number(f"{where}.delay_s", self.delay_s)
+            if tau < 0.0:
+                raise ModelError(f"{where}.delay_s must be >= 0 [s], got {tau}")
+        _integer(f"{where}.pade_order", self.pade_order, 1, MAX_PADE_ORDER)
+        if self.sensor_node is not None:
+            s = _integer(f"{where}.sensor_node", self.sensor_node, 0, n_nodes - 1)
+            if s != node:
+                raise ModelError(
+                    f"{where}.sensor_node = {s}: a sensor beside the actuator (node "
+                    f"{node}) is not supported yet (the closed loop is then not "
+                    "complex symmetric); only sensor_node = the bearing's node"
+                )
+        for i, f in enumerate(self.lowpass):
+            if not isinstance(f, Lowpass):
+                raise ModelError(f"{where}.lowpass[{i}] must be a Lowpass, got {f!r}")
+            f._validate(f"{where}.lowpass[{i}]")
+        for i, f in enumerate(self.notch):
+            if not isinstance(f, Notch):
+                raise ModelError(f"{where}.notch[{i}] must be a Notch, got {f!r}")
+            f._validate(f"{where}.notch[{i}]")
+        if self.transfer is not None:
+            self._transfer_polynomials(where)
+        if self.state_space is not None:
+            self._state_space(where)
+        n = sum(a.shape[0] for a, _, _, _ in self._factors(where))
+        if n > MAX_FILTER_ORDER:
+            raise ModelError(
+                f"{where}: the filters have {n} states; at most {MAX_FILTER_ORDER}"
+            )
+
+    def _transfer_polynomials(self, where: str) -> tuple[np.ndarray, np.ndarray]:
+        tf = self.transfer
+        w = f"{where}.transfer"
+        if not isinstance(tf, Mapping):
+            raise ModelError(f"{w} must be a table with num and den, got {tf!r}")
+        _check_keys(w, tf, {"num", "den"}, {"num", "den"})
+        polys = []
+        for key in ("num", "den"):
+            v = tf[key]
+            if not isinstance(v, (list, tuple)) or not v:
+                raise ModelError(
+                    f"{w}.{key} must be a non-empty list of numbers, got {v!r}"
+                )
+            polys.append(
+                np.array([_number(f"{w}.{key}[{i}]", x) for i, x in enumerate(v)])
+            )
+        num, den = polys
+        den = np.trim_zeros(den, "f")
+        num = np.trim_zeros(num, "f")
+        if den.size == 0:
+            raise ModelError(f"{w}.den must not be all zero")
+        if num.size > den.size:
+            raise ModelError(
+                f"{w} must be proper: num has degree {num.size - 1} > den's "
+                f"{den.size - 1}"
+            )
+        return (num if num.size else np.zeros(1)), den
+
+    def _state_space(
+        self, where: str
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        ss = self.state_space
+        w = f"{where}.state_space"
+        if not isinstance(ss, Mapping):
+            raise ModelError(f"{w} must be a table with a, b, c, d, got {ss!r}")
+        _check_keys(w, ss, {"a", "b", "c"}, {"a", "b", "c", "d"})
+        try:
+            a = np.array(ss["a"], dtype=float)
+            b = np.array(ss["b"], dtype=float).ravel()
+            c = np.array(ss["c"], dtype=float).ravel()
+            d = float(ss.get("d", 0.0))
+        except (TypeError, ValueError):
+            raise ModelError(f"{w}: a, b, c, d must be numbers") from None
+        n = b.size
+        if a.shape != (n, n) or c.size != n or n == 0:
+            raise ModelError(
+                f"{w} must have a (n x n), b (n), c (n) with n >= 1, got a {a.shape}, "
+                f"b ({b.size}), c ({c.size})"
+            )
+        if not (
+            np.all(np.isfinite(a))
+            and np.all(np.isfinite(b))
+            and np.all(np.isfinite(c))
+            and math.isfinite(d)
+        ):
+            raise ModelError(f"{w} must be finite")
+        return a, b, c, d
+
+    def _factors(
+        self, where: str = "controller"
+    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """F's factors as (A, b, c, d), in series order."""
+        out = []
+        if self.amplifier_hz is not None:
+            w = 2.0 * math.pi * self.amplifier_hz
+            out.append(_companion(np.array([w]), np.array([1.0, w])))
+        for f in (*self.lowpass, *self.notch):
+            out.append(_companion(*f.polynomials()))
+        if self.delay_s is not None and self.delay_s > 0.0:
+            c = pade_coefficients(self.pade_order)
+            powers = self.delay_s ** np.arange(c.size)
+            num = (c * powers * (-1.0) ** np.arange(c.size))[::-1]  # N(-s tau)
+            den = (c * powers)[::-1]  # N(s tau), descending
+            out.append(_companion(num, den))
+        if self.transfer is not None:
+            out.append(_companion(*self._transfer_polynomials(where)))
+        if self.state_space is not None:
+            out.append(self._state_space(where))
+        return out
+
+    def realization(self) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float]:
+        """(w_d [rad/s], A, b, c, d) for the core: F(s) = c (sI - A)^-1 b + d in series
+        form, w_d infinite for an ideal derivative."""
+        A = np.zeros((0, 0))
+        b = np.zeros(0)
+        c = np.zeros(0)
+        d = 1.0
+        for Af, bf, cf, df in self._factors():
+            # series: first (A, b, c, d), then (Af, bf, cf, df)
+            n, m = A.shape[0], Af.shape[0]
+            A2 = np.zeros((n + m, n + m))
+            A2[:n, :n] = A
+            A2[n:, :n] = np.outer(bf, c)
+            A2[n:, n:] = Af
+            b = np.concatenate([b, bf * d])
+            c = np.concatenate([df * c, cf])
+            d = df * d
+            A = A2
+        w_d = (
+            math.inf
+            if self.derivative_filter_hz is None
+            else 2.0 * math.pi * self.derivative_filter_hz
+        )
+        return w_d, A, b, c, d
+
+    def transfer_function(
+        self, s: complex | np.ndarray, kp: float, kd: float, ki: float = 0.0
+    ) -> np.ndarray:
+        """C(s) at s [rad/s] (evaluated from the realization, for plots and checks)."""
+        w_d, A, b, c, d = self.realization()
+        s = np.atleast_1d(np.asarray(s, complex))
+        F = np.full(s.shape, d, complex)
+        if A.size:
+            eye = np.eye(A.shape[0])
+            F = F + np.array([c @ np.linalg.solve(x * eye - A, b) for x in s])
+        deriv = s if math.isinf(w_d) else s * w_d / (s + w_d)
+        return F * (kp + ki / s + kd * deriv)
+
+
+def _companion(
+    num: np.ndarray, den: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Controllable companion form of a proper num(s) / den(s) (descending)."""
+    den = np.asarray(den, float)
+    num = np.asarray(num, float)
+    lead = den[0]
+    den = den / lead
+    num = num / lead
+    n = den.size - 1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num])
+    d = float(num[0])
+    r = num[1:] - d * den[1:]  # strictly proper remainder, descending, degree n-1
+    A = np.zeros((n, n))
+    if n:
+        A[0, :] = -den[1:]
+        A[1:, :-1] = np.eye(n - 1)
+    b = np.zeros(n)
+    if n:
+        b[0] = 1.0
+    return A, b, r.copy(), d
+
+
+def controllers_tuple(items: Sequence[Controller | None]) -> list[Any]:
+    """The core's controllers argument: every bearing's realization (an absent
+    controller is the ideal PID)."""
+    return [(c or Controller()).realization() for c in items]

@@ -20,7 +20,13 @@
                        [--plot FILE.png] [--json]
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
-                          [--z0 Z] [--max-iter N] [--json] [--plot DIR]
+                          [--z0 Z] [--max-iter N] [--params kp,kd,ki] [--json]
+                          [--plot DIR]
+    ambopt cost MODEL --speed RPM [--kp ..] [--kd ..] [--ki ..] [--modes N|all]
+                      [--weights FILE] [--json]
+
+Every command that takes --kp and --kd also takes --ki (integral gains [1/s]) for
+a model with bearing controllers.
 
 MODEL is a built-in model name (``flywheel``) or a .toml/.json model file. Gains
 default to the model's nominal gains. Bad input ends with a one-line message on
@@ -39,11 +45,11 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from ambopt.checks import check_count
-from ambopt.errors import NumericalError
+from ambopt.checks import check_count, gain_dict, gain_parts
+from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.margins import check_limits
 from ambopt.model import builtin_models, load_model
-from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS
+from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS, PerformanceIndex
 from ambopt.optimize import METHODS, optimize
 from ambopt.reproduce import reproduce
 from ambopt.sweep import sweep
@@ -124,6 +130,14 @@ def _parser() -> argparse.ArgumentParser:
             metavar="KD",
             help="D gains [s], one per bearing (default: the model's)",
         )
+        sp.add_argument(
+            "--ki",
+            type=float,
+            nargs="+",
+            metavar="KI",
+            help="I gains [1/s], one per bearing, for a model with controllers "
+            "(default: the model's, or 0)",
+        )
         sp.add_argument("--json", action="store_true", help="print JSON")
 
     def method_arg(sp: argparse.ArgumentParser) -> None:
@@ -136,6 +150,11 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--max-sensitivity", type=float, default=None, metavar="LIMIT",
             help="ISO 14839-3 limit on every axis's sensitivity peak (e.g. 3)",
+        )  # fmt: skip
+        sp.add_argument(
+            "--params", default=None, metavar="LIST",
+            help="the free gains, comma-separated kinds or names, e.g. kp,kd,ki or "
+            "kp1,kd2 (default: kp,kd)",
         )  # fmt: skip
 
     m = sub.add_parser("modes", help="complex modes at one speed")
@@ -220,6 +239,20 @@ def _parser() -> argparse.ArgumentParser:
         "--scheduler", metavar="ADDRESS",
         help="run the points as tasks on this Dask cluster (needs ambopt[dist])",
     )  # fmt: skip
+
+    ct = sub.add_parser(
+        "cost", help="J (eq. 3-4) and its exact gradient at one speed and set of gains"
+    )
+    ct.set_defaults(handler=_cost)
+    common(ct)
+    ct.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
+    ct.add_argument(
+        "--modes", default="10", metavar="N|all",
+        help="retained modes (default 10), or 'all': every closed-loop mode",
+    )  # fmt: skip
+    ct.add_argument("--weights", metavar="FILE", help=".toml/.json with S1, S2, T")
+    ct.add_argument("--control", choices=CONTROL_CONVENTIONS, default="kappa")
+    ct.add_argument("--z0", choices=Z0_CONVENTIONS, default="impulse")
 
     o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
     o.set_defaults(handler=_optimize)
@@ -319,7 +352,7 @@ def _reproduce(args: argparse.Namespace) -> None:
 def _modes(args: argparse.Namespace) -> None:
     system = _system(args)
     n_modes = None if args.modes is None else _modes_arg(system, args.modes)
-    modes = system.modes(args.speed, args.kp, args.kd)
+    modes = system.modes(args.speed, args.kp, args.kd, ki=args.ki)
     if args.json:
         print(json.dumps(modes.to_dict(n_modes), indent=2))
     else:
@@ -328,7 +361,9 @@ def _modes(args: argparse.Namespace) -> None:
 
 def _sensitivity(args: argparse.Namespace) -> None:
     system = _system(args)
-    sens = system.sensitivities(args.speed, args.kp, args.kd, n_modes=args.modes)
+    sens = system.sensitivities(
+        args.speed, args.kp, args.kd, n_modes=args.modes, ki=args.ki
+    )
     print(json.dumps(sens.to_dict(), indent=2) if args.json else sens.table())
 
 
@@ -336,7 +371,7 @@ def _campbell(args: argparse.Namespace) -> None:
     system = _system(args)
     _check_png(args.plot)
     speeds = parse_speed_range(args.speeds)
-    diagram = system.campbell(speeds, args.kp, args.kd, n_modes=args.modes)
+    diagram = system.campbell(speeds, args.kp, args.kd, n_modes=args.modes, ki=args.ki)
     if args.plot:
         diagram.plot(args.plot)
     if args.json:
@@ -362,9 +397,13 @@ def _reduce(args: argparse.Namespace) -> None:
     _modes_arg(system, args.modes)
     total = 2 * system.n_dof
     table = system.h2_table(
-        args.speed, args.kp, args.kd, max_modes=min(total, max(20, 2 * args.modes))
+        args.speed,
+        args.kp,
+        args.kd,
+        max_modes=min(total, max(20, 2 * args.modes)),
+        ki=args.ki,
     )
-    full = system.modal_model(args.speed, args.kp, args.kd)
+    full = system.modal_model(args.speed, args.kp, args.kd, ki=args.ki)
     reduced = full.retained(n_modes=args.modes)
     error = full.h2_error(reduced)
     if args.plot:
@@ -372,8 +411,7 @@ def _reduce(args: argparse.Namespace) -> None:
     if args.json:
         out = {
             "speed_rpm": args.speed,
-            "kp": list(table.gains[: system.n_bearings]),
-            "kd": list(table.gains[system.n_bearings :]),
+            **gain_dict(table.gains, system.n_bearings),
             "h2": table.to_dict(),
             "retained": {
                 "modes": args.modes,
@@ -394,6 +432,43 @@ def _reduce(args: argparse.Namespace) -> None:
         print(f"wrote {args.plot}")
 
 
+def _cost(args: argparse.Namespace) -> None:
+    system = _system(args)
+    weights = Weights.load(args.weights) if args.weights else None
+    g = system.gains(args.kp, args.kd, args.ki)
+    if args.modes == "all":
+        n_modes = int(system._core.n_modes(g))
+    else:
+        try:
+            n_modes = int(args.modes)
+        except ValueError:
+            raise ValueError(
+                f"--modes must be a count or 'all', got '{args.modes}'"
+            ) from None
+    kp, kd, ki = gain_parts(g, system.n_bearings)
+    index = PerformanceIndex(
+        system, args.speed, weights, n_modes, args.control, args.z0, kp, kd, ki=ki
+    )
+    ev = index.evaluate(g)
+    if not ev.stable:
+        raise UnstableSystemError(f"J does not exist: {ev.reason}")
+    assert ev.gradient is not None
+    out = {
+        "speed_rpm": float(args.speed),
+        **gain_dict(g, system.n_bearings),
+        "n_modes": n_modes,
+        "J": float(ev.J),
+        "gradient": {n: float(x) for n, x in zip(system.gain_names, ev.gradient)},
+        "max_real": float(ev.max_real),
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return
+    print(f"J = {ev.J:.10g} at {args.speed:g} rpm ({n_modes} retained modes)")
+    for name, x in out["gradient"].items():
+        print(f"  dJ/d{name:<4} = {x: .10g}")
+
+
 def _optimize(args: argparse.Namespace) -> None:
     system = _system(args)
     weights = Weights.load(args.weights) if args.weights else None
@@ -404,6 +479,8 @@ def _optimize(args: argparse.Namespace) -> None:
         args.speed,
         args.kp,
         args.kd,
+        ki=args.ki,
+        params=args.params,
         method=args.method,
         weights=weights,
         n_modes=args.modes,
@@ -443,9 +520,11 @@ def _margin(args: argparse.Namespace) -> None:
     _check_png(args.plot)
     limits = parse_limits(args.limits)
     speeds = [args.speed] if args.speeds is None else parse_speed_range(args.speeds)
-    margins = system.sensitivity_margins(speeds, args.kp, args.kd, limits=limits)
+    margins = system.sensitivity_margins(
+        speeds, args.kp, args.kd, limits=limits, ki=args.ki
+    )
     if args.plot:
-        system.axis_responses(speeds[0], args.kp, args.kd).plot(args.plot)
+        system.axis_responses(speeds[0], args.kp, args.kd, ki=args.ki).plot(args.plot)
     if args.json:
         if args.speeds is None:
             out = margins[0].to_dict()
@@ -471,7 +550,7 @@ def _unbalance(args: argparse.Namespace) -> None:
     speeds = parse_speed_range(args.speeds)
     response = system.unbalance_response(
         speeds, Unbalance(args.node, args.amount, args.phase), args.kp, args.kd,
-        nodes=args.at,
+        nodes=args.at, ki=args.ki,
     )  # fmt: skip
     if args.plot:
         response.plot(args.plot)
@@ -555,7 +634,8 @@ def _sweep(args: argparse.Namespace) -> None:
         client = Client(args.scheduler)
     try:
         schedule = sweep(
-            system, speeds, sets, args.kp, args.kd, n_modes=args.modes,
+            system, speeds, sets, args.kp, args.kd, ki=args.ki, n_modes=args.modes,
+            params=args.params,
             method=args.method, max_iter=args.max_iter, threads=args.threads,
             checkpoint=args.checkpoint, resume=args.resume, progress=progress,
             client=client, warm_start=args.warm_start,
@@ -575,11 +655,9 @@ def _sweep(args: argparse.Namespace) -> None:
     if args.json:
         print(json.dumps(schedule.to_dict(), indent=2))
         return
-    nb = system.n_bearings
     for w in range(len(sets)):
         print(f"weight set {w}: {sets[w].to_dict()}")
-        head = ["speed_rpm"] + [f"kp{b + 1}" for b in range(nb)]
-        head += [f"kd{b + 1}" for b in range(nb)] + ["J", "iterations", "converged"]
+        head = ["speed_rpm", *system.gain_names, "J", "iterations", "converged"]
         print("  " + " ".join(f"{h:>10}" for h in head))
         for r in schedule.table(w):
             print("  " + " ".join(

@@ -298,8 +298,9 @@ class _ScipyStep(_Finish):
         from scipy.optimize import minimize
 
         start, bounds = self._start, self._bounds
+        width = bounds[:, 1] - bounds[:, 0]  # 0 for a fixed gain (low = high)
         s = np.where(
-            start.gains != 0, np.abs(start.gains), (bounds[:, 1] - bounds[:, 0]) / 4
+            start.gains != 0, np.abs(start.gains), np.where(width > 0, width / 4, 1.0)
         )
         scale = self._objective_scale()
         stable = [start]

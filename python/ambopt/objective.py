@@ -160,11 +160,12 @@ class PerformanceIndex:
         self.weights = check_weights(weights, system.n_bearings)
         self.control = check_choice("control", control, CONTROL_CONVENTIONS)
         self.z0 = check_choice("z0", z0, Z0_CONVENTIONS)
-        self.n_modes = check_count("n_modes", n_modes, 2 * system.n_dof)
+        start = system.gains(kp, kd, ki)
+        # (a controlled model has more modes than 2 n_dof: its controllers')
+        self.n_modes = check_count("n_modes", n_modes, int(system._core.n_modes(start)))
         self.n_evaluations = 0  # distinct gain vectors evaluated
         self.n_full_solves = 0  # full eigen-solves (the start and fallbacks)
         self._omega = self.speed_rpm * RPM
-        start = system.gains(kp, kd, ki)
         if start_modes is None:
             solution = _core.rotor_modes(
                 system._core, self._omega, start, True, self.n_modes

@@ -22,8 +22,10 @@ Index as_node(double v, const char* what, Index row) {
   return static_cast<Index>(v);
 }
 
-// One bearing's controller from Python: (derivative_filter [rad/s], A, b, c, d).
-using ControllerTuple = std::tuple<double, MatrixXd, VectorXd, VectorXd, double>;
+// One bearing's controller from Python: (derivative_filter [rad/s], factors), each
+// factor (A, b, c, d).
+using FactorTuple = std::tuple<MatrixXd, VectorXd, VectorXd, double>;
+using ControllerTuple = std::tuple<double, std::vector<FactorTuple>>;
 
 Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bodies,
@@ -49,8 +51,11 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   spec.rotary_inertia = rotary_inertia;
   spec.shear = shear;
   spec.structural_damping = structural_damping;
-  for (const auto& [w_d, A, b, c, d] : controllers)
-    spec.controllers.push_back(Controller{w_d, A, b, c, d});
+  for (const auto& [w_d, factors] : controllers) {
+    Controller c{w_d, {}};
+    for (const auto& [A, b, cc, d] : factors) c.factors.push_back(Factor{A, b, cc, d});
+    spec.controllers.push_back(std::move(c));
+  }
   return Rotor(std::move(spec));
 }
 
@@ -64,8 +69,8 @@ void bind_assembly(py::module_& m) {
            "controllers"_a = std::vector<ControllerTuple>{},
            "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
            "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
-           "bearings) or one (derivative_filter [rad/s], A, b, c, d) per bearing, "
-           "F(s) = c (sI - A)^-1 b + d (controller.hpp)")
+           "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
+           "bearing: F(s) = product of c (sI - A)^-1 b + d (controller.hpp)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)

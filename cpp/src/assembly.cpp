@@ -149,6 +149,7 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
   }
   m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
                       m_K.infinity_norm()};
+  for (const Controller& c : m_spec.controllers) m_filters.emplace_back(c);
 }
 
 void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
@@ -181,8 +182,7 @@ void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
   out.resize(static_cast<std::size_t>(nb));
   for (Index b = 0; b < nb; ++b) {
     const double kappa = m_spec.bearings[b].kappa;
-    const Jet c = controller_basis(m_spec.controllers[b], s)
-                      .combine(gains(b), gains(nb + b), gains(2 * nb + b));
+    const Jet c = controller_basis(b, s).combine(gains(b), gains(nb + b), gains(2 * nb + b));
     out[b] = Jet{kappa * c.value, kappa * c.d1, kappa * c.d2};
   }
 }
@@ -190,10 +190,15 @@ void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
 Jet Rotor::controller_gain_term(Index m, Complex s) const {
   gain_dof(m);  // range check
   const Index nb = n_bearings(), b = m % nb;
-  const ControllerBasis basis = controller_basis(m_spec.controllers[b], s);
+  const ControllerBasis basis = controller_basis(b, s);
   const Jet& phi = m < nb ? basis.kp : (m < 2 * nb ? basis.kd : basis.ki);
   const double kappa = m_spec.bearings[b].kappa;
   return Jet{kappa * phi.value, kappa * phi.d1, kappa * phi.d2};
+}
+
+ControllerBasis Rotor::controller_basis(Index b, Complex s) const {
+  return ambopt::controller_basis(m_spec.controllers[b].derivative_filter,
+                                  m_filters[b].at(s), s);
 }
 
 Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {

@@ -22,13 +22,19 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
   const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
   const Index p = ng + (with_speed ? 1 : 0);
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
+  std::vector<ControllerBasis> basis;  // one per bearing (controlled rotors)
+  if (rotor.controlled()) {
+    for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lambda));
+  }
   for (Index m = 0; m < ng; ++m) {
     const Index dof = rotor.gain_dof(m);
     if (rotor.controlled()) {
       // T_,m = kappa phi_m(lambda) e e^T, T'_,m = kappa phi_m'(lambda) e e^T
-      const Jet t = rotor.controller_gain_term(m, lambda);
-      rhs(dof, m) = -t.value * u(dof);
-      rhs(n, m) = -0.5 * last_row * t.d1 * u(dof) * u(dof);
+      const ControllerBasis& cb = basis[static_cast<std::size_t>(m % nb)];
+      const Jet& phi = m < nb ? cb.kp : (m < 2 * nb ? cb.kd : cb.ki);
+      const double kappa = rotor.spec().bearings[m % nb].kappa;
+      rhs(dof, m) = -kappa * phi.value * u(dof);
+      rhs(n, m) = -0.5 * last_row * kappa * phi.d1 * u(dof) * u(dof);
       continue;
     }
     const double kappa = rotor.gain_derivative(m);

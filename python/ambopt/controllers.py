@@ -104,13 +104,13 @@ class Lowpass:
     hz : float
         Corner frequency [Hz], > 0.
     order : int
-        1 or 2.
+        1 or 2 (required).
     damping : float
         Damping ratio of a second-order filter, > 0 (default 1/sqrt(2)).
     """
 
     hz: float
-    order: int = 2
+    order: int
     damping: float = 1.0 / math.sqrt(2.0)
 
     def _validate(self, where: str) -> None:
@@ -231,7 +231,7 @@ class Controller:
         _check_keys(where, data, set(), allowed)
         kwargs = dict(data)
         for key, kind, required, optional in (
-            ("lowpass", Lowpass, {"hz"}, {"order", "damping"}),
+            ("lowpass", Lowpass, {"hz", "order"}, {"damping"}),
             ("notch", Notch, {"hz", "width_hz"}, {"depth"}),
         ):
             items = kwargs.get(key, [])
@@ -443,27 +443,40 @@ class Controller:
 def _companion(
     num: np.ndarray, den: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Controllable companion form of a proper num(s) / den(s) (descending)."""
+    """Controllable companion form of a proper num(s) / den(s) (descending), in
+    the frequency-scaled variable s / w0 (w0 the geometric mean of the poles'
+    moduli), so that its entries and eigenvectors stay well-conditioned even for
+    a Pade delay of microseconds: A = w0 A~, b = w0 b~, c = c~."""
     den = np.asarray(den, float)
     num = np.asarray(num, float)
-    lead = den[0]
-    den = den / lead
-    num = num / lead
     n = den.size - 1
-    num = np.concatenate([np.zeros(n + 1 - num.size), num])
-    d = float(num[0])
-    r = num[1:] - d * den[1:]  # strictly proper remainder, descending, degree n-1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num]) / den[0]
+    den = den / den[0]
+    w0 = abs(den[-1]) ** (1.0 / n) if n and den[-1] != 0.0 else 1.0
+    # den(w0 x) / w0^n = sum_k den[k] w0^-k x^(n-k): coefficients in x, descending
+    scale = w0 ** -np.arange(n + 1, dtype=float)
+    den_x, num_x = den * scale, num * scale
+    d = float(num_x[0])
+    r = num_x[1:] - d * den_x[1:]  # strictly proper remainder, descending
     A = np.zeros((n, n))
-    if n:
-        A[0, :] = -den[1:]
-        A[1:, :-1] = np.eye(n - 1)
     b = np.zeros(n)
     if n:
+        A[0, :] = -den_x[1:]
+        A[1:, :-1] = np.eye(n - 1)
         b[0] = 1.0
-    return A, b, r.copy(), d
+    return w0 * A, w0 * b, r.copy(), d
 
 
 def controllers_tuple(items: Sequence[Controller | None]) -> list[Any]:
-    """The core's controllers argument: every bearing's realization (an absent
-    controller is the ideal PID)."""
-    return [(c or Controller()).realization() for c in items]
+    """The core's controllers argument: every bearing's (w_d [rad/s], factors of F)
+    (an absent controller is the ideal PID)."""
+    out = []
+    for c in items:
+        c = c or Controller()
+        w_d = (
+            math.inf
+            if c.derivative_filter_hz is None
+            else 2.0 * math.pi * c.derivative_filter_hz
+        )
+        out.append((w_d, c._factors()))
+    return out

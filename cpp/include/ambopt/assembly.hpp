@@ -108,6 +108,8 @@ class Rotor {
                         std::vector<Jet>& out) const;
   // d(kappa_b C_b)/d(gain m) at s with its s-derivative, b = m % nb (controlled).
   Jet controller_gain_term(Index m, Complex s) const;
+  // dC_b/dkp, dC_b/dkd, dC_b/dki at s (without kappa; controlled rotors).
+  ControllerBasis controller_basis(Index b, Complex s) const;
   // Number of closed-loop eigenvalues at the gains: 2 n_dof plus the controller
   // states of a controlled rotor (controller_realization()).
   Index n_modes(const Eigen::Ref<const VectorXd>& gains) const;
@@ -146,6 +148,7 @@ class Rotor {
   RotorSpec m_spec;
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
+  std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
 };
 
 }  // namespace ambopt

@@ -8,8 +8,8 @@
 // w_d the derivative filter's corner [rad/s] (infinite: the ideal kd s), and
 //   F(s) = c^T (s I - A)^-1 b + d
 // the power amplifier, low-pass and notch filters, a Pade delay and any general
-// entry in series, as one real state-space realization (built by the model layer,
-// ambopt.controllers). In the paper's limit (F = 1, w_d infinite, ki = 0),
+// entry in series: a product of factors, each a small real state-space system
+// (built by the model layer, ambopt.controllers). In the paper's limit (F = 1, w_d infinite, ki = 0),
 // C(s) = kp + kd s: the bearing adds k_y + kappa kp to K and kappa kd to D.
 //
 // Because C_b acts on the complex coordinate p = y + j z as it acts on each real
@@ -24,20 +24,27 @@
 #pragma once
 
 #include <limits>
+#include <vector>
 
 #include "ambopt/types.hpp"
 
 namespace ambopt {
 
-struct Controller {
-  // Corner of the derivative filter w_d [rad/s]; infinite for an ideal derivative.
-  double derivative_filter = std::numeric_limits<double>::infinity();
-  // F(s) = c^T (s I - A)^-1 b + d; an empty A means F = d.
+// A SISO factor c^T (s I - A)^-1 b + d (an empty A: the constant d).
+struct Factor {
   MatrixXd A;
   VectorXd b, c;
   double d = 1.0;
+};
 
-  Index n_filter_states() const { return A.rows(); }
+struct Controller {
+  // Corner of the derivative filter w_d [rad/s]; infinite for an ideal derivative.
+  double derivative_filter = std::numeric_limits<double>::infinity();
+  // F(s) = product of the factors (none: F = 1).
+  std::vector<Factor> factors;
+
+  // F as one realization: the factors in series, the first one first.
+  Factor series() const;
 };
 
 // Throws InvalidArgument naming `where` (e.g. "bearing 1 controller") for shapes
@@ -49,13 +56,36 @@ struct Jet {
   Complex value{0.0}, d1{0.0}, d2{0.0};
 };
 
+// F(s) and its derivatives, prepared once for evaluation at many s: the product
+// of its factors, each as partial fractions d + sum_i r_i / (s - p_i) (O(n) per s)
+// when its A has a well-conditioned eigenvector basis (cond <= 1e4, so the sums
+// keep ~12 digits), else by an LU of (s I - A) at each s (a defective factor).
+class FilterTransfer {
+ public:
+  FilterTransfer() = default;
+  explicit FilterTransfer(const Controller& c);
+  Jet at(Complex s) const;
+
+ private:
+  struct Piece {
+    bool modal = true;
+    VectorXcd poles, residues;
+    Factor factor;
+  };
+  static Jet evaluate(const Piece& p, Complex s);
+  std::vector<Piece> m_pieces;
+};
+
 // dC/dkp = F, dC/dkd = F s w_d / (s + w_d) (F s if ideal), dC/dki = F / s: the
 // transfer function is linear in the gains, C = kp phi_kp + kd phi_kd + ki phi_ki.
 struct ControllerBasis {
   Jet kp, kd, ki;
   Jet combine(double kp_gain, double kd_gain, double ki_gain) const;
 };
-ControllerBasis controller_basis(const Controller& c, Complex s);
+ControllerBasis controller_basis(double derivative_filter, const Jet& F, Complex s);
+inline ControllerBasis controller_basis(const Controller& c, Complex s) {
+  return controller_basis(c.derivative_filter, FilterTransfer(c).at(s), s);
+}
 
 // A real realization of C(s) with the gains: x' = A x + b y,
 // v = c^T x + d0 y + d1 y' (d1 = kd F(inf) only for an ideal derivative). States:

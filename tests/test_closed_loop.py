@@ -1,0 +1,169 @@
+"""The complex-coordinate closed loop with bearing controllers (ambopt's rational
+eigenproblem T(lambda), its modes, J and sensitivity functions) against the
+independent dense real-coordinate closed loop of tests/reference_controllers.py
+(4 DOF per node, two copies of every controller's states, dense eigenvalues,
+a dense Lyapunov J, S = (I + G K)^-1 in the frequency domain)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import reference_controllers as rc
+from ambopt import load_model
+from ambopt.controllers import Controller
+from ambopt.objective import PerformanceIndex
+from ambopt.weights import Weights
+from conftest import match_error
+
+RPM = math.pi / 30.0
+ETA = 1e-6  # structural damping [s]: the filters' lag needs some (see below)
+# Every factor, and on bearing 2 also a general transfer-function and state-space
+# entry: a lead (s / 2000 + 1) / (s / 3000 + 1) and a low-pass at 8e4 rad/s.
+BUILT = {
+    "derivative_filter_hz": 3000.0,
+    "amplifier_hz": 2000.0,
+    "delay_s": 2e-5,
+    "pade_order": 3,
+    "lowpass": [{"hz": 5000.0, "order": 2}],
+    "notch": [{"hz": 1500.0, "width_hz": 300.0, "depth": 20.0}],
+}
+EXTRA = {
+    "transfer": {"num": [1 / 2000, 1.0], "den": [1 / 3000, 1.0]},
+    "state_space": {"a": [[-8e4]], "b": [1.0], "c": [8e4], "d": 0.0},
+}
+TABLES = [BUILT, {**BUILT, **EXTRA}]
+GAINS = np.array([0.4, 0.4, 0.001, 0.001, 5.0, 5.0])
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        yield
+
+
+@pytest.fixture(scope="module")
+def system():
+    m = load_model("flywheel")
+    bearings = [
+        dataclasses.replace(b, controller=Controller.from_dict(t))
+        for b, t in zip(m.bearings, TABLES)
+    ]
+    return dataclasses.replace(m, bearings=bearings, structural_damping=ETA).assemble()
+
+
+@pytest.fixture(scope="module")
+def reference():
+    model = rc.load_reference_model("flywheel", structural_damping=ETA)
+    return model.with_controllers(TABLES)
+
+
+def kwargs(g):
+    return {"kp": g[:2], "kd": g[2:4], "ki": g[4:]}
+
+
+@pytest.mark.parametrize("speed", [0.0, 5000.0])
+def test_every_closed_loop_eigenvalue_matches_the_dense_real_model(
+    system, reference, speed
+):
+    ours = system.eigenvalues(speed, **kwargs(GAINS)).eigenvalues
+    ref = rc.complex_model_eigenvalues(
+        reference.matrices, reference.bearings, speed * RPM, GAINS, refine=6
+    )
+    # 2 n rotor modes and the controller states (8 of F, integrator and derivative
+    # filter per bearing; bearing 2's extra entries 2 more)
+    assert ours.size == ref.size == 2 * system.n_dof + 10 + 12
+    assert ours.real.max() < 0
+    assert match_error(ours, ref) < 1e-10  # seen: 1.7e-11
+
+
+def test_controller_modes_are_labelled_c(system):
+    modes = system.modes(5000.0, **kwargs(GAINS))
+    labels = modes.labels
+    c = [lab for lab in labels if lab.endswith("C")]
+    # the two integrator modes are the slowest controller modes, real, ~ -ki
+    # kappa / k_bearing, and their rotor share is small
+    assert len(c) >= 2
+    slow = modes.eigenvalues[labels.index("1C")]
+    assert abs(slow.imag) < 1e-3 * abs(slow.real) and -100 < slow.real < 0
+    # rotor modes keep their names: 1B .. 5F are the paper's
+    assert labels[:10] == ["1B", "1F", "2B", "2F", "3B", "3F", "4B", "4F", "5B", "5F"]
+
+
+def test_j_with_every_mode_equals_the_dense_lyapunov_cost(system, reference):
+    w = Weights.paper()
+    n = int(system._core.n_modes(GAINS))
+    ev = PerformanceIndex(system, 5000.0, w, n_modes=n, **kwargs(GAINS)).evaluate(GAINS)
+    ref = rc.closed_loop_cost(
+        reference.matrices, reference.bearings, 5000.0 * RPM, GAINS, w.S1, w.S2, w.T
+    )
+    assert ev.stable
+    assert pytest.approx(ref, rel=1e-9) == ev.J  # seen: 2e-10
+
+
+def test_j_of_the_retained_modes_converges_to_the_full_cost(system, reference):
+    """More retained modes bring the modal J to the dense one (the reduced model's
+    error, eq. 2-5, with the controller modes among the retained)."""
+    w = Weights.paper()
+    ref = rc.closed_loop_cost(
+        reference.matrices, reference.bearings, 5000.0 * RPM, GAINS, w.S1, w.S2, w.T
+    )
+    errors = []
+    for n in (10, 20, 40):
+        ev = PerformanceIndex(system, 5000.0, w, n_modes=n, **kwargs(GAINS))
+        errors.append(abs(ev.evaluate(GAINS).J / ref - 1))
+    assert errors[2] < errors[0]
+    assert errors[2] < 0.05
+
+
+@pytest.mark.parametrize("bearing", [0, 1])
+def test_axis_sensitivity_is_one_over_one_plus_g_c(system, reference, bearing):
+    f = np.array([5.0, 30.0, 120.0, 700.0, 1500.0, 2600.0, 6000.0])
+    ours = system.axis_responses(5000.0, frequency_hz=f, **kwargs(GAINS)).S[:, bearing]
+    ref = rc.axis_sensitivity(
+        reference.matrices, reference.bearings, 5000.0 * RPM, GAINS, bearing, f
+    )
+    np.testing.assert_allclose(ours, ref, rtol=1e-10)  # seen: 8e-12
+
+
+def test_sensitivity_peak_of_the_built_loop_is_found(system, reference):
+    """The ISO 14839-3 peak (scan, pole-refined grid, Brent) is the maximum of the
+    reference |S| on a fine grid, and no smaller than any grid value."""
+    margins = system.sensitivity_margins(5000.0, **kwargs(GAINS))[0]
+    for bearing in (0, 1):
+        f = np.geomspace(1.0, 10_000.0, 4000)
+        ref = np.abs(
+            rc.axis_sensitivity(
+                reference.matrices, reference.bearings, 5000.0 * RPM, GAINS, bearing, f
+            )
+        )
+        peak = next(a.peak for a in margins.axes if a.bearing == bearing + 1)
+        assert peak >= ref.max() * (1 - 1e-9)
+        assert peak == pytest.approx(ref.max(), rel=1e-3)
+
+
+def test_the_lags_destabilize_an_undamped_flywheel():
+    """Without structural damping, a 5 kHz second-order low-pass makes the
+    lightly damped high flexible modes unstable, as the reference says: reported,
+    not hidden."""
+    m = load_model("flywheel")
+    ctl = Controller.from_dict({"lowpass": [{"hz": 5000.0, "order": 2}]})
+    s = dataclasses.replace(
+        m, bearings=[dataclasses.replace(b, controller=ctl) for b in m.bearings]
+    ).assemble()
+    values = s.eigenvalues(5000.0).eigenvalues
+    ref_model = rc.load_reference_model("flywheel").with_controllers(
+        [{"lowpass": [{"hz": 5000.0, "order": 2}]}] * 2
+    )
+    g = s.gains()
+    ref = rc.complex_model_eigenvalues(
+        ref_model.matrices, ref_model.bearings, 5000.0 * RPM, g, refine=4
+    )
+    assert values.real.max() > 0 and ref.real.max() > 0
+    assert match_error(values, ref) < 1e-9
+    ev = PerformanceIndex(s, 5000.0).evaluate(g)
+    assert not ev.stable and "unstable" in ev.reason

@@ -86,18 +86,19 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   }
   // A controlled rotor adds kappa_b C_b(lambda) at its bearings:
   // r = T(lambda) u, w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (controller.hpp).
-  std::vector<Jet> z;
-  rotor.controller_terms(pc.gains, lambda, z);
-  VectorXcd Zu = VectorXcd::Zero(n);  // the controller terms' share of r
   w = (2.0 * lambda) * Mu + Du;
   uMu = (u.transpose() * Mu)(0);
-  for (std::size_t b = 0; b < z.size(); ++b) {
-    const Index i = rotor.bearing_dof(static_cast<Index>(b));
-    Zu(i) += z[b].value * u(i);
-    w(i) += z[b].d1 * u(i);
-    uMu += 0.5 * z[b].d2 * u(i) * u(i);
+  r = (lambda * lambda) * Mu + lambda * Du;
+  if (rotor.controlled()) {
+    std::vector<Jet> z;
+    rotor.controller_terms(pc.gains, lambda, z);
+    for (std::size_t b = 0; b < z.size(); ++b) {
+      const Index i = rotor.bearing_dof(static_cast<Index>(b));
+      r(i) += z[b].value * u(i);
+      w(i) += z[b].d1 * u(i);
+      uMu += 0.5 * z[b].d2 * u(i) * u(i);
+    }
   }
-  r = (lambda * lambda) * Mu + lambda * Du + Zu;
   if (extended) {
     LVector rl = LVector::Zero(n);
     band_apply(rotor.structural_stiffness(), u, rl);
@@ -119,7 +120,7 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
 Pieces pieces(const Rotor& rotor, double omega,
               const Eigen::Ref<const VectorXd>& gains) {
   return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega,
-                gains};
+                rotor.controlled() ? VectorXd(gains) : VectorXd()};
 }
 
 }  // namespace
@@ -154,11 +155,13 @@ ComplexBand pencil(const Rotor& rotor, double omega,
     const Index i = rotor.bearing_dof(b);
     P(i, i) += lambda * pc.cb(b) + pc.kb(b);
   }
-  std::vector<Jet> z;  // a controlled rotor's kappa C(lambda)
-  rotor.controller_terms(pc.gains, lambda, z);
-  for (std::size_t b = 0; b < z.size(); ++b) {
-    const Index i = rotor.bearing_dof(static_cast<Index>(b));
-    P(i, i) += z[b].value;
+  if (rotor.controlled()) {  // kappa C(lambda) at the bearings
+    std::vector<Jet> z;
+    rotor.controller_terms(pc.gains, lambda, z);
+    for (std::size_t b = 0; b < z.size(); ++b) {
+      const Index i = rotor.bearing_dof(static_cast<Index>(b));
+      P(i, i) += z[b].value;
+    }
   }
   return P;
 }

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 import reference_controllers as rc
+import scipy.linalg
 from ambopt import load_model
 from ambopt.controllers import Controller
 from ambopt.objective import PerformanceIndex
@@ -167,3 +168,54 @@ def test_the_lags_destabilize_an_undamped_flywheel():
     assert match_error(values, ref) < 1e-9
     ev = PerformanceIndex(s, 5000.0).evaluate(g)
     assert not ev.stable and "unstable" in ev.reason
+
+
+@pytest.mark.parametrize("scenario", ["step", "impulse"])
+def test_time_response_with_controller_states_equals_the_real_state_space(
+    system, reference, scenario
+):
+    """Modal superposition with the controllers' states at rest at t = 0 (the
+    left eigenvectors' controller part and the static state of the force) against
+    the exact solution of the real closed loop x' = A x + B w by matrix
+    exponentials."""
+    from ambopt.simulate import impulse, step
+
+    t = np.linspace(0.0, 0.05, 11)
+    speed = 5000.0
+    if scenario == "step":
+        r = step(system, speed, bearing=1, force=10.0, samples=t.size,
+                 duration=t[-1], **kwargs(GAINS))  # fmt: skip
+    else:
+        r = impulse(system, speed, bearing=2, impulse=0.1, samples=t.size,
+                    duration=t[-1], **kwargs(GAINS))  # fmt: skip
+    cl = rc.closed_loop_state_space(
+        reference.matrices, reference.bearings, speed * RPM, GAINS
+    )
+    nb = cl.nb
+    w = np.zeros(2 * nb)
+    x0 = np.zeros(cl.n_states)
+    if scenario == "step":
+        w[0] = 10.0  # y of bearing 1
+        xs = -np.linalg.solve(cl.A, cl.B @ w)
+    else:
+        xs = np.zeros(cl.n_states)
+        x0 = 0.1 * cl.B[:, 1]  # an impulse on y of bearing 2: x(0+) = B I
+    # expm of the balanced A (a plain expm loses ~1e-3 here: the FE entries ~1e10
+    # beside the controller states')
+    _, (d, _) = scipy.linalg.matrix_balance(cl.A, permute=False, separate=True)
+    Ab = cl.A / d[:, None] * d[None, :]
+    X = np.array(
+        [d * (scipy.linalg.expm(Ab * ti) @ ((x0 - xs) / d)) + xs for ti in t]
+    ).T
+    disp = cl.C_disp @ X
+    p_ref = disp[:nb] + 1j * disp[nb:]
+    u = cl.C_force @ X
+    u_ref = u[:nb] + 1j * u[nb:]
+    scale = np.abs(p_ref).max()
+    np.testing.assert_allclose(r.displacement, p_ref, atol=1e-8 * scale)
+    ky = np.array([b.position_stiffness for b in system.model.bearings])
+    u_ours = r.force - ky[:, None] * r.displacement  # kappa v = k_i i
+    np.testing.assert_allclose(u_ours, u_ref, atol=1e-8 * np.abs(u_ref).max())
+    if scenario == "step":
+        # the integrators hold both bearings at the centre in the steady state
+        assert np.abs(r.final).max() < 1e-12 * scale

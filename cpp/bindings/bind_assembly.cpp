@@ -92,6 +92,19 @@ void bind_assembly(py::module_& m) {
           },
           "bearing"_a, "gains"_a, "s"_a,
           "kappa_b C_b(s) and its first two s-derivatives (controlled rotors)")
+      .def(
+          "controller_realization",
+          [](const Rotor& r, Index b, const VectorXd& gains) {
+            r.check_gains(gains);
+            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
+            if (b < 0 || b >= r.n_bearings())
+              throw InvalidArgument("bearing index out of range");
+            const Realization z = r.controller_realization(b, gains);
+            return py::make_tuple(z.A, z.b, z.c, z.d0, z.d1);
+          },
+          "bearing"_a, "gains"_a,
+          "(A, b, c, d0, d1): x' = A x + b p, v = c x + d0 p + d1 p' realizes C_b(s) "
+          "at the gains (controlled rotors)")
       .def_property_readonly("bandwidth",
                              [](const Rotor& r) { return r.mass().bandwidth(); })
       .def_property_readonly("bearing_dofs",

@@ -22,6 +22,12 @@ Scenarios:
 
 Outputs per bearing: the displacement p = y + jz [m], the control current
 i = k_c k_s (kp p + kd p') [A] and the AMB force k_i i + k_y p [N].
+
+With bearing controllers (:mod:`ambopt.controllers`) the controller states start at
+rest; the superposition runs over every closed-loop mode (the controllers' too),
+with the controller part of the left eigenvectors and the static state of the
+force (an integrator holds the bearing at the centre), and the current is
+k_c k_s C(s) p (see ``_controlled``).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt.checks import check_bearing, check_real, gain_dict
+from ambopt.checks import check_bearing, check_real, gain_dict, gain_parts
 from ambopt.errors import UnstableSystemError
 
 if TYPE_CHECKING:
@@ -214,12 +220,6 @@ def response(
     n = system.n_dof
     g = system.gains(kp, kd, ki)
     nb = system.n_bearings
-    if system.controlled:
-        raise ValueError(
-            "time responses of a controlled model (bearing controllers, "
-            "ambopt.controllers) are not available yet: the superposition needs the "
-            "controller states' initial values and the force path through C(s)"
-        )
     t = _check_t(t)
     if scenario not in (*SCENARIOS, "custom"):
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, custom")
@@ -236,7 +236,8 @@ def response(
         if a.shape != (n,) or not np.all(np.isfinite(a)):
             raise ValueError(f"{name} must be {n} finite numbers (one per DOF)")
         arrays[name] = a.astype(complex)
-    modes: Modes = system.modes(speed_rpm, g[:nb], g[nb:])
+    kp_, kd_, ki_ = gain_parts(g, nb)
+    modes: Modes = system.modes(speed_rpm, kp_, kd_, ki=ki_)
     if not modes.is_stable:  # every mode, even those a reduced response leaves out
         k = int(np.argmax(modes.eigenvalues.real))
         raise UnstableSystemError(
@@ -246,24 +247,29 @@ def response(
     if n_modes is not None:
         modes = modes.retained(n_modes=n_modes)
     assert modes.vectors is not None
-    M, D, K = system.matrices(speed_rpm, g[:nb], g[nb:])
-    static = np.linalg.solve(K, arrays["force"])  # K^-1 F
-    q0 = arrays["p0"] - static
+    M, D, K = system.matrices(speed_rpm, kp_, kd_, ki=ki_)
     U, lam = modes.vectors, modes.eigenvalues
-    # zeta_k(0) = u_k^T ((lambda_k M + D) q0 + M v0)
-    Mq, rest = M @ q0, D @ q0 + M @ arrays["v0"]
-    zeta0 = lam * (U.T @ Mq) + U.T @ rest
     dofs = system.bearing_dofs
-    E = np.exp(np.outer(lam, t)) * zeta0[:, None]  # modes x time
-    Ub = U[dofs, :]
-    p = Ub @ E + static[dofs, None]
-    v = (Ub * lam) @ E
     bearings = system.model.bearings
-    sensor_amp = np.array([b.sensor_gain * b.amplifier_gain for b in bearings])
-    ki = np.array([b.current_stiffness for b in bearings])
+    if system.controlled:
+        p, v, current, static = _controlled(
+            system, g, M, D, K, lam, U, arrays["p0"], arrays["v0"], arrays["force"], t
+        )
+    else:
+        static = np.linalg.solve(K, arrays["force"])  # K^-1 F
+        q0 = arrays["p0"] - static
+        # zeta_k(0) = u_k^T ((lambda_k M + D) q0 + M v0)
+        Mq, rest = M @ q0, D @ q0 + M @ arrays["v0"]
+        zeta0 = lam * (U.T @ Mq) + U.T @ rest
+        E = np.exp(np.outer(lam, t)) * zeta0[:, None]  # modes x time
+        Ub = U[dofs, :]
+        p = Ub @ E + static[dofs, None]
+        v = (Ub * lam) @ E
+        sensor_amp = np.array([b.sensor_gain * b.amplifier_gain for b in bearings])
+        current = sensor_amp[:, None] * (g[:nb, None] * p + g[nb:, None] * v)
+    i_stiff = np.array([b.current_stiffness for b in bearings])
     ky = np.array([b.position_stiffness for b in bearings])
-    current = sensor_amp[:, None] * (g[:nb, None] * p + g[nb:, None] * v)
-    amb_force = ki[:, None] * current + ky[:, None] * p
+    amb_force = i_stiff[:, None] * current + ky[:, None] * p
     peak = np.abs(p).max(axis=1)
     ref = (
         np.where(peak > 0, peak, 1.0)
@@ -283,6 +289,92 @@ def response(
         ref,
         static[dofs],
     )
+
+
+def _controlled(
+    system: RotorSystem,
+    g: np.ndarray,
+    M: np.ndarray,
+    D: np.ndarray,
+    K: np.ndarray,
+    lam: np.ndarray,
+    U: np.ndarray,
+    p0: np.ndarray,
+    v0: np.ndarray,
+    force: np.ndarray,
+    t: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(p, p', current at the bearings, static p) with bearing controllers, their
+    states at rest at t = 0.
+
+    With x' = A_b x + b_b p_b, v_b = c_b x + d0_b p_b + d1_b p_b' (the core's
+    realization of C_b) the closed loop is a quadratic eigenproblem in (p, x) whose
+    left eigenvectors are (u_k, -kappa u_k,b c_b (lambda_k - A_b)^-1): so, from the
+    static state (q_s, x_s) of the constant force,
+    zeta_k(0) = u_k^T ((lambda_k M + D + kappa d1 E E^T)(p0 - q_s) + M v0)
+              + sum_b kappa_b u_k,b c_b (lambda_k - A_b)^-1 x_s,b,
+    and the controller output of mode k is C_b(lambda_k) u_k,b."""
+    core, nb, n = system._core, system.n_bearings, system.n_dof
+    dofs = system.bearing_dofs
+    kappa = np.array([b.kappa for b in system.model.bearings])
+    parts = [core.controller_realization(b, g) for b in range(nb)]
+    sizes = [np.asarray(z[0]).shape[0] for z in parts]
+    nx = sum(sizes)
+    # the static state: K q + sum kappa e_b (c x_b + d0 q_b) = F, A_b x_b + b_b q_b = 0
+    S = np.zeros((n + nx, n + nx), complex)
+    S[:n, :n] = K
+    Dv = D.astype(complex).copy()  # D + kappa d1 E E^T
+    at = n
+    for b, (A, bb, c, d0, d1) in enumerate(parts):
+        k, e = sizes[b], dofs[b]
+        S[e, e] += kappa[b] * d0
+        S[e, at : at + k] = kappa[b] * np.asarray(c)
+        S[at : at + k, e] = np.asarray(bb)
+        S[at : at + k, at : at + k] = np.asarray(A)
+        Dv[e, e] += kappa[b] * d1
+        at += k
+    rhs = np.concatenate([force, np.zeros(nx)])
+    try:
+        zs = np.linalg.solve(S, rhs)
+    except np.linalg.LinAlgError:
+        raise UnstableSystemError(
+            "the closed loop has no static state under this force (an eigenvalue at 0)"
+        ) from None
+    static, xs = zs[:n], zs[n:]
+    q0 = p0 - static
+    zeta0 = lam * (U.T @ (M @ q0)) + U.T @ (Dv @ q0 + M @ v0)
+    at = 0
+    for b, (A, _bb, c, _d0, _d1) in enumerate(parts):
+        k = sizes[b]
+        if k:
+            c = np.asarray(c)
+            x = xs[at : at + k]
+            A = np.asarray(A)
+            eye = np.eye(k)
+            zeta0 = zeta0 + kappa[b] * U[dofs[b]] * np.array(
+                [c @ np.linalg.solve(lk * eye - A, x) for lk in lam]
+            )
+        at += k
+    E = np.exp(np.outer(lam, t)) * zeta0[:, None]
+    Ub = U[dofs, :]
+    p = Ub @ E + static[dofs, None]
+    v = (Ub * lam) @ E
+    # controller outputs: kappa C_b(lambda_k) u_k,b per mode, and the static one
+    kc = np.array(
+        [
+            [core.controller_transfer(b, g, complex(lk))[0] for lk in lam]
+            for b in range(nb)
+        ]
+    )
+    at, v_static = 0, np.empty(nb, complex)
+    for b, (_A, _bb, c, d0, _d1) in enumerate(parts):
+        k = sizes[b]
+        v_static[b] = np.asarray(c) @ xs[at : at + k] + d0 * static[dofs[b]]
+        at += k
+    i_stiff = np.array([b.current_stiffness for b in system.model.bearings])
+    # current i = k_s k_c v = kappa v / k_i
+    current = ((kc * Ub) @ E + (kappa * v_static)[:, None]) / i_stiff[:, None]
+    return p, v, current, static
 
 
 def _bearing(system: RotorSystem, bearing: int) -> int:
@@ -319,7 +411,7 @@ def levitation(
     p0[0::2] = off  # displacement DOF of every node; slopes stay 0
     return response(
         system, speed_rpm, kp, kd, p0, np.zeros(n), _times(duration, samples),
-        n_modes=n_modes, scenario="levitation", reference=abs(off),
+        n_modes=n_modes, scenario="levitation", reference=abs(off), ki=ki,
     )  # fmt: skip
 
 
@@ -346,7 +438,7 @@ def impulse(
     v0 = np.linalg.solve(system._core.M(), e)  # p'(0+) = M^-1 e_b I
     return response(
         system, speed_rpm, kp, kd, np.zeros(n), v0, _times(duration, samples),
-        n_modes=n_modes, scenario="impulse",
+        n_modes=n_modes, scenario="impulse", ki=ki,
     )  # fmt: skip
 
 
@@ -372,7 +464,7 @@ def step(
     f[dof] = F
     out = response(
         system, speed_rpm, kp, kd, np.zeros(n), np.zeros(n),
-        _times(duration, samples), force=f, n_modes=n_modes, scenario="step",
+        _times(duration, samples), force=f, n_modes=n_modes, scenario="step", ki=ki,
     )  # fmt: skip
     # every bearing against the largest static deflection (a force at one bearing
     # leaves the other's static deflection at zero: statics of two supports)

@@ -130,16 +130,28 @@ TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gai
   return out;
 }
 
-// Two modes ending on one eigenvalue: at least one jumped branch (a collision).
-void mark_collisions(const VectorXcd& values, VectorXi& status) {
+// Two modes ending on one eigenvalue: at least one jumped branch (a collision),
+// unless their vectors are two modes of a (nearly) double eigenvalue: then the
+// bi-orthogonality product u_k^T T'(lambda) u_l (eq. 2-13's, 0 for two modes, 1
+// for one) is small. Double eigenvalues are met with identical controllers on two
+// bearings (their filter modes barely couple through the rotor).
+void mark_collisions(const Rotor& rotor, double omega, const VectorXd& gains,
+                     const VectorXcd& values, const MatrixXcd& vectors,
+                     VectorXi& status) {
   const Index m = values.size();
   for (Index k = 0; k < m; ++k) {
     for (Index l = k + 1; l < m; ++l) {
       const double size = std::max(std::abs(values(k)), 1e-300);
-      if (status(k) == code(ModeStatus::ok) && status(l) == code(ModeStatus::ok) &&
-          std::abs(values(k) - values(l)) <= 1e-8 * size) {
-        status(k) = status(l) = code(ModeStatus::collision);
-      }
+      if (status(k) != code(ModeStatus::ok) || status(l) != code(ModeStatus::ok) ||
+          std::abs(values(k) - values(l)) > 1e-8 * size)
+        continue;
+      VectorXcd w;
+      Complex half;
+      derivative_products(rotor, omega, gains, 0.5 * (values(k) + values(l)),
+                          vectors.col(l), w, half);
+      const Complex overlap = vectors.col(k).transpose() * w;
+      if (std::abs(overlap) < 0.1) continue;  // two modes, not one found twice
+      status(k) = status(l) = code(ModeStatus::collision);
     }
   }
 }
@@ -171,7 +183,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
       out.status(k) = code(ModeStatus::not_converged);
     }
   }
-  mark_collisions(out.values, out.status);
+  mark_collisions(rotor, omega, gains, out.values, out.vectors, out.status);
   return out;
 }
 
@@ -243,7 +255,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
       out.status(k) = code(ModeStatus::not_converged);
     }
   }
-  mark_collisions(out.values, out.status);
+  mark_collisions(rotor, out.omega, out.gains, out.values, out.vectors, out.status);
   return out;
 }
 

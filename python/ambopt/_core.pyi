@@ -1,6 +1,7 @@
 """Stubs of the compiled core (see cpp/bindings)."""
 
 import enum
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +37,19 @@ class Rotor:
         rotary_inertia: bool = True,
         shear: bool = False,
         structural_damping: float = 0.0,
+        controllers: Sequence[
+            tuple[
+                float,
+                Sequence[
+                    tuple[
+                        NDArray[np.float64],
+                        NDArray[np.float64],
+                        NDArray[np.float64],
+                        float,
+                    ]
+                ],
+            ]
+        ] = ...,
     ) -> None: ...
     @property
     def n_nodes(self) -> int: ...
@@ -45,6 +59,17 @@ class Rotor:
     def n_bearings(self) -> int: ...
     @property
     def n_gains(self) -> int: ...
+    @property
+    def controlled(self) -> bool: ...
+    def n_modes(self, gains: NDArray[np.float64]) -> int: ...
+    def controller_transfer(
+        self, bearing: int, gains: NDArray[np.float64], s: complex
+    ) -> tuple[complex, complex, complex]: ...
+    def controller_realization(
+        self, bearing: int, gains: NDArray[np.float64]
+    ) -> tuple[
+        NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float, float
+    ]: ...
     @property
     def bandwidth(self) -> int: ...
     @property
@@ -92,7 +117,25 @@ def normalize_modes(
 ) -> NDArray[np.complex128]: ...
 def label_modes(
     values: NDArray[np.complex128],
+    controller: Sequence[bool] = ...,
 ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.int32]]: ...
+def solve_closed_loop(
+    rotor: Rotor, omega: float, gains: NDArray[np.float64], vectors: bool = True
+) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]: ...
+def controller_share(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    value: complex,
+    u: NDArray[np.complex128],
+) -> float: ...
+def controller_modes(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    values: NDArray[np.complex128],
+    vectors: NDArray[np.complex128],
+) -> list[bool]: ...
 def rotor_modes(
     rotor: Rotor,
     omega: float,

@@ -207,8 +207,22 @@ class Controller:
     state_space: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lowpass", tuple(self.lowpass))
-        object.__setattr__(self, "notch", tuple(self.notch))
+        for key in ("lowpass", "notch"):
+            value = getattr(self, key)
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+                raise ModelError(
+                    f"controller.{key} must be a list (of "
+                    f"{'Lowpass' if key == 'lowpass' else 'Notch'}), got {value!r}"
+                )
+            object.__setattr__(self, key, tuple(value))
+        # plain data, so that a model saved and loaded again compares equal
+        tf, ss = self.transfer, self.state_space
+        if isinstance(tf, Mapping):
+            object.__setattr__(self, "transfer", {k: _plain(v) for k, v in tf.items()})
+        if isinstance(ss, Mapping):
+            plain = {k: _plain(v) for k, v in ss.items()}
+            plain.setdefault("d", 0.0)
+            object.__setattr__(self, "state_space", plain)
 
     # --- files ---
 
@@ -250,7 +264,7 @@ class Controller:
         for key in ("derivative_filter_hz", "amplifier_hz", "delay_s", "sensor_node"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key)
-        if self.delay_s is not None:
+        if self.delay_s is not None or self.pade_order != 3:
             out["pade_order"] = self.pade_order
         if self.lowpass:
             out["lowpass"] = [
@@ -271,15 +285,9 @@ class Controller:
                 for f in self.notch
             ]
         if self.transfer is not None:
-            out["transfer"] = {k: list(v) for k, v in self.transfer.items()}
+            out["transfer"] = dict(self.transfer)
         if self.state_space is not None:
-            ss = self.state_space
-            out["state_space"] = {
-                "a": np.asarray(ss["a"], float).tolist(),
-                "b": np.asarray(ss["b"], float).ravel().tolist(),
-                "c": np.asarray(ss["c"], float).ravel().tolist(),
-                "d": float(ss.get("d", 0.0)),
-            }
+            out["state_space"] = dict(self.state_space)
         return out
 
     # --- checks and realization ---
@@ -438,6 +446,15 @@ class Controller:
             F = F + np.array([c @ np.linalg.solve(x * eye - A, b) for x in s])
         deriv = s if math.isinf(w_d) else s * w_d / (s + w_d)
         return F * (kp + ki / s + kd * deriv)
+
+
+def _plain(v: Any) -> Any:
+    """Nested lists of the numbers in v (tuples and arrays become lists)."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
 
 
 def _companion(

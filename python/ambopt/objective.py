@@ -117,6 +117,12 @@ class PerformanceIndex:
     and 2-23) and only modes whose continuation fails fall back to a full
     eigen-solve. The same eigenpairs give the exact gradient.
 
+    With bearing controllers the gain vector has ki1, ki2 too. At ki = 0 a bearing
+    has no integrator state (its mode is born as ki leaves 0, near lambda = 0): J is
+    continuous there only if the retained set does not change, and dJ/dki at 0 is
+    that of the loop without the integrator, not J's one-sided derivative; keep a
+    free ki > 0.
+
     An instance is a function of the gain vector x = [kp1, kp2, kd1, kd2]: ``J(x)``
     or :meth:`fun` gives J, :meth:`jac` the gradient, and :meth:`fun_and_jac` both,
     so it can be passed to :func:`scipy.optimize.minimize` directly.

@@ -281,7 +281,7 @@ class Settings(NamedTuple):
             params=_check_params(system, s.params),
             alpha_i=check_positive("alpha_i", s.alpha_i),
             method=method,
-            n_modes=check_count("n_modes", s.n_modes, 2 * system.n_dof),
+            n_modes=check_count("n_modes", s.n_modes, system.max_modes),
             control=check_choice("control", s.control, CONTROL_CONVENTIONS),
             z0=check_choice("z0", s.z0, Z0_CONVENTIONS),
             alpha_p=check_positive("alpha_p", s.alpha_p),
@@ -439,6 +439,13 @@ class Optimization:
         self._nb = nb
         self._free = settings.free(system.gain_names)
         self._scale = settings.scale(system.gain_names)
+        for name, x, free in zip(system.gain_names, start, self._free):
+            if free and name.startswith("ki") and not x > 0:
+                raise ValueError(
+                    f"{name} = {x:g}: a free integral gain must start > 0 [1/s] (at "
+                    "ki = 0 the integrator's mode is born: J is not differentiable "
+                    "there); start it at a small positive value"
+                )
         self._last_constraints: tuple[bytes, Any] = (b"", None)
 
     def _objective(
@@ -506,6 +513,15 @@ class Optimization:
             self._bounds = _bounds(self.system, self.start, self._bounds_asked)
             fixed = self._free == 0  # a fixed gain: low = high = its start
             self._bounds[fixed] = self.start[fixed, None]
+            for name, low, free in zip(
+                self.system.gain_names, self._bounds[:, 0], self._free
+            ):
+                if free and name.startswith("ki") and not low > 0:
+                    raise ValueError(
+                        f"bounds: the low bound of {name} must be > 0 [1/s], got "
+                        f"{low:g} (at ki = 0 the integrator's mode is born: J is not "
+                        "differentiable there)"
+                    )
         if s.method == "lbfgsb":
             return LbfgsbStep(start, self._bounds, s.tol, left, self._note, offset)
         return SlsqpStep(

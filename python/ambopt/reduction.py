@@ -182,7 +182,7 @@ def modal_model(
 ) -> ModalModel:
     """The modal model of ``system`` (eq. 2-3), reduced to ``n_modes`` or below
     ``cutoff_hz`` (eq. 2-5); all modes when neither is given."""
-    modes = rotor_modes(system, speed_rpm, kp, kd)
+    modes = rotor_modes(system, speed_rpm, kp, kd, ki=ki)
     if n_modes is not None or cutoff_hz is not None:
         modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
     return ModalModel.from_modes(system, modes)
@@ -201,5 +201,5 @@ def h2_table(
     ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
     total = 2 * system.n_dof
     max_modes = check_count("max_modes", max_modes, total)
-    full = modal_model(system, speed_rpm, kp, kd)
+    full = modal_model(system, speed_rpm, kp, kd, ki=ki)
     return H2Table.compute(full, pair_counts(total, max_modes))

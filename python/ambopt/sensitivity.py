@@ -164,7 +164,7 @@ def sensitivities(
     ki: Gains | None = None,
 ) -> EigenSensitivities:
     """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
-    modes = rotor_modes(system, speed_rpm, kp, kd).retained(n_modes=n_modes)
+    modes = rotor_modes(system, speed_rpm, kp, kd, ki=ki).retained(n_modes=n_modes)
     return EigenSensitivities.compute(system, modes)
 
 

@@ -182,6 +182,13 @@ class RotorSystem:
         return int(self._core.n_gains)
 
     @property
+    def max_modes(self) -> int:
+        """The most closed-loop modes at any gains: 2 n_dof, plus the controller
+        states of a controlled model (an integrator only where ki != 0, a
+        derivative filter only where kd != 0)."""
+        return int(self._core.n_modes(np.ones(self.n_gains)))
+
+    @property
     def gain_names(self) -> list[str]:
         """Names of the gain vector's entries: kp1, kp2, kd1, kd2 (ki1, ki2)."""
         return gain_labels(self.n_bearings, self.n_gains)

@@ -11,7 +11,7 @@ arg U, from one band solve of the closed-loop pencil per speed:
 At a bearing of displacement U_b the AMB force on the rotor has the amplitude
 |k_y + kappa (kp + j Omega kd)| |U_b| [N] and the control current
 k_s k_c |kp + j Omega kd| |U_b| [A] (eq. 3-1, 4-1: u = kappa (kp p + kd p'),
-kappa = k_i k_s k_c).
+kappa = k_i k_s k_c); with a bearing controller C(j Omega) in place of kp + j Omega kd.
 
 Peaks of the orbit radius over the speeds are refined by golden-section search in
 speed; where both half-power speeds N1 < N_c < N2 (radius = peak / sqrt 2) lie in
@@ -319,7 +319,13 @@ def unbalance_response(
     force = np.empty((speeds.size, nb))
     current = np.empty((speeds.size, nb))
     for b, bearing in enumerate(system.model.bearings):
-        control = g[b] + 1j * W * g[nb + b]  # kp + j Omega kd
+        if system.controlled:  # C_b(j Omega) of the bearing's controller
+            control = (
+                np.array([system._core.controller_transfer(b, g, 1j * w)[0] for w in W])
+                / bearing.kappa
+            )
+        else:
+            control = g[b] + 1j * W * g[nb + b]  # kp + j Omega kd
         force[:, b] = (
             np.abs(bearing.position_stiffness + bearing.kappa * control) * Ub[:, b]
         )

@@ -719,7 +719,6 @@ BAD_CONTROLLERS = [
     ({"sensor_node": -1}, "sensor_node must be in [0, 21]"),
     ({"sensor_node": 22}, "sensor_node must be in [0, 21]"),
     ({"sensor_node": 4.0}, "sensor_node must be an integer"),
-    ({"sensor_node": 4}, "sensor_node = 4"),
     ({"lowpass": [Lowpass(0.0, 2)]}, "lowpass[0].hz must be > 0"),
     ({"lowpass": [Lowpass(-5.0, 1)]}, "lowpass[0].hz must be > 0"),
     ({"lowpass": [Lowpass(math.nan, 1)]}, "lowpass[0].hz must be finite"),
@@ -784,8 +783,8 @@ def test_bad_controller_message_and_sensor_elsewhere(pd_model):
     assert str(info.value) == (
         "bearings[0].controller.amplifier_hz must be > 0 [Hz], got -1.0"
     )
-    with pytest.raises(ModelError, match="not supported yet"):
-        with_controllers(pd_model, [Controller(sensor_node=5), None])
+    # a sensor beside its actuator is a model like any other (tests/test_closed_loop)
+    with_controllers(pd_model, [Controller(sensor_node=5), None])
     # at its own node the sensor is fine; 40 filter states are allowed
     with_controllers(pd_model, [Controller(sensor_node=4), Controller(sensor_node=18)])
     with_controllers(pd_model, Controller(lowpass=[Lowpass(1e4, 2)] * 20))
@@ -803,7 +802,6 @@ BAD_TABLES = [
     ({"notch": [{"hz": 100}]}, "controller.notch[0]: missing key(s) width_hz"),
     ({"notch": [5.0]}, "controller.notch[0] must be a table"),
     ({"lowpass": [{"hz": -1, "order": 2}]}, "controller.lowpass[0].hz must be > 0"),
-    ({"sensor_node": 18}, "not supported yet"),
     ({"transfer": {"num": [1, 2, 3], "den": [1, 2]}}, "transfer must be proper"),
     (5, "controller must be a table"),
 ]

@@ -25,7 +25,7 @@ Index as_node(double v, const char* what, Index row) {
 // One bearing's controller from Python: (derivative_filter [rad/s], factors), each
 // factor (A, b, c, d).
 using FactorTuple = std::tuple<MatrixXd, VectorXd, VectorXd, double>;
-using ControllerTuple = std::tuple<double, std::vector<FactorTuple>>;
+using ControllerTuple = std::tuple<double, std::vector<FactorTuple>, Index>;
 
 Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bodies,
@@ -51,8 +51,8 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   spec.rotary_inertia = rotary_inertia;
   spec.shear = shear;
   spec.structural_damping = structural_damping;
-  for (const auto& [w_d, factors] : controllers) {
-    Controller c{w_d, {}};
+  for (const auto& [w_d, factors, sensor_node] : controllers) {
+    Controller c{w_d, {}, sensor_node};
     for (const auto& [A, b, cc, d] : factors) c.factors.push_back(Factor{A, b, cc, d});
     spec.controllers.push_back(std::move(c));
   }
@@ -76,6 +76,15 @@ void bind_assembly(py::module_& m) {
       .def_property_readonly("n_bearings", &Rotor::n_bearings)
       .def_property_readonly("n_gains", &Rotor::n_gains)
       .def_property_readonly("controlled", &Rotor::controlled)
+      .def_property_readonly("symmetric", &Rotor::symmetric,
+                             "false if a sensor is beside its actuator")
+      .def_property_readonly("sensor_dofs",
+                             [](const Rotor& r) {
+                               Eigen::VectorXi d(r.n_bearings());
+                               for (Index b = 0; b < r.n_bearings(); ++b)
+                                 d(b) = static_cast<int>(r.sensor_dof(b));
+                               return d;
+                             })
       .def("n_modes", &Rotor::n_modes, "gains"_a,
            "number of closed-loop eigenvalues at the gains (2 n_dof + controller states)")
       .def(

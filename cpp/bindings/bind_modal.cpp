@@ -10,6 +10,9 @@ void bind_modal(py::module_& m) {
                             "Modes of the rotor at one speed and gains, in label order "
                             "(rotor_modes)")
       .def_readonly("values", &ModalSolution::values, "lambda [rad/s]")
+      .def_readonly("left", &ModalSolution::left,
+                    "left eigenvectors w (w^T T' u = 1) of a rotor with a sensor beside "
+                    "its actuator; else empty (w = u)")
       .def_readonly("vectors", &ModalSolution::vectors,
                     "u, columns, normalized by eq. 2-13 (empty without vectors)")
       .def_readonly("whirl", &ModalSolution::whirl, "-1 B, +1 F, 0 non-oscillating")
@@ -58,16 +61,22 @@ void bind_modal(py::module_& m) {
   m.def(
       "controller_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-         const Eigen::Ref<const VectorXcd>& values, const Eigen::Ref<const MatrixXcd>& U) {
+         const Eigen::Ref<const VectorXcd>& values, const Eigen::Ref<const MatrixXcd>& U,
+         const Eigen::Ref<const MatrixXcd>& W) {
         rotor.check_gains(gains);
         require_shape("vectors", U.rows(), U.cols(), rotor.n_dof(), values.size());
+        if (W.size()) require_shape("left", W.rows(), W.cols(), U.rows(), U.cols());
         std::vector<bool> mask(static_cast<std::size_t>(values.size()), false);
-        for (Index k = 0; k < values.size(); ++k)
+        for (Index k = 0; k < values.size(); ++k) {
+          const VectorXcd w = W.size() ? VectorXcd(W.col(k)) : VectorXcd(U.col(k));
           mask[static_cast<std::size_t>(k)] =
-              controller_share(rotor, omega, gains, values(k), U.col(k)) > kControllerShare;
+              controller_share(rotor, omega, gains, values(k), U.col(k), &w) >
+              kControllerShare;
+        }
         return mask;
       },
       "rotor"_a, "omega"_a, "gains"_a, "values"_a, "vectors"_a,
+      "left"_a = MatrixXcd(),
       "which of the normalized modes (columns) are controller modes (all False "
       "without controllers): the label_modes mask");
   m.def(

@@ -21,6 +21,9 @@ void bind_objective(py::module_& m) {
       .def_readonly("vectors", &TrackedModes::vectors)
       .def_readonly("dvalues", &TrackedModes::dvalues)
       .def_readonly("dvectors", &TrackedModes::dvectors)
+      .def_readonly("left", &TrackedModes::left,
+                    "left vectors (a sensor beside its actuator; else empty: = vectors)")
+      .def_readonly("dleft", &TrackedModes::dleft)
       .def_readonly("status", &TrackedModes::status, "ModeStatus per mode, as int")
       .def_property_readonly(
           "ok",
@@ -35,10 +38,10 @@ void bind_objective(py::module_& m) {
           [](const TrackedModes& t) {
             return py::make_tuple(t.omega, t.gains, t.values, t.vectors, t.dvalues,
                                   t.dvectors, t.status, t.steps, t.iterations,
-                                  t.with_speed);
+                                  t.with_speed, t.left, t.dleft);
           },
           [](const py::tuple& s) {
-            if (s.size() != 10) throw InvalidArgument("TrackedModes: bad pickle state");
+            if (s.size() != 12) throw InvalidArgument("TrackedModes: bad pickle state");
             TrackedModes t;
             t.omega = s[0].cast<double>();
             t.gains = s[1].cast<VectorXd>();
@@ -50,6 +53,8 @@ void bind_objective(py::module_& m) {
             t.steps = s[7].cast<VectorXi>();
             t.iterations = s[8].cast<VectorXi>();
             t.with_speed = s[9].cast<bool>();
+            t.left = s[10].cast<MatrixXcd>();
+            t.dleft = s[11].cast<MatrixXcd>();
             return t;
           }));
   py::class_<CostValue>(m, "CostValue", "J and its gradient (performance_index)")

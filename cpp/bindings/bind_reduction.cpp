@@ -23,5 +23,6 @@ void bind_reduction(py::module_& m) {
   m.def("h2_norm", &h2_norm, "lam"_a, "B"_a, "C"_a,
         "||C (sI - diag(lam))^-1 B||_2 (eq. 2-10, square root taken)");
   m.def("h2_error", &h2_error, "lam"_a, "B"_a, "lam_r"_a, "B_r"_a,
-        "||H - H_R||_2 via the error system of eq. 2-9 (C = B^T)");
+        "C"_a = MatrixXcd(), "C_r"_a = MatrixXcd(),
+        "||H - H_R||_2 via the error system of eq. 2-9 (C = B^T unless given)");
 }

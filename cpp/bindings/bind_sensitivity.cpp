@@ -7,6 +7,8 @@ void bind_sensitivity(py::module_& m) {
   py::class_<Continuation>(m, "Continuation", "Eigenpairs continued (continue_modes)")
       .def_readonly("values", &Continuation::values)
       .def_readonly("vectors", &Continuation::vectors)
+      .def_readonly("left", &Continuation::left,
+                    "left vectors (a sensor beside its actuator; else empty)")
       .def_readonly("status", &Continuation::status, "ModeStatus per mode, as int")
       .def_property_readonly(
           "ok",

@@ -89,6 +89,13 @@ void validate_spec(const RotorSpec& spec) {
     for (std::size_t i = 0; i < spec.controllers.size(); ++i) {
       const std::string where = "bearing " + std::to_string(i) + " controller";
       validate(spec.controllers[i], where.c_str());
+      const Index s = spec.controllers[i].sensor_node;
+      if (s != -1 && (s < 0 || s >= n_nodes)) {
+        std::ostringstream msg;
+        msg << where << ": sensor_node must be -1 (the bearing's) or in [0, "
+            << n_nodes - 1 << "], got " << s;
+        throw InvalidArgument(msg.str());
+      }
     }
   }
   if (!(std::isfinite(spec.structural_damping) && spec.structural_damping >= 0.0)) {
@@ -150,6 +157,12 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
   m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
                       m_K.infinity_norm()};
   for (const Controller& c : m_spec.controllers) m_filters.emplace_back(c);
+  m_pencil_bandwidth = kBandwidth;
+  for (Index b = 0; b < n_bearings(); ++b) {
+    const Index gap = std::abs(sensor_dof(b) - bearing_dof(b));
+    if (gap != 0) m_symmetric = false;
+    m_pencil_bandwidth = std::max(m_pencil_bandwidth, gap);
+  }
 }
 
 void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {

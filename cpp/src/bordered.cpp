@@ -297,7 +297,7 @@ MatrixXcd BorderedSolver::residual(const MatrixXcd& x, const MatrixXcd& f) const
   return r;
 }
 
-void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked) const {
+void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) const {
   const Index n = m_P.size();
   if (rhs.rows() != n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
@@ -322,7 +322,8 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked) const {
     // iterative refinement.
     for (int step = 0; step <= 2 && x.allFinite(); ++step) {
       MatrixXcd r = residual(x, f);
-      if (max_mag(r) <= 1e-11 * (m_norm * max_mag(x) + size_f)) {
+      const double accepted = tol * (m_norm * max_mag(x) + size_f);
+      if (max_mag(r) <= accepted || (step == 2 && max_mag(r) <= 1e-11 / tol * accepted)) {
         rhs = x;
         solved = true;
         break;

@@ -27,7 +27,7 @@ class ShiftedBand {
       : m_rotor(rotor),
         m_gains(gains),
         m_n(rotor.n_dof()),
-        m_bw(rotor.mass().bandwidth()),
+        m_bw(rotor.pencil_bandwidth()),
         m_M(2 * m_bw + 1, m_n),
         m_D(2 * m_bw + 1, m_n),
         m_K(2 * m_bw + 1, m_n),
@@ -62,9 +62,10 @@ class ShiftedBand {
     m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K.cast<Complex>();
     // a controlled rotor's kappa_b C_b(s) at its bearings (controller.hpp)
     m_rotor.controller_terms(m_gains, s, m_z);
-    for (std::size_t b = 0; b < m_z.size(); ++b) {
-      const Index i = m_rotor.bearing_dof(static_cast<Index>(b));
-      m_lu(kv, i) += m_z[b].value;
+    for (std::size_t b = 0; b < m_z.size(); ++b) {  // at (actuator, sensor)
+      const Index a = m_rotor.bearing_dof(static_cast<Index>(b));
+      const Index c = m_rotor.sensor_dof(static_cast<Index>(b));
+      m_lu(kv + a - c, c) += m_z[b].value;
     }
     Index ju = 0;
     for (Index j = 0; j < m_n; ++j) {
@@ -117,8 +118,9 @@ class ShiftedBand {
         }
         for (std::size_t b = 0; b < m_z.size(); ++b) {
           if (m_rotor.bearing_dof(static_cast<Index>(b)) != i) continue;
+          const Index sd = m_rotor.sensor_dof(static_cast<Index>(b));
           const LC z(m_z[b].value.real(), m_z[b].value.imag());
-          acc -= z * LC(X(i, c).real(), X(i, c).imag());
+          acc -= z * LC(X(sd, c).real(), X(sd, c).imag());
         }
         R(i, c) = Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
       }
@@ -186,6 +188,13 @@ std::vector<Index> bearing_rows(const Rotor& rotor) {
   return rows;
 }
 
+// The sensors' DOF (the bearings' own unless a sensor is beside its actuator).
+std::vector<Index> sensor_rows(const Rotor& rotor) {
+  std::vector<Index> rows;
+  for (Index b = 0; b < rotor.n_bearings(); ++b) rows.push_back(rotor.sensor_dof(b));
+  return rows;
+}
+
 MatrixXcd bearing_columns(const Rotor& rotor) {
   MatrixXcd E = MatrixXcd::Zero(rotor.n_dof(), rotor.n_bearings());
   for (Index b = 0; b < rotor.n_bearings(); ++b) E(rotor.bearing_dof(b), b) = 1.0;
@@ -206,7 +215,7 @@ class AxisResponse {
         m_gains(gains),
         m_P(rotor, omega, gains),
         m_E(bearing_columns(rotor)),
-        m_rows(bearing_rows(rotor)) {}
+        m_rows(sensor_rows(rotor)) {}  // H(sensor, actuator): what each loop sees
 
   // `refined` false: plain band solves (~1e-10 relative: enough for a scan)
   AxisPoint at(double w, bool refined = true) const {

@@ -143,15 +143,19 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
     ctl.push_back(rotor.controller_realization(b, gains));
     nx += ctl.back().A.rows();
   }
-  MatrixXcd E = MatrixXcd::Zero(n, nb);
-  for (Index b = 0; b < nb; ++b) E(rotor.bearing_dof(b), b) = 1.0;
-  const MatrixXcd Lb = Lt.solve(E);  // columns l_b
+  MatrixXcd E = MatrixXcd::Zero(n, nb), Es = MatrixXcd::Zero(n, nb);
+  for (Index b = 0; b < nb; ++b) {
+    E(rotor.bearing_dof(b), b) = 1.0;
+    Es(rotor.sensor_dof(b), b) = 1.0;
+  }
+  const MatrixXcd Lb = Lt.solve(E);   // columns l_b: the actuators
+  const MatrixXcd Ls = Lt.solve(Es);  // the sensors: p_s = l_s^T y
   MatrixXcd Kt = congruence(rotor.K(gains));
   MatrixXcd Dt = congruence(rotor.D(omega, gains));
   for (Index b = 0; b < nb; ++b) {  // static and velocity feedthrough d0, d1
     const double kappa = rotor.spec().bearings[b].kappa;
-    Kt += (kappa * ctl[b].d0) * Lb.col(b) * Lb.col(b).transpose();
-    Dt += (kappa * ctl[b].d1) * Lb.col(b) * Lb.col(b).transpose();
+    Kt += (kappa * ctl[b].d0) * Lb.col(b) * Ls.col(b).transpose();
+    Dt += (kappa * ctl[b].d1) * Lb.col(b) * Ls.col(b).transpose();
   }
   double s = std::sqrt(Kt.cwiseAbs().rowwise().sum().maxCoeff());
   if (!(s > 0.0)) s = 1.0;
@@ -170,7 +174,7 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
     if (k == 0) continue;
     const double kappa = rotor.spec().bearings[b].kappa;
     A.block(n, at, n, k) = -(kappa / s) * Lb.col(b) * r.c.transpose().cast<Complex>();
-    A.block(at, 0, k, n) = r.b.cast<Complex>() * Lb.col(b).transpose();
+    A.block(at, 0, k, n) = r.b.cast<Complex>() * Ls.col(b).transpose();
     A.block(at, at, k, k) = r.A.cast<Complex>();
     at += k;
   }
@@ -252,10 +256,11 @@ bool normalize_mode(const Rotor& rotor, double omega,
 
 double controller_share(const Rotor& rotor, double omega,
                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                        const Eigen::Ref<const VectorXcd>& u) {
+                        const Eigen::Ref<const VectorXcd>& u, const VectorXcd* left) {
   std::vector<Jet> z;
   rotor.controller_terms(gains, lambda, z);
   if (z.empty()) return 0.0;
+  const VectorXcd& l = left ? *left : VectorXcd(u);
   VectorXcd w;
   Complex half;
   derivative_products(rotor, omega, gains, lambda, u, w, half);
@@ -265,9 +270,10 @@ double controller_share(const Rotor& rotor, double omega,
   for (std::size_t b = 0; b < z.size(); ++b) {
     const Index bi = static_cast<Index>(b), i = rotor.bearing_dof(bi);
     const double d1 = rotor.controller_realization(bi, gains).d1;
-    ctl += (z[b].d1 - rotor.spec().bearings[b].kappa * d1) * u(i) * u(i);
+    ctl += (z[b].d1 - rotor.spec().bearings[b].kappa * d1) * l(i) *
+           u(rotor.sensor_dof(bi));
   }
-  const Complex rotor_part = Complex(u.transpose() * w) - ctl;
+  const Complex rotor_part = Complex(l.transpose() * w) - ctl;
   const double a = std::abs(ctl), r = std::abs(rotor_part);
   return a + r > 0.0 ? a / (a + r) : 0.0;
 }
@@ -487,7 +493,16 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   std::vector<bool> refined(m, false);
   QuadraticEigen dense;  // companion eigenvectors, computed only if needed
   const double normM = infinity_norm(M), normD = infinity_norm(D);
+  // Sensors beside actuators: left eigenvectors too, normalized w^T T' u = 1
+  // (refine.hpp: left_vector, refine_pair).
+  const bool two_sided = !rotor.symmetric();
+  MatrixXcd Wl = two_sided ? MatrixXcd::Zero(n, m) : MatrixXcd();
+  VectorXcd last_left;  // of the last normalize() (two-sided)
   const auto normalize = [&](Complex lam, Eigen::Ref<VectorXcd> u) {
+    if (two_sided) {
+      const VectorXcd ur = u;
+      return left_vector(rotor, omega, gains, lam, ur, last_left);
+    }
     return ctl ? normalize_mode(rotor, omega, gains, lam, u)
                : normalize_mode(M, D, lam, u, normM, normD);
   };
@@ -504,12 +519,18 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   const auto accept = [&](Index k, Complex lam, VectorXcd u) {
     // Newton from (lam, u); keep it unless it failed or wandered off.
     Complex lam0 = lam;
-    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u);
+    VectorXcd w;
+    const RefineStatus st = two_sided ? refine_pair(rotor, omega, gains, lam, u, w)
+                                      : refine_mode(rotor, omega, gains, lam, u);
     // Schur eigenvalues carry an absolute error ~ eps s cond: allow for it.
     if (!st.converged ||
         std::abs(lam - lam0) > 1e-6 * std::abs(lam0) + 1e-9 * schur.scale)
       return false;
-    fix_sign(u);
+    if (two_sided) {
+      Wl.col(k) = w;  // refine_pair applied the sign rule to u and w
+    } else {
+      fix_sign(u);
+    }
     values(k) = lam;
     U.col(k) = u;
     refined[k] = true;
@@ -544,6 +565,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     if (normalized && accept(k, schur.values(k), u)) continue;
     if (normalized && !tiny) {
       U.col(k) = u;  // unrefined but normalized
+      if (two_sided) Wl.col(k) = last_left;
       continue;
     }
     if (vectors) {
@@ -627,11 +649,14 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     for (const Index k : selected) chosen[k] = true;
     for (Index k = 0; k < m; ++k) {
       VectorXcd u = U.col(k);
+      if (two_sided) last_left = Wl.col(k);
       if (!chosen[k] && !(null_vector(rotor, omega, gains, values(k), u) &&
                           normalize(values(k), u)))
         continue;
       if (!(u.cwiseAbs().maxCoeff() > 0.0)) continue;
-      mask[k] = controller_share(rotor, omega, gains, values(k), u) > kControllerShare;
+      const VectorXcd* left = two_sided ? &last_left : nullptr;
+      mask[k] =
+          controller_share(rotor, omega, gains, values(k), u, left) > kControllerShare;
     }
   }
   ModalSolution out;
@@ -657,6 +682,19 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       out.number(pos) = labels.number(src);
       if (vectors) out.vectors.col(pos) = U.col(src);
       ++pos;
+    }
+  }
+  if (two_sided && vectors) {  // the left vectors, in the order of out.values
+    out.left.resize(n, out.values.size());
+    std::vector<bool> used(m, false);
+    for (Index i = 0; i < out.values.size(); ++i) {
+      for (Index k = 0; k < m; ++k) {
+        if (!used[k] && values(k) == out.values(i) && U.col(k) == out.vectors.col(i)) {
+          out.left.col(i) = Wl.col(k);
+          used[k] = true;
+          break;
+        }
+      }
     }
   }
   out.max_real = values.real().maxCoeff();
@@ -691,11 +729,16 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
     if (rotor.controlled()) {
       mask.assign(static_cast<std::size_t>(values.size()), false);
       for (Index k = 0; k < values.size(); ++k) {
-        VectorXcd u;
-        if (null_vector(rotor, omegas(s), gains, values(k), u) &&
-            normalize_mode(rotor, omegas(s), gains, values(k), u))
-          mask[k] = controller_share(rotor, omegas(s), gains, values(k), u) >
+        VectorXcd u, w;
+        if (!null_vector(rotor, omegas(s), gains, values(k), u)) continue;
+        if (rotor.symmetric()) {
+          if (normalize_mode(rotor, omegas(s), gains, values(k), u))
+            mask[k] = controller_share(rotor, omegas(s), gains, values(k), u) >
+                      kControllerShare;
+        } else if (left_vector(rotor, omegas(s), gains, values(k), u, w)) {
+          mask[k] = controller_share(rotor, omegas(s), gains, values(k), u, &w) >
                     kControllerShare;
+        }
       }
     }
     const ModalSolution sol = in_label_order(values, nullptr, mask);

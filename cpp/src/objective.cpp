@@ -61,6 +61,21 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   // C_R (nb x r): eigenvectors at the bearings; Y = [C_R; C_R A_R].
   MatrixXcd C(nb, r);
   for (Index b = 0; b < nb; ++b) C.row(b) = modes.vectors.row(rotor.bearing_dof(b));
+  // A sensor beside its actuator: the controller sees u at the sensor (Cs), and the
+  // unit impulses at the actuators enter through the left vectors (Bw, the modal
+  // input B_R^T). Else both are C.
+  const bool two_sided = !rotor.symmetric();
+  if (two_sided) {
+    require_shape("left", modes.left.rows(), modes.left.cols(), n, r);
+    require_shape("dleft", modes.dleft.rows(), modes.dleft.cols(), n, r * p);
+  }
+  MatrixXcd Cs = C, Bw = C;
+  if (two_sided) {
+    for (Index b = 0; b < nb; ++b) {
+      Cs.row(b) = modes.vectors.row(rotor.sensor_dof(b));
+      Bw.row(b) = modes.left.row(rotor.bearing_dof(b));
+    }
+  }
   MatrixXcd Y(2 * nb, r);
   Y.topRows(nb) = C;
   Y.bottomRows(nb) = C * lam.asDiagonal();
@@ -90,7 +105,8 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
     };
     Y.conservativeResize(3 * nb, r);
     for (Index k = 0; k < r; ++k) {
-      for (Index b = 0; b < nb; ++b) Y(2 * nb + b, k) = c(b) * transfer(b, k).value * C(b, k);
+      for (Index b = 0; b < nb; ++b)
+        Y(2 * nb + b, k) = c(b) * transfer(b, k).value * Cs(b, k);
     }
     W = MatrixXd::Zero(3 * nb, 3 * nb);
     W.topLeftCorner(nb, nb) = options.S1;
@@ -109,7 +125,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   const MatrixXcd WY = W.cast<Complex>() * Y;
   const MatrixXcd Q = Y.adjoint() * WY;          // Q_f (eq. 3-3)
   const MatrixXcd P = lyapunov_adjoint(lam, Q);  // eq. 3-5
-  const MatrixXcd Z0 = options.impulse_z0 ? MatrixXcd(C.transpose() * C.conjugate())
+  const MatrixXcd Z0 = options.impulse_z0 ? MatrixXcd(Bw.transpose() * Bw.conjugate())
                                           : MatrixXcd::Identity(r, r);
   out.J = trace_product(P, Z0).real();  // eq. 3-4 (P, Z0 Hermitian: tr is real)
   if (!std::isfinite(out.J)) {
@@ -125,7 +141,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   if (!gradient) return out;
 
   out.gradient.resize(ng);
-  MatrixXcd dC(nb, r), dY(Y.rows(), r);
+  MatrixXcd dC(nb, r), dY(Y.rows(), r), dCs(nb, r), dBw(nb, r);
   for (Index m = 0; m < ng; ++m) {
     // Eigenpair sensitivities (eq. 2-23): dA_R = diag(dlambda), dC_R from du.
     VectorXcd dlam(r);
@@ -133,8 +149,13 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
       dlam(k) = modes.dvalues(k, m);
       for (Index b = 0; b < nb; ++b) {
         dC(b, k) = modes.dvectors(rotor.bearing_dof(b), k * p + m);
+        if (two_sided) {
+          dCs(b, k) = modes.dvectors(rotor.sensor_dof(b), k * p + m);
+          dBw(b, k) = modes.dleft(rotor.bearing_dof(b), k * p + m);
+        }
       }
     }
+    if (!two_sided) dCs = dBw = dC;
     dY.topRows(nb) = dC;
     dY.middleRows(nb, nb) = dC * lam.asDiagonal() + C * dlam.asDiagonal();
     const Index b = m % nb;
@@ -148,10 +169,10 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
           const ControllerBasis& cb = basis[static_cast<std::size_t>(bb + nb * k)];
           const Jet t = cb.combine(modes.gains(bb), modes.gains(nb + bb),
                                    modes.gains(2 * nb + bb));
-          Complex v = t.d1 * dlam(k) * C(bb, k) + t.value * dC(bb, k);
+          Complex v = t.d1 * dlam(k) * Cs(bb, k) + t.value * dCs(bb, k);
           if (bb == b) {
             const Jet& phi = kind == 0 ? cb.kp : (kind == 1 ? cb.kd : cb.ki);
-            v += phi.value * C(bb, k);
+            v += phi.value * Cs(bb, k);
           }
           dY(2 * nb + bb, k) = c(bb) * v;
         }
@@ -175,7 +196,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
     Complex dJ = trace_product(dP, Z0);
     if (options.impulse_z0) {
       const MatrixXcd dZ0 =
-          dC.transpose() * C.conjugate() + C.transpose() * dC.conjugate();
+          dBw.transpose() * Bw.conjugate() + Bw.transpose() * dBw.conjugate();
       dJ += trace_product(P, dZ0);
     }
     out.gradient(m) = dJ.real();

@@ -30,7 +30,9 @@ double h2_norm(const Eigen::Ref<const VectorXcd>& lambda,
 double h2_error(const Eigen::Ref<const VectorXcd>& lambda,
                 const Eigen::Ref<const MatrixXcd>& B,
                 const Eigen::Ref<const VectorXcd>& lambda_r,
-                const Eigen::Ref<const MatrixXcd>& B_r) {
+                const Eigen::Ref<const MatrixXcd>& B_r,
+                const Eigen::Ref<const MatrixXcd>& C,
+                const Eigen::Ref<const MatrixXcd>& C_r) {
   const Index m = lambda.size(), r = lambda_r.size(), p = B.cols();
   require_shape("B_r", B_r.rows(), B_r.cols(), r, p);
   VectorXcd lambda_e(m + r);
@@ -38,7 +40,13 @@ double h2_error(const Eigen::Ref<const VectorXcd>& lambda,
   MatrixXcd B_e(m + r, p);
   B_e << B, B_r;
   MatrixXcd C_e(p, m + r);
-  C_e << B.transpose(), -B_r.transpose();
+  if (C.size() == 0) {
+    C_e << B.transpose(), -B_r.transpose();
+  } else {
+    require_shape("C", C.rows(), C.cols(), p, m);
+    require_shape("C_r", C_r.rows(), C_r.cols(), p, r);
+    C_e << C, -C_r;
+  }
   return h2_norm(lambda_e, B_e, C_e);
 }
 

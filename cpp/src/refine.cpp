@@ -40,6 +40,20 @@ struct Pieces {  // everything the residual needs, at one speed and gains
   VectorXd gains;  // for the controller terms of a controlled rotor
 };
 
+// The sign rule of modal.hpp's fix_sign (the entry of largest modulus, the first
+// within 1e-8 of it, gets a positive real part); true if u was flipped.
+bool fix_sign_of(VectorXcd& u) {
+  Index imax = 0;
+  const double amax = u.cwiseAbs().maxCoeff();
+  while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
+  const Complex pivot = u(imax);
+  if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) {
+    u = -u;
+    return true;
+  }
+  return false;
+}
+
 VectorXcd to_double(const LVector& v) {
   VectorXcd out(v.size());
   for (Index i = 0; i < v.size(); ++i) {
@@ -57,7 +71,7 @@ VectorXcd to_double(const LVector& v) {
 // which needs only w and uMu) everything is double.
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
-              VectorXcd& w, Complex& uMu) {
+              VectorXcd& w, Complex& uMu, bool transposed = false) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
   const MatrixXd& Mb = rotor.mass().data();
   const MatrixXd& Cb = rotor.structural_damping().data();
@@ -92,11 +106,14 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   if (rotor.controlled()) {
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
+    // at (actuator, sensor), or (sensor, actuator) for T^T
     for (std::size_t b = 0; b < z.size(); ++b) {
-      const Index i = rotor.bearing_dof(static_cast<Index>(b));
-      r(i) += z[b].value * u(i);
-      w(i) += z[b].d1 * u(i);
-      uMu += 0.5 * z[b].d2 * u(i) * u(i);
+      const Index a = rotor.bearing_dof(static_cast<Index>(b));
+      const Index s = rotor.sensor_dof(static_cast<Index>(b));
+      const Index row = transposed ? s : a, col = transposed ? a : s;
+      r(row) += z[b].value * u(col);
+      w(row) += z[b].d1 * u(col);
+      uMu += 0.5 * z[b].d2 * u(row) * u(col);
     }
   }
   if (extended) {
@@ -128,17 +145,42 @@ Pieces pieces(const Rotor& rotor, double omega,
 void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
-                         Complex& uMu) {
+                         Complex& uMu, bool transposed) {
   const Pieces pc = pieces(rotor, omega, gains);
   VectorXcd r;
-  residual(rotor, pc, lambda, u, false, r, w, uMu);
+  residual(rotor, pc, lambda, u, false, r, w, uMu, transposed);
+}
+
+Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
+                            Complex lambda, const Eigen::Ref<const VectorXcd>& w,
+                            const Eigen::Ref<const VectorXcd>& u) {
+  // T'' = 2 M + kappa C''(lambda) at (actuator, sensor)
+  const SymBand& M = rotor.mass();
+  const Index n = rotor.n_dof(), bw = M.bandwidth();
+  Complex out = 0.0;
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) {
+      const double m = M.data()(d, j);
+      out += m * w(j + d) * u(j);
+      if (d > 0) out += m * w(j) * u(j + d);
+    }
+  }
+  std::vector<Jet> z;
+  rotor.controller_terms(gains, lambda, z);
+  for (std::size_t b = 0; b < z.size(); ++b) {
+    const Index bi = static_cast<Index>(b);
+    out += 0.5 * z[b].d2 * w(rotor.bearing_dof(bi)) * u(rotor.sensor_dof(bi));
+  }
+  return out;
 }
 
 ComplexBand pencil(const Rotor& rotor, double omega,
-                   const Eigen::Ref<const VectorXd>& gains, Complex lambda) {
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                   bool transposed) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
+  const Index kb = rotor.pencil_bandwidth();
   const Pieces pc = pieces(rotor, omega, gains);
-  ComplexBand P(n, bw, bw);
+  ComplexBand P(n, kb, kb);
   const Complex lam2 = lambda * lambda, jw(0.0, -omega);
   for (Index j = 0; j < n; ++j) {
     for (Index d = 0; d <= bw && j + d < n; ++d) {
@@ -159,8 +201,13 @@ ComplexBand pencil(const Rotor& rotor, double omega,
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
     for (std::size_t b = 0; b < z.size(); ++b) {
-      const Index i = rotor.bearing_dof(static_cast<Index>(b));
-      P(i, i) += z[b].value;
+      const Index a = rotor.bearing_dof(static_cast<Index>(b));
+      const Index s = rotor.sensor_dof(static_cast<Index>(b));
+      if (transposed) {
+        P(s, a) += z[b].value;
+      } else {
+        P(a, s) += z[b].value;
+      }
     }
   }
   return P;
@@ -292,6 +339,107 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
                          tol_vector, true);
   out.status.iterations += spent;
   return out;
+}
+
+bool left_vector(const Rotor& rotor, double omega,
+                 const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                 const Eigen::Ref<const VectorXcd>& u, VectorXcd& w) {
+  // [T(lambda)^T, conj(u); (T'(lambda) u)^T, 0] [w; mu] = [0; 1]: nonsingular for a
+  // simple eigenvalue (u^T conj(u) > 0 and (T'u)^T w != 0), and its solution has
+  // T^T w = -mu conj(u) ~ 0 and w^T T' u = 1.
+  // Then two steps of iterative refinement with the residual T^T w in long double
+  // (as Newton's for u): a residual in double would leave w at ~eps cond, 1e-9 for
+  // the flexible modes, against ~1e-16 for u.
+  const Index n = rotor.n_dof();
+  const Pieces pc = pieces(rotor, omega, gains);
+  VectorXcd Tu, r, Tw;
+  Complex half;
+  derivative_products(rotor, omega, gains, lambda, u, Tu, half);
+  VectorXcd x = VectorXcd::Zero(n + 1);
+  x(n) = 1.0;
+  try {
+    const BorderedSolver solver(pencil(rotor, omega, gains, lambda, true),
+                                u.conjugate(), Tu, 0.0);
+    solver.solve(x);
+    for (int step = 0; step < 2 && x.allFinite(); ++step) {
+      VectorXcd F(n + 1);
+      residual(rotor, pc, lambda, x.head(n), true, r, Tw, half, true);
+      F.head(n) = r + x(n) * u.conjugate();
+      F(n) = (Tu.transpose() * x.head(n))(0) - 1.0;
+      solver.solve(F, false);
+      x -= F;
+    }
+  } catch (const NumericalError&) {
+    return false;
+  }
+  if (!x.allFinite()) return false;
+  w = x.head(n);
+  return true;
+}
+
+RefineStatus refine_pair(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                         VectorXcd& u, VectorXcd& w, int max_iter, double tol_lambda,
+                         double tol_vector) {
+  const Index n = rotor.n_dof();
+  require_shape("u", u.rows(), u.cols(), n, 1);
+  const Pieces pc = pieces(rotor, omega, gains);
+  Complex lam = lambda;
+  VectorXcd x = u, left;
+  RefineStatus status;
+  const double lambda_floor =
+      1e-7 *
+      std::sqrt((rotor.norms().K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
+                rotor.norms().M);
+  VectorXcd r, Tu, Tw, F(n + 1);
+  Complex half;
+  double last_step = std::numeric_limits<double>::infinity();
+  for (int it = 1; it <= max_iter; ++it) {
+    // the left vector at the current iterate, then a Newton step of (u, lambda)
+    // with the normalization left^T T'(lambda) u = 1 (left fixed)
+    if (!left_vector(rotor, omega, gains, lam, x, left)) return status;
+    residual(rotor, pc, lam, x, true, r, Tu, half);
+    VectorXcd Tl;
+    derivative_products(rotor, omega, gains, lam, left, Tl, half, true);  // T'^T left
+    F.head(n) = r;
+    F(n) = (left.transpose() * Tu)(0) - 1.0;
+    try {
+      const BorderedSolver J(pencil(rotor, omega, gains, lam), Tu, Tl,
+                             2.0 * half_second_product(rotor, gains, lam, left, x));
+      J.solve(F);
+    } catch (const NumericalError&) {
+      return status;
+    }
+    x -= F.head(n);
+    lam -= F(n);
+    status.iterations = it;
+    const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
+    const double step_u = max_mag(F.head(n)) / max_mag(x);
+    if (step_lambda <= tol_lambda && step_u <= tol_vector) {
+      status.converged = true;
+      break;
+    }
+    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 &&
+        step_lambda > 0.25 * last_step) {
+      status.converged = true;
+      break;
+    }
+    last_step = step_lambda;
+  }
+  if (!status.converged || !left_vector(rotor, omega, gains, lam, x, left)) {
+    status.converged = false;
+    return status;
+  }
+  // the gauge: u and w of equal size (w^T T' u = 1 is kept), u's sign rule
+  const double a = std::sqrt(max_mag(left) / max_mag(x));
+  x *= a;
+  left /= a;
+  if (fix_sign_of(x)) left = -left;
+  status.residual = relative_residual(rotor, omega, gains, lam, x);
+  lambda = lam;
+  u = x;
+  w = left;
+  return status;
 }
 
 RefineStatus refine_mode(const Rotor& rotor, double omega,

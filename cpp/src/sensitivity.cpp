@@ -71,12 +71,96 @@ struct PairState {
   VectorXcd u;
   VectorXcd dlambda;  // (ng + 1)
   MatrixXcd du;       // (n, ng + 1)
+  VectorXcd w;        // the left vector (a rotor that is not symmetric)
+  MatrixXcd dw;       // (n, ng + 1)
 };
+
+// Right-hand sides of the sensitivity systems of a rotor that is not symmetric
+// (T_,m = kappa phi_m e_a e_s^T at bearing q's actuator a and sensor s): with
+// w^T T' u = 1 and its derivative split evenly between u and w (the gauge),
+//   [T, T'u; w^T T', w^T T'' u / 2] [du; dl] = -[T_,m u; w^T T'_,m u / 2],
+//   [T^T, T'^T w; u^T T'^T, w^T T'' u / 2] [dw; dl] = -[T_,m^T w; w^T T'_,m u / 2]
+// (both give the same dl = -w^T T_,m u). `left`: the second one.
+MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor, Complex lambda,
+                                    const VectorXcd& u, const VectorXcd& w,
+                                    bool with_speed, bool left) {
+  const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
+  const Index p = ng + (with_speed ? 1 : 0);
+  MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
+  std::vector<ControllerBasis> basis;
+  for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lambda));
+  for (Index m = 0; m < ng; ++m) {
+    const Index q = m % nb, a = rotor.bearing_dof(q), s = rotor.sensor_dof(q);
+    const ControllerBasis& cb = basis[static_cast<std::size_t>(q)];
+    const Jet& phi = m < nb ? cb.kp : (m < 2 * nb ? cb.kd : cb.ki);
+    const double kappa = rotor.spec().bearings[q].kappa;
+    if (left) {
+      rhs(s, m) = -kappa * phi.value * w(a);
+    } else {
+      rhs(a, m) = -kappa * phi.value * u(s);
+    }
+    rhs(n, m) = -0.5 * kappa * phi.d1 * w(a) * u(s);
+  }
+  if (with_speed) {  // T_,Omega = -j lambda G (G symmetric)
+    const MatrixXd& Gb = rotor.gyroscopic().data();
+    const Index bw = rotor.gyroscopic().bandwidth();
+    const VectorXcd& x = left ? w : u;
+    VectorXcd Gx = VectorXcd::Zero(n);
+    for (Index j = 0; j < n; ++j) {
+      for (Index d = 0; d <= bw && j + d < n; ++d) {
+        Gx(j + d) += Gb(d, j) * x(j);
+        if (d > 0) Gx(j) += Gb(d, j) * x(j + d);
+      }
+    }
+    const Complex mj(0.0, -1.0);
+    const VectorXcd& y = left ? u : w;
+    rhs.col(ng).head(n) = -(lambda * mj) * Gx;
+    rhs(n, ng) = -0.5 * mj * (y.transpose() * Gx)(0);
+  }
+  return rhs;
+}
+
+// correct_pair() of a rotor that is not symmetric: refine_pair(), then both
+// sensitivity systems (two band factorizations).
+bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& gains,
+                            bool with_speed, PairState& st, int& iterations) {
+  const Index n = rotor.n_dof(), ng = rotor.n_gains();
+  const RefineStatus rs = refine_pair(rotor, omega, gains, st.lambda, st.u, st.w, 8,
+                                      kTrackTolLambda, kTrackTolVector);
+  iterations += rs.iterations;
+  if (!rs.converged) return false;
+  VectorXcd Tu, Tw;
+  Complex half;
+  derivative_products(rotor, omega, gains, st.lambda, st.u, Tu, half);
+  derivative_products(rotor, omega, gains, st.lambda, st.w, Tw, half, true);
+  const Complex d = half_second_product(rotor, gains, st.lambda, st.w, st.u);
+  MatrixXcd R = sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, false);
+  MatrixXcd L = sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, true);
+  try {
+    // (refined past the usual normwise 1e-11: the right-hand sides are small
+    // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
+    BorderedSolver(pencil(rotor, omega, gains, st.lambda), Tu, Tw, d)
+        .solve(R, true, 1e-16);
+    BorderedSolver(pencil(rotor, omega, gains, st.lambda, true), Tw, Tu, d)
+        .solve(L, true, 1e-16);
+  } catch (const NumericalError&) {
+    return false;
+  }
+  st.du = MatrixXcd::Constant(n, ng + 1, std::numeric_limits<double>::quiet_NaN());
+  st.dw = st.du;
+  st.dlambda = VectorXcd::Constant(ng + 1, std::numeric_limits<double>::quiet_NaN());
+  st.du.leftCols(R.cols()) = R.topRows(n);
+  st.dw.leftCols(L.cols()) = L.topRows(n);
+  st.dlambda.head(R.cols()) = R.row(n).transpose();
+  return true;
+}
 
 // Newton from (lambda, u) at (omega, gains), then the sensitivities from the same
 // Jacobian. False if Newton fails.
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
+  if (!rotor.symmetric())
+    return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations);
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
@@ -102,6 +186,7 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
 
 // The sign rule of a full solve (modal.hpp), applied to the derivatives too.
 void fix_sign_with(PairState& st) {
+  if (st.w.size()) return;  // refine_pair applied it (to u and w)
   if (fix_sign(st.u)) st.du = -st.du;
 }
 
@@ -111,6 +196,10 @@ void store(TrackedModes& out, Index k, const PairState& st) {
   out.vectors.col(k) = st.u;
   out.dvalues.row(k) = st.dlambda.transpose();
   out.dvectors.middleCols(k * p, p) = st.du;
+  if (out.left.size()) {
+    out.left.col(k) = st.w;
+    out.dleft.middleCols(k * p, p) = st.dw;
+  }
 }
 
 TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gains,
@@ -127,6 +216,10 @@ TrackedModes empty_tracked(const Rotor& rotor, double omega, const VectorXd& gai
   out.status = VectorXi::Constant(m, code(ModeStatus::ok));
   out.steps = VectorXi::Zero(m);
   out.iterations = VectorXi::Zero(m);
+  if (!rotor.symmetric()) {
+    out.left = MatrixXcd::Zero(n, m);
+    out.dleft = MatrixXcd::Zero(n, m * p);
+  }
   return out;
 }
 
@@ -173,7 +266,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
   check_point(rotor, omega, gains);
   TrackedModes out = empty_tracked(rotor, omega, gains, m, with_speed);
   for (Index k = 0; k < m; ++k) {
-    PairState st{values(k), U.col(k), {}, {}};
+    PairState st{values(k), U.col(k), {}, {}, {}, {}};
     if (correct_pair(rotor, omega, gains, with_speed, st, out.iterations(k))) {
       fix_sign_with(st);
       store(out, k, st);
@@ -209,9 +302,10 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
   TrackedModes out = empty_tracked(rotor, omega1, gains1, m, with_speed);
   VectorXd delta(p);
   for (Index k = 0; k < m; ++k) {
-    const PairState start{from.values(k), from.vectors.col(k),
-                          from.dvalues.row(k).transpose(),
-                          from.dvectors.middleCols(k * p, p)};
+    PairState start{from.values(k), from.vectors.col(k),
+                    from.dvalues.row(k).transpose(),
+                    from.dvectors.middleCols(k * p, p), VectorXcd(), MatrixXcd()};
+    if (from.left.size()) start.w = from.left.col(k);
     bool done = false;
     for (int h = 0; h <= max_halvings && !done; ++h) {
       const int steps = 1 << h;
@@ -252,6 +346,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
     if (!done) {
       out.values(k) = start.lambda;
       out.vectors.col(k) = start.u;
+      if (out.left.size() && start.w.size()) out.left.col(k) = start.w;
       out.status(k) = code(ModeStatus::not_converged);
     }
   }
@@ -290,7 +385,7 @@ Continuation continue_modes(const Rotor& rotor, double omega0,
     if (start.status(k) != code(ModeStatus::ok) && end.status(k) == code(ModeStatus::ok))
       end.status(k) = code(ModeStatus::not_converged);
   }
-  return Continuation{end.values, end.vectors, end.status, end.steps};
+  return Continuation{end.values, end.vectors, end.status, end.steps, end.left};
 }
 
 }  // namespace ambopt

@@ -30,10 +30,12 @@ each in controllable companion form), and handed to the compiled core with the
 derivative filter's corner; the core adds the integrator and the derivative filter
 and evaluates C(s) and its derivatives (``cpp/include/ambopt/controller.hpp``).
 
-The sensor is collocated with the actuator. ``sensor_node`` is part of the model
-file's layout, but a sensor at another node makes the closed loop non-symmetric
-(left and right eigenvectors differ), which the core does not handle yet: such a
-model is rejected with a message that says so.
+The sensor measures the displacement of the bearing's node, or of ``sensor_node``
+(a sensor beside the actuator). Then T(lambda) has kappa C(lambda) at (actuator,
+sensor) and is no longer symmetric: modes have left eigenvectors w (T^T w = 0,
+w^T T' u = 1) beside the right ones, the modal input of a force is w, the
+controller sees u at the sensor, and the sensitivity function of an axis is
+1 - H(sensor, actuator) c(s) of the closed loop.
 """
 
 from __future__ import annotations
@@ -188,7 +190,8 @@ class Controller:
     pade_order : int
         1 .. 8 (default 3).
     sensor_node : int, optional
-        The sensor's node; only the bearing's own node is supported.
+        The node whose displacement the controller measures (default: the
+        bearing's).
     lowpass, notch : sequences of Lowpass, Notch
     transfer : mapping, optional
         ``{"num": [...], "den": [...]}``, descending powers of s, proper.
@@ -304,21 +307,15 @@ class Controller:
                 raise ModelError(f"{where}.delay_s must be >= 0 [s], got {tau}")
         _integer(f"{where}.pade_order", self.pade_order, 1, MAX_PADE_ORDER)
         if self.sensor_node is not None:
-            s = _integer(f"{where}.sensor_node", self.sensor_node, 0, n_nodes - 1)
-            if s != node:
-                raise ModelError(
-                    f"{where}.sensor_node = {s}: a sensor beside the actuator (node "
-                    f"{node}) is not supported yet (the closed loop is then not "
-                    "complex symmetric); only sensor_node = the bearing's node"
-                )
+            _integer(f"{where}.sensor_node", self.sensor_node, 0, n_nodes - 1)
         for i, f in enumerate(self.lowpass):
             if not isinstance(f, Lowpass):
                 raise ModelError(f"{where}.lowpass[{i}] must be a Lowpass, got {f!r}")
             f._validate(f"{where}.lowpass[{i}]")
-        for i, f in enumerate(self.notch):
-            if not isinstance(f, Notch):
-                raise ModelError(f"{where}.notch[{i}] must be a Notch, got {f!r}")
-            f._validate(f"{where}.notch[{i}]")
+        for i, n in enumerate(self.notch):
+            if not isinstance(n, Notch):
+                raise ModelError(f"{where}.notch[{i}] must be a Notch, got {n!r}")
+            n._validate(f"{where}.notch[{i}]")
         if self.transfer is not None:
             self._transfer_polynomials(where)
         if self.state_space is not None:
@@ -395,7 +392,8 @@ class Controller:
         if self.amplifier_hz is not None:
             w = 2.0 * math.pi * self.amplifier_hz
             out.append(_companion(np.array([w]), np.array([1.0, w])))
-        for f in (*self.lowpass, *self.notch):
+        filters: list[Lowpass | Notch] = [*self.lowpass, *self.notch]
+        for f in filters:
             out.append(_companion(*f.polynomials()))
         if self.delay_s is not None and self.delay_s > 0.0:
             c = pade_coefficients(self.pade_order)
@@ -495,5 +493,6 @@ def controllers_tuple(items: Sequence[Controller | None]) -> list[Any]:
             if c.derivative_filter_hz is None
             else 2.0 * math.pi * c.derivative_filter_hz
         )
-        out.append((w_d, c._factors()))
+        sensor = -1 if c.sensor_node is None else int(c.sensor_node)
+        out.append((w_d, c._factors(), sensor))
     return out

@@ -82,6 +82,8 @@ class Modes:
     whirl: np.ndarray
     number: np.ndarray
     n_bearings: int = -1  # -1: two gains per bearing (len(gains) // 2)
+    # left eigenvectors (w^T T' u = 1) with a sensor beside its actuator; None: = u
+    left: np.ndarray | None = None
 
     @property
     def gain_dict(self) -> dict[str, list[float]]:
@@ -170,6 +172,7 @@ class Modes:
             self.whirl[keep],
             self.number[keep],
             self.n_bearings,
+            None if self.left is None else self.left[:, keep],
         )
 
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
@@ -249,6 +252,7 @@ def rotor_modes(
     return Modes(
         speed, g, np.array(s.values), np.array(s.vectors) if vectors else None,
         np.array(s.whirl), np.array(s.number), system.n_bearings,
+        np.array(s.left) if vectors and np.asarray(s.left).size else None,
     )  # fmt: skip
 
 
@@ -258,14 +262,17 @@ def label(
     gains: np.ndarray,
     values: np.ndarray,
     vectors: np.ndarray,
+    left: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(whirl, number, order) of eigenpairs, controller modes told by their
-    vectors (a controlled model), as the core's full solve labels them."""
+    vectors (a controlled model; ``left``: the left vectors of a model with a
+    sensor beside its actuator), as the core's full solve labels them."""
     mask: list[bool] = []
     if system.controlled:
         mask = _core.controller_modes(
-            system._core, speed_rpm * RPM, gains, values, vectors
-        )
+            system._core, speed_rpm * RPM, gains, values, vectors,
+            [] if left is None else left,
+        )  # fmt: skip
     whirl, number, order = _core.label_modes(values, mask)
     return np.asarray(whirl), np.asarray(number), np.asarray(order)
 

@@ -277,9 +277,10 @@ class PerformanceIndex:
         elif cost.unstable_mode < 0:
             raise NumericalError(f"J is not finite at gains {g.tolist()}")
         else:
+            left = np.asarray(tracked.left)
             whirl, number, _ = label(
                 self.system, self.speed_rpm, g, np.asarray(tracked.values),
-                np.asarray(tracked.vectors),
+                np.asarray(tracked.vectors), left if left.size else None,
             )  # fmt: skip
             k = int(cost.unstable_mode)
             lam = complex(tracked.values[k])
@@ -469,7 +470,8 @@ def _modes_of(system: Any, speed_rpm: float, gains: np.ndarray, tracked: Any) ->
     """The tracked eigenpairs as Modes in label order."""
     values = np.asarray(tracked.values)
     vectors = np.asarray(tracked.vectors)
-    whirl, number, order = label(system, speed_rpm, gains, values, vectors)
+    left = np.asarray(tracked.left) if np.asarray(tracked.left).size else None
+    whirl, number, order = label(system, speed_rpm, gains, values, vectors, left)
     return Modes(
         speed_rpm,
         gains,
@@ -478,4 +480,5 @@ def _modes_of(system: Any, speed_rpm: float, gains: np.ndarray, tracked: Any) ->
         whirl[order],
         number[order],
         system.n_bearings,
+        None if left is None else left[:, order],
     )

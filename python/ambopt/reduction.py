@@ -37,14 +37,19 @@ class ModalModel:
 
     modes: Modes
     B: np.ndarray
+    # outputs, when they are not B^T (a sensor beside its actuator: B from the
+    # left eigenvectors, C from the right ones)
+    C_out: np.ndarray | None = None
 
     @classmethod
     def from_modes(cls, system: RotorSystem, modes: Modes) -> ModalModel:
         if modes.vectors is None:
             raise ValueError("modes must carry eigenvectors (use RotorSystem.modes)")
-        return cls(
-            modes, np.asarray(_core.modal_input_matrix(system._core, modes.vectors))
-        )
+        right = np.asarray(_core.modal_input_matrix(system._core, modes.vectors))
+        if modes.left is None:
+            return cls(modes, right)
+        left = np.asarray(_core.modal_input_matrix(system._core, modes.left))
+        return cls(modes, left, right.T)
 
     @property
     def A(self) -> np.ndarray:
@@ -52,7 +57,7 @@ class ModalModel:
 
     @property
     def C(self) -> np.ndarray:
-        return self.B.T
+        return self.B.T if self.C_out is None else self.C_out
 
     @property
     def labels(self) -> list[str]:
@@ -79,9 +84,17 @@ class ModalModel:
 
     def h2_error(self, reduced: ModalModel) -> float:
         """||H - H_R||_2 of this model against a reduced one (error system, eq. 2-9)."""
+        C = C_r = np.zeros((0, 0), complex)
+        if self.C_out is not None or reduced.C_out is not None:
+            C, C_r = self.C, reduced.C
         return float(
             _core.h2_error(
-                self.modes.eigenvalues, self.B, reduced.modes.eigenvalues, reduced.B
+                self.modes.eigenvalues,
+                self.B,
+                reduced.modes.eigenvalues,
+                reduced.B,
+                C,
+                C_r,
             )
         )
 
@@ -91,7 +104,8 @@ class ModalModel:
         """Reduced model by modal truncation (see :meth:`Modes.retained`)."""
         keep = self.modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
         idx = [self.modes.labels.index(lab) for lab in keep.labels]
-        return ModalModel(keep, self.B[idx])
+        C = None if self.C_out is None else self.C_out[:, idx]
+        return ModalModel(keep, self.B[idx], C)
 
 
 @dataclass(frozen=True)

@@ -201,6 +201,7 @@ def continue_modes(
         gains,
     )
     values, vectors, ok = np.array(c.values), np.array(c.vectors), np.asarray(c.ok)
+    left = np.array(c.left) if np.asarray(c.left).size else None
     if not ok.all():
         # Fall back to a full solve for the modes whose continuation failed.
         kp1, kd1, ki1 = gain_parts(gains, nb)
@@ -209,7 +210,13 @@ def continue_modes(
             kp1, kd1, speed, ki=ki1
         )
         take_nearest(full, values, vectors, ok, predicted)
-    whirl, number, order = label(system, speed, gains, values, vectors)
+        if left is not None:  # the fallbacks' left vectors: a fresh correction
+            fresh = _core.correct_modes(
+                system._core, speed * RPM, gains, values, vectors, False
+            )
+            values, vectors = np.array(fresh.values), np.array(fresh.vectors)
+            left = np.array(fresh.left)
+    whirl, number, order = label(system, speed, gains, values, vectors, left)
     out = Modes(
         float(speed),
         gains,
@@ -218,6 +225,7 @@ def continue_modes(
         whirl[order],
         number[order],
         nb,
+        None if left is None else left[:, order],
     )
     if not info:
         return out

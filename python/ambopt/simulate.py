@@ -252,9 +252,11 @@ def response(
     dofs = system.bearing_dofs
     bearings = system.model.bearings
     if system.controlled:
+        W = U if modes.left is None else modes.left
         p, v, current, static = _controlled(
-            system, g, M, D, K, lam, U, arrays["p0"], arrays["v0"], arrays["force"], t
-        )
+            system, g, M, D, K, lam, U, W, arrays["p0"], arrays["v0"],
+            arrays["force"], t,
+        )  # fmt: skip
     else:
         static = np.linalg.solve(K, arrays["force"])  # K^-1 F
         q0 = arrays["p0"] - static
@@ -299,6 +301,7 @@ def _controlled(
     K: np.ndarray,
     lam: np.ndarray,
     U: np.ndarray,
+    W: np.ndarray,
     p0: np.ndarray,
     v0: np.ndarray,
     force: np.ndarray,
@@ -307,15 +310,17 @@ def _controlled(
     """(p, p', current at the bearings, static p) with bearing controllers, their
     states at rest at t = 0.
 
-    With x' = A_b x + b_b p_b, v_b = c_b x + d0_b p_b + d1_b p_b' (the core's
-    realization of C_b) the closed loop is a quadratic eigenproblem in (p, x) whose
-    left eigenvectors are (u_k, -kappa u_k,b c_b (lambda_k - A_b)^-1): so, from the
-    static state (q_s, x_s) of the constant force,
-    zeta_k(0) = u_k^T ((lambda_k M + D + kappa d1 E E^T)(p0 - q_s) + M v0)
-              + sum_b kappa_b u_k,b c_b (lambda_k - A_b)^-1 x_s,b,
-    and the controller output of mode k is C_b(lambda_k) u_k,b."""
+    With x' = A_b x + b_b p_s, v_b = c_b x + d0_b p_s + d1_b p_s' (the core's
+    realization of C_b, p_s the sensor's displacement) the closed loop is a
+    quadratic eigenproblem in (p, x) whose left eigenvectors are (w_k, -kappa
+    w_k,a c_b (lambda_k - A_b)^-1) (w = u with collocated sensors; a the actuator's
+    DOF): so, from the static state (q_s, x_s) of the constant force,
+    zeta_k(0) = w_k^T ((lambda_k M + D + kappa d1 e_a e_s^T)(p0 - q_s) + M v0)
+              + sum_b kappa_b w_k,a c_b (lambda_k - A_b)^-1 x_s,b,
+    and the controller output of mode k is C_b(lambda_k) u_k,s."""
     core, nb, n = system._core, system.n_bearings, system.n_dof
     dofs = system.bearing_dofs
+    sensors = np.asarray(core.sensor_dofs)
     kappa = np.array([b.kappa for b in system.model.bearings])
     parts = [core.controller_realization(b, g) for b in range(nb)]
     sizes = [np.asarray(z[0]).shape[0] for z in parts]
@@ -326,12 +331,12 @@ def _controlled(
     Dv = D.astype(complex).copy()  # D + kappa d1 E E^T
     at = n
     for b, (A, bb, c, d0, d1) in enumerate(parts):
-        k, e = sizes[b], dofs[b]
-        S[e, e] += kappa[b] * d0
+        k, e, se = sizes[b], dofs[b], sensors[b]
+        S[e, se] += kappa[b] * d0
         S[e, at : at + k] = kappa[b] * np.asarray(c)
-        S[at : at + k, e] = np.asarray(bb)
+        S[at : at + k, se] = np.asarray(bb)
         S[at : at + k, at : at + k] = np.asarray(A)
-        Dv[e, e] += kappa[b] * d1
+        Dv[e, se] += kappa[b] * d1
         at += k
     rhs = np.concatenate([force, np.zeros(nx)])
     try:
@@ -342,7 +347,7 @@ def _controlled(
         ) from None
     static, xs = zs[:n], zs[n:]
     q0 = p0 - static
-    zeta0 = lam * (U.T @ (M @ q0)) + U.T @ (Dv @ q0 + M @ v0)
+    zeta0 = lam * (W.T @ (M @ q0)) + W.T @ (Dv @ q0 + M @ v0)
     at = 0
     for b, (A, _bb, c, _d0, _d1) in enumerate(parts):
         k = sizes[b]
@@ -351,7 +356,7 @@ def _controlled(
             x = xs[at : at + k]
             A = np.asarray(A)
             eye = np.eye(k)
-            zeta0 = zeta0 + kappa[b] * U[dofs[b]] * np.array(
+            zeta0 = zeta0 + kappa[b] * W[dofs[b]] * np.array(
                 [c @ np.linalg.solve(lk * eye - A, x) for lk in lam]
             )
         at += k
@@ -366,14 +371,15 @@ def _controlled(
             for b in range(nb)
         ]
     )
+    Us = U[sensors, :]
     at, v_static = 0, np.empty(nb, complex)
     for b, (_A, _bb, c, d0, _d1) in enumerate(parts):
         k = sizes[b]
-        v_static[b] = np.asarray(c) @ xs[at : at + k] + d0 * static[dofs[b]]
+        v_static[b] = np.asarray(c) @ xs[at : at + k] + d0 * static[sensors[b]]
         at += k
     i_stiff = np.array([b.current_stiffness for b in system.model.bearings])
     # current i = k_s k_c v = kappa v / k_i
-    current = ((kc * Ub) @ E + (kappa * v_static)[:, None]) / i_stiff[:, None]
+    current = ((kc * Us) @ E + (kappa * v_static)[:, None]) / i_stiff[:, None]
     return p, v, current, static
 
 

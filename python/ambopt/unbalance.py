@@ -311,10 +311,12 @@ def unbalance_response(
             raise ValueError(
                 f"nodes must be integers in [0, {system.n_nodes - 1}], got {node!r}"
             )
-    dofs = [2 * int(n) for n in at] + [int(d) for d in system.bearing_dofs]
-    U = _solve(system, speeds, g, items, dofs, check_threads(threads))
     nb = system.n_bearings
-    Ub = np.abs(U[:, len(at) :])
+    sensors = [int(d) for d in system._core.sensor_dofs]
+    dofs = [2 * int(n) for n in at] + [int(d) for d in system.bearing_dofs] + sensors
+    U = _solve(system, speeds, g, items, dofs, check_threads(threads))
+    Ua = U[:, len(at) : len(at) + nb]  # at the actuators (the bearings)
+    Us = U[:, len(at) + nb :]  # at the sensors (the same nodes unless beside)
     W = speeds * RPM
     force = np.empty((speeds.size, nb))
     current = np.empty((speeds.size, nb))
@@ -326,11 +328,11 @@ def unbalance_response(
             )
         else:
             control = g[b] + 1j * W * g[nb + b]  # kp + j Omega kd
-        force[:, b] = (
-            np.abs(bearing.position_stiffness + bearing.kappa * control) * Ub[:, b]
+        force[:, b] = np.abs(
+            bearing.position_stiffness * Ua[:, b] + bearing.kappa * control * Us[:, b]
         )
         current[:, b] = (
-            bearing.sensor_gain * bearing.amplifier_gain * np.abs(control) * Ub[:, b]
+            bearing.sensor_gain * bearing.amplifier_gain * np.abs(control * Us[:, b])
         )
     return UnbalanceResponse(
         speeds, g, items, [int(n) for n in at], U[:, : len(at)], force, current, system

@@ -95,6 +95,18 @@ class Rotor {
 
   // DOF index of bearing b's displacement.
   Index bearing_dof(Index b) const { return 2 * m_spec.bearings[b].node; }
+  // DOF its controller measures: the sensor's node (a controlled rotor with a
+  // sensor beside the actuator), else the bearing's.
+  Index sensor_dof(Index b) const {
+    return controlled() && m_spec.controllers[b].sensor_node >= 0
+               ? 2 * m_spec.controllers[b].sensor_node
+               : bearing_dof(b);
+  }
+  // False if a sensor is beside its actuator: T(lambda) is then not symmetric
+  // (kappa C(lambda) at (actuator, sensor)), and modes need left eigenvectors.
+  bool symmetric() const { return m_symmetric; }
+  // Half-bandwidth of T(lambda): 3, or the farthest sensor from its actuator.
+  Index pencil_bandwidth() const { return m_pencil_bandwidth; }
   // Throws InvalidArgument unless gains has n_gains() finite entries.
   void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
   // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m]
@@ -149,6 +161,8 @@ class Rotor {
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
   std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
+  bool m_symmetric = true;
+  Index m_pencil_bandwidth = 3;
 };
 
 }  // namespace ambopt

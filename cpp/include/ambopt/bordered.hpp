@@ -75,7 +75,9 @@ class BorderedSolver {
   // Solves B X = rhs for each column of rhs ((n + 1) x k), in place. With
   // `checked` false the residual check (and with it the refinement and the dense
   // fallback) is skipped whenever the band factorization succeeded.
-  void solve(Eigen::Ref<MatrixXcd> rhs, bool checked = true) const;
+  // `tol`: the accepted residual, relative to ||B|| ||x|| + ||f|| (smaller: up to
+  // two steps of iterative refinement even for a backward-stable solve).
+  void solve(Eigen::Ref<MatrixXcd> rhs, bool checked = true, double tol = 1e-11) const;
 
  private:
   MatrixXcd residual(const MatrixXcd& x, const MatrixXcd& f) const;

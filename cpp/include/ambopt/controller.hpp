@@ -42,6 +42,8 @@ struct Controller {
   double derivative_filter = std::numeric_limits<double>::infinity();
   // F(s) = product of the factors (none: F = 1).
   std::vector<Factor> factors;
+  // The node whose displacement the controller measures; -1: the bearing's own.
+  Index sensor_node = -1;
 
   // F as one realization: the factors in series, the first one first.
   Factor series() const;

@@ -64,9 +64,12 @@ bool normalize_mode(const Rotor& rotor, double omega,
 // and the rotor's p_r = u^T T'(lambda) u - p_x (p_r + p_x = 1 for a normalized u).
 // The share is |p_x| / (|p_x| + |p_r|) (0 without controllers); a mode with share
 // > 1/2 is a controller mode (labelled C).
+// With a sensor beside its actuator, p_x = sum_b kappa_b (C_b' - d1_b) w_a u_s and
+// p_r = w^T T' u - p_x with the left vector `left` (refine.hpp: left_vector).
 double controller_share(const Rotor& rotor, double omega,
                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                        const Eigen::Ref<const VectorXcd>& u);
+                        const Eigen::Ref<const VectorXcd>& u,
+                        const VectorXcd* left = nullptr);
 constexpr double kControllerShare = 0.5;
 
 // Whirl direction and number of each mode. whirl = -1 backward (Im lambda < 0),
@@ -117,6 +120,9 @@ void require_dense_size(const Rotor& rotor);
 struct ModalSolution {
   VectorXcd values;
   MatrixXcd vectors;  // normalized by eq. 2-13 (empty when not requested)
+  // Left eigenvectors w (T^T w = 0, w^T T' u = 1) of a rotor that is not
+  // symmetric (a sensor beside its actuator); empty otherwise (w = u).
+  MatrixXcd left;
   VectorXi whirl;
   VectorXi number;
   double max_real = 0.0;

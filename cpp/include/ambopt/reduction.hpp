@@ -21,10 +21,13 @@ double h2_norm(const Eigen::Ref<const VectorXcd>& lambda,
                const Eigen::Ref<const MatrixXcd>& C);
 
 // H2 norm of the error system E = H - H_R of eq. 2-9: A_E = diag(lambda, lambda_R),
-// B_E = [B; B_R], C_E = [B^T, -B_R^T].
+// B_E = [B; B_R], C_E = [C, -C_R] (C = B^T, C_R = B_R^T when C is empty: a
+// symmetric rotor, whose left and right eigenvectors are equal).
 double h2_error(const Eigen::Ref<const VectorXcd>& lambda,
                 const Eigen::Ref<const MatrixXcd>& B,
                 const Eigen::Ref<const VectorXcd>& lambda_r,
-                const Eigen::Ref<const MatrixXcd>& B_r);
+                const Eigen::Ref<const MatrixXcd>& B_r,
+                const Eigen::Ref<const MatrixXcd>& C = MatrixXcd(),
+                const Eigen::Ref<const MatrixXcd>& C_r = MatrixXcd());
 
 }  // namespace ambopt

@@ -10,17 +10,34 @@
 
 namespace ambopt {
 
-// P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3).
+// P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3, or
+// Rotor::pencil_bandwidth() with sensors beside their actuators); `transposed`:
+// P(lambda)^T (it differs only there).
 ComplexBand pencil(const Rotor& rotor, double omega,
-                   const Eigen::Ref<const VectorXd>& gains, Complex lambda);
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                   bool transposed = false);
 
 // w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces. For a
 // controlled rotor (controller.hpp) everything here is of T(lambda): P(lambda) is
-// T(lambda), w = T'(lambda) u and uMu = u^T T''(lambda) u / 2.
+// T(lambda), w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (of T^T with
+// `transposed`).
 void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
-                         Complex& uMu);
+                         Complex& uMu, bool transposed = false);
+
+// w^T T''(lambda) u / 2 (T'' = 2 M + kappa C''(lambda) at (actuator, sensor)).
+Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
+                            Complex lambda, const Eigen::Ref<const VectorXcd>& w,
+                            const Eigen::Ref<const VectorXcd>& u);
+
+// The left eigenvector of a rotor that is not symmetric (Rotor::symmetric(): a
+// sensor beside its actuator): w with T(lambda)^T w = 0 and w^T T'(lambda) u = 1,
+// from one bordered band solve at the eigenpair (lambda, u). False if it fails.
+bool left_vector(const Rotor& rotor, double omega,
+                 const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                 const Eigen::Ref<const VectorXcd>& u, VectorXcd& w);
+
 
 // Null vector of P(lambda) at an (approximate) eigenvalue from one bordered solve
 // [P e; e^T 0] [u; y] = [0; 1] with e the last DOF. Returns false if the band
@@ -69,5 +86,17 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
 double relative_residual(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u);
+
+// Two-sided Newton for a rotor that is not symmetric: each step takes the left
+// vector at the iterate (left_vector) and a Newton step of (u, lambda) on
+// [T(lambda) u; w^T T'(lambda) u - 1] with w fixed (Jacobian [T, T'u; w^T T',
+// w^T T'' u], bordered band LU). On convergence (the stopping rule of newton_pair)
+// lambda, u and the left vector w are returned with w^T T' u = 1, |u| ~ |w| (max
+// modulus) and u's sign rule; else they are left unchanged.
+RefineStatus refine_pair(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
+                         VectorXcd& u, VectorXcd& w, int max_iter = 8,
+                         double tol_lambda = 8 * 2.220446049250313e-16,
+                         double tol_vector = 1e-12);
 
 }  // namespace ambopt

@@ -43,6 +43,10 @@ struct TrackedModes {
   VectorXi steps;          // substeps used per mode (track_modes)
   VectorXi iterations;     // Newton iterations per mode, all substeps
   bool with_speed = true;  // false: the d/dOmega column is NaN (not computed)
+  // A rotor that is not symmetric (a sensor beside its actuator): the left
+  // vectors w_k (w^T T' u = 1) and their derivatives, laid out as vectors and
+  // dvectors; empty otherwise (w = u).
+  MatrixXcd left, dleft;
 };
 
 // Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes
@@ -82,6 +86,7 @@ struct Continuation {
   MatrixXcd vectors;
   VectorXi status;  // ModeStatus per mode
   VectorXi steps;   // substeps used per mode
+  MatrixXcd left;   // left vectors (empty for a symmetric rotor: w = u)
 };
 Continuation continue_modes(const Rotor& rotor, double omega0,
                             const Eigen::Ref<const VectorXd>& gains0,

@@ -219,3 +219,115 @@ def test_time_response_with_controller_states_equals_the_real_state_space(
     if scenario == "step":
         # the integrators hold both bearings at the centre in the steady state
         assert np.abs(r.final).max() < 1e-12 * scale
+
+
+# --- sensors beside the actuators (non-collocated): T(lambda) is not symmetric ---
+
+BESIDE = [
+    {**BUILT, "sensor_node": 5},  # bearing 1 at node 4: one node inboard
+    {**BUILT, **EXTRA, "sensor_node": 17},  # bearing 2 at node 18
+]
+
+
+@pytest.fixture(scope="module")
+def beside():
+    m = load_model("flywheel")
+    bearings = [
+        dataclasses.replace(b, controller=Controller.from_dict(t))
+        for b, t in zip(m.bearings, BESIDE)
+    ]
+    system = dataclasses.replace(
+        m, bearings=bearings, structural_damping=ETA
+    ).assemble()
+    reference = rc.load_reference_model("flywheel", structural_damping=ETA)
+    return system, reference.with_controllers(BESIDE)
+
+
+def test_sensors_beside_the_actuators_modes_j_and_s(beside):
+    system, reference = beside
+    assert not system._core.symmetric
+    speed = 5000.0
+    ours = system.eigenvalues(speed, **kwargs(GAINS)).eigenvalues
+    ref = rc.complex_model_eigenvalues(
+        reference.matrices, reference.bearings, speed * RPM, GAINS, refine=6
+    )
+    assert ours.size == ref.size
+    # the two bearings' Pade modes are a near-double pair (3e-7 apart) that the
+    # reference's refinement does not resolve (its value there is 4e-6 from
+    # singular); ambopt's are roots of the reference's own det T(s), below
+    assert match_error(ours, ref) < 1e-6
+    for lam in ours:
+        T = rc.characteristic_matrix(
+            reference.matrices, reference.bearings, speed * RPM, GAINS, lam
+        )
+        sv = np.linalg.svd(T, compute_uv=False)
+        assert sv[-1] < 1e-13 * sv[0]
+    w = Weights.paper()
+    n = int(system._core.n_modes(GAINS))
+    ev = PerformanceIndex(system, speed, w, n_modes=n, **kwargs(GAINS)).evaluate(GAINS)
+    J = rc.closed_loop_cost(
+        reference.matrices, reference.bearings, speed * RPM, GAINS, w.S1, w.S2, w.T
+    )
+    assert pytest.approx(J, rel=1e-8) == ev.J
+    f = np.array([5.0, 30.0, 120.0, 700.0, 1500.0, 2600.0])
+    S = system.axis_responses(speed, frequency_hz=f, **kwargs(GAINS)).S
+    for b in (0, 1):
+        ref_s = rc.axis_sensitivity(
+            reference.matrices, reference.bearings, speed * RPM, GAINS, b, f
+        )
+        np.testing.assert_allclose(S[:, b], ref_s, rtol=1e-9)
+    # the modes carry left eigenvectors: w^T T' u = 1 with T = the dense pencil
+    modes = system.modes(speed, n_modes=6, **kwargs(GAINS))
+    assert modes.left is not None
+    M, D, K = system.matrices(speed, **kwargs(GAINS))
+    a, s = system.bearing_dofs, np.asarray(system._core.sensor_dofs)
+    for lam, u, wl in zip(modes.eigenvalues, modes.vectors.T, modes.left.T):
+        T, dT = lam * lam * M + lam * D + K, 2 * lam * M + D
+        for b in range(2):
+            c = system._core.controller_transfer(b, GAINS, complex(lam))
+            T[a[b], s[b]] += c[0]
+            dT[a[b], s[b]] += c[1]
+        assert np.abs(wl @ T).max() < 1e-12 * np.abs(K).max() * np.abs(wl).max()
+        assert abs(wl @ dT @ u - 1) < 1e-10
+
+
+def test_sensors_beside_the_actuators_gradient_against_differences(beside):
+    """dJ/dk of the retained modes (left and right eigenvector sensitivities, two
+    bordered systems) against central differences of exact re-evaluations."""
+    system, _ = beside
+    ev = PerformanceIndex(system, 5000.0, **kwargs(GAINS)).evaluate(GAINS)
+    for m in range(6):
+        h = 1e-5 * abs(GAINS[m])
+        J = []
+        for sign in (1, -1):
+            g = GAINS.copy()
+            g[m] += sign * h
+            J.append(PerformanceIndex(system, 5000.0, **kwargs(g)).evaluate(g).J)
+        fd = (J[0] - J[1]) / (2 * h)
+        assert fd == pytest.approx(ev.gradient[m], rel=1e-6)  # seen: 4e-8
+
+
+def test_sensors_beside_the_actuators_time_response(beside):
+    from ambopt.simulate import step
+
+    system, reference = beside
+    t = np.linspace(0.0, 0.05, 11)
+    r = step(system, 5000.0, bearing=1, force=10.0, samples=t.size, duration=t[-1],
+             **kwargs(GAINS))  # fmt: skip
+    cl = rc.closed_loop_state_space(
+        reference.matrices, reference.bearings, 5000.0 * RPM, GAINS
+    )
+    w = np.zeros(2 * cl.nb)
+    w[0] = 10.0
+    xs = -np.linalg.solve(cl.A, cl.B @ w)
+    _, (d, _) = scipy.linalg.matrix_balance(cl.A, permute=False, separate=True)
+    Ab = cl.A / d[:, None] * d[None, :]
+    X = np.array([d * (scipy.linalg.expm(Ab * ti) @ (-xs / d)) + xs for ti in t]).T
+    disp, u = cl.C_disp @ X, cl.C_force @ X
+    p_ref = disp[: cl.nb] + 1j * disp[cl.nb :]
+    u_ref = u[: cl.nb] + 1j * u[cl.nb :]
+    np.testing.assert_allclose(r.displacement, p_ref, atol=1e-8 * np.abs(p_ref).max())
+    ky = np.array([b.position_stiffness for b in system.model.bearings])
+    np.testing.assert_allclose(
+        r.force - ky[:, None] * r.displacement, u_ref, atol=1e-8 * np.abs(u_ref).max()
+    )

@@ -258,7 +258,8 @@ class MagneticBearing:
     """A radial active magnetic bearing at a node, linearized (paper eq. 4-1).
 
     With PD gains kp, kd its equivalent stiffness is k_y + kappa kp [N/m] and its
-    damping kappa kd [N s/m], kappa = k_i k_s k_c (eq. 2-21). Sensors are collocated.
+    damping kappa kd [N s/m], kappa = k_i k_s k_c (eq. 2-21); its sensor measures its
+    own node (a controller's ``sensor_node`` can place it beside).
     With a ``controller`` (:class:`~ambopt.controllers.Controller`) the force is
     -(k_y p + kappa C(s) p) with C(s) the filtered PID and its filters.
 

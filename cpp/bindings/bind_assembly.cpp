@@ -86,7 +86,8 @@ void bind_assembly(py::module_& m) {
                                return d;
                              })
       .def("n_modes", &Rotor::n_modes, "gains"_a,
-           "number of closed-loop eigenvalues at the gains (2 n_dof + controller states)")
+           "number of closed-loop eigenvalues at the gains (2 n_dof + controller "
+           "states)")
       .def(
           "controller_transfer",
           [](const Rotor& r, Index b, const VectorXd& gains, Complex s) {

@@ -10,9 +10,10 @@ void bind_modal(py::module_& m) {
                             "Modes of the rotor at one speed and gains, in label order "
                             "(rotor_modes)")
       .def_readonly("values", &ModalSolution::values, "lambda [rad/s]")
-      .def_readonly("left", &ModalSolution::left,
-                    "left eigenvectors w (w^T T' u = 1) of a rotor with a sensor beside "
-                    "its actuator; else empty (w = u)")
+      .def_readonly(
+          "left", &ModalSolution::left,
+          "left eigenvectors w (w^T T' u = 1) of a rotor with a sensor beside "
+          "its actuator; else empty (w = u)")
       .def_readonly("vectors", &ModalSolution::vectors,
                     "u, columns, normalized by eq. 2-13 (empty without vectors)")
       .def_readonly("whirl", &ModalSolution::whirl, "-1 B, +1 F, 0 non-oscillating")
@@ -61,8 +62,8 @@ void bind_modal(py::module_& m) {
   m.def(
       "controller_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-         const Eigen::Ref<const VectorXcd>& values, const Eigen::Ref<const MatrixXcd>& U,
-         const Eigen::Ref<const MatrixXcd>& W) {
+         const Eigen::Ref<const VectorXcd>& values,
+         const Eigen::Ref<const MatrixXcd>& U, const Eigen::Ref<const MatrixXcd>& W) {
         rotor.check_gains(gains);
         require_shape("vectors", U.rows(), U.cols(), rotor.n_dof(), values.size());
         if (W.size()) require_shape("left", W.rows(), W.cols(), U.rows(), U.cols());
@@ -75,8 +76,7 @@ void bind_modal(py::module_& m) {
         }
         return mask;
       },
-      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "vectors"_a,
-      "left"_a = MatrixXcd(),
+      "rotor"_a, "omega"_a, "gains"_a, "values"_a, "vectors"_a, "left"_a = MatrixXcd(),
       "which of the normalized modes (columns) are controller modes (all False "
       "without controllers): the label_modes mask");
   m.def(
@@ -91,11 +91,13 @@ void bind_modal(py::module_& m) {
       "M"_a, "D"_a, "values"_a, "U"_a, "u^T (2 lambda M + D) u = 1 (eq. 2-13)");
   m.def(
       "label_modes",
-      [](const Eigen::Ref<const VectorXcd>& values, const std::vector<bool>& controller) {
+      [](const Eigen::Ref<const VectorXcd>& values,
+         const std::vector<bool>& controller) {
         const ModeLabels l = label_modes(values, controller);
         return py::make_tuple(l.whirl, l.number, l.order);
       },
-      "values"_a, "controller"_a = std::vector<bool>{}, "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating, 2 controller");
+      "values"_a, "controller"_a = std::vector<bool>{},
+      "(whirl, number, order): whirl -1 B, +1 F, 0 non-oscillating, 2 controller");
   m.def(
       "rotor_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,

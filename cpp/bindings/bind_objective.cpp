@@ -21,8 +21,9 @@ void bind_objective(py::module_& m) {
       .def_readonly("vectors", &TrackedModes::vectors)
       .def_readonly("dvalues", &TrackedModes::dvalues)
       .def_readonly("dvectors", &TrackedModes::dvectors)
-      .def_readonly("left", &TrackedModes::left,
-                    "left vectors (a sensor beside its actuator; else empty: = vectors)")
+      .def_readonly(
+          "left", &TrackedModes::left,
+          "left vectors (a sensor beside its actuator; else empty: = vectors)")
       .def_readonly("dleft", &TrackedModes::dleft)
       .def_readonly("status", &TrackedModes::status, "ModeStatus per mode, as int")
       .def_property_readonly(

@@ -22,7 +22,7 @@ void bind_reduction(py::module_& m) {
         "B of eq. 2-3: B[k, b] = U[bearing dof b, k]");
   m.def("h2_norm", &h2_norm, "lam"_a, "B"_a, "C"_a,
         "||C (sI - diag(lam))^-1 B||_2 (eq. 2-10, square root taken)");
-  m.def("h2_error", &h2_error, "lam"_a, "B"_a, "lam_r"_a, "B_r"_a,
-        "C"_a = MatrixXcd(), "C_r"_a = MatrixXcd(),
+  m.def("h2_error", &h2_error, "lam"_a, "B"_a, "lam_r"_a, "B_r"_a, "C"_a = MatrixXcd(),
+        "C_r"_a = MatrixXcd(),
         "||H - H_R||_2 via the error system of eq. 2-9 (C = B^T unless given)");
 }

@@ -52,6 +52,5 @@ void bind_sensitivity(py::module_& m) {
                               max_halvings);
       },
       "rotor"_a, "omega0"_a, "gains0"_a, "values0"_a, "U0"_a, "omega1"_a, "gains1"_a,
-      "max_halvings"_a = 4,
-      "Continuation (values, vectors, status, steps)");
+      "max_halvings"_a = 4, "Continuation (values, vectors, status, steps)");
 }

@@ -195,7 +195,8 @@ void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
   out.resize(static_cast<std::size_t>(nb));
   for (Index b = 0; b < nb; ++b) {
     const double kappa = m_spec.bearings[b].kappa;
-    const Jet c = controller_basis(b, s).combine(gains(b), gains(nb + b), gains(2 * nb + b));
+    const Jet c =
+        controller_basis(b, s).combine(gains(b), gains(nb + b), gains(2 * nb + b));
     out[b] = Jet{kappa * c.value, kappa * c.d1, kappa * c.d2};
   }
 }
@@ -218,13 +219,14 @@ Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {
   check_gains(gains);
   Index m = 2 * n_dof();
   if (controlled()) {
-    for (Index b = 0; b < n_bearings(); ++b) m += controller_realization(b, gains).A.rows();
+    for (Index b = 0; b < n_bearings(); ++b)
+      m += controller_realization(b, gains).A.rows();
   }
   return m;
 }
 
-Realization Rotor::controller_realization(Index b,
-                                          const Eigen::Ref<const VectorXd>& gains) const {
+Realization Rotor::controller_realization(
+    Index b, const Eigen::Ref<const VectorXd>& gains) const {
   const Index nb = n_bearings();
   return realize(m_spec.controllers[b], gains(b), gains(nb + b), gains(2 * nb + b));
 }

@@ -323,7 +323,8 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
     for (int step = 0; step <= 2 && x.allFinite(); ++step) {
       MatrixXcd r = residual(x, f);
       const double accepted = tol * (m_norm * max_mag(x) + size_f);
-      if (max_mag(r) <= accepted || (step == 2 && max_mag(r) <= 1e-11 / tol * accepted)) {
+      if (max_mag(r) <= accepted ||
+          (step == 2 && max_mag(r) <= 1e-11 / tol * accepted)) {
         rhs = x;
         solved = true;
         break;

@@ -34,7 +34,8 @@ void validate(const Controller& c, const char* where) {
           << ")";
       throw InvalidArgument(msg.str());
     }
-    if (!f.A.allFinite() || !f.b.allFinite() || !f.c.allFinite() || !std::isfinite(f.d)) {
+    if (!f.A.allFinite() || !f.b.allFinite() || !f.c.allFinite() ||
+        !std::isfinite(f.d)) {
       msg << "the realization must be finite";
       throw InvalidArgument(msg.str());
     }

@@ -38,14 +38,16 @@ class ShiftedBand {
     m_K.setZero();
     const Complex jw(0.0, -omega);  // D = Cc - j Omega G (eq. 2-11)
     for (Index j = 0; j < m_n; ++j) {
-      for (Index i = std::max<Index>(0, j - m_bw); i <= std::min(m_n - 1, j + m_bw); ++i) {
+      for (Index i = std::max<Index>(0, j - m_bw); i <= std::min(m_n - 1, j + m_bw);
+           ++i) {
         m_M(m_bw + i - j, j) = rotor.mass()(i, j);
         m_D(m_bw + i - j, j) =
             rotor.structural_damping()(i, j) + jw * rotor.gyroscopic()(i, j);
         m_K(m_bw + i - j, j) = rotor.structural_stiffness()(i, j);
       }
     }
-    const VectorXd kb = rotor.bearing_stiffness(gains), cb = rotor.bearing_damping(gains);
+    const VectorXd kb = rotor.bearing_stiffness(gains),
+                   cb = rotor.bearing_damping(gains);
     for (Index b = 0; b < rotor.n_bearings(); ++b) {
       const Index i = rotor.bearing_dof(b);
       m_K(m_bw, i) += kb(b);
@@ -109,7 +111,8 @@ class ShiftedBand {
     for (Index c = 0; c < X.cols(); ++c) {
       for (Index i = 0; i < m_n; ++i) {
         LC acc(B(i, c).real(), B(i, c).imag());
-        for (Index j = std::max<Index>(0, i - m_bw); j <= std::min(m_n - 1, i + m_bw); ++j) {
+        for (Index j = std::max<Index>(0, i - m_bw); j <= std::min(m_n - 1, i + m_bw);
+             ++j) {
           const Index r = m_bw + i - j;
           const LC d(m_D(r, j).real(), m_D(r, j).imag());
           const LC p = s2 * static_cast<long double>(m_M(r, j)) + s * d +
@@ -122,7 +125,8 @@ class ShiftedBand {
           const LC z(m_z[b].value.real(), m_z[b].value.imag());
           acc -= z * LC(X(sd, c).real(), X(sd, c).imag());
         }
-        R(i, c) = Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
+        R(i, c) =
+            Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
       }
     }
     solve(R);
@@ -139,7 +143,8 @@ class ShiftedBand {
     }
     for (Index j = m_n - 1; j >= 0; --j) {
       X.row(j) /= at(j, j);
-      for (Index r = std::max<Index>(0, j - kv); r < j; ++r) X.row(r) -= at(r, j) * X.row(j);
+      for (Index r = std::max<Index>(0, j - kv); r < j; ++r)
+        X.row(r) -= at(r, j) * X.row(j);
     }
   }
 
@@ -401,8 +406,9 @@ void require_stable(const Rotor& rotor, double omega, const VectorXd& gains) {
   const double max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
   if (!(max_real < 0.0)) {
     std::ostringstream msg;
-    msg << "the closed loop is unstable at " << omega << " rad/s (a mode has Re lambda = "
-        << max_real << " 1/s >= 0): its frequency responses do not exist";
+    msg << "the closed loop is unstable at " << omega
+        << " rad/s (a mode has Re lambda = " << max_real
+        << " 1/s >= 0): its frequency responses do not exist";
     throw UnstableError(msg.str());
   }
 }
@@ -499,7 +505,8 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
         }
         out.peak(i, b) = best;
         out.frequency(i, b) = best_w;
-        if (gradient) grad.row(b) = response.gradient(best_w, response.at(best_w)).row(b);
+        if (gradient)
+          grad.row(b) = response.gradient(best_w, response.at(best_w)).row(b);
       }
       if (gradient) out.gradient[static_cast<std::size_t>(i)] = grad;
     } catch (const UnstableError& e) {
@@ -512,11 +519,13 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
   return out;
 }
 
-MatrixXcd unbalance_response(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+MatrixXcd unbalance_response(const Rotor& rotor,
+                             const Eigen::Ref<const VectorXd>& omegas,
                              const Eigen::Ref<const VectorXd>& gains,
                              const Eigen::Ref<const Eigen::VectorXi>& nodes,
                              const Eigen::Ref<const VectorXcd>& unbalances,
-                             const Eigen::Ref<const Eigen::VectorXi>& dofs, int threads) {
+                             const Eigen::Ref<const Eigen::VectorXi>& dofs,
+                             int threads) {
   const VectorXd g = gains;
   rotor.check_gains(g);
   require_finite("omegas", omegas.data(), omegas.size());
@@ -545,7 +554,8 @@ MatrixXcd unbalance_response(const Rotor& rotor, const Eigen::Ref<const VectorXd
       const double W = omegas(i);
       require_stable(rotor, W, g);
       MatrixXcd f = MatrixXcd::Zero(rotor.n_dof(), 1);
-      for (Index k = 0; k < nodes.size(); ++k) f(2 * nodes(k), 0) += W * W * unbalances(k);
+      for (Index k = 0; k < nodes.size(); ++k)
+        f(2 * nodes(k), 0) += W * W * unbalances(k);
       ShiftedBand P(rotor, W, g);
       MatrixXcd work;
       out.row(i) = solve_at(P, Complex(0.0, W), work, f, rows).col(0).transpose();

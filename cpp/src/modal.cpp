@@ -14,6 +14,31 @@
 
 namespace ambopt {
 
+namespace {
+
+// M = L L^T (Cholesky) and X -> L^-1 X L^-T, with (X L^-T) = (L^-1 X^T)^T: the
+// congruence of the first-order forms below (y = L^T u).
+struct MassCongruence {
+  explicit MassCongruence(const MatrixXd& M) {
+    const Eigen::LLT<MatrixXd> llt(M);
+    if (llt.info() != Eigen::Success) {
+      throw NumericalError(
+          "M is not positive definite (Cholesky factorization failed)");
+    }
+    L = MatrixXd(llt.matrixL()).cast<Complex>();
+  }
+  Eigen::TriangularView<const MatrixXcd, Eigen::Lower> lower() const {
+    return L.triangularView<Eigen::Lower>();
+  }
+  MatrixXcd operator()(const Eigen::Ref<const MatrixXcd>& X) const {
+    const MatrixXcd Y = lower().solve(X);
+    return lower().solve(Y.transpose()).transpose();
+  }
+  MatrixXcd L;
+};
+
+}  // namespace
+
 QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
                                const Eigen::Ref<const MatrixXcd>& D,
                                const Eigen::Ref<const MatrixXcd>& K, bool vectors) {
@@ -29,17 +54,8 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
     throw InvalidArgument("M must be symmetric");
   }
 
-  const Eigen::LLT<MatrixXd> llt(M);
-  if (llt.info() != Eigen::Success) {
-    throw NumericalError("M is not positive definite (Cholesky factorization failed)");
-  }
-  const MatrixXcd L = MatrixXd(llt.matrixL()).cast<Complex>();
-  const auto Lt = L.triangularView<Eigen::Lower>();
-  // X -> L^-1 X L^-T, with (X L^-T) = (L^-1 X^T)^T.
-  const auto congruence = [&](const Eigen::Ref<const MatrixXcd>& X) -> MatrixXcd {
-    const MatrixXcd Y = Lt.solve(X);
-    return Lt.solve(Y.transpose()).transpose();
-  };
+  const MassCongruence congruence{MatrixXd(M)};
+  const auto Lt = congruence.lower();
   const MatrixXcd Dt = congruence(D);
   const MatrixXcd Kt = congruence(K);
 
@@ -120,22 +136,14 @@ void balance_tail(MatrixXcd& A, Index first) {
 }  // namespace
 
 QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
-                                 const Eigen::Ref<const VectorXd>& gains, bool vectors) {
+                                 const Eigen::Ref<const VectorXd>& gains,
+                                 bool vectors) {
   rotor.check_gains(gains);
-  if (!rotor.controlled()) return solve_quadratic(rotor.M(), rotor.D(omega, gains),
-                                                  rotor.K(gains), vectors);
+  if (!rotor.controlled())
+    return solve_quadratic(rotor.M(), rotor.D(omega, gains), rotor.K(gains), vectors);
   const Index n = rotor.n_dof(), nb = rotor.n_bearings();
-  const MatrixXd M = rotor.M();
-  const Eigen::LLT<MatrixXd> llt(M);
-  if (llt.info() != Eigen::Success) {
-    throw NumericalError("M is not positive definite (Cholesky factorization failed)");
-  }
-  const MatrixXcd L = MatrixXd(llt.matrixL()).cast<Complex>();
-  const auto Lt = L.triangularView<Eigen::Lower>();
-  const auto congruence = [&](const Eigen::Ref<const MatrixXcd>& X) -> MatrixXcd {
-    const MatrixXcd Y = Lt.solve(X);
-    return Lt.solve(Y.transpose()).transpose();
-  };
+  const MassCongruence congruence{rotor.M()};
+  const auto Lt = congruence.lower();
   // The controllers, and l_b = L^-1 e_b: p_b = l_b^T y for y = L^T u.
   std::vector<Realization> ctl;
   Index nx = 0;
@@ -350,8 +358,8 @@ ModeLabels label_modes(const Eigen::Ref<const VectorXcd>& values,
   return out;
 }
 
-std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values,
-                                Index count, const std::vector<bool>& controller) {
+std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values, Index count,
+                                const std::vector<bool>& controller) {
   const Index m = values.size();
   if (count < 0 || count > m) throw InvalidArgument("count out of range");
   // rank in label order, the tie-break of equal moduli (B and F at rest)
@@ -555,8 +563,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     // defective double zero of a rigid-body mode (it cannot be refined).
     const bool tiny = can_be_zero && std::abs(values(k)) <= zero;
     VectorXcd u;
-    if (null_vector(rotor, omega, gains, values(k), u) &&
-        normalize(values(k), u) && accept(k, values(k), u)) {
+    if (null_vector(rotor, omega, gains, values(k), u) && normalize(values(k), u) &&
+        accept(k, values(k), u)) {
       continue;
     }
     if (dense.vectors.size() == 0) dense = dense_solve(true);
@@ -650,8 +658,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     for (Index k = 0; k < m; ++k) {
       VectorXcd u = U.col(k);
       if (two_sided) last_left = Wl.col(k);
-      if (!chosen[k] && !(null_vector(rotor, omega, gains, values(k), u) &&
-                          normalize(values(k), u)))
+      if (!chosen[k] &&
+          !(null_vector(rotor, omega, gains, values(k), u) && normalize(values(k), u)))
         continue;
       if (!(u.cwiseAbs().maxCoeff() > 0.0)) continue;
       const VectorXcd* left = two_sided ? &last_left : nullptr;

@@ -96,8 +96,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   if (ctl) {
     basis.reserve(static_cast<std::size_t>(nb * r));
     for (Index k = 0; k < r; ++k) {
-      for (Index b = 0; b < nb; ++b)
-        basis.push_back(rotor.controller_basis(b, lam(k)));
+      for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lam(k)));
     }
     const auto transfer = [&](Index b, Index k) {
       return basis[static_cast<std::size_t>(b + nb * k)].combine(

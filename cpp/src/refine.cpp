@@ -5,6 +5,8 @@
 #include <limits>
 #include <vector>
 
+#include "ambopt/modal.hpp"
+
 namespace ambopt {
 namespace {
 
@@ -40,18 +42,16 @@ struct Pieces {  // everything the residual needs, at one speed and gains
   VectorXd gains;  // for the controller terms of a controlled rotor
 };
 
-// The sign rule of modal.hpp's fix_sign (the entry of largest modulus, the first
-// within 1e-8 of it, gets a positive real part); true if u was flipped.
-bool fix_sign_of(VectorXcd& u) {
-  Index imax = 0;
-  const double amax = u.cwiseAbs().maxCoeff();
-  while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
-  const Complex pivot = u(imax);
-  if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) {
-    u = -u;
-    return true;
-  }
-  return false;
+// The stopping rule of both Newton iterations: relative steps of lambda and u below
+// the tolerances; or, for ill-conditioned pairs that stagnate above round-off (the
+// eigenvector is stored in double, so ||K|| eps |u| bounds the residual: rigid
+// modes near the stability edge; fine meshes, where ||K|| ~ EI / l_e^3 reaches
+// 1e15), a step that no longer shrinks and is already small.
+bool newton_done(int it, double step_lambda, double step_u, double last_step,
+                 double tol_lambda, double tol_vector) {
+  if (step_lambda <= tol_lambda && step_u <= tol_vector) return true;
+  return it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 &&
+         step_lambda > 0.25 * last_step;
 }
 
 VectorXcd to_double(const LVector& v) {
@@ -301,16 +301,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
     status.iterations = it;
     const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
     const double step_u = max_mag(F.head(n)) / max_mag(x);
-    if (step_lambda <= tol_lambda && step_u <= tol_vector) {
-      status.converged = true;
-      break;
-    }
-    // Ill-conditioned pairs stagnate above round-off: the eigenvector is stored in
-    // double, so ||K|| eps |u| bounds the residual (rigid modes near the stability
-    // edge; fine meshes, where ||K|| ~ EI / l_e^3 reaches 1e15). Once a step no
-    // longer shrinks and is already small, the pair is as good as it gets.
-    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 &&
-        step_lambda > 0.25 * last_step) {
+    if (newton_done(it, step_lambda, step_u, last_step, tol_lambda, tol_vector)) {
       status.converged = true;
       break;
     }
@@ -415,12 +406,7 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
     status.iterations = it;
     const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
     const double step_u = max_mag(F.head(n)) / max_mag(x);
-    if (step_lambda <= tol_lambda && step_u <= tol_vector) {
-      status.converged = true;
-      break;
-    }
-    if (it > 1 && step_lambda <= 1e-7 && step_u <= 1e-4 &&
-        step_lambda > 0.25 * last_step) {
+    if (newton_done(it, step_lambda, step_u, last_step, tol_lambda, tol_vector)) {
       status.converged = true;
       break;
     }
@@ -434,7 +420,7 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
   const double a = std::sqrt(max_mag(left) / max_mag(x));
   x *= a;
   left /= a;
-  if (fix_sign_of(x)) left = -left;
+  if (fix_sign(x)) left = -left;
   status.residual = relative_residual(rotor, omega, gains, lam, x);
   lambda = lam;
   u = x;

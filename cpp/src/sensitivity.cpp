@@ -13,6 +13,20 @@ namespace ambopt {
 
 namespace {
 
+// G x from G's band (symmetric).
+VectorXcd gyroscopic_product(const Rotor& rotor, const Eigen::Ref<const VectorXcd>& x) {
+  const MatrixXd& Gb = rotor.gyroscopic().data();
+  const Index n = rotor.n_dof(), bw = rotor.gyroscopic().bandwidth();
+  VectorXcd Gx = VectorXcd::Zero(n);
+  for (Index j = 0; j < n; ++j) {
+    for (Index d = 0; d <= bw && j + d < n; ++d) {
+      Gx(j + d) += Gb(d, j) * x(j);
+      if (d > 0) Gx(j) += Gb(d, j) * x(j + d);
+    }
+  }
+  return Gx;
+}
+
 // Right-hand sides of eq. 2-23 for all parameters (gains, then optionally Omega):
 // -[(lambda D_,m + K_,m) u; 0.5 u^T D_,m u], with the last row times `last_row`
 // (2 for the Newton Jacobian, whose bottom row is doubled).
@@ -44,15 +58,7 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
   }
   if (with_speed) {
     // D_,Omega = -j G
-    const MatrixXd& Gb = rotor.gyroscopic().data();
-    const Index bw = rotor.gyroscopic().bandwidth();
-    VectorXcd Gu = VectorXcd::Zero(n);
-    for (Index j = 0; j < n; ++j) {
-      for (Index d = 0; d <= bw && j + d < n; ++d) {
-        Gu(j + d) += Gb(d, j) * u(j);
-        if (d > 0) Gu(j) += Gb(d, j) * u(j + d);
-      }
-    }
+    const VectorXcd Gu = gyroscopic_product(rotor, u);
     const Complex mj(0.0, -1.0);
     rhs.col(ng).head(n) = -(lambda * mj) * Gu;
     rhs(n, ng) = -0.5 * last_row * mj * (u.transpose() * Gu)(0);
@@ -102,16 +108,7 @@ MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor, Complex lambda,
     rhs(n, m) = -0.5 * kappa * phi.d1 * w(a) * u(s);
   }
   if (with_speed) {  // T_,Omega = -j lambda G (G symmetric)
-    const MatrixXd& Gb = rotor.gyroscopic().data();
-    const Index bw = rotor.gyroscopic().bandwidth();
-    const VectorXcd& x = left ? w : u;
-    VectorXcd Gx = VectorXcd::Zero(n);
-    for (Index j = 0; j < n; ++j) {
-      for (Index d = 0; d <= bw && j + d < n; ++d) {
-        Gx(j + d) += Gb(d, j) * x(j);
-        if (d > 0) Gx(j) += Gb(d, j) * x(j + d);
-      }
-    }
+    const VectorXcd Gx = gyroscopic_product(rotor, left ? w : u);
     const Complex mj(0.0, -1.0);
     const VectorXcd& y = left ? u : w;
     rhs.col(ng).head(n) = -(lambda * mj) * Gx;
@@ -134,8 +131,10 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
   derivative_products(rotor, omega, gains, st.lambda, st.u, Tu, half);
   derivative_products(rotor, omega, gains, st.lambda, st.w, Tw, half, true);
   const Complex d = half_second_product(rotor, gains, st.lambda, st.w, st.u);
-  MatrixXcd R = sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, false);
-  MatrixXcd L = sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, true);
+  MatrixXcd R =
+      sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, false);
+  MatrixXcd L =
+      sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, true);
   try {
     // (refined past the usual normwise 1e-11: the right-hand sides are small
     // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
@@ -302,9 +301,12 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
   TrackedModes out = empty_tracked(rotor, omega1, gains1, m, with_speed);
   VectorXd delta(p);
   for (Index k = 0; k < m; ++k) {
-    PairState start{from.values(k), from.vectors.col(k),
+    PairState start{from.values(k),
+                    from.vectors.col(k),
                     from.dvalues.row(k).transpose(),
-                    from.dvectors.middleCols(k * p, p), VectorXcd(), MatrixXcd()};
+                    from.dvectors.middleCols(k * p, p),
+                    VectorXcd(),
+                    MatrixXcd()};
     if (from.left.size()) start.w = from.left.col(k);
     bool done = false;
     for (int h = 0; h <= max_halvings && !done; ++h) {
@@ -382,7 +384,8 @@ Continuation continue_modes(const Rotor& rotor, double omega0,
   const TrackedModes start = correct_modes(rotor, omega0, gains0, values0, U0);
   TrackedModes end = track_modes(rotor, start, omega1, gains1, max_halvings);
   for (Index k = 0; k < values0.size(); ++k) {
-    if (start.status(k) != code(ModeStatus::ok) && end.status(k) == code(ModeStatus::ok))
+    if (start.status(k) != code(ModeStatus::ok) &&
+        end.status(k) == code(ModeStatus::ok))
       end.status(k) = code(ModeStatus::not_converged);
   }
   return Continuation{end.values, end.vectors, end.status, end.steps, end.left};

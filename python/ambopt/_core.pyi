@@ -181,6 +181,8 @@ def h2_error(
     B: NDArray[np.complex128],
     lam_r: NDArray[np.complex128],
     B_r: NDArray[np.complex128],
+    C: NDArray[np.complex128] = ...,
+    C_r: NDArray[np.complex128] = ...,
 ) -> float: ...
 def eigenpair_sensitivities(
     rotor: Rotor,

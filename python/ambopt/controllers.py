@@ -48,53 +48,15 @@ from typing import Any
 import numpy as np
 
 from ambopt.errors import ModelError
+from ambopt.validation import check_keys as _check_keys
+from ambopt.validation import integer as _integer
+from ambopt.validation import number as _number
+from ambopt.validation import positive as _positive
 
 __all__ = ["Controller", "Lowpass", "Notch", "pade_coefficients"]
 
 MAX_PADE_ORDER = 8
 MAX_FILTER_ORDER = 40  # states of F, all factors together
-
-
-def _number(where: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise ModelError(f"{where} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ModelError(f"{where} must be finite, got {v}")
-    return v
-
-
-def _positive(where: str, value: Any, unit: str) -> float:
-    v = _number(where, value)
-    if not v > 0.0:
-        raise ModelError(f"{where} must be > 0 [{unit}], got {v}")
-    return v
-
-
-def _integer(where: str, value: Any, low: int, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ModelError(
-            f"{where} must be an integer in [{low}, {high}], got {value!r}"
-        )
-    if not low <= int(value) <= high:
-        raise ModelError(f"{where} must be in [{low}, {high}], got {value}")
-    return int(value)
-
-
-def _check_keys(
-    where: str, data: Mapping[str, Any], required: set[str], allowed: set[str]
-) -> None:
-    if not isinstance(data, Mapping):
-        raise ModelError(f"{where} must be a table/object, got {data!r}")
-    missing = sorted(required - set(data))
-    if missing:
-        raise ModelError(f"{where}: missing key(s) {', '.join(missing)}")
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ModelError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
-            f"{', '.join(sorted(allowed))}"
-        )
 
 
 @dataclass(frozen=True)

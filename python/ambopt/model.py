@@ -13,7 +13,6 @@ laid end to end, section s contributing ``elements`` equal beam elements.
 from __future__ import annotations
 
 import json
-import math
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -27,6 +26,7 @@ from ambopt import _core
 from ambopt.controllers import Controller
 from ambopt.errors import ModelError
 from ambopt.system import RotorSystem
+from ambopt.validation import check_keys, integer, nonnegative, number, positive
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -67,47 +67,6 @@ def read_table(
         raise error(f"cannot parse {what} file '{path}': {exc}") from None
 
 
-# --- validation helpers ------------------------------------------------------------
-
-
-def _number(where: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise ModelError(f"{where} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except OverflowError:
-        raise ModelError(
-            f"{where} must be finite, got an integer too large for a float"
-        ) from None
-    if not math.isfinite(v):
-        raise ModelError(f"{where} must be finite, got {v}")
-    return v
-
-
-def _positive(where: str, value: Any, unit: str) -> float:
-    v = _number(where, value)
-    if v <= 0.0:
-        raise ModelError(f"{where} must be > 0 [{unit}], got {v}")
-    return v
-
-
-def _nonnegative(where: str, value: Any, unit: str) -> float:
-    v = _number(where, value)
-    if v < 0.0:
-        raise ModelError(f"{where} must be >= 0 [{unit}], got {v}")
-    return v
-
-
-def _integer(where: str, value: Any, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ModelError(f"{where} must be an integer, got {value!r}")
-    v = int(value)
-    if v < low or (high is not None and v > high):
-        allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ModelError(f"{where} must be {allowed}, got {v}")
-    return v
-
-
 # --- the parts of a rotor ---------------------------------------------------------
 
 
@@ -142,19 +101,19 @@ class ShaftSection:
     shear_modulus: float | None = None
 
     def _validate(self, where: str) -> None:
-        _positive(f"{where}.length", self.length, "m")
-        _positive(f"{where}.outer_radius", self.outer_radius, "m")
-        ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
+        positive(f"{where}.length", self.length, "m")
+        positive(f"{where}.outer_radius", self.outer_radius, "m")
+        ri = nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= self.outer_radius:
             raise ModelError(
                 f"{where}.inner_radius must be < outer_radius "
                 f"({self.outer_radius} m), got {ri}"
             )
-        _integer(f"{where}.elements", self.elements, 1, MAX_ELEMENTS)
-        _positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
-        _positive(f"{where}.density", self.density, "kg/m^3")
+        integer(f"{where}.elements", self.elements, 1, MAX_ELEMENTS)
+        positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
+        positive(f"{where}.density", self.density, "kg/m^3")
         if self.shear_modulus is not None:
-            _positive(f"{where}.shear_modulus", self.shear_modulus, "Pa")
+            positive(f"{where}.shear_modulus", self.shear_modulus, "Pa")
 
 
 @dataclass(frozen=True)
@@ -198,10 +157,10 @@ class Disk:
         return cls(node, m, ip, idiam, name)
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
-        _positive(f"{where}.mass", self.mass, "kg")
-        _nonnegative(f"{where}.polar_inertia", self.polar_inertia, "kg m^2")
-        _nonnegative(f"{where}.diametral_inertia", self.diametral_inertia, "kg m^2")
+        integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        positive(f"{where}.mass", self.mass, "kg")
+        nonnegative(f"{where}.polar_inertia", self.polar_inertia, "kg m^2")
+        nonnegative(f"{where}.diametral_inertia", self.diametral_inertia, "kg m^2")
 
 
 @dataclass(frozen=True)
@@ -239,18 +198,18 @@ class Ring:
         return float(m), float(ip), float(idiam)
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        integer(f"{where}.node", self.node, 0, n_nodes - 1)
         self._check_geometry(where)
 
     def _check_geometry(self, where: str) -> None:
-        ro = _positive(f"{where}.outer_radius", self.outer_radius, "m")
-        ri = _nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
+        ro = positive(f"{where}.outer_radius", self.outer_radius, "m")
+        ri = nonnegative(f"{where}.inner_radius", self.inner_radius, "m")
         if ri >= ro:
             raise ModelError(
                 f"{where}.inner_radius must be < outer_radius ({ro} m), got {ri}"
             )
-        _positive(f"{where}.length", self.length, "m")
-        _positive(f"{where}.density", self.density, "kg/m^3")
+        positive(f"{where}.length", self.length, "m")
+        positive(f"{where}.density", self.density, "kg/m^3")
 
 
 @dataclass(frozen=True)
@@ -295,16 +254,16 @@ class MagneticBearing:
         return self.current_stiffness * self.sensor_gain * self.amplifier_gain
 
     def _validate(self, where: str, n_nodes: int) -> None:
-        _integer(f"{where}.node", self.node, 0, n_nodes - 1)
-        _positive(f"{where}.current_stiffness", self.current_stiffness, "N/A")
-        ky = _number(f"{where}.position_stiffness", self.position_stiffness)
+        integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        positive(f"{where}.current_stiffness", self.current_stiffness, "N/A")
+        ky = number(f"{where}.position_stiffness", self.position_stiffness)
         if ky > 0.0:
             raise ModelError(
                 f"{where}.position_stiffness must be <= 0 [N/m] "
                 f"(an AMB's negative stiffness), got {ky}"
             )
-        _positive(f"{where}.sensor_gain", self.sensor_gain, "V/m")
-        _positive(f"{where}.amplifier_gain", self.amplifier_gain, "A/V")
+        positive(f"{where}.sensor_gain", self.sensor_gain, "V/m")
+        positive(f"{where}.amplifier_gain", self.amplifier_gain, "A/V")
         if self.controller is not None:
             if not isinstance(self.controller, Controller):
                 raise ModelError(
@@ -409,7 +368,7 @@ class RotorModel:
                     raise ModelError(
                         f"sections[{i}].shear_modulus is needed with shear = true"
                     )
-        _nonnegative("structural_damping", self.structural_damping, "s")
+        nonnegative("structural_damping", self.structural_damping, "s")
         if self.gains is not None:
             object.__setattr__(self, "gains", self._checked_gains(self.gains))
 
@@ -436,7 +395,7 @@ class RotorModel:
                     f"(one per bearing), got {values!r}"
                 )
             out[key] = tuple(
-                _number(f"gains.{key}[{i}]", v) for i, v in enumerate(values)
+                number(f"gains.{key}[{i}]", v) for i, v in enumerate(values)
             )
         return out
 
@@ -552,7 +511,7 @@ class RotorModel:
             "bearings",
             "gains",
         }
-        _check_keys("model", data, required={"sections"}, allowed=top)
+        check_keys("model", data, required={"sections"}, allowed=top)
 
         def parts(key: str, kind: type, required: set[str]) -> list[Any]:
             items = data.get(key, [])
@@ -565,7 +524,7 @@ class RotorModel:
                 if not isinstance(item, Mapping):
                     raise ModelError(f"{where} must be a table/object, got {item!r}")
                 if kind is Disk and "outer_radius" in item:  # disk from geometry
-                    _check_keys(
+                    check_keys(
                         where,
                         item,
                         required={"node", "outer_radius", "length", "density"},
@@ -580,7 +539,7 @@ class RotorModel:
                     )
                     out.append(Disk.from_geometry(**item, where=where))
                     continue
-                _check_keys(where, item, required=required, allowed=allowed)
+                check_keys(where, item, required=required, allowed=allowed)
                 if kind is MagneticBearing and "controller" in item:
                     item = dict(item)
                     item["controller"] = Controller.from_dict(
@@ -639,20 +598,6 @@ class RotorModel:
             path.write_text(_to_toml(self.to_dict()), encoding="utf-8")
         else:
             raise ModelError(f"model file must end in .toml or .json, got '{path}'")
-
-
-def _check_keys(
-    where: str, data: Mapping[str, Any], required: set[str], allowed: set[str]
-) -> None:
-    missing = sorted(required - set(data))
-    if missing:
-        raise ModelError(f"{where}: missing key(s) {', '.join(missing)}")
-    unknown = sorted(set(data) - allowed)
-    if unknown:
-        raise ModelError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
-            f"{', '.join(sorted(allowed))}"
-        )
 
 
 def _toml_value(v: Any) -> str:

@@ -9,13 +9,15 @@
 //   F(s) = c^T (s I - A)^-1 b + d
 // the power amplifier, low-pass and notch filters, a Pade delay and any general
 // entry in series: a product of factors, each a small real state-space system
-// (built by the model layer, ambopt.controllers). In the paper's limit (F = 1, w_d infinite, ki = 0),
-// C(s) = kp + kd s: the bearing adds k_y + kappa kp to K and kappa kd to D.
+// (built by the model layer, ambopt.controllers). In the paper's limit (F = 1, w_d
+// infinite, ki = 0), C(s) = kp + kd s: the bearing adds k_y + kappa kp to K and kappa
+// kd to D.
 //
 // Because C_b acts on the complex coordinate p = y + j z as it acts on each real
 // axis (real coefficients), a controlled rotor stays one complex model: its
 // eigenproblem is the rational one
-//   T(lambda) u = (lambda^2 M + lambda D + K + sum_b kappa_b C_b(lambda) e_b e_b^T) u = 0
+//   T(lambda) u = (lambda^2 M + lambda D + K + sum_b kappa_b C_b(lambda) e_b e_b^T) u =
+//   0
 // (D, K with k_y only), complex symmetric like the PD one. The controller states
 // are eliminated; they are x_b = (lambda I - A_b)^-1 [..] p_b of the mode, and the
 // closed loop has 2 n + sum_b n_x,b eigenvalues. Newton, the bordered sensitivity

@@ -38,7 +38,6 @@ bool left_vector(const Rotor& rotor, double omega,
                  const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                  const Eigen::Ref<const VectorXcd>& u, VectorXcd& w);
 
-
 // Null vector of P(lambda) at an (approximate) eigenvalue from one bordered solve
 // [P e; e^T 0] [u; y] = [0; 1] with e the last DOF. Returns false if the band
 // factorization is not reliable there (eigenvector's last entry negligible).

@@ -51,9 +51,9 @@ struct TrackedModes {
 
 // Newton-corrects approximate eigenpairs (values, U) at (omega, gains) and computes
 // their sensitivities from the last Jacobian (refine.hpp: newton_pair). Modes whose
-// Newton iteration fails get status not_converged and zero sensitivities. Without `with_speed`
-// the speed sensitivities are skipped (a descent at one speed), and the result can
-// be continued to new gains only; track_modes() keeps the choice.
+// Newton iteration fails get status not_converged and zero sensitivities. Without
+// `with_speed` the speed sensitivities are skipped (a descent at one speed), and the
+// result can be continued to new gains only; track_modes() keeps the choice.
 TrackedModes correct_modes(const Rotor& rotor, double omega,
                            const Eigen::Ref<const VectorXd>& gains,
                            const Eigen::Ref<const VectorXcd>& values,

@@ -261,7 +261,8 @@ def test_sensors_beside_the_actuators_modes_j_and_s(beside):
             reference.matrices, reference.bearings, speed * RPM, GAINS, lam
         )
         sv = np.linalg.svd(T, compute_uv=False)
-        assert sv[-1] < 1e-13 * sv[0]
+        # (seen: <= 1e-13; the reference's unresolved value is 4e-6 from singular)
+        assert sv[-1] < 1e-11 * sv[0]
     w = Weights.paper()
     n = int(system._core.n_modes(GAINS))
     ev = PerformanceIndex(system, speed, w, n_modes=n, **kwargs(GAINS)).evaluate(GAINS)

@@ -1115,3 +1115,10 @@ def test_optimize_refuses_a_free_integral_gain_at_zero(built_model):
     # fixed at 0 it is just a PD-with-filters loop: fine
     r = optimize(system, 5000.0, ki=[0.0, 0.0], method="lbfgsb", max_iter=3)
     assert np.all(r.ki == 0.0)
+
+
+def test_a_realization_that_overflows_is_a_model_error(pd_model):
+    with pytest.raises(ModelError, match=r"the filters' realization is not finite"):
+        with_controllers(
+            pd_model, Controller(transfer={"num": [1e308, 1e308], "den": [1e-308, 1]})
+        )

@@ -282,7 +282,16 @@ class Controller:
             self._transfer_polynomials(where)
         if self.state_space is not None:
             self._state_space(where)
-        n = sum(a.shape[0] for a, _, _, _ in self._factors(where))
+        with np.errstate(all="ignore"):
+            factors = self._factors(where)
+        for A, b, c, d in factors:
+            finite = [np.isfinite(x).all() for x in (A, b, c)] + [math.isfinite(d)]
+            if not all(finite):
+                raise ModelError(
+                    f"{where}: the filters' realization is not finite (a transfer or "
+                    "filter coefficient too large or too small for double precision)"
+                )
+        n = sum(a.shape[0] for a, _, _, _ in factors)
         if n > MAX_FILTER_ORDER:
             raise ModelError(
                 f"{where}: the filters have {n} states; at most {MAX_FILTER_ORDER}"

@@ -318,13 +318,12 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
   if (m_lu.ok()) {
     MatrixXcd x = f;
     m_lu.solve(x);
-    // Accept a residual of 1e-11 (||B|| ||x|| + ||f||); else up to two steps of
-    // iterative refinement.
+    // Accept a residual of tol (||B|| ||x|| + ||f||); else up to two steps of
+    // iterative refinement, after which 1e-11 suffices.
     for (int step = 0; step <= 2 && x.allFinite(); ++step) {
       MatrixXcd r = residual(x, f);
-      const double accepted = tol * (m_norm * max_mag(x) + size_f);
-      if (max_mag(r) <= accepted ||
-          (step == 2 && max_mag(r) <= 1e-11 / tol * accepted)) {
+      const double scale = m_norm * max_mag(x) + size_f, err = max_mag(r);
+      if (err <= tol * scale || (step == 2 && err <= 1e-11 * scale)) {
         rhs = x;
         solved = true;
         break;

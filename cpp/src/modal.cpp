@@ -37,6 +37,35 @@ struct MassCongruence {
   MatrixXcd L;
 };
 
+// The Schur form of a first-order matrix A whose state starts with [y; lambda y / s]
+// (y = L^T u): all its eigenvalues and, with `vectors`, the u = L^-T y of its
+// eigenvectors, y from the better conditioned half of the state.
+QuadraticEigen first_order_modes(const MatrixXcd& A, Index n, double s, bool vectors,
+                                 const MassCongruence& congruence) {
+  Eigen::ComplexEigenSolver<MatrixXcd> es(A, vectors);
+  if (es.info() != Eigen::Success) {
+    throw NumericalError("complex eigen-solver (QR iteration) did not converge");
+  }
+  QuadraticEigen out;
+  out.scale = s;
+  out.values = es.eigenvalues();
+  if (vectors) {
+    const MatrixXcd& Z = es.eigenvectors();
+    const Index N = A.rows();
+    MatrixXcd Y(n, N);
+    for (Index k = 0; k < N; ++k) {
+      const Complex lam = out.values(k);
+      if (std::abs(lam) <= s) {
+        Y.col(k) = Z.col(k).head(n);
+      } else {
+        Y.col(k) = Z.col(k).segment(n, n) * (s / lam);
+      }
+    }
+    out.vectors = congruence.L.transpose().triangularView<Eigen::Upper>().solve(Y);
+  }
+  return out;
+}
+
 }  // namespace
 
 QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
@@ -55,7 +84,6 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
   }
 
   const MassCongruence congruence{MatrixXd(M)};
-  const auto Lt = congruence.lower();
   const MatrixXcd Dt = congruence(D);
   const MatrixXcd Kt = congruence(K);
 
@@ -69,29 +97,7 @@ QuadraticEigen solve_quadratic(const Eigen::Ref<const MatrixXd>& M,
   A.bottomLeftCorner(n, n) = -Kt / s;
   A.bottomRightCorner(n, n) = -Dt;
 
-  Eigen::ComplexEigenSolver<MatrixXcd> es(A, vectors);
-  if (es.info() != Eigen::Success) {
-    throw NumericalError("complex eigen-solver (QR iteration) did not converge");
-  }
-  QuadraticEigen out;
-  out.scale = s;
-  out.values = es.eigenvalues();
-  if (vectors) {
-    const MatrixXcd& Z = es.eigenvectors();
-    MatrixXcd Y(n, 2 * n);
-    for (Index k = 0; k < 2 * n; ++k) {
-      const Complex lam = out.values(k);
-      // Use the better conditioned half of the state vector.
-      if (std::abs(lam) <= s) {
-        Y.col(k) = Z.col(k).head(n);
-      } else {
-        Y.col(k) = Z.col(k).tail(n) * (s / lam);
-      }
-    }
-    // u = L^-T y
-    out.vectors = Lt.transpose().solve(Y);
-  }
-  return out;
+  return first_order_modes(A, n, s, vectors, congruence);
 }
 
 namespace {
@@ -189,29 +195,8 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
   if (!A.allFinite()) {
     throw InvalidArgument("the closed loop overflows: speed or gains too large");
   }
-  balance_tail(A, 2 * n);
-  Eigen::ComplexEigenSolver<MatrixXcd> es(A, vectors);
-  if (es.info() != Eigen::Success) {
-    throw NumericalError("complex eigen-solver (QR iteration) did not converge");
-  }
-  QuadraticEigen out;
-  out.scale = s;
-  out.values = es.eigenvalues();
-  if (vectors) {
-    const MatrixXcd& Z = es.eigenvectors();
-    MatrixXcd Y(n, N);
-    for (Index k = 0; k < N; ++k) {
-      const Complex lam = out.values(k);
-      // the better conditioned half (the scaling only touches the x block)
-      if (std::abs(lam) <= s) {
-        Y.col(k) = Z.col(k).head(n);
-      } else {
-        Y.col(k) = Z.col(k).segment(n, n) * (s / lam);
-      }
-    }
-    out.vectors = Lt.transpose().solve(Y);
-  }
-  return out;
+  balance_tail(A, 2 * n);  // (only the x block: y and lambda y / s keep their scale)
+  return first_order_modes(A, n, s, vectors, congruence);
 }
 
 double infinity_norm(const Eigen::Ref<const MatrixXd>& A) {
@@ -380,7 +365,8 @@ std::vector<Index> lowest_modes(const Eigen::Ref<const VectorXcd>& values, Index
 namespace {
 
 ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
-                             const std::vector<bool>& controller = {}) {
+                             const std::vector<bool>& controller = {},
+                             const MatrixXcd* left = nullptr) {
   const ModeLabels labels = label_modes(values, controller);
   const Index m = values.size();
   ModalSolution out;
@@ -388,12 +374,14 @@ ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
   out.whirl.resize(m);
   out.number.resize(m);
   if (vectors) out.vectors.resize(vectors->rows(), m);
+  if (left) out.left.resize(left->rows(), m);
   for (Index k = 0; k < m; ++k) {
     const Index src = labels.order(k);
     out.values(k) = values(src);
     out.whirl(k) = labels.whirl(src);
     out.number(k) = labels.number(src);
     if (vectors) out.vectors.col(k) = vectors->col(src);
+    if (left) out.left.col(k) = left->col(src);
   }
   return out;
 }
@@ -669,7 +657,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   }
   ModalSolution out;
   if (static_cast<Index>(selected.size()) == m) {
-    out = in_label_order(values, vectors ? &U : nullptr, mask);
+    out = in_label_order(values, vectors ? &U : nullptr, mask,
+                         two_sided && vectors ? &Wl : nullptr);
   } else {
     // Label order of the whole set (with the refined values), restricted to the
     // selected modes.
@@ -681,6 +670,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
     out.whirl.resize(r);
     out.number.resize(r);
     if (vectors) out.vectors.resize(n, r);
+    if (two_sided && vectors) out.left.resize(n, r);
     Index pos = 0;
     for (Index i = 0; i < m; ++i) {
       const Index src = labels.order(i);
@@ -689,20 +679,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
       out.whirl(pos) = labels.whirl(src);
       out.number(pos) = labels.number(src);
       if (vectors) out.vectors.col(pos) = U.col(src);
+      if (two_sided && vectors) out.left.col(pos) = Wl.col(src);
       ++pos;
-    }
-  }
-  if (two_sided && vectors) {  // the left vectors, in the order of out.values
-    out.left.resize(n, out.values.size());
-    std::vector<bool> used(m, false);
-    for (Index i = 0; i < out.values.size(); ++i) {
-      for (Index k = 0; k < m; ++k) {
-        if (!used[k] && values(k) == out.values(i) && U.col(k) == out.vectors.col(i)) {
-          out.left.col(i) = Wl.col(k);
-          used[k] = true;
-          break;
-        }
-      }
     }
   }
   out.max_real = values.real().maxCoeff();

@@ -92,20 +92,24 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   // u = c_b C_b(lambda_k) p_b (the controller output, controller.hpp), a third block
   // of Y with the weight T: Y = [C_R; C_R A_R; U], W = blockdiag(S1, S2, T). In the
   // PD limit C_b(lambda) = kp + kd lambda, the same J as G above.
-  std::vector<ControllerBasis> basis;  // (b, k) at b + nb k
+  // (b, k) at b + nb k: dC_b/dk at lambda_k, and C_b(lambda_k) itself
+  std::vector<ControllerBasis> basis;
+  std::vector<Jet> transfer;
   if (ctl) {
     basis.reserve(static_cast<std::size_t>(nb * r));
+    transfer.reserve(static_cast<std::size_t>(nb * r));
     for (Index k = 0; k < r; ++k) {
-      for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lam(k)));
+      for (Index b = 0; b < nb; ++b) {
+        basis.push_back(rotor.controller_basis(b, lam(k)));
+        transfer.push_back(basis.back().combine(modes.gains(b), modes.gains(nb + b),
+                                                modes.gains(2 * nb + b)));
+      }
     }
-    const auto transfer = [&](Index b, Index k) {
-      return basis[static_cast<std::size_t>(b + nb * k)].combine(
-          modes.gains(b), modes.gains(nb + b), modes.gains(2 * nb + b));
-    };
     Y.conservativeResize(3 * nb, r);
     for (Index k = 0; k < r; ++k) {
       for (Index b = 0; b < nb; ++b)
-        Y(2 * nb + b, k) = c(b) * transfer(b, k).value * Cs(b, k);
+        Y(2 * nb + b, k) =
+            c(b) * transfer[static_cast<std::size_t>(b + nb * k)].value * Cs(b, k);
     }
     W = MatrixXd::Zero(3 * nb, 3 * nb);
     W.topLeftCorner(nb, nb) = options.S1;
@@ -166,8 +170,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
       for (Index k = 0; k < r; ++k) {
         for (Index bb = 0; bb < nb; ++bb) {
           const ControllerBasis& cb = basis[static_cast<std::size_t>(bb + nb * k)];
-          const Jet t = cb.combine(modes.gains(bb), modes.gains(nb + bb),
-                                   modes.gains(2 * nb + bb));
+          const Jet& t = transfer[static_cast<std::size_t>(bb + nb * k)];
           Complex v = t.d1 * dlam(k) * Cs(bb, k) + t.value * dCs(bb, k);
           if (bb == b) {
             const Jet& phi = kind == 0 ? cb.kp : (kind == 1 ? cb.kd : cb.ki);

@@ -54,6 +54,23 @@ bool newton_done(int it, double step_lambda, double step_u, double last_step,
          step_lambda > 0.25 * last_step;
 }
 
+// Applies the Newton correction F = [du; dlambda] to (x, lam) and tells whether
+// the iteration has converged (newton_done); `last_step` carries the previous
+// relative step of lambda. Steps of tiny eigenvalues are measured against
+// `lambda_floor` (lambda_floor()).
+bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_lambda,
+                   double tol_vector, VectorXcd& x, Complex& lam, double& last_step) {
+  const Index n = x.size();
+  x -= F.head(n);
+  lam -= F(n);
+  const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
+  const double step_u = max_mag(F.head(n)) / max_mag(x);
+  if (newton_done(it, step_lambda, step_u, last_step, tol_lambda, tol_vector))
+    return true;
+  last_step = step_lambda;
+  return false;
+}
+
 VectorXcd to_double(const LVector& v) {
   VectorXcd out(v.size());
   for (Index i = 0; i < v.size(); ++i) {
@@ -132,6 +149,14 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
     r += Ku;
   }
+}
+
+// A floor of the problem's own frequency scale, 1e-7 sqrt(||K|| / ||M||), for the
+// relative steps of tiny eigenvalues: their absolute accuracy is what counts.
+double lambda_floor(const Rotor& rotor, const VectorXd& kb) {
+  return 1e-7 *
+         std::sqrt((rotor.norms().K + (kb.size() ? kb.cwiseAbs().maxCoeff() : 0.0)) /
+                   rotor.norms().M);
 }
 
 Pieces pieces(const Rotor& rotor, double omega,
@@ -266,12 +291,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   VectorXcd r, w;
   Complex uMu;
   double last_step = std::numeric_limits<double>::infinity();
-  // Steps of tiny eigenvalues are measured against a floor of the problem's own
-  // frequency scale sqrt(||K|| / ||M||): their absolute accuracy is what counts.
-  const double lambda_floor =
-      1e-7 *
-      std::sqrt((rotor.norms().K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
-                rotor.norms().M);
+  const double floor = lambda_floor(rotor, pc.kb);
   VectorXcd F(n + 1);
   for (int it = 1; it <= max_iter; ++it) {
     // Always in extended precision: with a double residual the rigid-body modes
@@ -296,16 +316,11 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
     }
     out.lambda_j = lam;
     out.u_j = x;
-    x -= F.head(n);
-    lam -= F(n);
     status.iterations = it;
-    const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
-    const double step_u = max_mag(F.head(n)) / max_mag(x);
-    if (newton_done(it, step_lambda, step_u, last_step, tol_lambda, tol_vector)) {
+    if (newton_update(F, it, floor, tol_lambda, tol_vector, x, lam, last_step)) {
       status.converged = true;
       break;
     }
-    last_step = step_lambda;
   }
   if (!status.converged) {
     out.jacobian.reset();
@@ -378,10 +393,7 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
   Complex lam = lambda;
   VectorXcd x = u, left;
   RefineStatus status;
-  const double lambda_floor =
-      1e-7 *
-      std::sqrt((rotor.norms().K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0)) /
-                rotor.norms().M);
+  const double floor = lambda_floor(rotor, pc.kb);
   VectorXcd r, Tu, Tw, F(n + 1);
   Complex half;
   double last_step = std::numeric_limits<double>::infinity();
@@ -401,16 +413,11 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
     } catch (const NumericalError&) {
       return status;
     }
-    x -= F.head(n);
-    lam -= F(n);
     status.iterations = it;
-    const double step_lambda = std::abs(F(n)) / std::max(std::abs(lam), lambda_floor);
-    const double step_u = max_mag(F.head(n)) / max_mag(x);
-    if (newton_done(it, step_lambda, step_u, last_step, tol_lambda, tol_vector)) {
+    if (newton_update(F, it, floor, tol_lambda, tol_vector, x, lam, last_step)) {
       status.converged = true;
       break;
     }
-    last_step = step_lambda;
   }
   if (!status.converged || !left_vector(rotor, omega, gains, lam, x, left)) {
     status.converged = false;

@@ -22,10 +22,13 @@ Index as_node(double v, const char* what, Index row) {
   return static_cast<Index>(v);
 }
 
-// One bearing's controller from Python: (derivative_filter [rad/s], factors), each
-// factor (A, b, c, d).
+// One bearing's controller from Python: (derivative_filter [rad/s], factors,
+// sensor_node, free corners), each factor (A, b, c, d), each free corner
+// (factor, nominal_hz) (controller.hpp).
 using FactorTuple = std::tuple<MatrixXd, VectorXd, VectorXd, double>;
-using ControllerTuple = std::tuple<double, std::vector<FactorTuple>, Index>;
+using CornerTuple = std::tuple<Index, double>;
+using ControllerTuple =
+    std::tuple<double, std::vector<FactorTuple>, Index, std::vector<CornerTuple>>;
 
 Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bodies,
@@ -51,9 +54,10 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   spec.rotary_inertia = rotary_inertia;
   spec.shear = shear;
   spec.structural_damping = structural_damping;
-  for (const auto& [w_d, factors, sensor_node] : controllers) {
-    Controller c{w_d, {}, sensor_node};
+  for (const auto& [w_d, factors, sensor_node, free] : controllers) {
+    Controller c{w_d, {}, sensor_node, {}};
     for (const auto& [A, b, cc, d] : factors) c.factors.push_back(Factor{A, b, cc, d});
+    for (const auto& [factor, hz] : free) c.free.push_back(FreeCorner{factor, hz});
     spec.controllers.push_back(std::move(c));
   }
   return Rotor(std::move(spec));
@@ -70,7 +74,9 @@ void bind_assembly(py::module_& m) {
            "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
            "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
            "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
-           "bearing: F(s) = product of c (sI - A)^-1 b + d (controller.hpp)")
+           "bearing: F(s) = product of c (sI - A)^-1 b + d; sensor node (-1: the "
+           "bearing's); free corners [(factor, nominal_hz), ...] (factor -1: the "
+           "derivative filter), parameters after the ki's (controller.hpp)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)
@@ -102,6 +108,17 @@ void bind_assembly(py::module_& m) {
           },
           "bearing"_a, "gains"_a, "s"_a,
           "kappa_b C_b(s) and its first two s-derivatives (controlled rotors)")
+      .def(
+          "controller_gain_term",
+          [](const Rotor& r, Index m, const VectorXd& gains, Complex s) {
+            r.check_gains(gains);
+            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
+            const Jet t = r.controller_gain_term(m, s, gains);
+            return py::make_tuple(t.value, t.d1);
+          },
+          "gain"_a, "gains"_a, "s"_a,
+          "d(kappa_b C_b)/d(gain m) at s and its s-derivative, b the gain's bearing "
+          "(controlled rotors; a free corner per Hz)")
       .def(
           "controller_realization",
           [](const Rotor& r, Index b, const VectorXd& gains) {

@@ -156,7 +156,15 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
   }
   m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
                       m_K.infinity_norm()};
-  for (const Controller& c : m_spec.controllers) m_filters.emplace_back(c);
+  const Index n_pid = 3 * n_bearings();
+  for (std::size_t b = 0; b < m_spec.controllers.size(); ++b) {
+    const Controller& c = m_spec.controllers[b];
+    const Index first = n_pid + static_cast<Index>(m_corners.size());
+    m_first_corner.push_back(first);
+    m_filters.emplace_back(c, first);
+    for (std::size_t i = 0; i < c.free.size(); ++i)
+      m_corners.push_back(Corner{static_cast<Index>(b), static_cast<Index>(i)});
+  }
   m_pencil_bandwidth = kBandwidth;
   for (Index b = 0; b < n_bearings(); ++b) {
     const Index gap = std::abs(sensor_dof(b) - bearing_dof(b));
@@ -175,6 +183,17 @@ void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
     throw InvalidArgument(msg.str());
   }
   require_finite("gains", gains.data(), gains.size());
+  const Index n_pid = 3 * n_bearings();
+  for (std::size_t i = 0; i < m_corners.size(); ++i) {
+    const Index m = n_pid + static_cast<Index>(i);
+    if (!(gains(m) > 0.0)) {
+      std::ostringstream msg;
+      msg << "gains[" << m << "] is a free corner of bearing "
+          << m_corners[i].bearing + 1 << "'s controller: it must be > 0 [Hz], got "
+          << gains(m);
+      throw InvalidArgument(msg.str());
+    }
+  }
 }
 
 VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const {
@@ -195,24 +214,39 @@ void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
   out.resize(static_cast<std::size_t>(nb));
   for (Index b = 0; b < nb; ++b) {
     const double kappa = m_spec.bearings[b].kappa;
-    const Jet c =
-        controller_basis(b, s).combine(gains(b), gains(nb + b), gains(2 * nb + b));
+    const Jet c = controller_basis(b, s, gains)
+                      .combine(gains(b), gains(nb + b), gains(2 * nb + b));
     out[b] = Jet{kappa * c.value, kappa * c.d1, kappa * c.d2};
   }
 }
 
-Jet Rotor::controller_gain_term(Index m, Complex s) const {
+Jet Rotor::controller_gain_term(Index m, Complex s,
+                                const Eigen::Ref<const VectorXd>& gains) const {
   gain_dof(m);  // range check
-  const Index nb = n_bearings(), b = m % nb;
-  const ControllerBasis basis = controller_basis(b, s);
-  const Jet& phi = m < nb ? basis.kp : (m < 2 * nb ? basis.kd : basis.ki);
+  const Index b = gain_bearing(m);
+  const ControllerBasis basis = controller_basis(b, s, gains, m >= 3 * n_bearings());
+  const Jet& phi = basis_term(basis, m);
   const double kappa = m_spec.bearings[b].kappa;
   return Jet{kappa * phi.value, kappa * phi.d1, kappa * phi.d2};
 }
 
-ControllerBasis Rotor::controller_basis(Index b, Complex s) const {
-  return ambopt::controller_basis(m_spec.controllers[b].derivative_filter,
-                                  m_filters[b].at(s), s);
+ControllerBasis Rotor::controller_basis(Index b, Complex s,
+                                        const Eigen::Ref<const VectorXd>& gains,
+                                        bool corners) const {
+  const Index nb = n_bearings();
+  const std::size_t i = static_cast<std::size_t>(b);
+  return ambopt::controller_basis(m_spec.controllers[i], m_filters[i], s, gains,
+                                  m_first_corner[i], gains(b), gains(nb + b),
+                                  gains(2 * nb + b), corners);
+}
+
+const Jet& Rotor::basis_term(const ControllerBasis& cb, Index m) const {
+  const Index nb = n_bearings();
+  if (m < nb) return cb.kp;
+  if (m < 2 * nb) return cb.kd;
+  if (m < 3 * nb) return cb.ki;
+  return cb.corners[static_cast<std::size_t>(
+      m_corners[static_cast<std::size_t>(m - 3 * nb)].local)];
 }
 
 Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {
@@ -228,7 +262,9 @@ Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {
 Realization Rotor::controller_realization(
     Index b, const Eigen::Ref<const VectorXd>& gains) const {
   const Index nb = n_bearings();
-  return realize(m_spec.controllers[b], gains(b), gains(nb + b), gains(2 * nb + b));
+  const std::size_t i = static_cast<std::size_t>(b);
+  return realize(at_corners(m_spec.controllers[i], gains, m_first_corner[i]), gains(b),
+                 gains(nb + b), gains(2 * nb + b));
 }
 
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
@@ -339,7 +375,7 @@ Index Rotor::gain_dof(Index m) const {
     msg << "gain index must be in [0, " << n_gains() - 1 << "], got " << m;
     throw InvalidArgument(msg.str());
   }
-  return bearing_dof(m % n_bearings());
+  return bearing_dof(gain_bearing(m));
 }
 
 double Rotor::gain_derivative(Index m) const {

@@ -9,6 +9,8 @@
 namespace ambopt {
 namespace {
 
+constexpr double kPi = 3.14159265358979323846;
+
 Jet times(const Jet& f, const Jet& g) {  // the product rule, twice
   return Jet{f.value * g.value, f.d1 * g.value + f.value * g.d1,
              f.d2 * g.value + 2.0 * f.d1 * g.d1 + f.value * g.d2};
@@ -38,6 +40,30 @@ void validate(const Controller& c, const char* where) {
         !std::isfinite(f.d)) {
       msg << "the realization must be finite";
       throw InvalidArgument(msg.str());
+    }
+  }
+  for (std::size_t k = 0; k < c.free.size(); ++k) {
+    const FreeCorner& f = c.free[k];
+    std::ostringstream msg;
+    msg << where << " free corner " << k << ": ";
+    if (f.factor < -1 || f.factor >= static_cast<Index>(c.factors.size())) {
+      msg << "factor must be -1 (the derivative filter) or in [0, " << c.factors.size()
+          << "), got " << f.factor;
+      throw InvalidArgument(msg.str());
+    }
+    if (!(f.nominal_hz > 0.0) || !std::isfinite(f.nominal_hz)) {
+      msg << "nominal_hz must be finite and > 0 [Hz], got " << f.nominal_hz;
+      throw InvalidArgument(msg.str());
+    }
+    if (f.factor == -1 && std::isinf(c.derivative_filter)) {
+      msg << "an ideal derivative has no corner to free";
+      throw InvalidArgument(msg.str());
+    }
+    for (std::size_t j = 0; j < k; ++j) {
+      if (c.free[j].factor == f.factor) {
+        msg << "factor " << f.factor << " is freed twice";
+        throw InvalidArgument(msg.str());
+      }
     }
   }
   if (!(c.derivative_filter > 0.0)) {  // also NaN; +inf is the ideal derivative
@@ -75,10 +101,17 @@ Jet ControllerBasis::combine(double kp_gain, double kd_gain, double ki_gain) con
   return kp_gain * kp + kd_gain * kd + ki_gain * ki;
 }
 
-FilterTransfer::FilterTransfer(const Controller& c) {
-  for (const Factor& f : c.factors) {
+FilterTransfer::FilterTransfer(const Controller& c, Index first_parameter) {
+  for (std::size_t k = 0; k < c.factors.size(); ++k) {
+    const Factor& f = c.factors[k];
     Piece p;
     p.factor = f;
+    for (std::size_t i = 0; i < c.free.size(); ++i) {
+      if (c.free[i].factor == static_cast<Index>(k)) {
+        p.parameter = first_parameter + static_cast<Index>(i);
+        p.nominal_hz = c.free[i].nominal_hz;
+      }
+    }
     const Index n = f.A.rows();
     if (n > 0) {
       const Eigen::EigenSolver<MatrixXd> es(f.A);
@@ -131,24 +164,107 @@ Jet FilterTransfer::evaluate(const Piece& p, Complex s) {
   return F;
 }
 
-Jet FilterTransfer::at(Complex s) const {
+Jet FilterTransfer::evaluate(const Piece& p, Complex s,
+                             const Eigen::Ref<const VectorXd>& params, double& sigma) {
+  sigma = p.parameter < 0 ? 1.0 : params(p.parameter) / p.nominal_hz;
+  if (sigma == 1.0) return evaluate(p, s);
+  // f(s) = f_0(s / sigma): f' = f_0' / sigma, f'' = f_0'' / sigma^2
+  const Jet f0 = evaluate(p, s / sigma);
+  return Jet{f0.value, f0.d1 / sigma, f0.d2 / (sigma * sigma)};
+}
+
+Jet FilterTransfer::at(Complex s, const Eigen::Ref<const VectorXd>& params) const {
   Jet F{Complex(1.0), 0.0, 0.0};
-  for (const Piece& p : m_pieces) F = times(F, evaluate(p, s));
+  double sigma;
+  for (const Piece& p : m_pieces) F = times(F, evaluate(p, s, params, sigma));
   return F;
 }
 
-ControllerBasis controller_basis(double derivative_filter, const Jet& F, Complex s) {
-  Jet derivative;  // s w / (s + w) = w - w^2 / (s + w), or s
-  const double w = derivative_filter;
-  if (std::isinf(w)) {
-    derivative = Jet{s, 1.0, 0.0};
-  } else {
-    const Complex q = 1.0 / (s + w);
-    derivative = Jet{w * s * q, w * w * q * q, -2.0 * w * w * q * q * q};
+Jet FilterTransfer::corner_derivative(Complex s,
+                                      const Eigen::Ref<const VectorXd>& params,
+                                      Index factor) const {
+  Jet F{Complex(1.0), 0.0, 0.0};
+  double sigma;
+  for (std::size_t k = 0; k < m_pieces.size(); ++k) {
+    const Piece& p = m_pieces[k];
+    const Jet f = evaluate(p, s, params, sigma);
+    if (static_cast<Index>(k) != factor) {
+      F = times(F, f);
+      continue;
+    }
+    // df/df_c = (df/dsigma) / nominal_hz: -(s / sigma) f', -(f' + s f'') / sigma
+    const double scale = 1.0 / (sigma * p.nominal_hz);
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    F = times(F, Jet{-scale * s * f.d1, -scale * (f.d1 + s * f.d2), Complex(nan, nan)});
   }
+  return F;
+}
+
+namespace {
+
+// The derivative part s w / (s + w) = w - w^2 / (s + w), or s (ideal).
+Jet derivative_part(double w, Complex s) {
+  if (std::isinf(w)) return Jet{s, 1.0, 0.0};
+  const Complex q = 1.0 / (s + w);
+  return Jet{w * s * q, w * w * q * q, -2.0 * w * w * q * q * q};
+}
+
+// d/dw of s w / (s + w) = s^2 / (s + w)^2, with its s-derivative 2 s w / (s + w)^3.
+Jet derivative_part_corner(double w, Complex s) {
+  const Complex q = 1.0 / (s + w);
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  return Jet{s * s * q * q, 2.0 * s * w * q * q * q, Complex(nan, nan)};
+}
+
+}  // namespace
+
+double derivative_filter_at(const Controller& c,
+                            const Eigen::Ref<const VectorXd>& params,
+                            Index first_parameter) {
+  for (std::size_t i = 0; i < c.free.size(); ++i) {
+    if (c.free[i].factor == -1)
+      return 2.0 * kPi * params(first_parameter + static_cast<Index>(i));
+  }
+  return c.derivative_filter;
+}
+
+ControllerBasis controller_basis(const Controller& c, const FilterTransfer& F,
+                                 Complex s, const Eigen::Ref<const VectorXd>& params,
+                                 Index first_parameter, double kp, double kd, double ki,
+                                 bool with_corners) {
+  const Jet f = F.at(s, params);
+  const double w = derivative_filter_at(c, params, first_parameter);
+  const Jet derivative = derivative_part(w, s);
   const Complex r = 1.0 / s;
   const Jet integral{r, -r * r, 2.0 * r * r * r};
-  return ControllerBasis{F, times(F, derivative), times(F, integral)};
+  ControllerBasis out{f, times(f, derivative), times(f, integral), {}};
+  if (!with_corners || c.free.empty()) return out;
+  // the PID part kp + ki / s + kd s w / (s + w)
+  const Jet pid = Jet{Complex(kp), 0.0, 0.0} + ki * integral + kd * derivative;
+  for (const FreeCorner& fc : c.free) {
+    if (fc.factor == -1) {
+      out.corners.push_back((2.0 * kPi * kd) * times(f, derivative_part_corner(w, s)));
+    } else {
+      out.corners.push_back(times(F.corner_derivative(s, params, fc.factor), pid));
+    }
+  }
+  return out;
+}
+
+Controller at_corners(const Controller& c, const Eigen::Ref<const VectorXd>& params,
+                      Index first_parameter) {
+  Controller out = c;
+  out.derivative_filter = derivative_filter_at(c, params, first_parameter);
+  for (std::size_t i = 0; i < c.free.size(); ++i) {
+    const FreeCorner& fc = c.free[i];
+    if (fc.factor < 0) continue;
+    const double sigma =
+        params(first_parameter + static_cast<Index>(i)) / fc.nominal_hz;
+    Factor& f = out.factors[static_cast<std::size_t>(fc.factor)];
+    f.A *= sigma;
+    f.b *= sigma;
+  }
+  return out;
 }
 
 Realization realize(const Controller& c, double kp, double kd, double ki) {

@@ -253,14 +253,14 @@ class AxisResponse {
       const double size = std::abs(p.S(b));
       if (!(size > 0.0)) continue;  // |S| has no derivative at 0 (not a peak)
       for (Index m = 0; m < ng; ++m) {
-        const Index q = m % nb;  // the bearing of gain m
+        const Index q = m_rotor.gain_bearing(m);
         // dP/dk_m(s) = t(s) e_q e_q^T: eq. 2-22 (kappa, or s kappa for kd), or
         // kappa phi_m(s) for a controlled rotor, so that
         // dH_bb(s)/dk = -t(s) H(b, q) H(q, b) and dc_b/dk_m = t(j w) if q = b.
         Complex tp, tm;
         if (m_rotor.controlled()) {
-          tp = m_rotor.controller_gain_term(m, s).value;
-          tm = m_rotor.controller_gain_term(m, -s).value;
+          tp = m_rotor.controller_gain_term(m, s, m_gains).value;
+          tm = m_rotor.controller_gain_term(m, -s, m_gains).value;
         } else {
           const double kappa = m_rotor.spec().bearings[q].kappa;
           const bool kd = m >= nb;

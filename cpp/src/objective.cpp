@@ -100,7 +100,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
     transfer.reserve(static_cast<std::size_t>(nb * r));
     for (Index k = 0; k < r; ++k) {
       for (Index b = 0; b < nb; ++b) {
-        basis.push_back(rotor.controller_basis(b, lam(k)));
+        basis.push_back(rotor.controller_basis(b, lam(k), modes.gains, true));
         transfer.push_back(basis.back().combine(modes.gains(b), modes.gains(nb + b),
                                                 modes.gains(2 * nb + b)));
       }
@@ -161,21 +161,17 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
     if (!two_sided) dCs = dBw = dC;
     dY.topRows(nb) = dC;
     dY.middleRows(nb, nb) = dC * lam.asDiagonal() + C * dlam.asDiagonal();
-    const Index b = m % nb;
+    const Index b = rotor.gain_bearing(m);
     MatrixXcd dQ;
     if (ctl) {
       // dU(b', k) = c_b' (C_b'' dlambda_k p + [b' = b] phi_m(lambda_k) p + C_b' dp),
       // with W constant.
-      const Index kind = m / nb;  // kp, kd, ki
       for (Index k = 0; k < r; ++k) {
         for (Index bb = 0; bb < nb; ++bb) {
           const ControllerBasis& cb = basis[static_cast<std::size_t>(bb + nb * k)];
           const Jet& t = transfer[static_cast<std::size_t>(bb + nb * k)];
           Complex v = t.d1 * dlam(k) * Cs(bb, k) + t.value * dCs(bb, k);
-          if (bb == b) {
-            const Jet& phi = kind == 0 ? cb.kp : (kind == 1 ? cb.kd : cb.ki);
-            v += phi.value * Cs(bb, k);
-          }
+          if (bb == b) v += rotor.basis_term(cb, m).value * Cs(bb, k);
           dY(2 * nb + bb, k) = c(bb) * v;
         }
       }

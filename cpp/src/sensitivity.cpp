@@ -30,23 +30,24 @@ VectorXcd gyroscopic_product(const Rotor& rotor, const Eigen::Ref<const VectorXc
 // Right-hand sides of eq. 2-23 for all parameters (gains, then optionally Omega):
 // -[(lambda D_,m + K_,m) u; 0.5 u^T D_,m u], with the last row times `last_row`
 // (2 for the Newton Jacobian, whose bottom row is doubled).
-MatrixXcd sensitivity_rhs(const Rotor& rotor, Complex lambda,
-                          const Eigen::Ref<const VectorXcd>& u, bool with_speed,
-                          double last_row) {
+MatrixXcd sensitivity_rhs(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
+                          Complex lambda, const Eigen::Ref<const VectorXcd>& u,
+                          bool with_speed, double last_row) {
   const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
   const Index p = ng + (with_speed ? 1 : 0);
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
   std::vector<ControllerBasis> basis;  // one per bearing (controlled rotors)
   if (rotor.controlled()) {
-    for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lambda));
+    for (Index b = 0; b < nb; ++b)
+      basis.push_back(rotor.controller_basis(b, lambda, gains, true));
   }
   for (Index m = 0; m < ng; ++m) {
     const Index dof = rotor.gain_dof(m);
     if (rotor.controlled()) {
       // T_,m = kappa phi_m(lambda) e e^T, T'_,m = kappa phi_m'(lambda) e e^T
-      const ControllerBasis& cb = basis[static_cast<std::size_t>(m % nb)];
-      const Jet& phi = m < nb ? cb.kp : (m < 2 * nb ? cb.kd : cb.ki);
-      const double kappa = rotor.spec().bearings[m % nb].kappa;
+      const Index q = rotor.gain_bearing(m);
+      const Jet& phi = rotor.basis_term(basis[static_cast<std::size_t>(q)], m);
+      const double kappa = rotor.spec().bearings[q].kappa;
       rhs(dof, m) = -kappa * phi.value * u(dof);
       rhs(n, m) = -0.5 * last_row * kappa * phi.d1 * u(dof) * u(dof);
       continue;
@@ -87,18 +88,20 @@ struct PairState {
 //   [T, T'u; w^T T', w^T T'' u / 2] [du; dl] = -[T_,m u; w^T T'_,m u / 2],
 //   [T^T, T'^T w; u^T T'^T, w^T T'' u / 2] [dw; dl] = -[T_,m^T w; w^T T'_,m u / 2]
 // (both give the same dl = -w^T T_,m u). `left`: the second one.
-MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor, Complex lambda,
-                                    const VectorXcd& u, const VectorXcd& w,
-                                    bool with_speed, bool left) {
+MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor,
+                                    const Eigen::Ref<const VectorXd>& gains,
+                                    Complex lambda, const VectorXcd& u,
+                                    const VectorXcd& w, bool with_speed, bool left) {
   const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
   const Index p = ng + (with_speed ? 1 : 0);
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
   std::vector<ControllerBasis> basis;
-  for (Index b = 0; b < nb; ++b) basis.push_back(rotor.controller_basis(b, lambda));
+  for (Index b = 0; b < nb; ++b)
+    basis.push_back(rotor.controller_basis(b, lambda, gains, true));
   for (Index m = 0; m < ng; ++m) {
-    const Index q = m % nb, a = rotor.bearing_dof(q), s = rotor.sensor_dof(q);
-    const ControllerBasis& cb = basis[static_cast<std::size_t>(q)];
-    const Jet& phi = m < nb ? cb.kp : (m < 2 * nb ? cb.kd : cb.ki);
+    const Index q = rotor.gain_bearing(m), a = rotor.bearing_dof(q),
+                s = rotor.sensor_dof(q);
+    const Jet& phi = rotor.basis_term(basis[static_cast<std::size_t>(q)], m);
     const double kappa = rotor.spec().bearings[q].kappa;
     if (left) {
       rhs(s, m) = -kappa * phi.value * w(a);
@@ -132,9 +135,9 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
   derivative_products(rotor, omega, gains, st.lambda, st.w, Tw, half, true);
   const Complex d = half_second_product(rotor, gains, st.lambda, st.w, st.u);
   MatrixXcd R =
-      sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, false);
+      sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, st.w, with_speed, false);
   MatrixXcd L =
-      sensitivity_rhs_two_sided(rotor, st.lambda, st.u, st.w, with_speed, true);
+      sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, st.w, with_speed, true);
   try {
     // (refined past the usual normwise 1e-11: the right-hand sides are small
     // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
@@ -165,7 +168,7 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                               kTrackTolVector);
   iterations += np.status.iterations;
   if (!np.status.converged) return false;
-  MatrixXcd rhs = sensitivity_rhs(rotor, np.lambda_j, np.u_j, with_speed, 2.0);
+  MatrixXcd rhs = sensitivity_rhs(rotor, gains, np.lambda_j, np.u_j, with_speed, 2.0);
   try {
     np.jacobian->solve(rhs);
   } catch (const NumericalError&) {
@@ -367,7 +370,7 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   VectorXcd w;  // (2 lambda M + D) u
   Complex uMu;
   derivative_products(rotor, omega, gains, lambda, u, w, uMu);
-  MatrixXcd rhs = sensitivity_rhs(rotor, lambda, u, with_speed, 1.0);
+  MatrixXcd rhs = sensitivity_rhs(rotor, gains, lambda, u, with_speed, 1.0);
   solve_bordered(pencil(rotor, omega, gains, lambda), w, w, uMu, rhs);
   EigenpairSensitivity out;
   out.du = rhs.topRows(n);

@@ -151,11 +151,20 @@ def check_bearing(bearing: Any, n_bearings: int) -> int:
 GAIN_KINDS = ("kp", "kd", "ki")
 
 
-def gain_labels(n_bearings: int, n_gains: int | None = None) -> list[str]:
-    """kp1 .. kp_nb, kd1 .. kd_nb (then ki1 .. ki_nb for 3 per bearing)."""
+def gain_labels(
+    n_bearings: int, n_gains: int | None = None, corners: Sequence[str] = ()
+) -> list[str]:
+    """kp1 .. kp_nb, kd1 .. kd_nb (then ki1 .. ki_nb for 3 per bearing), then the
+    free corners' names (``corners``, counted in ``n_gains``)."""
     nb = n_bearings
-    kinds = GAIN_KINDS[: (2 * nb if n_gains is None else n_gains) // max(nb, 1)]
-    return [f"{k}{b + 1}" for k in kinds for b in range(nb)]
+    n = (2 * nb if n_gains is None else n_gains) - len(corners)
+    kinds = GAIN_KINDS[: n // max(nb, 1)]
+    return [f"{k}{b + 1}" for k in kinds for b in range(nb)] + list(corners)
+
+
+def gain_kind(name: str) -> str:
+    """The kind of a gain name: "kp" of "kp1", "amplifier_hz" of "amplifier_hz2"."""
+    return name.rstrip("0123456789")
 
 
 def gain_parts(
@@ -163,24 +172,30 @@ def gain_parts(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(kp, kd, ki) of a gain vector; ki is None for 2 gains per bearing."""
     nb = n_bearings
-    ki = g[2 * nb : 3 * nb] if g.size == 3 * nb and nb else None
+    ki = g[2 * nb : 3 * nb] if g.size >= 3 * nb and nb else None
     return g[:nb], g[nb : 2 * nb], ki
 
 
 def gain_dict(
-    g: np.ndarray | Sequence[float], n_bearings: int
-) -> dict[str, list[float]]:
-    """A gain vector as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``), for output."""
+    g: np.ndarray | Sequence[float], n_bearings: int, corners: Sequence[str] = ()
+) -> dict[str, Any]:
+    """A gain vector as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``, and
+    ``"corners": {name: Hz}`` for the free corners named by ``corners``), for
+    output."""
     g = np.asarray(g, dtype=float)
     nb = n_bearings
-    kinds = GAIN_KINDS[: g.size // max(nb, 1)]
-    return {
+    kinds = GAIN_KINDS[: (g.size - len(corners)) // max(nb, 1)]
+    out: dict[str, Any] = {
         k: [float(x) for x in g[i * nb : (i + 1) * nb]] for i, k in enumerate(kinds)
     }
+    if corners:
+        tail = g[g.size - len(corners) :]
+        out["corners"] = {name: float(x) for name, x in zip(corners, tail)}
+    return out
 
 
 def check_gain_vector(
-    x: Any, n_bearings: int, n_gains: int | None = None
+    x: Any, n_bearings: int, n_gains: int | None = None, corners: Sequence[str] = ()
 ) -> np.ndarray:
     """A gain vector [kp1 .. kp_nb, kd1 .. kd_nb (, ki1 .. ki_nb)] as a flat float
     array of ``n_gains`` entries (default 2 per bearing)."""
@@ -193,7 +208,7 @@ def check_gain_vector(
         and np.isfinite(x).all()
     ):
         return x.copy()  # the common case, fast (a descent's own trial points)
-    names = gain_labels(nb, n)
+    names = gain_labels(nb, n, corners)
     span = f"[{names[0]} .. {names[-1]}]" if names else "[]"
     try:
         g = np.array(x, dtype=float)

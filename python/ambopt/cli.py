@@ -21,12 +21,15 @@
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
                           [--z0 Z] [--max-iter N] [--params kp,kd,ki] [--json]
-                          [--plot DIR]
+                          [--corner NAME=HZ ..] [--plot DIR]
     ambopt cost MODEL --speed RPM [--kp ..] [--kd ..] [--ki ..] [--modes N|all]
-                      [--weights FILE] [--json]
+                      [--weights FILE] [--corner NAME=HZ ..] [--json]
 
 Every command that takes --kp and --kd also takes --ki (integral gains [1/s]) for
-a model with bearing controllers.
+a model with bearing controllers. A controller's freed corners (its ``free`` list)
+are gains too, named e.g. amplifier_hz1: ``--params kp,kd,amplifier_hz`` frees them
+in optimize and sweep, ``--corner amplifier_hz1=1800`` sets one for cost and
+optimize (default: the model's).
 
 MODEL is a built-in model name (``flywheel``) or a .toml/.json model file. Gains
 default to the model's nominal gains. Bad input ends with a one-line message on
@@ -45,7 +48,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from ambopt.checks import check_count, gain_dict, gain_parts
+from ambopt.checks import check_count, gain_dict, gain_kind, gain_parts
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.margins import check_limits
 from ambopt.model import builtin_models, load_model
@@ -139,6 +142,13 @@ def _parser() -> argparse.ArgumentParser:
             "(default: the model's, or 0)",
         )
         sp.add_argument("--json", action="store_true", help="print JSON")
+
+    def corner_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--corner", action="append", default=None, metavar="NAME=HZ",
+            help="a free controller corner's value [Hz], e.g. amplifier_hz1=1800 "
+            "(repeatable; default: the model's)",
+        )  # fmt: skip
 
     def method_arg(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
@@ -253,12 +263,14 @@ def _parser() -> argparse.ArgumentParser:
     ct.add_argument("--weights", metavar="FILE", help=".toml/.json with S1, S2, T")
     ct.add_argument("--control", choices=CONTROL_CONVENTIONS, default="kappa")
     ct.add_argument("--z0", choices=Z0_CONVENTIONS, default="impulse")
+    corner_arg(ct)
 
     o = sub.add_parser("optimize", help="optimize the PD gains at one speed (Sec. 3-4)")
     o.set_defaults(handler=_optimize)
     common(o)
     o.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
     method_arg(o)
+    corner_arg(o)
     o.add_argument(
         "--modes", type=int, default=10, help="retained modes (default 10: 1B..5F)"
     )
@@ -432,10 +444,31 @@ def _reduce(args: argparse.Namespace) -> None:
         print(f"wrote {args.plot}")
 
 
+def _corners(args: argparse.Namespace) -> dict[str, float] | None:
+    """--corner NAME=HZ options as a mapping (None if none given)."""
+    if not args.corner:
+        return None
+    out = {}
+    for item in args.corner:
+        name, sep, value = item.partition("=")
+        try:
+            hz = float(value)
+        except ValueError:
+            hz = math.nan
+        if not sep or not name or not math.isfinite(hz):
+            raise ValueError(
+                f"--corner must be NAME=HZ with a number HZ, e.g. amplifier_hz1=1800, "
+                f"got '{item}'"
+            )
+        out[name.strip()] = hz
+    return out
+
+
 def _cost(args: argparse.Namespace) -> None:
     system = _system(args)
     weights = Weights.load(args.weights) if args.weights else None
-    g = system.gains(args.kp, args.kd, args.ki)
+    corners = _corners(args)
+    g = system.gains(args.kp, args.kd, args.ki, corners)
     if args.modes == "all":
         n_modes = int(system._core.n_modes(g))
     else:
@@ -447,15 +480,16 @@ def _cost(args: argparse.Namespace) -> None:
             ) from None
     kp, kd, ki = gain_parts(g, system.n_bearings)
     index = PerformanceIndex(
-        system, args.speed, weights, n_modes, args.control, args.z0, kp, kd, ki=ki
-    )
+        system, args.speed, weights, n_modes, args.control, args.z0, kp, kd, ki=ki,
+        corners=corners,
+    )  # fmt: skip
     ev = index.evaluate(g)
     if not ev.stable:
         raise UnstableSystemError(f"J does not exist: {ev.reason}")
     assert ev.gradient is not None
     out = {
         "speed_rpm": float(args.speed),
-        **gain_dict(g, system.n_bearings),
+        **gain_dict(g, system.n_bearings, system.corner_names),
         "n_modes": n_modes,
         "J": float(ev.J),
         "gradient": {n: float(x) for n, x in zip(system.gain_names, ev.gradient)},
@@ -466,7 +500,8 @@ def _cost(args: argparse.Namespace) -> None:
         return
     print(f"J = {ev.J:.10g} at {args.speed:g} rpm ({n_modes} retained modes)")
     for name, x in out["gradient"].items():
-        print(f"  dJ/d{name:<4} = {x: .10g}")
+        unit = " [1/Hz]" if gain_kind(name).endswith("_hz") else ""
+        print(f"  dJ/d{name:<4} = {x: .10g}{unit}")
 
 
 def _optimize(args: argparse.Namespace) -> None:
@@ -480,6 +515,7 @@ def _optimize(args: argparse.Namespace) -> None:
         args.kp,
         args.kd,
         ki=args.ki,
+        corners=_corners(args),
         params=args.params,
         method=args.method,
         weights=weights,

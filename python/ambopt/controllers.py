@@ -30,6 +30,14 @@ each in controllable companion form), and handed to the compiled core with the
 derivative filter's corner; the core adds the integrator and the derivative filter
 and evaluates C(s) and its derivatives (``cpp/include/ambopt/controller.hpp``).
 
+Corners can be freed (``free``, e.g. ``["amplifier_hz", "lowpass1_hz"]``): each one
+freed becomes an entry of the gain vector, after the ki's (bearing by bearing, in
+the order derivative filter, amplifier, low-pass 1, 2, .., notch 1, 2, ..), named
+after it and its bearing (``amplifier_hz1`` is bearing 1's amplifier corner) and
+valued in Hz; J, its gradient and the optimizer then cover it. A freed factor is
+frequency-scaled, f(s) = f_0(s f_0 / f): a notch keeps its relative width
+``width_hz / hz`` and its depth, a second-order low-pass its damping.
+
 The sensor measures the displacement of the bearing's node, or of ``sensor_node``
 (a sensor beside the actuator). Then T(lambda) has kappa C(lambda) at (actuator,
 sensor) and is no longer symmetric: modes have left eigenvectors w (T^T w = 0,
@@ -42,7 +50,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -159,6 +167,10 @@ class Controller:
         ``{"num": [...], "den": [...]}``, descending powers of s, proper.
     state_space : mapping, optional
         ``{"a": [[...]], "b": [...], "c": [...], "d": float}``.
+    free : sequence of str
+        Corners that are parameters (see the module docstring):
+        ``"derivative_filter_hz"``, ``"amplifier_hz"``, ``"lowpass<i>_hz"``,
+        ``"notch<i>_hz"`` (i from 1, in the order of ``lowpass`` / ``notch``).
     """
 
     derivative_filter_hz: float | None = None
@@ -170,8 +182,14 @@ class Controller:
     notch: tuple[Notch, ...] = field(default_factory=tuple)
     transfer: Mapping[str, Any] | None = None
     state_space: Mapping[str, Any] | None = None
+    free: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
+        if isinstance(self.free, (str, bytes)) or not isinstance(self.free, Sequence):
+            raise ModelError(
+                f"controller.free must be a list of corner names, got {self.free!r}"
+            )
+        object.__setattr__(self, "free", tuple(self.free))
         for key in ("lowpass", "notch"):
             value = getattr(self, key)
             if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
@@ -206,6 +224,7 @@ class Controller:
             "notch",
             "transfer",
             "state_space",
+            "free",
         }
         _check_keys(where, data, set(), allowed)
         kwargs = dict(data)
@@ -253,7 +272,60 @@ class Controller:
             out["transfer"] = dict(self.transfer)
         if self.state_space is not None:
             out["state_space"] = dict(self.state_space)
+        if self.free:
+            out["free"] = list(self.free)
         return out
+
+    # --- free corners ---
+
+    def corners(self) -> dict[str, tuple[int, float]]:
+        """Every corner that can be freed: name -> (factor index, corner [Hz]), the
+        factor index -1 for the derivative filter (the order of the gain vector)."""
+        out: dict[str, tuple[int, float]] = {}
+        if self.derivative_filter_hz is not None:
+            out["derivative_filter_hz"] = (-1, float(self.derivative_filter_hz))
+        k = 0
+        if self.amplifier_hz is not None:
+            out["amplifier_hz"] = (k, float(self.amplifier_hz))
+            k += 1
+        for i, f in enumerate(self.lowpass):
+            out[f"lowpass{i + 1}_hz"] = (k, float(f.hz))
+            k += 1
+        for i, n in enumerate(self.notch):
+            out[f"notch{i + 1}_hz"] = (k, float(n.hz))
+            k += 1
+        return out
+
+    def free_corners(self) -> list[tuple[str, int, float]]:
+        """The freed corners as (name, factor index, corner [Hz]), in gain-vector
+        order."""
+        return [(name, k, hz) for name, (k, hz) in self.corners().items()
+                if name in self.free]  # fmt: skip
+
+    def with_corners(self, values: Mapping[str, float]) -> Controller:
+        """This controller with corners set to ``values`` (name -> Hz, names as in
+        :meth:`corners`); a notch keeps its relative width."""
+        known = self.corners()
+        for name in values:
+            if name not in known:
+                raise ValueError(
+                    f"corner {name!r} is not in this controller; it has "
+                    f"{', '.join(known) or 'none'}"
+                )
+        kw: dict[str, Any] = {}
+        for key in ("derivative_filter_hz", "amplifier_hz"):
+            if key in values:
+                kw[key] = float(values[key])
+        kw["lowpass"] = tuple(
+            replace(f, hz=float(values.get(f"lowpass{i + 1}_hz", f.hz)))
+            for i, f in enumerate(self.lowpass)
+        )
+        notches = []
+        for i, n in enumerate(self.notch):
+            hz = float(values.get(f"notch{i + 1}_hz", n.hz))
+            notches.append(replace(n, hz=hz, width_hz=n.width_hz * hz / n.hz))
+        kw["notch"] = tuple(notches)
+        return replace(self, **kw)
 
     # --- checks and realization ---
 
@@ -282,6 +354,15 @@ class Controller:
             self._transfer_polynomials(where)
         if self.state_space is not None:
             self._state_space(where)
+        known = self.corners()
+        for i, name in enumerate(self.free):
+            if name not in known:
+                raise ModelError(
+                    f"{where}.free[{i}] = {name!r} is not a corner of this controller; "
+                    f"allowed: {', '.join(known) or 'none (it has no corner)'}"
+                )
+            if name in self.free[:i]:
+                raise ModelError(f"{where}.free[{i}] = {name!r} is listed twice")
         with np.errstate(all="ignore"):
             factors = self._factors(where)
         for A, b, c, d in factors:
@@ -291,10 +372,11 @@ class Controller:
                     f"{where}: the filters' realization is not finite (a transfer or "
                     "filter coefficient too large or too small for double precision)"
                 )
-        n = sum(a.shape[0] for a, _, _, _ in factors)
-        if n > MAX_FILTER_ORDER:
+        states = sum(a.shape[0] for a, _, _, _ in factors)
+        if states > MAX_FILTER_ORDER:
             raise ModelError(
-                f"{where}: the filters have {n} states; at most {MAX_FILTER_ORDER}"
+                f"{where}: the filters have {states} states; at most "
+                f"{MAX_FILTER_ORDER}"
             )
 
     def _transfer_polynomials(self, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -454,8 +536,9 @@ def _companion(
 
 
 def controllers_tuple(items: Sequence[Controller | None]) -> list[Any]:
-    """The core's controllers argument: every bearing's (w_d [rad/s], factors of F)
-    (an absent controller is the ideal PID)."""
+    """The core's controllers argument: every bearing's (w_d [rad/s], factors of F,
+    sensor node, free corners as (factor, Hz)) (an absent controller is the ideal
+    PID)."""
     out = []
     for c in items:
         c = c or Controller()
@@ -465,5 +548,6 @@ def controllers_tuple(items: Sequence[Controller | None]) -> list[Any]:
             else 2.0 * math.pi * c.derivative_filter_hz
         )
         sensor = -1 if c.sensor_node is None else int(c.sensor_node)
-        out.append((w_d, c._factors(), sensor))
+        free = [(k, hz) for _, k, hz in c.free_corners()]
+        out.append((w_d, c._factors(), sensor, free))
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -240,12 +241,14 @@ def rotor_modes(
     vectors: bool = True,
     *,
     ki: Gains | None = None,
+    corners: Mapping[str, float] | None = None,
 ) -> Modes:
     """The modes of ``system`` at a speed [rpm] and gains, in label order (see
     :meth:`RotorSystem.modes`); without ``vectors`` only the eigenvalues, of all
-    modes."""
+    modes. ``corners``: free controller corners [Hz] by name (default: the
+    model's)."""
     speed = check_speed(speed_rpm)
-    g = system.gains(kp, kd, ki)
+    g = system.gains(kp, kd, ki, corners)
     count = -1 if n_modes is None else check_count("n_modes", n_modes, 2 * system.n_dof)
     s = _core.rotor_modes(system._core, speed * RPM, g, vectors, count)
     # copies: the caller may change them (the core's arrays are read-only views)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -408,6 +408,39 @@ class RotorModel:
         return any(b.controller is not None for b in self.bearings) or bool(
             self.gains is not None and "ki" in self.gains
         )
+
+    def free_corners(self) -> list[tuple[str, float]]:
+        """The controllers' freed corners as (gain name, corner [Hz]) in gain-vector
+        order (after the ki's): ``amplifier_hz1`` is bearing 1's amplifier corner
+        (:class:`~ambopt.controllers.Controller`'s ``free``)."""
+        return [
+            (f"{name}{b + 1}", hz)
+            for b, bearing in enumerate(self.bearings)
+            if bearing.controller is not None
+            for name, _, hz in bearing.controller.free_corners()
+        ]
+
+    def with_corners(self, corners: Mapping[str, float]) -> RotorModel:
+        """This model with controller corners set (gain names as in
+        :meth:`free_corners`, values in Hz), e.g. an optimization's tuned corners
+        (``OptimizationResult.corners``)."""
+        per_bearing: dict[int, dict[str, float]] = {}
+        known = {name for name, _ in self.free_corners()}
+        for key, value in corners.items():
+            if key not in known:
+                raise ValueError(
+                    f"corners: {key!r} is not a free corner of this model; its free "
+                    f"corners are: {', '.join(sorted(known)) or 'none'}"
+                )
+            stem = key.rstrip("0123456789")
+            per_bearing.setdefault(int(key[len(stem) :]) - 1, {})[stem] = float(value)
+        bearings = [
+            replace(b, controller=b.controller.with_corners(per_bearing[i]))
+            if i in per_bearing and b.controller is not None
+            else b
+            for i, b in enumerate(self.bearings)
+        ]
+        return replace(self, bearings=tuple(bearings))
 
     @property
     def n_elements(self) -> int:

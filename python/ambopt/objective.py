@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +40,6 @@ from ambopt.checks import (
     check_count,
     check_gain_vector,
     check_speed,
-    gain_parts,
 )
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.modal import Modes, label, mode_labels, rotor_modes, take_nearest
@@ -141,6 +140,11 @@ class PerformanceIndex:
     kp, kd : sequences, optional
         Gains at which the retained modes are first computed (default: the
         model's nominal gains).
+    ki : sequence, optional
+        Integral gains [1/s] of a controlled model (default: nominal, or 0).
+    corners : mapping, optional
+        Free controller corners [Hz] by name (default: the model's); with them the
+        gain vector ends in the corners and the gradient covers them (dJ/dHz).
     start_modes : _core.TrackedModes, optional
         The retained modes at this speed and the start gains, e.g. continued from
         a neighbouring speed (:func:`ambopt.sweep.sweep`); skips the start's
@@ -159,6 +163,7 @@ class PerformanceIndex:
         kd: Gains | None = None,
         *,
         ki: Gains | None = None,
+        corners: Mapping[str, float] | None = None,
         start_modes: Any = None,
     ) -> None:
         self.system = system
@@ -166,7 +171,7 @@ class PerformanceIndex:
         self.weights = check_weights(weights, system.n_bearings)
         self.control = check_choice("control", control, CONTROL_CONVENTIONS)
         self.z0 = check_choice("z0", z0, Z0_CONVENTIONS)
-        start = system.gains(kp, kd, ki)
+        start = system.gains(kp, kd, ki, corners)
         # (a controlled model has more modes than 2 n_dof: its controllers')
         self.n_modes = check_count("n_modes", n_modes, int(system._core.n_modes(start)))
         self.n_evaluations = 0  # distinct gain vectors evaluated
@@ -214,7 +219,10 @@ class PerformanceIndex:
 
     def check_gains(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """The gain vector as a float array of the right length, checked."""
-        return check_gain_vector(x, self.system.n_bearings, self.system.n_gains)
+        system = self.system
+        return check_gain_vector(
+            x, system.n_bearings, system.n_gains, system.corner_names
+        )
 
     def evaluate(self, x: Sequence[float] | np.ndarray) -> Evaluation:
         """J, its gradient and the retained modes at gains ``x``."""
@@ -343,10 +351,12 @@ class PerformanceIndex:
         ok = np.asarray(tracked.ok)
         if ok.all():
             return tracked
-        nb = self.system.n_bearings
         count = min(2 * self.n_modes, 2 * self.system.n_dof)
-        kp, kd, ki = gain_parts(g, nb)
-        full = rotor_modes(self.system, self.speed_rpm, kp, kd, count, ki=ki)
+        split = self.system.split(g)
+        full = rotor_modes(
+            self.system, self.speed_rpm, split.pop("kp"), split.pop("kd"), count,
+            **split,
+        )  # fmt: skip
         self.n_full_solves += 1
         assert full.vectors is not None
         delta = g - np.asarray(anchor.gains)

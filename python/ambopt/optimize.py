@@ -30,7 +30,7 @@ single optimization by construction.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -45,6 +45,7 @@ from ambopt.checks import (
     check_positive,
     check_speeds,
     gain_dict,
+    gain_kind,
     gain_parts,
 )
 from ambopt.descent import ArmijoStep, LbfgsbStep, PaperStep, SlsqpStep, Stepper
@@ -78,7 +79,8 @@ class OptimizationResult:
     method : str
     speed_rpm : float
     gains : ndarray
-        Final gains [kp_1 .. kp_nb, kd_1 .. kd_nb] (kd in s).
+        Final gains [kp_1 .. kp_nb, kd_1 .. kd_nb] (kd in s), then ki_1 .. ki_nb
+        [1/s] and the free corners [Hz] of a controlled model.
     J, J_start : float
         Performance index at the final and at the start gains (the run's first
         start, also after restarts).
@@ -137,6 +139,7 @@ class OptimizationResult:
     max_sensitivity: float | None = None
     active: list[dict[str, Any]] = field(default_factory=list)
     n_bearings: int = -1  # -1: two gains per bearing
+    corner_names: tuple[str, ...] = ()  # the free corners at the end of gains
 
     @property
     def _nb(self) -> int:
@@ -155,13 +158,20 @@ class OptimizationResult:
         """The integral gains [1/s] of a controlled model (else None)."""
         return gain_parts(self.gains, self._nb)[2]
 
+    @property
+    def corners(self) -> dict[str, float]:
+        """The free corners [Hz] at the final gains, by name (empty without): give
+        them to :meth:`RotorModel.with_corners` for the tuned model."""
+        tail = self.gains[len(self.gains) - len(self.corner_names) :]
+        return dict(zip(self.corner_names, map(float, tail)))
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: "kp", "kd", "J", "iterations", "evaluations", "converged",
         "reason", "history" and the other attributes."""
         return {
             "method": self.method,
             "speed_rpm": self.speed_rpm,
-            **gain_dict(self.gains, self._nb),
+            **gain_dict(self.gains, self._nb, self.corner_names),
             "J": float(self.J),
             "J_start": float(self.J_start),
             "gradient": [float(x) for x in self.gradient],
@@ -202,6 +212,8 @@ class OptimizationResult:
             if self.ki is not None:
                 line += f", ki {start['ki'][i]:.4g} -> {self.ki[i]:.4g} 1/s"
             lines.append(line)
+        for name, hz in self.corners.items():
+            lines.append(f"  {name}: {start['corners'][name]:.5g} -> {hz:.5g} Hz")
         full = (
             "no growing mode (energy certificate)"
             if self.max_real_full is None
@@ -261,10 +273,23 @@ class Settings(NamedTuple):
                     f"max_sensitivity must be > 1 (a peak |S| is at least 1), got "
                     f"{limit:g}"
                 )
+        params = _check_params(system, s.params)
+        corners = [
+            n for n in system.corner_names
+            if params is not None and (n in params or gain_kind(n) in params)
+        ]  # fmt: skip
         method = s.method
         if method is None:
-            method = "paper" if limit is None else "constrained"
+            method = "constrained" if limit is not None else (
+                "lbfgsb" if corners else "paper"
+            )  # fmt: skip
         check_choice("method", method, METHODS)
+        if corners and method in ("paper", "armijo"):
+            raise ValueError(
+                f"method {method!r} cannot free the corner {corners[0]}: its fixed "
+                "steps (alpha_p, alpha_d, alpha_i) have no scale for a corner [Hz]; "
+                "use method='lbfgsb' or 'constrained' (bounded, scaled by the bounds)"
+            )
         if limit is not None and method != "constrained":
             raise ValueError(
                 f"method {method!r} cannot honour max_sensitivity; use "
@@ -278,7 +303,7 @@ class Settings(NamedTuple):
                 float(v) for v in check_speeds(speeds, "sensitivity_speeds_rpm")
             )
         return cls(
-            params=_check_params(system, s.params),
+            params=params,
             alpha_i=check_positive("alpha_i", s.alpha_i),
             method=method,
             n_modes=check_count("n_modes", s.n_modes, system.max_modes),
@@ -296,14 +321,19 @@ class Settings(NamedTuple):
 
     def scale(self, names: Sequence[str]) -> np.ndarray:
         """alpha_p for each free P gain, alpha_d for each free D gain, alpha_i for
-        each free I gain, 0 for a fixed one (``names``: the gain vector's)."""
+        each free I gain, 0 for a fixed one (``names``: the gain vector's; a free
+        corner has no fixed step: the methods with steps refuse it)."""
         alpha = {"kp": self.alpha_p, "kd": self.alpha_d, "ki": self.alpha_i}
-        return np.array([alpha[n[:2]] for n in names]) * self.free(names)
+        return np.array([alpha.get(gain_kind(n), 0.0) for n in names]) * self.free(
+            names
+        )
 
     def free(self, names: Sequence[str]) -> np.ndarray:
         """1.0 for each free gain of the gain vector ``names``, 0.0 for a fixed one."""
         params = self.params if self.params is not None else _DEFAULT_PARAMS
-        return np.array([1.0 if n in params or n[:2] in params else 0.0 for n in names])
+        return np.array(
+            [1.0 if n in params or gain_kind(n) in params else 0.0 for n in names]
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The entries that apply to the method (for results and reports)."""
@@ -348,7 +378,7 @@ def _check_params(system: RotorSystem, params: Any) -> tuple[str, ...] | None:
     if isinstance(params, str):
         params = [p.strip() for p in params.split(",")]
     names = system.gain_names
-    kinds = sorted({n[:2] for n in names}, key=["kp", "kd", "ki"].index)
+    kinds = list(dict.fromkeys(gain_kind(n) for n in names))
     allowed = [*kinds, *names]
     out = []
     for p in params:
@@ -365,8 +395,10 @@ def _check_params(system: RotorSystem, params: Any) -> tuple[str, ...] | None:
     return tuple(out)
 
 
-def _record(i: int, ev: Evaluation, nb: int) -> dict[str, Any]:
-    return {"iteration": i, "J": float(ev.J), **gain_dict(ev.gains, nb)}
+def _record(
+    i: int, ev: Evaluation, nb: int, corners: Sequence[str] = ()
+) -> dict[str, Any]:
+    return {"iteration": i, "J": float(ev.J), **gain_dict(ev.gains, nb, corners)}
 
 
 class Optimization:
@@ -451,11 +483,10 @@ class Optimization:
     def _objective(
         self, speed_rpm: float, weights: Weights | None, g: np.ndarray, modes: Any
     ) -> PerformanceIndex:
-        s, nb = self.settings, self.system.n_bearings
-        kp, kd, ki = gain_parts(g, nb)
+        s = self.settings
         return PerformanceIndex(
             self.system, speed_rpm, weights, s.n_modes, s.control, s.z0,
-            kp=kp, kd=kd, ki=ki, start_modes=modes,
+            start_modes=modes, **self.system.split(g),
         )  # fmt: skip
 
     def ask(self) -> np.ndarray:
@@ -557,7 +588,7 @@ class Optimization:
         return values, jac
 
     def _note(self, i: int, ev: Evaluation) -> None:
-        self.history.append(_record(i, ev, self._nb))
+        self.history.append(_record(i, ev, self._nb, self.system.corner_names))
         if self._callback is not None:
             self._callback(self.history[-1])
 
@@ -654,6 +685,7 @@ class Optimization:
             max_sensitivity=achieved,
             active=active,
             n_bearings=self._nb,
+            corner_names=tuple(self.system.corner_names),
         )
         self.state = "done"
 
@@ -684,6 +716,7 @@ def optimize(
     band_hz: Sequence[float] = BAND_HZ,
     params: Sequence[str] | str | None = None,
     alpha_i: float = 0.7,
+    corners: Mapping[str, float] | None = None,
 ) -> OptimizationResult:
     """Optimize the PD gains at one speed by minimizing J (eq. 3-4).
 
@@ -740,6 +773,11 @@ def optimize(
         start. Default: kp and kd (the paper's).
     alpha_i : float
         Step of the integral gains, like alpha_p (``"paper"``, ``"armijo"``).
+    corners : mapping, optional
+        Start values [Hz] of free controller corners by name (default: the
+        model's). Freed in ``params`` (e.g. ``"kp,kd,amplifier_hz"``), they are
+        optimized by ``"lbfgsb"`` (the default then) or ``"constrained"``; the
+        result's :attr:`~OptimizationResult.corners` are the tuned values.
 
     Raises
     ------
@@ -757,7 +795,7 @@ def optimize(
         sensitivity_speeds_rpm=sensitivity_speeds_rpm, params=params, alpha_i=alpha_i,
     )  # fmt: skip
     run = Optimization(
-        system, speed_rpm, system.gains(kp, kd, ki), weights, settings,
+        system, speed_rpm, system.gains(kp, kd, ki, corners), weights, settings,
         start_modes=start_modes, bounds=bounds, full_margin=full_margin,
         callback=callback,
     )  # fmt: skip
@@ -777,9 +815,10 @@ def _bounds(
     if bounds is None:
         # [0.25, 4] x the start gain; a zero start gain gets [0, 4 x] the largest
         # start gain of its kind (P, D or I); integral gains all zero get [0, 4 x
-        # 2 pi 10 Hz x] the largest P gain (an integral corner up to 40 Hz)
+        # 2 pi 10 Hz x] the largest P gain (an integral corner up to 40 Hz); a
+        # free corner (> 0) [0.25, 4] x its start
         size = np.abs(g0).copy()
-        for k in range(n // max(nb, 1)):
+        for k in range((n - len(system.corner_names)) // max(nb, 1)):
             part = slice(k * nb, (k + 1) * nb)
             zero = size[part] == 0
             fallback = (1.0, 1e-3, 2 * np.pi * 10 * (np.abs(g0[:nb]).max() or 1.0))[k]

@@ -39,12 +39,16 @@ class EigenSensitivities:
         d lambda / d speed [rad/s per rpm].
     dvectors : ndarray of complex, shape (n_dof, n_modes, n_gains)
         d u / d k_m.
+    names : tuple of str
+        The gain vector's names (the columns of dlambda; a free controller corner
+        is per Hz).
     """
 
     modes: Modes
     dlambda: np.ndarray
     dlambda_dspeed: np.ndarray
     dvectors: np.ndarray
+    names: tuple[str, ...] = ()
 
     @classmethod
     def compute(cls, system: RotorSystem, modes: Modes) -> EigenSensitivities:
@@ -65,7 +69,8 @@ class EigenSensitivities:
             if du
             else np.zeros((system.n_dof, 0, ng), complex)
         )
-        return cls(modes, dlam[:, :ng], dlam[:, ng] * RPM, dvec)
+        names = tuple(system.gain_names)
+        return cls(modes, dlam[:, :ng], dlam[:, ng] * RPM, dvec, names)
 
     @property
     def labels(self) -> list[str]:
@@ -84,12 +89,12 @@ class EigenSensitivities:
         ``ki`` (a controlled model) defaults to the modes' own."""
         parts = [np.asarray(kp, float), np.asarray(kd, float)]
         n = len(self.modes.gains)
-        if n != 2 * parts[0].size:  # a controlled model: kp, kd, ki
-            parts.append(
-                self.modes.gains[2 * parts[0].size :]
-                if ki is None
-                else np.asarray(ki, float)
-            )
+        nb = parts[0].size
+        if n != 2 * nb:  # a controlled model: kp, kd, ki (then its free corners)
+            tail = self.modes.gains[2 * nb :]
+            if ki is not None:  # the corners stay the modes' own
+                tail = np.concatenate([np.asarray(ki, float).ravel(), tail[nb:]])
+            parts.append(tail)
         g = np.concatenate(parts)
         if g.shape != self.modes.gains.shape:
             names = ", ".join(sorted({x[:2] for x in self.gain_names}))
@@ -126,7 +131,9 @@ class EigenSensitivities:
 
     @property
     def gain_names(self) -> list[str]:
-        """kp1, kp2, kd1, kd2 (ki1, ki2): the columns of dlambda."""
+        """kp1, kp2, kd1, kd2 (ki1, ki2, free corners): the columns of dlambda."""
+        if self.names:
+            return list(self.names)
         nb = (
             len(self.modes.gains) // 2
             if self.modes.n_bearings < 0

@@ -42,6 +42,7 @@ from ambopt.checks import (
     check_count,
     check_speeds,
     check_threads,
+    gain_kind,
     gain_labels,
 )
 from ambopt.descent import one_blas_thread
@@ -68,10 +69,13 @@ Point = tuple[int, float]  # (weight set, speed [rpm])
 Starts = dict[Point, tuple[np.ndarray, Any]]
 
 
-def columns(n_bearings: int, n_gains: int | None = None) -> tuple[str, ...]:
+def columns(
+    n_bearings: int, n_gains: int | None = None, corners: Sequence[str] = ()
+) -> tuple[str, ...]:
     """The columns of a schedule's rows for ``n_bearings`` bearings (and
-    ``n_gains`` gains: 3 per bearing for a controlled model)."""
-    gains = gain_labels(n_bearings, n_gains)
+    ``n_gains`` gains: 3 per bearing for a controlled model, then its free
+    ``corners``)."""
+    gains = gain_labels(n_bearings, n_gains, corners)
     return (
         "weight_set", "speed_rpm", *gains, "J", "iterations", "converged", "reason",
         "max_sensitivity", "zone",
@@ -102,7 +106,10 @@ class GainSchedule:
         """The keys of every row, in order (:func:`columns`)."""
         nb = self.weights[0].n_bearings
         controlled = bool(self.rows) and "ki1" in self.rows[0]
-        return columns(nb, 3 * nb if controlled else None)
+        corners = [k for k in self.rows[0] if gain_kind(k).endswith("_hz")] if (
+            self.rows
+        ) else []  # fmt: skip
+        return columns(nb, 3 * nb + len(corners) if controlled else None, corners)
 
     def table(self, weight_set: int = 0) -> list[dict[str, Any]]:
         return [r for r in self.rows if r["weight_set"] == weight_set]

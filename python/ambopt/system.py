@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+import math
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ambopt import _core
 from ambopt.campbell import CampbellDiagram, campbell_diagram
-from ambopt.checks import RPM, check_speed, gain_labels, rpm_to_rad_s
+from ambopt.checks import RPM, check_speed, gain_labels, gain_parts, rpm_to_rad_s
 from ambopt.controllers import controllers_tuple
 from ambopt.margins import (
     BAND_HZ,
@@ -58,9 +59,12 @@ class RotorSystem:
     def __init__(self, model: RotorModel) -> None:
         self.model = model
         # kappa of each gain's bearing, in gain order [kp1 .. kd_nb (.. ki_nb)]
-        self._kappa = np.tile(
-            [b.kappa for b in model.bearings], 3 if model.controlled else 2
-        )
+        # (then 0 for the free corners [Hz], no bearing coefficient)
+        self._corners = model.free_corners()
+        self._kappa = np.concatenate([
+            np.tile([b.kappa for b in model.bearings], 3 if model.controlled else 2),
+            np.zeros(len(self._corners)),
+        ])  # fmt: skip
         elements, bodies, bearings = model._core_arrays()
         self._core = _core.Rotor(
             elements,
@@ -108,12 +112,15 @@ class RotorSystem:
         kp: Gains | None = None,
         kd: Gains | None = None,
         ki: Gains | None = None,
+        corners: Mapping[str, float] | None = None,
     ) -> np.ndarray:
         """The gain vector [kp_1 .. kp_nb, kd_1 .. kd_nb] (then ki_1 .. ki_nb [1/s]
-        for a controlled model), checked.
+        and the free corners [Hz] for a controlled model), checked.
 
         Missing ``kp``, ``kd`` or ``ki`` default to the model's nominal gains
-        (``ki`` to zeros if the model has none).
+        (``ki`` to zeros if the model has none); the free corners
+        (:meth:`RotorModel.free_corners`) to the model's, unless ``corners``
+        (gain name -> Hz, e.g. ``{"amplifier_hz1": 1500}``) sets some.
 
         Raises
         ------
@@ -164,6 +171,28 @@ class RotorSystem:
                     f"{name} must be finite, got {[float(x) for x in arr]}"
                 )
             out.append(arr)
+        at = dict(self._corners)
+        if corners is not None:
+            if not isinstance(corners, Mapping):
+                raise ValueError(
+                    f"corners must be a mapping of corner names to Hz, got {corners!r}"
+                )
+            for name, hz in corners.items():
+                if name not in at:
+                    raise ValueError(
+                        f"corners: {name!r} is not a free corner of the model; its "
+                        f"free corners are: {', '.join(at) or 'none'}"
+                    )
+                try:
+                    hz = float(hz)
+                except (TypeError, ValueError):
+                    hz = math.nan
+                if not (math.isfinite(hz) and hz > 0):
+                    raise ValueError(
+                        f"corners: {name} must be a finite corner > 0 [Hz], got {hz!r}"
+                    )
+                at[name] = hz
+        out.append(np.array(list(at.values()), dtype=float))
         g = np.concatenate(out)
         problem = self.out_of_range(g)
         if problem:
@@ -178,7 +207,7 @@ class RotorSystem:
 
     @property
     def n_gains(self) -> int:
-        """Length of the gain vector (2 or 3 per bearing)."""
+        """Length of the gain vector (2 or 3 per bearing, then the free corners)."""
         return int(self._core.n_gains)
 
     @property
@@ -190,8 +219,23 @@ class RotorSystem:
 
     @property
     def gain_names(self) -> list[str]:
-        """Names of the gain vector's entries: kp1, kp2, kd1, kd2 (ki1, ki2)."""
-        return gain_labels(self.n_bearings, self.n_gains)
+        """Names of the gain vector's entries: kp1, kp2, kd1, kd2 (ki1, ki2, then the
+        free corners, e.g. amplifier_hz1)."""
+        return gain_labels(self.n_bearings, self.n_gains, self.corner_names)
+
+    @property
+    def corner_names(self) -> list[str]:
+        """Names of the free corners in the gain vector (after the ki's)."""
+        return [name for name, _ in self._corners]
+
+    def split(self, g: np.ndarray) -> dict[str, Any]:
+        """A gain vector as the keywords of :meth:`gains` (kp, kd, ki, corners)."""
+        kp, kd, ki = gain_parts(g, self.n_bearings)
+        out: dict[str, Any] = {"kp": kp, "kd": kd, "ki": ki}
+        if self._corners:
+            tail = g[g.size - len(self._corners) :]
+            out["corners"] = dict(zip(self.corner_names, map(float, tail)))
+        return out
 
     def out_of_range(self, g: np.ndarray) -> str:
         """Why the gain vector g is beyond what the solvers resolve, or "".
@@ -203,7 +247,7 @@ class RotorSystem:
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
         units = {"kp": "N/m", "kd": "N s/m", "ki": "N/(m s)"}
-        for m, name in enumerate(self.gain_names):
+        for m, name in enumerate(self.gain_names[: self.n_gains - len(self._corners)]):
             kind, b = name[:2], m % nb
             value = self.model.bearings[b].kappa * g[m]
             if abs(value) > MAX_BEARING_COEFFICIENT:
@@ -287,8 +331,12 @@ class RotorSystem:
         n_modes: int | None = None,
         *,
         ki: Gains | None = None,
+        corners: Mapping[str, float] | None = None,
     ) -> Modes:
         """All modes at a speed [rpm] and gains, labelled 1B, 1F, 2B, ...
+
+        ``corners``: free controller corners [Hz] by name (default: the model's;
+        :meth:`gains`).
 
         Eigenvectors are normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13). With
         ``n_modes`` only the lowest ``n_modes`` in label order are computed to full
@@ -300,7 +348,7 @@ class RotorSystem:
             If a mode cannot be normalized (e.g. rigid-body modes of a rotor without
             bearings: use :meth:`eigenvalues` there).
         """
-        return rotor_modes(self, speed_rpm, kp, kd, n_modes, ki=ki)
+        return rotor_modes(self, speed_rpm, kp, kd, n_modes, ki=ki, corners=corners)
 
     def eigenvalues(
         self,

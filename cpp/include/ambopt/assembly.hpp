@@ -15,7 +15,9 @@
 // [kp1, kp2, kd1, kd2]).
 //
 // A controlled rotor (RotorSpec::controllers given, controller.hpp) has the gains
-// [kp_1 .. kp_nb, kd_1 .. kd_nb, ki_1 .. ki_nb]; its K and D hold k_y only, and
+// [kp_1 .. kp_nb, kd_1 .. kd_nb, ki_1 .. ki_nb], then the free corners [Hz] of
+// bearing 1's controller (Controller::free), bearing 2's, ...; its K and D hold k_y
+// only, and
 // every bearing adds the frequency-dependent kappa_b C_b(lambda) of
 // controller_terms() to the diagonal of T(lambda) at its DOF.
 #pragma once
@@ -80,7 +82,16 @@ class Rotor {
   Index n_bearings() const { return static_cast<Index>(m_spec.bearings.size()); }
   // True if the bearings have controllers (controller.hpp); gains then include ki.
   bool controlled() const { return !m_spec.controllers.empty(); }
-  Index n_gains() const { return (controlled() ? 3 : 2) * n_bearings(); }
+  // Length of the gain vector: 2 per bearing, or 3 per bearing plus the free
+  // corners of a controlled rotor.
+  Index n_gains() const {
+    return (controlled() ? 3 : 2) * n_bearings() + static_cast<Index>(m_corners.size());
+  }
+  // The bearing whose controller gain (or free corner) m is.
+  Index gain_bearing(Index m) const {
+    const Index nb = n_bearings(), ng = (controlled() ? 3 : 2) * nb;
+    return m < ng ? m % nb : m_corners[static_cast<std::size_t>(m - ng)].bearing;
+  }
   const RotorSpec& spec() const { return m_spec; }
 
   const SymBand& mass() const { return m_M; }
@@ -107,7 +118,8 @@ class Rotor {
   bool symmetric() const { return m_symmetric; }
   // Half-bandwidth of T(lambda): 3, or the farthest sensor from its actuator.
   Index pencil_bandwidth() const { return m_pencil_bandwidth; }
-  // Throws InvalidArgument unless gains has n_gains() finite entries.
+  // Throws InvalidArgument unless gains has n_gains() finite entries (free corners
+  // > 0).
   void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
   // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m]
   // (k_y and 0 for a controlled rotor: its gains act through controller_terms()).
@@ -118,10 +130,17 @@ class Rotor {
   // not controlled). Unchecked gains (the callers check them once).
   void controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
                         std::vector<Jet>& out) const;
-  // d(kappa_b C_b)/d(gain m) at s with its s-derivative, b = m % nb (controlled).
-  Jet controller_gain_term(Index m, Complex s) const;
-  // dC_b/dkp, dC_b/dkd, dC_b/dki at s (without kappa; controlled rotors).
-  ControllerBasis controller_basis(Index b, Complex s) const;
+  // d(kappa_b C_b)/d(gain m) at s and the gains with its s-derivative (d2 NaN
+  // for a corner), b = gain_bearing(m) (controlled).
+  Jet controller_gain_term(Index m, Complex s,
+                           const Eigen::Ref<const VectorXd>& gains) const;
+  // dC_b/dkp, dC_b/dkd, dC_b/dki at s and the gains (without kappa; controlled
+  // rotors), with `corners` the derivatives by bearing b's free corners.
+  ControllerBasis controller_basis(Index b, Complex s,
+                                   const Eigen::Ref<const VectorXd>& gains,
+                                   bool corners = false) const;
+  // dC_b/d(gain m) from bearing b = gain_bearing(m)'s basis (with its corners).
+  const Jet& basis_term(const ControllerBasis& cb, Index m) const;
   // Number of closed-loop eigenvalues at the gains: 2 n_dof plus the controller
   // states of a controlled rotor (controller_realization()).
   Index n_modes(const Eigen::Ref<const VectorXd>& gains) const;
@@ -161,6 +180,11 @@ class Rotor {
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
   std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
+  struct Corner {
+    Index bearing, local;  // Controller::free[local] of the bearing
+  };
+  std::vector<Corner> m_corners;      // gain 3 nb + i is m_corners[i]
+  std::vector<Index> m_first_corner;  // gain index of bearing b's first free corner
   bool m_symmetric = true;
   Index m_pencil_bandwidth = 3;
 };

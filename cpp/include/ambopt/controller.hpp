@@ -39,6 +39,19 @@ struct Factor {
   double d = 1.0;
 };
 
+// A corner frequency that is a parameter (issue 14: filter corners freed for the
+// gradient and the optimizer). `factor` -1 is the derivative filter (w_d = 2 pi f);
+// else factors[factor] is frequency-scaled: at the corner f [Hz] it is
+//   f_f(s) = f_0(s f_0 / f),  f_0 the factor as given, at its corner nominal_hz,
+// i.e. A = sigma A_0, b = sigma b_0 with sigma = f / nominal_hz (the amplifier, the
+// low-pass filters and the notches of ambopt.controllers are of this form; a notch
+// keeps its relative width and depth). Then, with f' = df/ds,
+//   df/dsigma = -(s / sigma) f'(s),  d(f')/dsigma = -(f'(s) + s f''(s)) / sigma.
+struct FreeCorner {
+  Index factor = -1;
+  double nominal_hz = 0.0;
+};
+
 struct Controller {
   // Corner of the derivative filter w_d [rad/s]; infinite for an ideal derivative.
   double derivative_filter = std::numeric_limits<double>::infinity();
@@ -46,6 +59,9 @@ struct Controller {
   std::vector<Factor> factors;
   // The node whose displacement the controller measures; -1: the bearing's own.
   Index sensor_node = -1;
+  // The corners that are parameters, in the order of the gain vector's entries
+  // (Rotor::n_gains: after the ki's, bearing by bearing).
+  std::vector<FreeCorner> free;
 
   // F as one realization: the factors in series, the first one first.
   Factor series() const;
@@ -64,32 +80,56 @@ struct Jet {
 // of its factors, each as partial fractions d + sum_i r_i / (s - p_i) (O(n) per s)
 // when its A has a well-conditioned eigenvector basis (cond <= 1e4, so the sums
 // keep ~12 digits), else by an LU of (s I - A) at each s (a defective factor).
+// A factor with a free corner (FreeCorner) is evaluated at its corner's value,
+// params(first_parameter + i) [Hz] for the controller's i-th free corner.
 class FilterTransfer {
  public:
   FilterTransfer() = default;
-  explicit FilterTransfer(const Controller& c);
-  Jet at(Complex s) const;
+  FilterTransfer(const Controller& c, Index first_parameter);
+  Jet at(Complex s, const Eigen::Ref<const VectorXd>& params) const;
+  // dF/d(corner) [per Hz] of the piece with free corner `factor` (its value and
+  // s-derivative; d2 is not computed: NaN).
+  Jet corner_derivative(Complex s, const Eigen::Ref<const VectorXd>& params,
+                        Index factor) const;
 
  private:
   struct Piece {
     bool modal = true;
     VectorXcd poles, residues;
     Factor factor;
+    Index parameter = -1;  // the params entry of its corner; -1: fixed
+    double nominal_hz = 0.0;
   };
   static Jet evaluate(const Piece& p, Complex s);
+  // The piece at the params: f_0(s / sigma) and its s-derivatives; sigma out.
+  static Jet evaluate(const Piece& p, Complex s,
+                      const Eigen::Ref<const VectorXd>& params, double& sigma);
   std::vector<Piece> m_pieces;
 };
 
 // dC/dkp = F, dC/dkd = F s w_d / (s + w_d) (F s if ideal), dC/dki = F / s: the
 // transfer function is linear in the gains, C = kp phi_kp + kd phi_kd + ki phi_ki.
+// `corners`: dC/d(corner) [per Hz] of the bearing's free corners, in the order of
+// Controller::free (value and s-derivative; d2 NaN), filled by
+// Rotor::controller_basis on request:
+//   derivative filter:  kd F s^2 / (s + w_d)^2 dw_d/df,  dw_d/df = 2 pi;
+//   factor k:           (dF/df_k) (kp + ki / s + kd s w_d / (s + w_d)).
 struct ControllerBasis {
   Jet kp, kd, ki;
+  std::vector<Jet> corners;
   Jet combine(double kp_gain, double kd_gain, double ki_gain) const;
 };
-ControllerBasis controller_basis(double derivative_filter, const Jet& F, Complex s);
-inline ControllerBasis controller_basis(const Controller& c, Complex s) {
-  return controller_basis(c.derivative_filter, FilterTransfer(c).at(s), s);
-}
+// The basis of controller c (F its FilterTransfer) at s and params (the gain vector:
+// [kp.., kd.., ki.., free corners]); `first_parameter`: the params entry of c's first
+// free corner; kp, kd, ki: c's gains (for `corners`).
+ControllerBasis controller_basis(const Controller& c, const FilterTransfer& F,
+                                 Complex s, const Eigen::Ref<const VectorXd>& params,
+                                 Index first_parameter, double kp, double kd, double ki,
+                                 bool with_corners);
+// w_d [rad/s] of c at the params (its free derivative filter's, else its own).
+double derivative_filter_at(const Controller& c,
+                            const Eigen::Ref<const VectorXd>& params,
+                            Index first_parameter);
 
 // A real realization of C(s) with the gains: x' = A x + b y,
 // v = c^T x + d0 y + d1 y' (d1 = kd F(inf) only for an ideal derivative). States:
@@ -104,5 +144,10 @@ struct Realization {
   double d0 = 0.0, d1 = 0.0;
 };
 Realization realize(const Controller& c, double kp, double kd, double ki);
+
+// The controller with its free corners at the params [Hz] (first_parameter: the
+// params entry of its first free corner): factors scaled, w_d set.
+Controller at_corners(const Controller& c, const Eigen::Ref<const VectorXd>& params,
+                      Index first_parameter);
 
 }  // namespace ambopt

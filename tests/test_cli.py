@@ -195,3 +195,21 @@ def test_sensitivity_json(capsys, flywheel_system):
     assert sens[0]["dlambda"]["kd2"] == pytest.approx(
         [lib.dlambda[0, 3].real, lib.dlambda[0, 3].imag]
     )
+
+
+def test_an_unreachable_scheduler_is_named_within_the_timeout(capsys):
+    pytest.importorskip("dask.distributed")
+    import time
+
+    t0 = time.perf_counter()
+    code = main(["sweep", "flywheel", "--speeds", "0:0:1", "--scheduler",
+                 "tcp://127.0.0.1:1", "--scheduler-timeout", "1"])  # fmt: skip
+    waited = time.perf_counter() - t0
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "tcp://127.0.0.1:1: the Dask scheduler cannot be reached within 1 s" in err
+    assert err.count("\n") == 1
+    assert waited < 20  # the default wait was 30 s, and 1 s was asked
+    assert main(["sweep", "flywheel", "--speeds", "0:0:1", "--scheduler",
+                 "tcp://127.0.0.1:1", "--scheduler-timeout", "0"]) == 2  # fmt: skip
+    assert "--scheduler-timeout must be > 0" in capsys.readouterr().err

@@ -117,6 +117,8 @@ def test_files(tmp_path):
         ({"kp": [0.4, math.nan]}, "kp must be finite"),
         ({"speed_rpm": math.inf}, "speed_rpm must be finite"),
         ({"speed_rpm": "fast"}, "speed_rpm must be a real number"),
+        ({"speed_rpm": 1e300}, r"speed_rpm must be within \+-1e\+09 rpm, got 1e\+300"),
+        ({"speed_rpm": -2e9}, r"speed_rpm must be within \+-1e\+09 rpm, got -2e\+09"),
     ],
 )
 def test_bad_speed_and_gains(flywheel_system, kwargs, message):
@@ -131,6 +133,17 @@ def test_bad_campbell_arguments(flywheel_system):
         flywheel_system.campbell([])
     with pytest.raises(ValueError, match="speeds_rpm must be a non-empty"):
         flywheel_system.campbell([0.0, math.nan])
+
+
+def test_absurd_speeds_end_before_any_solve(capsys, flywheel_system):
+    from ambopt.cli import main
+
+    assert main(["modes", "flywheel", "--speed", "1e300"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ambopt: error: speed_rpm must be within") and "1e+300" in err
+    with pytest.raises(ValueError, match=r"speeds_rpm must be within .* got 5e\+20"):
+        flywheel_system.campbell([0.0, 5e20])
+    assert flywheel_system.modes(1e9, n_modes=2).is_stable  # the bound itself
 
 
 def test_negative_speed_is_valid(flywheel_system):

@@ -71,6 +71,51 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(
     assert len(ckpt.read_text().splitlines()) == len(schedule.rows)
 
 
+def test_a_torn_last_checkpoint_line_is_dropped_and_recomputed(
+    flywheel_system, schedule, tmp_path
+):
+    ckpt = tmp_path / "sweep.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after(2))
+    lines = ckpt.read_text().splitlines()
+    torn = lines[-1][: len(lines[-1]) // 2]  # killed while writing the last row
+    ckpt.write_text("\n".join([*lines[:-1], torn]))
+    seen = []
+    with pytest.warns(RuntimeWarning, match=r"sweep\.jsonl: its last line is incomp"):
+        resumed = sweep(
+            flywheel_system, SPEEDS, SETS, checkpoint=ckpt, resume=True,
+            progress=lambda f, t: seen.append(f),
+        )  # fmt: skip
+    assert seen[0] == len(lines) - 1  # the torn point is computed again
+    assert resumed.rows == schedule.rows
+    rows = [json.loads(x) for x in ckpt.read_text().splitlines()]  # all readable
+    assert len(rows) == len(schedule.rows)
+
+
+def test_a_corrupt_checkpoint_line_elsewhere_is_an_error(flywheel_system, tmp_path):
+    ckpt = tmp_path / "sweep.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, progress=stop_after(2))
+    lines = ckpt.read_text().splitlines()
+    ckpt.write_text("\n".join(["{not json", *lines]) + "\n")
+    with pytest.raises(ValueError, match=r"sweep\.jsonl, line 1 cannot be read"):
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, resume=True)
+    ckpt.write_text('{"speed_rpm": 0.0}\n')
+    with pytest.raises(ValueError, match=r"line 1 cannot be read \(missing 'weight_s"):
+        sweep(flywheel_system, SPEEDS, SETS, checkpoint=ckpt, resume=True)
+
+
+def test_cli_resume_warns_in_one_line(capsys, tmp_path):
+    ckpt = tmp_path / "c.jsonl"
+    ckpt.write_text('{"weight_set": 0, "speed_rpm": 0.0, "J": 1')  # torn only line
+    code = main(["sweep", "flywheel", "--speeds", "0:0:1", "--checkpoint", str(ckpt),
+                 "--resume", "--max-iter", "2", "--json"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 0
+    assert err.startswith("ambopt: warning: checkpoint ") and "incomplete" in err
+    assert err.count("\n") == 1
+
+
 def test_outputs(schedule, tmp_path):
     schedule.save(tmp_path / "s.json")
     data = json.loads((tmp_path / "s.json").read_text())

@@ -59,9 +59,20 @@ def check_real(name: str, value: Any, unit: str) -> float:
     return float(value)
 
 
+# Beyond any machine (1e9 rpm is 1e8 rad/s) and well inside what the solvers
+# resolve: at far larger speeds the gyroscopic terms overflow the eigen-solvers.
+MAX_SPEED_RPM = 1e9
+
+
 def check_speed(value: Any, name: str = "speed_rpm") -> float:
-    """A rotor speed: a finite real number [rpm]."""
-    return check_real(name, value, "rpm")
+    """A rotor speed: a finite real number [rpm], |speed| <= MAX_SPEED_RPM."""
+    speed = check_real(name, value, "rpm")
+    if abs(speed) > MAX_SPEED_RPM:
+        raise ValueError(
+            f"{name} must be within +-{MAX_SPEED_RPM:g} rpm, got {speed:g} (beyond "
+            "any machine; the gyroscopic terms would overflow the solvers)"
+        )
+    return speed
 
 
 def check_speeds(
@@ -77,6 +88,12 @@ def check_speeds(
     if speeds.size == 0 or not np.all(np.isfinite(speeds)):
         raise ValueError(
             f"{name} must be a non-empty list of finite speeds [rpm], got {values!r}"
+        )
+    if np.any(np.abs(speeds) > MAX_SPEED_RPM):
+        worst = float(speeds[np.argmax(np.abs(speeds))])
+        raise ValueError(
+            f"{name} must be within +-{MAX_SPEED_RPM:g} rpm, got {worst:g} (beyond "
+            "any machine; the gyroscopic terms would overflow the solvers)"
         )
     if distinct and np.unique(speeds).size != speeds.size:
         repeated = sorted({float(v) for v in speeds if np.sum(speeds == v) > 1})

@@ -2,7 +2,7 @@
 
     ambopt modes MODEL --speed RPM [--kp KP1 KP2] [--kd KD1 KD2] [--modes N] [--json]
     ambopt campbell MODEL --speeds START:STOP:COUNT [--kp ..] [--kd ..] [--modes N]
-                          [--plot FILE.png] [--scheduler ADDRESS] [--json]
+                          [--plot FILE.png] [--json]
     ambopt reduce MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
                         [--plot FILE.png]
     ambopt sensitivity MODEL --speed RPM [--kp ..] [--kd ..] [--modes N] [--json]
@@ -17,7 +17,8 @@
                        [--scale S1|S2|T:F1,F2,..] [--modes N] [--threads N]
                        [--warm-start] [--out FILE.csv|.json|.parquet]
                        [--checkpoint FILE] [--resume]
-                       [--plot FILE.png] [--json]
+                       [--plot FILE.png] [--scheduler ADDRESS]
+                       [--scheduler-timeout SECONDS] [--json]
     ambopt optimize MODEL --speed RPM [--method paper|armijo|lbfgsb] [--kp ..]
                           [--kd ..] [--modes N] [--weights FILE] [--control C]
                           [--z0 Z] [--max-iter N] [--params kp,kd,ki] [--json]
@@ -42,6 +43,7 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -248,6 +250,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument(
         "--scheduler", metavar="ADDRESS",
         help="run the points as tasks on this Dask cluster (needs ambopt[dist])",
+    )  # fmt: skip
+    w.add_argument(
+        "--scheduler-timeout", type=float, default=10.0, metavar="SECONDS",
+        help="how long to try to reach --scheduler (default 10 s)",
     )  # fmt: skip
 
     ct = sub.add_parser(
@@ -667,7 +673,17 @@ def _sweep(args: argparse.Namespace) -> None:
             raise ValueError(
                 "--scheduler needs Dask: pip install 'ambopt[dist]'"
             ) from None
-        client = Client(args.scheduler)
+        wait = args.scheduler_timeout
+        if not (math.isfinite(wait) and wait > 0):
+            raise ValueError(f"--scheduler-timeout must be > 0 [s], got {wait}")
+        try:
+            client = Client(args.scheduler, timeout=wait)
+        except (OSError, TimeoutError) as exc:
+            raise ValueError(
+                f"--scheduler {args.scheduler}: the Dask scheduler cannot be reached "
+                f"within {wait:g} s ({exc}); is it running? (--scheduler-timeout sets "
+                "the wait)"
+            ) from None
     try:
         schedule = sweep(
             system, speeds, sets, args.kp, args.kd, ki=args.ki, n_modes=args.modes,
@@ -720,13 +736,21 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _show_warning(message: Warning | str, *_: Any, **__: Any) -> None:
+    """Warnings as one line on stderr, like the errors."""
+    print(f"ambopt: warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ambopt`` console script; returns the exit status."""
     args = _parser().parse_args(
         _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     )
     try:
-        args.handler(args)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = _show_warning
+            args.handler(args)
     except ValueError as exc:
         print(f"ambopt: error: {exc}", file=sys.stderr)
         return 2

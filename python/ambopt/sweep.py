@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
@@ -155,6 +156,40 @@ class GainSchedule:
 
 def _key(row: dict[str, Any]) -> Point:
     return (int(row["weight_set"]), float(row["speed_rpm"]))
+
+
+def read_checkpoint(path: Path) -> dict[Point, dict[str, Any]]:
+    """The rows of a checkpoint file (JSON lines) by point. A torn last line (the
+    process was killed while writing it) is dropped with a warning, and cut from
+    the file so that new rows append cleanly: that point is computed again. A line
+    that cannot be read anywhere else raises ValueError naming the file and line."""
+    text = path.read_text()
+    lines = text.split("\n")
+    done: dict[Point, dict[str, Any]] = {}
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            done[_key(row)] = row
+        except (ValueError, KeyError, TypeError) as error:
+            if i == len(lines) - 1:  # no newline after it: torn while written
+                warnings.warn(
+                    f"checkpoint {path}: its last line is incomplete (an interrupted "
+                    "write); dropped, that point is computed again",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                path.write_text(text[: len(text) - len(line)])
+                break
+            detail = error.msg if isinstance(error, json.JSONDecodeError) else (
+                f"missing {error}" if isinstance(error, KeyError) else str(error)
+            )  # fmt: skip
+            raise ValueError(
+                f"checkpoint {path}, line {i + 1} cannot be read ({detail}); fix or "
+                "remove that line, or start the sweep anew without resume"
+            ) from None
+    return done
 
 
 def _start_modes(
@@ -301,10 +336,7 @@ class _Sweep:
         """The checkpoint file: read back with ``resume``, else started anew."""
         self.path = path
         if path is not None and resume and path.is_file():
-            for line in path.read_text().splitlines():
-                if line.strip():
-                    row = json.loads(line)
-                    self.done[_key(row)] = row
+            self.done.update(read_checkpoint(path))
         elif path is not None:
             path.write_text("")  # a new sweep
 

@@ -422,7 +422,8 @@ MatrixXcd bearing_receptance(const Rotor& rotor, double omega,
   check_common(rotor, omega, g);
   if (!std::isfinite(s.real()) || !std::isfinite(s.imag()))
     throw InvalidArgument("s must be finite");
-  const VectorXd used = closed ? g : VectorXd::Zero(rotor.n_gains());
+  VectorXd used = g;  // the open loop: every gain 0 (free corners as they are)
+  if (!closed) used.head((rotor.controlled() ? 3 : 2) * rotor.n_bearings()).setZero();
   ShiftedBand P(rotor, omega, used);
   MatrixXcd work;
   return solve_at(P, s, work, bearing_columns(rotor), bearing_rows(rotor));

@@ -184,14 +184,14 @@ class RotorSystem:
                         f"free corners are: {', '.join(at) or 'none'}"
                     )
                 try:
-                    hz = float(hz)
+                    value = float(hz)
                 except (TypeError, ValueError):
-                    hz = math.nan
-                if not (math.isfinite(hz) and hz > 0):
+                    value = math.nan
+                if not (math.isfinite(value) and value > 0):
                     raise ValueError(
                         f"corners: {name} must be a finite corner > 0 [Hz], got {hz!r}"
                     )
-                at[name] = hz
+                at[name] = value
         out.append(np.array(list(at.values()), dtype=float))
         g = np.concatenate(out)
         problem = self.out_of_range(g)

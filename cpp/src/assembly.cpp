@@ -275,6 +275,29 @@ bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
 }
 
 bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const {
+  if (controlled()) return false;
+  const VectorXd k = bearing_stiffness(gains);
+  // Proven from the structure (any mesh size): Kc = sum_e P_e^T K_e P_e with every
+  // beam element's K_e positive semi-definite (E I > 0, shear factor >= 0) with
+  // the element's rigid motions as its null space, so on the connected shaft
+  // v^T Kc v = 0 only for a rigid motion of the whole rotor, p(x) = a + b x. Then
+  // v^T K v = v^T Kc v + sum_b k_b |v_b|^2 > 0 for v != 0 if every k_b >= 0 and
+  // two bearings (at distinct nodes, as the model requires) have k_b > 0: a + b x
+  // vanishing at two points is zero. A k_b counts as > 0 only if it is resolved
+  // against the terms it is the difference of (k_y < 0 and kappa kp), 1e3 eps
+  // above their size: not the round-off left of a cancellation.
+  constexpr double eps = std::numeric_limits<double>::epsilon();
+  Index restrained = 0;
+  bool structural = true;
+  for (Index b = 0; b < n_bearings(); ++b) {
+    const Bearing& brg = m_spec.bearings[b];
+    const double size =
+        std::abs(brg.position_stiffness) + std::abs(brg.kappa * gains(b));
+    if (!(k(b) >= 0.0)) structural = false;
+    if (k(b) > 1e3 * eps * size) ++restrained;
+  }
+  if (structural && restrained >= 2) return true;
+  // Otherwise decided numerically:
   // K = Kc + diag(k_y + kappa kp), scaled to a unit diagonal (S K S, S =
   // diag(K_jj)^(-1/2): the same definiteness, without the units of displacement
   // and slope DOFs), factored by band Cholesky S K S = L L^T. A factor that runs to
@@ -282,9 +305,8 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
   // (Higham, Thm 10.3, |L||L^T| <= 1 entrywise in a band), so positive pivots
   // alone do not certify K: a singular K (a free rotor) can factor. K is certified
   // only if its smallest eigenvalue, estimated by inverse iteration with the
-  // factor, exceeds that bound 100-fold.
-  if (controlled()) return false;
-  const VectorXd k = bearing_stiffness(gains);
+  // factor, exceeds that bound 100-fold (a test that fine meshes fail: their
+  // scaled K has eigenvalues far below it however firmly the bearings hold).
   const Index n = n_dof(), bw = m_K.bandwidth();
   MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
   for (Index b = 0; b < n_bearings(); ++b) L(0, bearing_dof(b)) += k(b);
@@ -331,7 +353,6 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
     if (!std::isfinite(growth)) return false;
     x /= growth;
   }
-  constexpr double eps = std::numeric_limits<double>::epsilon();
   const double bound = static_cast<double>((bw + 1) * (2 * bw + 1)) * eps;
   return 1.0 / growth > 100.0 * bound;
 }

@@ -393,7 +393,9 @@ void require_dense_size(const Rotor& rotor) {
     std::ostringstream msg;
     msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
         << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
-        << kMaxDenseDof / 2 - 1 << " elements); continue retained modes instead";
+        << kMaxDenseDof / 2 - 1
+        << " elements): ask for the lowest modes only (n_modes=N, CLI --modes N, a "
+           "Krylov solve of any size)";
     throw InvalidArgument(msg.str());
   }
 }

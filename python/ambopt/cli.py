@@ -349,7 +349,7 @@ def _system(args: argparse.Namespace) -> RotorSystem:
 
 
 def _modes_arg(system: RotorSystem, n_modes: int) -> int:
-    return check_count("--modes", n_modes, 2 * system.n_dof)
+    return check_count("--modes", n_modes, system.max_modes)
 
 
 # --- one handler per sub-command (set as the sub-parser's default "handler") ---
@@ -370,11 +370,14 @@ def _reproduce(args: argparse.Namespace) -> None:
 def _modes(args: argparse.Namespace) -> None:
     system = _system(args)
     n_modes = None if args.modes is None else _modes_arg(system, args.modes)
-    modes = system.modes(args.speed, args.kp, args.kd, ki=args.ki)
+    if n_modes is None and not args.json:
+        n_modes = min(10, system.max_modes)  # the text shows the lowest 10
+    # a subset is a Krylov solve (any model size); all modes the dense one
+    modes = system.modes(args.speed, args.kp, args.kd, n_modes, ki=args.ki)
     if args.json:
         print(json.dumps(modes.to_dict(n_modes), indent=2))
     else:
-        print(modes.table(n_modes or 10))
+        print(modes.table(n_modes))
 
 
 def _sensitivity(args: argparse.Namespace) -> None:

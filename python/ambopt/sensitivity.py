@@ -171,7 +171,8 @@ def sensitivities(
     ki: Gains | None = None,
 ) -> EigenSensitivities:
     """d lambda / d k and d u / d k of the lowest ``n_modes`` modes (eq. 2-23)."""
-    modes = rotor_modes(system, speed_rpm, kp, kd, ki=ki).retained(n_modes=n_modes)
+    # (the lowest n_modes only: a Krylov solve, so it scales to any model size)
+    modes = rotor_modes(system, speed_rpm, kp, kd, n_modes, ki=ki)
     return EigenSensitivities.compute(system, modes)
 
 

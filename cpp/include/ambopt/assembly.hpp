@@ -159,11 +159,15 @@ class Rotor {
   // or cross-coupled bearings would need an eigenvalue test instead: false for a
   // controlled rotor.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
-  // K = Kc + Kb(kp) positive definite, certified in floating point (band Cholesky
-  // of K scaled to a unit diagonal, and its smallest eigenvalue by inverse
-  // iteration 100x above the factor's backward error): then lambda = 0 is no
-  // eigenvalue (the rotor is held in every direction). False also when K is too
-  // close to singular to tell, and for a controlled rotor (not decided here).
+  // K = Kc + Kb(kp) positive definite: then lambda = 0 is no eigenvalue (the
+  // rotor is held in every direction). Proven from the structure when every
+  // bearing stiffness k_y + kappa kp is >= 0 and two of them are > 0 (resolved
+  // above the round-off of k_y + kappa kp): Kc is positive semi-definite with the
+  // rigid motions as null space, which two held nodes exclude (any mesh size, O(nb)).
+  // Else certified in floating point (band Cholesky of K scaled to a unit
+  // diagonal, and its smallest eigenvalue by inverse iteration 100x above the
+  // factor's backward error). False also when K is too close to singular to tell,
+  // and for a controlled rotor (not decided here).
   bool stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const;
 
   // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains

@@ -630,14 +630,13 @@ def test_continuation_and_campbell_carry_ki(built):
         assert abs(lam - fresh.eigenvalues[fresh.index(lab)]) < 1e-9 * abs(lam)
     diagram = built.campbell([0.0, 8000.0], KP, KD, n_modes=6, ki=KI)
     np.testing.assert_array_equal(diagram.gains, G)
+    # the 6 smallest |lambda| at rest (the integrator modes 1C, 2C among them),
+    # continued to 8000 rpm: each an eigenvalue of the full solve there
+    assert diagram.labels() == ["1B", "1F", "2B", "2F", "1C", "2C"]
     for i, speed in enumerate([0.0, 8000.0]):
-        want = built.modes(speed, KP, KD, ki=KI)
-        for j in range(6):
-            label = (
-                f"{int(diagram.number[i, j])}{'B' if diagram.whirl[i, j] < 0 else 'F'}"
-            )
-            lam = want.eigenvalues[want.index(label)]
-            assert abs(diagram.eigenvalues[i, j] - lam) < 1e-7 * abs(lam)
+        want = built.modes(speed, KP, KD, ki=KI).eigenvalues
+        for lam in diagram.eigenvalues[i]:
+            assert np.min(np.abs(want - lam)) < 1e-7 * abs(lam)
 
 
 def test_eigenvalue_sensitivities_with_ki_match_first_order_formula(built_model):

@@ -48,25 +48,49 @@ def plot_campbell(
     path: str | Path | None = None,
     ax: Any = None,
     title: str | None = None,
+    damping: bool = True,
 ) -> Any:
     """Campbell diagram: damped frequency [Hz] of each mode vs speed [rpm].
 
     Backward modes are dashed, forward solid; the 1x synchronous line is dotted
-    and its crossings with the modes (critical speeds) are marked. Saved as PNG to
-    ``path`` when given. Returns the matplotlib axes.
+    and its crossings with the modes (critical speeds) are marked. With
+    ``damping`` (and no ``ax`` given) a second panel beside shows each mode's
+    damping ratio vs speed; speed ranges where a mode grows are shaded red in
+    both. Saved as PNG to ``path`` when given. Returns the frequency axes.
     """
     plt = _pyplot()
     own = ax is None
-    if own:
+    zax = None
+    if own and damping:
+        _, (ax, zax) = plt.subplots(
+            1, 2, figsize=(11.0, 5.0), dpi=120, width_ratios=(3, 2)
+        )
+    elif own:
         _, ax = plt.subplots(figsize=(7.5, 5.0), dpi=120)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     curves = diagram.curves()
     numbers = sorted({int(lab[:-1]) for lab in curves})
+    zeta = diagram.damping_ratios
+    index = {lab: k for k, lab in enumerate(diagram.labels())}
     for lab, (x, y) in curves.items():
         num, whirl = int(lab[:-1]), lab[-1]
         color = colors[numbers.index(num) % len(colors)]
-        style = {"B": "--", "F": "-", "R": ":"}[whirl]
+        style = {"B": "--", "F": "-", "R": ":", "C": "-."}[whirl]
         ax.plot(x, y, style, color=color, lw=1.6, label=lab)
+        if zax is not None:
+            zax.plot(x, zeta[:, index[lab]], style, color=color, lw=1.6, label=lab)
+    for ranges in diagram.unstable_ranges().values():
+        for a, b in ranges:
+            for axis in (ax, zax):
+                if axis is not None:
+                    axis.axvspan(a, b, color="red", alpha=0.15, lw=0)
+    if zax is not None:
+        zax.axhline(0.0, color="k", lw=0.8)
+        zax.set_xlabel("rotor speed [rpm]")
+        zax.set_ylabel("damping ratio zeta [-]")
+        zax.set_title("damping (red: a mode grows)")
+        zax.grid(True, alpha=0.3)
+        zax.set_xlim(diagram.speeds_rpm.min(), diagram.speeds_rpm.max())
     s = diagram.speeds_rpm
     sync = np.abs(np.array([s.min(), s.max()])) / 60.0
     if s.min() < 0 < s.max():

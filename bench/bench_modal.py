@@ -68,3 +68,45 @@ def test_scipy_campbell(benchmark, model):
 
     values = benchmark(sweep)
     assert same_spectrum(values[-1], system.eigenvalues(SPEEDS[-1]).eigenvalues)
+
+
+def split(factor):
+    """The flywheel with every element split ``factor`` times."""
+    data = ambopt.load_model("flywheel").to_dict()
+    data["sections"][0]["elements"] *= factor
+    for key in ("disks", "rings", "bearings"):
+        for part in data[key]:
+            part["node"] *= factor
+    return ambopt.RotorModel.from_dict(data)
+
+
+# Linear in model size (issue 15): the same 101-speed diagram on the mesh x10; the
+# per-speed cost should grow ~10x (band solves), where the dense loop grows ~1000x.
+@pytest.mark.benchmark(group="Campbell diagram (101 speeds), mesh x1 and x10")
+@pytest.mark.parametrize("factor", [1, 10])
+def test_ambopt_campbell_mesh(benchmark, factor):
+    system = split(factor).assemble()
+    diagram = benchmark(system.campbell, SPEEDS, KP, KD, 10)
+    assert diagram.eigenvalues.shape == (101, 10)
+
+
+@pytest.mark.benchmark(group="Campbell diagram (6 speeds), mesh x10 (844 modes)")
+def test_ambopt_campbell_x10_six_speeds(benchmark):
+    system = split(10).assemble()
+    diagram = benchmark(system.campbell, SPEEDS[::20], KP, KD, 10)
+    assert diagram.eigenvalues.shape == (6, 10)
+
+
+@pytest.mark.benchmark(group="Campbell diagram (6 speeds), mesh x10 (844 modes)")
+def test_scipy_campbell_x10_six_speeds(benchmark):
+    system = split(10).assemble()
+
+    def sweep():
+        return [
+            scipy.linalg.eigvals(first_order_matrix(system, s)) for s in SPEEDS[::20]
+        ]
+
+    values = benchmark.pedantic(sweep, rounds=1, iterations=1)
+    lowest = np.sort(np.abs(values[-1]))[:10]
+    ours = system.campbell(SPEEDS[::20], KP, KD, 10).eigenvalues[-1]
+    np.testing.assert_allclose(np.sort(np.abs(ours)), lowest, rtol=1e-6)

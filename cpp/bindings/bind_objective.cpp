@@ -1,4 +1,5 @@
 #include "ambopt/objective.hpp"
+#include "ambopt/parallel.hpp"
 #include "ambopt/sensitivity.hpp"
 #include "pybind.hpp"
 
@@ -86,12 +87,15 @@ void bind_objective(py::module_& m) {
   m.def(
       "track_modes",
       [](const Rotor& rotor, const TrackedModes& start, double omega,
-         const Eigen::Ref<const VectorXd>& gains, int max_halvings, bool keep_speed) {
+         const Eigen::Ref<const VectorXd>& gains, int max_halvings, bool keep_speed,
+         int threads) {
+        check_threads(threads);
         py::gil_scoped_release release;
-        return track_modes(rotor, start, omega, gains, max_halvings, keep_speed);
+        return track_modes(rotor, start, omega, gains, max_halvings, keep_speed,
+                           threads);
       },
       "rotor"_a, "start"_a, "omega"_a, "gains"_a, "max_halvings"_a = 4,
-      "keep_speed"_a = true,
+      "keep_speed"_a = true, "threads"_a = 1,
       "Continue TrackedModes to a new speed [rad/s] and gains (status 0 ok, 1 not "
       "converged, 2 collision)");
   m.def(

@@ -405,12 +405,29 @@ namespace {
 // The lowest max_modes modes from shift-invert Arnoldi (arnoldi.hpp), each
 // normalized and refined by Newton. False if Arnoldi cannot certify its selection or
 // a refinement fails (the caller then solves densely).
+bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
+                       Index max_modes, Index extra, bool vectors, ModalSolution& out);
+
 bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
                   Index max_modes, bool vectors, ModalSolution& out) {
-  const LowModes low = lowest_modes_arnoldi(rotor, omega, gains, max_modes);
+  // The highest selected Ritz pairs are the least converged (on fine meshes a few
+  // end up nearer a neighbour after refinement): then again with a few more modes
+  // asked of Arnoldi, the selected ones well inside its converged set.
+  const Index all = 2 * rotor.n_dof();
+  for (const Index extra : {Index(0), Index(4), Index(12)}) {
+    if (max_modes + extra > all) break;
+    if (krylov_modes_from(rotor, omega, gains, max_modes, extra, vectors, out))
+      return true;
+  }
+  return false;
+}
+
+bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
+                       Index max_modes, Index extra, bool vectors, ModalSolution& out) {
+  const LowModes low = lowest_modes_arnoldi(rotor, omega, gains, max_modes + extra);
   if (!low.ok) return false;
-  VectorXcd values = low.values;
-  MatrixXcd U = low.vectors;
+  VectorXcd values = low.values.head(max_modes);
+  MatrixXcd U = low.vectors.leftCols(max_modes);
   for (Index k = 0; k < max_modes; ++k) {
     VectorXcd u = U.col(k);
     VectorXcd w;
@@ -420,12 +437,13 @@ bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
     if (!(std::abs(q) > 0.0)) return false;
     u /= std::sqrt(q);
     Complex lam = values(k);
-    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u);
     // Ritz values of ill-conditioned modes (the rigid-body ones on fine meshes) are
-    // off by up to ~1e-3: accept a refined value near its own Ritz value and
-    // clearly nearer to it than to any other selected one.
+    // off by up to ~1e-3: Newton needs up to ~10 steps from there (more than the
+    // default 8, seen on the flywheel split 100 times); accept a refined value near
+    // its own Ritz value and clearly nearer to it than to any other selected one.
+    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u, 24);
     double gap = std::abs(values(k));
-    for (Index l = 0; l < max_modes; ++l) {
+    for (Index l = 0; l < low.values.size(); ++l) {
       if (l != k) gap = std::min(gap, std::abs(low.values(l) - low.values(k)));
     }
     if (!st.converged || std::abs(lam - low.values(k)) > 0.3 * gap ||

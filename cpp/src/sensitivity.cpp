@@ -7,6 +7,7 @@
 
 #include "ambopt/bordered.hpp"
 #include "ambopt/modal.hpp"
+#include "ambopt/parallel.hpp"
 #include "ambopt/refine.hpp"
 
 namespace ambopt {
@@ -284,7 +285,7 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
 
 TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
                          const Eigen::Ref<const VectorXd>& gains1, int max_halvings,
-                         bool keep_speed) {
+                         bool keep_speed, int threads) {
   const Index n = rotor.n_dof(), m = from.values.size(), p = rotor.n_gains() + 1;
   require_shape("vectors", from.vectors.rows(), from.vectors.cols(), n, m);
   require_shape("dvalues", from.dvalues.rows(), from.dvalues.cols(), m, p);
@@ -302,59 +303,65 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
   // speed sensitivities: needed while the speed moves, kept on request
   const bool with_speed = from.with_speed && (keep_speed || omega1 != from.omega);
   TrackedModes out = empty_tracked(rotor, omega1, gains1, m, with_speed);
-  VectorXd delta(p);
-  for (Index k = 0; k < m; ++k) {
-    PairState start{from.values(k),
-                    from.vectors.col(k),
-                    from.dvalues.row(k).transpose(),
-                    from.dvectors.middleCols(k * p, p),
-                    VectorXcd(),
-                    MatrixXcd()};
-    if (from.left.size()) start.w = from.left.col(k);
-    bool done = false;
-    for (int h = 0; h <= max_halvings && !done; ++h) {
-      const int steps = 1 << h;
-      PairState st = start;
-      bool ok = true;
-      for (int s = 0; s < steps && ok; ++s) {
-        const double a = static_cast<double>(s) / steps;
-        const double b = static_cast<double>(s + 1) / steps;
-        const VectorXd g1 = from.gains + b * (gains1 - from.gains);
-        const double w1 = from.omega + b * (omega1 - from.omega);
-        delta.head(p - 1) = (b - a) * (gains1 - from.gains);
-        delta(p - 1) = (b - a) * (omega1 - from.omega);
-        // Predictor: eq. 2-19 / 2-20 (the speed column only when the speed
-        // changes: without speed sensitivities it is NaN).
-        const Index q = omega1 != from.omega ? p : p - 1;
-        const Complex lambda0 = st.lambda;
-        const Complex predicted =
-            lambda0 +
-            st.dlambda.head(q).cwiseProduct(delta.head(q).cast<Complex>()).sum();
-        st.lambda = predicted;
-        st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
-        try {
-          ok = correct_pair(rotor, w1, g1, with_speed, st, out.iterations(k));
-        } catch (const NumericalError&) {
-          ok = false;
+  // Each mode alone (its own columns of `out`): on `threads` threads.
+  parallel_for(m, threads, [&](Index k) {
+    try {
+      VectorXd delta(p);
+      PairState start{from.values(k),
+                      from.vectors.col(k),
+                      from.dvalues.row(k).transpose(),
+                      from.dvectors.middleCols(k * p, p),
+                      VectorXcd(),
+                      MatrixXcd()};
+      if (from.left.size()) start.w = from.left.col(k);
+      bool done = false;
+      for (int h = 0; h <= max_halvings && !done; ++h) {
+        const int steps = 1 << h;
+        PairState st = start;
+        bool ok = true;
+        for (int s = 0; s < steps && ok; ++s) {
+          const double a = static_cast<double>(s) / steps;
+          const double b = static_cast<double>(s + 1) / steps;
+          const VectorXd g1 = from.gains + b * (gains1 - from.gains);
+          const double w1 = from.omega + b * (omega1 - from.omega);
+          delta.head(p - 1) = (b - a) * (gains1 - from.gains);
+          delta(p - 1) = (b - a) * (omega1 - from.omega);
+          // Predictor: eq. 2-19 / 2-20 (the speed column only when the speed
+          // changes: without speed sensitivities it is NaN).
+          const Index q = omega1 != from.omega ? p : p - 1;
+          const Complex lambda0 = st.lambda;
+          const Complex predicted =
+              lambda0 +
+              st.dlambda.head(q).cwiseProduct(delta.head(q).cast<Complex>()).sum();
+          st.lambda = predicted;
+          st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
+          try {
+            ok = correct_pair(rotor, w1, g1, with_speed, st, out.iterations(k));
+          } catch (const NumericalError&) {
+            ok = false;
+          }
+          // Guard: the correction must be small against the predicted change.
+          ok = ok &&
+               std::abs(st.lambda - predicted) <=
+                   0.25 * std::abs(predicted - lambda0) + 1e-10 * std::abs(lambda0);
         }
-        // Guard: the correction must be small against the predicted change.
-        ok = ok && std::abs(st.lambda - predicted) <=
-                       0.25 * std::abs(predicted - lambda0) + 1e-10 * std::abs(lambda0);
+        if (ok) {
+          fix_sign_with(st);
+          store(out, k, st);
+          out.steps(k) = steps;
+          done = true;
+        }
       }
-      if (ok) {
-        fix_sign_with(st);
-        store(out, k, st);
-        out.steps(k) = steps;
-        done = true;
+      if (!done) {
+        out.values(k) = start.lambda;
+        out.vectors.col(k) = start.u;
+        if (out.left.size() && start.w.size()) out.left.col(k) = start.w;
+        out.status(k) = code(ModeStatus::not_converged);
       }
-    }
-    if (!done) {
-      out.values(k) = start.lambda;
-      out.vectors.col(k) = start.u;
-      if (out.left.size() && start.w.size()) out.left.col(k) = start.w;
+    } catch (const std::exception&) {  // (no exception may leave a worker thread)
       out.status(k) = code(ModeStatus::not_converged);
     }
-  }
+  });
   mark_collisions(rotor, out.omega, out.gains, out.values, out.vectors, out.status);
   return out;
 }

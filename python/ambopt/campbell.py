@@ -228,7 +228,7 @@ def _follow(
     prediction) of a fresh solve of 2 n_modes modes there."""
     core = system._core
     omega = speed_rpm * RPM
-    out = _core.track_modes(core, tracked, omega, g)
+    out = _core.track_modes(core, tracked, omega, g, threads=0)  # modes in parallel
     ok = np.asarray(out.ok)
     if ok.all():
         return out

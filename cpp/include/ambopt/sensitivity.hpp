@@ -68,9 +68,12 @@ TrackedModes correct_modes(const Rotor& rotor, double omega,
 // callers fall back to a full solve for those.
 // Without `keep_speed` a continuation in the gains alone drops the speed
 // sensitivities (a descent at one speed needs none; one column less to solve).
+// The modes are independent: `threads` threads share them (0: one per hardware
+// thread; 1 inside a caller's own parallel loop), with results that do not depend
+// on the count.
 TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double omega1,
                          const Eigen::Ref<const VectorXd>& gains1, int max_halvings = 4,
-                         bool keep_speed = true);
+                         bool keep_speed = true, int threads = 1);
 
 // Continues eigenpairs (values0, U0) known at (omega0, gains0) to (omega1, gains1)
 // without an eigen-solve: first-order prediction in speed and gains, Newton

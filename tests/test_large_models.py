@@ -1,0 +1,112 @@
+"""Models beyond the dense eigen-solve's limit, end to end (issue 15).
+
+The flywheel's elements split 50 (1050 elements, 2102 DOF) and 100 times: every
+command that asks for a subset of modes works (Krylov on the band system, the
+energy certificate for the full model's stability); asking for all modes says how
+to ask for a subset. Numbers are checked against the 21-element model (mesh
+convergence) and, where a dense solve is possible (x10), against LAPACK.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import reference_models as rm
+from ambopt import RotorModel, _core, load_model
+from ambopt.cli import main
+from ambopt.optimize import optimize
+from ambopt.sweep import sweep
+
+RPM = np.pi / 30.0
+
+
+def split(factor: int) -> RotorModel:
+    data = load_model("flywheel").to_dict()
+    data["sections"][0]["elements"] *= factor
+    for key in ("disks", "rings", "bearings"):
+        for part in data[key]:
+            part["node"] *= factor
+    data["name"] = f"flywheel_x{factor}"
+    return RotorModel.from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def fine():
+    return split(50).assemble()
+
+
+@pytest.fixture(scope="module")
+def fine_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("large") / "x50.toml"
+    split(50).save(path)
+    return str(path)
+
+
+def test_the_certificate_holds_for_fine_meshes():
+    """K > 0 is proven from the structure (net bearing stiffnesses > 0 at two
+    nodes); the numerical test it replaces refused meshes this fine. Where a dense
+    check is possible (x10) LAPACK agrees: K > 0, and no mode grows."""
+    x10 = split(10).assemble()
+    assert x10.energy_stable() and split(100).assemble().energy_stable()
+    assert rm.scaled_min_eigenvalue(x10.matrices(5000.0)[2]) > 0
+    x4 = split(4).assemble()  # (x10's 844 dense eigenvalues take ~30 s)
+    assert x4.energy_stable()
+    assert x4.eigenvalues(5000.0).eigenvalues.real.max() < 0
+    # below the critical kp (a net bearing stiffness < 0): not certified
+    b = x10.model.bearings[0]
+    kp_zero = -b.position_stiffness / b.kappa
+    assert not split(100).assemble().energy_stable([0.99 * kp_zero, 0.4])
+
+
+def test_krylov_refines_the_rigid_modes_of_a_fine_mesh():
+    """At these gains (a sweep's trial point) the rigid modes' Ritz values on the
+    2100-element mesh are off by 3e-3 and Newton needs ~9 steps from there: the
+    lowest 10 and 20 modes failed with 8 (the sweep point ended in an error). Now
+    every count works, the lowest 10 are the first 10 of the lowest 20, and each
+    has a tiny residual."""
+    big = split(100).assemble()
+    g = np.array([0.3827403175196149, 0.5454431917667661, 0.0017886, 0.0021746])
+    omega = 5000.0 * RPM
+    s10 = _core.rotor_modes(big._core, omega, g, True, 10)
+    s20 = _core.rotor_modes(big._core, omega, g, True, 20)
+    low20 = np.asarray(s20.values)[np.argsort(np.abs(np.asarray(s20.values)))][:10]
+    np.testing.assert_allclose(
+        np.sort_complex(np.asarray(s10.values)), np.sort_complex(low20), rtol=1e-6
+    )  # seen 2.2e-7: on this mesh the rigid modes are ill-conditioned, and two
+    # refinements from different Ritz vectors agree to cond x residual
+    for lam, u in zip(np.asarray(s20.values), np.asarray(s20.vectors).T):
+        assert _core.refine_mode(big._core, omega, g, lam, u)[4] < 1e-12
+
+
+def test_cli_subset_commands_on_a_model_beyond_the_dense_limit(capsys, fine_file):
+    coarse = load_model("flywheel").assemble().modes(5000.0, n_modes=4)
+    assert main(["modes", fine_file, "--speed", "5000", "--modes", "4", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    f = [m["frequency_hz"] for m in out["modes"]]
+    np.testing.assert_allclose(f, coarse.frequency_hz, rtol=1e-4)
+    assert main(["modes", fine_file, "--speed", "5000"]) == 0  # text: lowest 10
+    assert "5F" in capsys.readouterr().out
+    assert main(["sensitivity", fine_file, "--speed", "5000", "--modes", "4"]) == 0
+    assert "dlambda/dkp1" in capsys.readouterr().out
+    # all modes: the dense solve, refused with the way out
+    assert main(["modes", fine_file, "--speed", "5000", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "limited to 1000 DOF" in err and "--modes N" in err
+
+
+def test_optimize_and_cost_on_a_model_beyond_the_dense_limit(fine):
+    coarse = optimize(load_model("flywheel").assemble(), 5000.0, max_iter=5)
+    r = optimize(fine, 5000.0, max_iter=5)
+    assert r.stable_full and r.max_real_full is None  # the certificate, no solve
+    assert pytest.approx(coarse.J, rel=1e-3) == r.J  # mesh-converged J
+    # (5 fixed steps: the mesh's 1e-4 in the gradient moves the gains by ~5e-3)
+    np.testing.assert_allclose(r.gains, coarse.gains, rtol=2e-2)
+    assert r.J < r.J_start
+
+
+def test_sweep_on_a_model_beyond_the_dense_limit(fine):
+    s = sweep(fine, [4000.0, 5000.0], max_iter=4)
+    for row in s.rows:
+        assert row["J"] is not None and row["iterations"] == 4, row["reason"]

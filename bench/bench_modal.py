@@ -90,23 +90,23 @@ def test_ambopt_campbell_mesh(benchmark, factor):
     assert diagram.eigenvalues.shape == (101, 10)
 
 
-@pytest.mark.benchmark(group="Campbell diagram (6 speeds), mesh x10 (844 modes)")
-def test_ambopt_campbell_x10_six_speeds(benchmark):
+@pytest.mark.benchmark(group="Campbell diagram (2 speeds), mesh x10 (844 modes)")
+def test_ambopt_campbell_x10_two_speeds(benchmark):
     system = split(10).assemble()
-    diagram = benchmark(system.campbell, SPEEDS[::20], KP, KD, 10)
-    assert diagram.eigenvalues.shape == (6, 10)
+    diagram = benchmark(system.campbell, SPEEDS[::100], KP, KD, 10)
+    assert diagram.eigenvalues.shape == (2, 10)
 
 
-@pytest.mark.benchmark(group="Campbell diagram (6 speeds), mesh x10 (844 modes)")
-def test_scipy_campbell_x10_six_speeds(benchmark):
+@pytest.mark.benchmark(group="Campbell diagram (2 speeds), mesh x10 (844 modes)")
+def test_scipy_campbell_x10_two_speeds(benchmark):
     system = split(10).assemble()
 
     def sweep():
         return [
-            scipy.linalg.eigvals(first_order_matrix(system, s)) for s in SPEEDS[::20]
+            scipy.linalg.eigvals(first_order_matrix(system, s)) for s in SPEEDS[::100]
         ]
 
     values = benchmark.pedantic(sweep, rounds=1, iterations=1)
     lowest = np.sort(np.abs(values[-1]))[:10]
-    ours = system.campbell(SPEEDS[::20], KP, KD, 10).eigenvalues[-1]
+    ours = system.campbell(SPEEDS[::100], KP, KD, 10).eigenvalues[-1]
     np.testing.assert_allclose(np.sort(np.abs(ours)), lowest, rtol=1e-6)

@@ -91,6 +91,7 @@ def plot_campbell(
         zax.set_title("damping (red: a mode grows)")
         zax.grid(True, alpha=0.3)
         zax.set_xlim(diagram.speeds_rpm.min(), diagram.speeds_rpm.max())
+        zax.locator_params(axis="x", nbins=5)
     s = diagram.speeds_rpm
     sync = np.abs(np.array([s.min(), s.max()])) / 60.0
     if s.min() < 0 < s.max():

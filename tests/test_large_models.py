@@ -103,10 +103,26 @@ def test_optimize_and_cost_on_a_model_beyond_the_dense_limit(fine):
     assert pytest.approx(coarse.J, rel=1e-3) == r.J  # mesh-converged J
     # (5 fixed steps: the mesh's 1e-4 in the gradient moves the gains by ~5e-3)
     np.testing.assert_allclose(r.gains, coarse.gains, rtol=2e-2)
-    assert r.J < r.J_start
+    assert r.J_start > r.J
 
 
 def test_sweep_on_a_model_beyond_the_dense_limit(fine):
     s = sweep(fine, [4000.0, 5000.0], max_iter=4)
     for row in s.rows:
         assert row["J"] is not None and row["iterations"] == 4, row["reason"]
+
+
+def test_reduction_beyond_the_dense_limit(capsys, fine, fine_file):
+    """A reduced modal model needs only its modes (Krylov); the H2 table compares
+    with the full model (all modes): refused with the reason."""
+    reduced = fine.modal_model(5000.0, n_modes=10)
+    coarse = load_model("flywheel").assemble().modal_model(5000.0, n_modes=10)
+    np.testing.assert_allclose(
+        np.sort(np.abs(reduced.modes.eigenvalues)),
+        np.sort(np.abs(coarse.modes.eigenvalues)),
+        rtol=1e-4,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="needs all 4204 modes: a dense solve"):
+        fine.h2_table(5000.0)
+    assert main(["reduce", fine_file, "--speed", "5000"]) == 2
+    assert "limited to 1000 DOF (this model has 2102)" in capsys.readouterr().err

@@ -35,13 +35,20 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bearings, bool rotary_inertia,
                  bool shear, double structural_damping,
                  const std::vector<ControllerTuple>& controllers) {
-  require_shape("elements", elements.rows(), elements.cols(), elements.rows(), 6);
+  if (elements.cols() != 6 && elements.cols() != 8) {
+    require_shape("elements", elements.rows(), elements.cols(), elements.rows(), 8);
+  }
   require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
   require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
   RotorSpec spec;
   for (Index i = 0; i < elements.rows(); ++i) {
     const auto r = elements.row(i);
-    spec.elements.push_back(BeamElement{r(0), r(1), r(2), r(3), r(4), r(5)});
+    BeamElement e{r(0), r(1), r(2), r(3), r(4), r(5)};
+    if (elements.cols() == 8) {  // a conical element: its radii at node b
+      e.outer_radius_end = r(6);
+      e.inner_radius_end = r(7);
+    }
+    spec.elements.push_back(e);
   }
   for (Index i = 0; i < bodies.rows(); ++i) {
     const auto r = bodies.row(i);
@@ -68,15 +75,17 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
 void bind_assembly(py::module_& m) {
   py::class_<Rotor>(
       m, "Rotor", "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
-      .def(py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
-           "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
-           "controllers"_a = std::vector<ControllerTuple>{},
-           "elements: (n, 6) [length, ro, ri, E, rho, G]; bodies: (m, 4) [node, mass, "
-           "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
-           "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
-           "bearing: F(s) = product of c (sI - A)^-1 b + d; sensor node (-1: the "
-           "bearing's); free corners [(factor, nominal_hz), ...] (factor -1: the "
-           "derivative filter), parameters after the ki's (controller.hpp)")
+      .def(
+          py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
+          "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
+          "controllers"_a = std::vector<ControllerTuple>{},
+          "elements: (n, 6) [length, ro, ri, E, rho, G] or (n, 8) [.., ro_end, ri_end] "
+          "(conical); bodies: (m, 4) [node, mass, "
+          "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
+          "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
+          "bearing: F(s) = product of c (sI - A)^-1 b + d; sensor node (-1: the "
+          "bearing's); free corners [(factor, nominal_hz), ...] (factor -1: the "
+          "derivative filter), parameters after the ki's (controller.hpp)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)

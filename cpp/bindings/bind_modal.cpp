@@ -6,6 +6,7 @@
 using namespace ambopt;
 
 void bind_modal(py::module_& m) {
+  m.attr("MAX_DENSE_DOF") = kMaxDenseDof;  // the full (dense) eigen-solve's limit
   py::class_<ModalSolution>(m, "ModalSolution",
                             "Modes of the rotor at one speed and gains, in label order "
                             "(rotor_modes)")

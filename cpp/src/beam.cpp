@@ -47,6 +47,16 @@ void validate(const BeamElement& e) {
         << "), got " << e.inner_radius;
     throw InvalidArgument(msg.str());
   }
+  if (!std::isnan(e.outer_radius_end) || !std::isnan(e.inner_radius_end)) {
+    require_positive("element outer_radius_end", e.outer_radius_end);
+    require_nonnegative("element inner_radius_end", e.inner_radius_end);
+    if (!(e.inner_radius_end < e.outer_radius_end)) {
+      std::ostringstream msg;
+      msg << "element inner_radius_end must be < outer_radius_end ("
+          << e.outer_radius_end << "), got " << e.inner_radius_end;
+      throw InvalidArgument(msg.str());
+    }
+  }
   require_positive("element youngs_modulus", e.youngs_modulus);
   require_positive("element density", e.density);
   require_nonnegative("element shear_modulus", e.shear_modulus);
@@ -60,7 +70,58 @@ double hollow_shear_coefficient(double outer_radius, double inner_radius,
          ((7.0 + 6.0 * poisson) * q + (20.0 + 12.0 * poisson) * m * m);
 }
 
+namespace {
+
+// The conical element by 6-point Gauss-Legendre quadrature (exact: see beam.hpp).
+BeamMatrices tapered_matrices(const BeamElement& e, bool rotary_inertia) {
+  static constexpr double kNodes[6] = {-0.9324695142031521, -0.6612093864662645,
+                                       -0.2386191860831969, 0.2386191860831969,
+                                       0.6612093864662645,  0.9324695142031521};
+  static constexpr double kWeights[6] = {0.1713244923791704, 0.3607615730481386,
+                                         0.4679139345726910, 0.4679139345726910,
+                                         0.3607615730481386, 0.1713244923791704};
+  const double L = e.length;
+  BeamMatrices out;
+  out.mass.setZero();
+  out.gyro.setZero();
+  out.stiffness.setZero();
+  Matrix4 rot = Matrix4::Zero();
+  for (int q = 0; q < 6; ++q) {
+    const double xi = 0.5 * (kNodes[q] + 1.0), w = 0.5 * L * kWeights[q];
+    const double ro = e.outer_radius + xi * (e.outer_radius_end - e.outer_radius);
+    const double ri = e.inner_radius + xi * (e.inner_radius_end - e.inner_radius);
+    const double A = kPi * (ro * ro - ri * ri);
+    const double I = kPi * (ro * ro * ro * ro - ri * ri * ri * ri) / 4.0;
+    // Hermite cubics in xi = x / L for [p_a, phi_a, p_b, phi_b], and d/dx, d2/dx2
+    const double x2 = xi * xi, x3 = x2 * xi;
+    const Eigen::Matrix<double, 4, 1> N(1 - 3 * x2 + 2 * x3, L * (xi - 2 * x2 + x3),
+                                        3 * x2 - 2 * x3, L * (x3 - x2));
+    const Eigen::Matrix<double, 4, 1> dN((-6 * xi + 6 * x2) / L, 1 - 4 * xi + 3 * x2,
+                                         (6 * xi - 6 * x2) / L, 3 * x2 - 2 * xi);
+    const Eigen::Matrix<double, 4, 1> ddN((-6 + 12 * xi) / (L * L), (-4 + 6 * xi) / L,
+                                          (6 - 12 * xi) / (L * L), (6 * xi - 2) / L);
+    out.mass += (w * e.density * A) * (N * N.transpose());
+    out.stiffness += (w * e.youngs_modulus * I) * (ddN * ddN.transpose());
+    rot += (w * e.density * I) * (dN * dN.transpose());
+  }
+  if (rotary_inertia) {
+    out.mass += rot;
+    out.gyro = 2.0 * rot;
+  }
+  return out;
+}
+
+}  // namespace
+
 BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear) {
+  if (e.tapered()) {
+    if (shear) {
+      throw InvalidArgument(
+          "a tapered (conical) element has no Timoshenko shear correction here: set "
+          "shear = false, or mesh the taper with short uniform sections");
+    }
+    return tapered_matrices(e, rotary_inertia);
+  }
   const double L = e.length;
   const double ro2 = e.outer_radius * e.outer_radius;
   const double ri2 = e.inner_radius * e.inner_radius;

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+MAX_DENSE_DOF: int
+
 class NumericalError(RuntimeError): ...
 class UnstableSystemError(ValueError): ...
 
@@ -50,6 +52,8 @@ class Rotor:
                         float,
                     ]
                 ],
+                int,
+                Sequence[tuple[int, float]],
             ]
         ] = ...,
     ) -> None: ...
@@ -71,6 +75,9 @@ class Rotor:
     def controller_transfer(
         self, bearing: int, gains: NDArray[np.float64], s: complex
     ) -> tuple[complex, complex, complex]: ...
+    def controller_gain_term(
+        self, gain: int, gains: NDArray[np.float64], s: complex
+    ) -> tuple[complex, complex]: ...
     def controller_realization(
         self, bearing: int, gains: NDArray[np.float64]
     ) -> tuple[
@@ -264,6 +271,7 @@ def track_modes(
     gains: NDArray[np.float64],
     max_halvings: int = 4,
     keep_speed: bool = True,
+    threads: int = 1,
 ) -> TrackedModes: ...
 
 class CostValue:

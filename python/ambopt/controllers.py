@@ -375,8 +375,7 @@ class Controller:
         states = sum(a.shape[0] for a, _, _, _ in factors)
         if states > MAX_FILTER_ORDER:
             raise ModelError(
-                f"{where}: the filters have {states} states; at most "
-                f"{MAX_FILTER_ORDER}"
+                f"{where}: the filters have {states} states; at most {MAX_FILTER_ORDER}"
             )
 
     def _transfer_polynomials(self, where: str) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,10 @@ import numpy as np
 from ambopt import _core
 from ambopt.checks import RPM, check_count, check_speed, gain_dict
 
+# The full (all-modes) eigen-solve is dense, limited to this many DOF (the core's
+# kMaxDenseDof, modal.hpp); subsets of modes come from the Krylov path at any size.
+MAX_DENSE_DOF = int(_core.MAX_DENSE_DOF)
+
 if TYPE_CHECKING:
     from ambopt.system import Gains, RotorSystem
 

@@ -72,7 +72,7 @@ def read_table(
 
 @dataclass(frozen=True)
 class ShaftSection:
-    """A uniform hollow (or solid) circular shaft section.
+    """A hollow (or solid) circular shaft section, uniform or conical.
 
     Parameters
     ----------
@@ -90,6 +90,12 @@ class ShaftSection:
         Inner radius [m], 0 for a solid shaft; must be < ``outer_radius``.
     shear_modulus : float or None, optional
         Shear modulus G [Pa]; needed only with the Timoshenko shear correction.
+    outer_radius_end, inner_radius_end : float or None, optional
+        A conical (tapered) section: the radii [m] at its end, varying linearly
+        from ``outer_radius``, ``inner_radius`` at its start (an end left out
+        keeps its start value). Each element is itself conical (its matrices
+        integrated exactly, ``cpp/include/ambopt/beam.hpp``); not with the
+        Timoshenko shear correction.
     """
 
     length: float
@@ -99,6 +105,33 @@ class ShaftSection:
     density: float
     inner_radius: float = 0.0
     shear_modulus: float | None = None
+    outer_radius_end: float | None = None
+    inner_radius_end: float | None = None
+
+    @property
+    def tapered(self) -> bool:
+        """True for a conical section."""
+        return self.ends != (self.outer_radius, self.inner_radius)
+
+    @property
+    def ends(self) -> tuple[float, float]:
+        """(outer, inner) radius at the section's end [m]."""
+        ro, ri = self.outer_radius_end, self.inner_radius_end
+        return (
+            float(self.outer_radius if ro is None else ro),
+            float(self.inner_radius if ri is None else ri),
+        )
+
+    def element_radii(self) -> list[tuple[float, float, float, float]]:
+        """(ro_a, ri_a, ro_b, ri_b) [m] of each of its elements."""
+        ro_e, ri_e = self.ends
+        t = np.linspace(0.0, 1.0, self.elements + 1)
+        ro = self.outer_radius + t * (ro_e - self.outer_radius)
+        ri = self.inner_radius + t * (ri_e - self.inner_radius)
+        return [
+            (float(ro[i]), float(ri[i]), float(ro[i + 1]), float(ri[i + 1]))
+            for i in range(self.elements)
+        ]
 
     def _validate(self, where: str) -> None:
         positive(f"{where}.length", self.length, "m")
@@ -108,6 +141,16 @@ class ShaftSection:
             raise ModelError(
                 f"{where}.inner_radius must be < outer_radius "
                 f"({self.outer_radius} m), got {ri}"
+            )
+        if self.outer_radius_end is not None:
+            positive(f"{where}.outer_radius_end", self.outer_radius_end, "m")
+        if self.inner_radius_end is not None:
+            nonnegative(f"{where}.inner_radius_end", self.inner_radius_end, "m")
+        ro_e, ri_e = self.ends
+        if ri_e >= ro_e:
+            raise ModelError(
+                f"{where}: the inner radius at the end ({ri_e} m) must be < the outer "
+                f"radius there ({ro_e} m)"
             )
         integer(f"{where}.elements", self.elements, 1, MAX_ELEMENTS)
         positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
@@ -368,6 +411,12 @@ class RotorModel:
                     raise ModelError(
                         f"sections[{i}].shear_modulus is needed with shear = true"
                     )
+                if s.tapered:
+                    raise ModelError(
+                        f"sections[{i}] is conical: the Timoshenko shear correction "
+                        "(shear = true) is for uniform sections only; set shear = "
+                        "false or mesh the taper with short uniform sections"
+                    )
         nonnegative("structural_damping", self.structural_damping, "s")
         if self.gains is not None:
             object.__setattr__(self, "gains", self._checked_gains(self.gains))
@@ -472,18 +521,14 @@ class RotorModel:
         elements = np.array(
             [
                 [
-                    s.length / s.elements,
-                    s.outer_radius,
-                    s.inner_radius,
-                    s.youngs_modulus,
-                    s.density,
-                    s.shear_modulus or 0.0,
+                    s.length / s.elements, ro_a, ri_a, s.youngs_modulus, s.density,
+                    s.shear_modulus or 0.0, ro_b, ri_b,
                 ]
                 for s in self.sections
-                for _ in range(s.elements)
+                for ro_a, ri_a, ro_b, ri_b in s.element_radii()
             ],
             dtype=float,
-        )
+        ).reshape(-1, 8)  # fmt: skip
         bodies = [
             [d.node, d.mass, d.polar_inertia, d.diametral_inertia] for d in self.disks
         ]

@@ -10,7 +10,7 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.checks import check_count
-from ambopt.modal import Modes, rotor_modes
+from ambopt.modal import MAX_DENSE_DOF, Modes, rotor_modes
 from ambopt.plot import plot_h2_table
 
 if TYPE_CHECKING:
@@ -195,7 +195,11 @@ def modal_model(
     ki: Gains | None = None,
 ) -> ModalModel:
     """The modal model of ``system`` (eq. 2-3), reduced to ``n_modes`` or below
-    ``cutoff_hz`` (eq. 2-5); all modes when neither is given."""
+    ``cutoff_hz`` (eq. 2-5); all modes when neither is given. With ``n_modes``
+    alone only those modes are solved for (a Krylov solve: any model size)."""
+    if n_modes is not None and cutoff_hz is None:
+        modes = rotor_modes(system, speed_rpm, kp, kd, n_modes, ki=ki)
+        return ModalModel.from_modes(system, modes)
     modes = rotor_modes(system, speed_rpm, kp, kd, ki=ki)
     if n_modes is not None or cutoff_hz is not None:
         modes = modes.retained(n_modes=n_modes, cutoff_hz=cutoff_hz)
@@ -215,5 +219,12 @@ def h2_table(
     ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
     total = 2 * system.n_dof
     max_modes = check_count("max_modes", max_modes, total)
+    if system.n_dof > MAX_DENSE_DOF:
+        raise ValueError(
+            f"the H2 table compares reduced models with the full one, which needs "
+            f"all {total} modes: a dense solve, limited to {MAX_DENSE_DOF} DOF (this "
+            f"model has {system.n_dof}); a reduced modal model alone "
+            "(modal_model(..., n_modes=N)) works at any size"
+        )
     full = modal_model(system, speed_rpm, kp, kd, ki=ki)
     return H2Table.compute(full, pair_counts(total, max_modes))

@@ -8,6 +8,8 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cmath>
+#include <limits>
 
 #include "ambopt/types.hpp"
 
@@ -15,7 +17,9 @@ namespace ambopt {
 
 using Matrix4 = Eigen::Matrix<double, 4, 4>;
 
-// A uniform hollow circular shaft element.
+// A hollow circular shaft element, uniform or conical (tapered): the radii vary
+// linearly from (outer_radius, inner_radius) at node a to (outer_radius_end,
+// inner_radius_end) at node b. NaN ends (the default) mean a uniform element.
 struct BeamElement {
   double length;          // [m]
   double outer_radius;    // [m]
@@ -23,6 +27,13 @@ struct BeamElement {
   double youngs_modulus;  // [Pa]
   double density;         // [kg/m^3]
   double shear_modulus;   // [Pa], used only with the Timoshenko correction
+  double outer_radius_end = std::numeric_limits<double>::quiet_NaN();  // [m]
+  double inner_radius_end = std::numeric_limits<double>::quiet_NaN();  // [m]
+
+  bool tapered() const {
+    return !std::isnan(outer_radius_end) &&
+           (outer_radius_end != outer_radius || inner_radius_end != inner_radius);
+  }
 };
 
 struct BeamMatrices {
@@ -38,6 +49,12 @@ void validate(const BeamElement& e);
 // Euler-Bernoulli beam (translational mass only, no gyroscopic matrix); with it
 // a Rayleigh beam. `shear` adds the Timoshenko shear correction (Nelson 1980,
 // Phi = 12 E I / (k_s G A L^2)); Phi = 0 gives back the Rayleigh element exactly.
+// A tapered element (no shear correction) integrates the cubic Hermite shape
+// functions N against its varying section exactly:
+//   M = int rho A N^T N + rho I N'^T N',  G = 2 int rho I N'^T N',
+//   K = int E I N''^T N'' dx,
+// A(x) quadratic and I(x) quartic in x, so the integrands are polynomials of degree
+// <= 10: 6-point Gauss-Legendre is exact (and gives the uniform closed forms back).
 BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear);
 
 // Shear coefficient k_s of a hollow circular section (Cowper 1966):

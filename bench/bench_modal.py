@@ -72,12 +72,7 @@ def test_scipy_campbell(benchmark, model):
 
 def split(factor):
     """The flywheel with every element split ``factor`` times."""
-    data = ambopt.load_model("flywheel").to_dict()
-    data["sections"][0]["elements"] *= factor
-    for key in ("disks", "rings", "bearings"):
-        for part in data[key]:
-            part["node"] *= factor
-    return ambopt.RotorModel.from_dict(data)
+    return ambopt.load_model("flywheel").refined(factor)
 
 
 # Linear in model size (issue 15): the same 101-speed diagram on the mesh x10; the

@@ -19,12 +19,7 @@ OMEGA = SPEED * np.pi / 30
 
 def refined_flywheel(factor: int) -> ambopt.RotorModel:
     """The flywheel with every element split into `factor` (nodes scale with it)."""
-    data = ambopt.load_model("flywheel").to_dict()
-    data["sections"][0]["elements"] *= factor
-    for key in ("disks", "rings", "bearings"):
-        for part in data[key]:
-            part["node"] *= factor
-    return ambopt.RotorModel.from_dict(data)
+    return ambopt.load_model("flywheel").refined(factor)
 
 
 def lowest_modes(system: ambopt.RotorSystem, n_modes: int = 10) -> Modes:

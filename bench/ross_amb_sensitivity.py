@@ -360,6 +360,18 @@ def quiet_fds():
             os.close(fd)
 
 
+def import_ross():
+    """The ross module, imported quietly; None (with a message) if it is missing."""
+    try:
+        with quiet_fds(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import ross as rs
+    except ImportError:
+        print("ross is not installed: nothing to compare, skipped")
+        return None
+    return rs
+
+
 # --- main --------------------------------------------------------------------------
 
 
@@ -385,12 +397,8 @@ def main(argv=None) -> int:
     if args.quick:
         args.t_max = 2.0
 
-    try:
-        with quiet_fds(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            import ross as rs
-    except ImportError:
-        print("ross is not installed: nothing to compare, skipped")
+    rs = import_ross()
+    if rs is None:
         return 0
 
     import ambopt

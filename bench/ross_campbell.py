@@ -50,14 +50,10 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--json", help="write the numbers to this file")
     args = p.parse_args(argv)
-    try:
-        from ross_amb_sensitivity import build_ross, quiet_fds
+    from ross_amb_sensitivity import build_ross, import_ross, quiet_fds
 
-        with quiet_fds(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            import ross as rs
-    except ImportError:
-        print("ross is not installed: nothing to compare, skipped")
+    rs = import_ross()
+    if rs is None:
         return 0
     import ambopt
 

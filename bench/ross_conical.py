@@ -26,14 +26,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 
 def main() -> int:
-    try:
-        from ross_amb_sensitivity import quiet_fds
+    from ross_amb_sensitivity import import_ross, quiet_fds
 
-        with quiet_fds(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            import ross as rs
-    except ImportError:
-        print("ross is not installed: nothing to compare, skipped")
+    rs = import_ross()
+    if rs is None:
         return 0
     import ambopt
     from test_conical import RHO, E, L, tapered

@@ -25,12 +25,7 @@ SPEEDS = np.linspace(0.0, 20000.0, 21)
 
 def split(factor: int) -> RotorModel:
     """The flywheel with every element split ``factor`` times."""
-    data = load_model("flywheel").to_dict()
-    data["sections"][0]["elements"] *= factor
-    for key in ("disks", "rings", "bearings"):
-        for part in data[key]:
-            part["node"] *= factor
-    return RotorModel.from_dict(data)
+    return load_model("flywheel").refined(factor)
 
 
 @pytest.fixture(scope="module")

@@ -174,7 +174,7 @@ def test_core_rejects_bad_values_without_crashing():
         )
     with pytest.raises(ambopt.NumericalError, match="positive definite"):
         _core.solve_quadratic(-np.eye(2), np.eye(2) + 0j, np.eye(2) + 0j)
-    with pytest.raises(ValueError, match=r"elements must have shape \(1, 6\)"):
+    with pytest.raises(ValueError, match=r"elements must have 6, 8 or 10 columns"):
         _core.Rotor(np.ones((1, 5)), np.zeros((0, 4)), np.zeros((0, 3)))
     with pytest.raises(ValueError, match="node must be an integer"):
         _core.Rotor(

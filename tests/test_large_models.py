@@ -23,13 +23,8 @@ RPM = np.pi / 30.0
 
 
 def split(factor: int) -> RotorModel:
-    data = load_model("flywheel").to_dict()
-    data["sections"][0]["elements"] *= factor
-    for key in ("disks", "rings", "bearings"):
-        for part in data[key]:
-            part["node"] *= factor
-    data["name"] = f"flywheel_x{factor}"
-    return RotorModel.from_dict(data)
+    """The flywheel with every element split ``factor`` times."""
+    return load_model("flywheel").refined(factor)
 
 
 @pytest.fixture(scope="module")
@@ -126,3 +121,30 @@ def test_reduction_beyond_the_dense_limit(capsys, fine, fine_file):
         fine.h2_table(5000.0)
     assert main(["reduce", fine_file, "--speed", "5000"]) == 2
     assert "limited to 1000 DOF (this model has 2102)" in capsys.readouterr().err
+
+
+def test_refined_moves_everything_with_its_node():
+    """refined(f): node i -> f i for disks, rings, point masses, bearings and
+    sensors; the same rotor (its lowest frequencies converge, 4th order)."""
+    import dataclasses
+
+    from ambopt.controllers import Controller
+
+    base = load_model("flywheel")
+    ctl = Controller(amplifier_hz=3000.0, sensor_node=base.bearings[0].node + 1)
+    m = dataclasses.replace(
+        base, bearings=(dataclasses.replace(base.bearings[0], controller=ctl),
+                        base.bearings[1]),
+    )  # fmt: skip
+    r = m.refined(3)
+    assert r.n_elements == 3 * m.n_elements
+    assert [d.node for d in r.disks] == [3 * d.node for d in m.disks]
+    assert [x.node for x in r.rings] == [3 * x.node for x in m.rings]
+    assert [b.node for b in r.bearings] == [3 * b.node for b in m.bearings]
+    assert r.bearings[0].controller.sensor_node == 3 * ctl.sensor_node
+    np.testing.assert_allclose(r.node_positions[::3], m.node_positions, rtol=1e-14)
+    f1 = base.assemble().modes(5000.0, n_modes=6).frequency_hz
+    f3 = base.refined(3).assemble().modes(5000.0, n_modes=6).frequency_hz
+    np.testing.assert_allclose(f3, f1, rtol=1e-4)
+    with pytest.raises(ValueError, match="factor must be in"):
+        base.refined(0)

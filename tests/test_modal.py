@@ -176,12 +176,7 @@ def test_lowest_modes_of_a_model_beyond_the_dense_limit():
     from ambopt import _core
 
     def split(factor):
-        data = ambopt.load_model("flywheel").to_dict()
-        data["sections"][0]["elements"] *= factor
-        for key in ("disks", "rings", "bearings"):
-            for part in data[key]:
-                part["node"] *= factor
-        return ambopt.RotorModel.from_dict(data).assemble()
+        return ambopt.load_model("flywheel").refined(factor).assemble()
 
     fine, coarse = split(100), split(1)
     assert fine.n_dof > 1000

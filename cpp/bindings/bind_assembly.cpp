@@ -35,8 +35,12 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bearings, bool rotary_inertia,
                  bool shear, double structural_damping,
                  const std::vector<ControllerTuple>& controllers) {
-  if (elements.cols() != 6 && elements.cols() != 8) {
-    require_shape("elements", elements.rows(), elements.cols(), elements.rows(), 8);
+  if (elements.cols() != 6 && elements.cols() != 8 && elements.cols() != 10) {
+    std::ostringstream msg;
+    msg << "elements must have 6, 8 or 10 columns [length, ro, ri, E, rho, G, "
+           "(ro_end, ri_end, (alpha, beta))], got shape ("
+        << elements.rows() << ", " << elements.cols() << ")";
+    throw InvalidArgument(msg.str());
   }
   require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
   require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
@@ -44,9 +48,13 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   for (Index i = 0; i < elements.rows(); ++i) {
     const auto r = elements.row(i);
     BeamElement e{r(0), r(1), r(2), r(3), r(4), r(5)};
-    if (elements.cols() == 8) {  // a conical element: its radii at node b
+    if (elements.cols() >= 8) {  // a conical element: its radii at node b
       e.outer_radius_end = r(6);
       e.inner_radius_end = r(7);
+    }
+    if (elements.cols() == 10) {  // proportional damping alpha [1/s], beta [s]
+      e.mass_damping = r(8);
+      e.stiffness_damping = r(9);
     }
     spec.elements.push_back(e);
   }

@@ -126,6 +126,16 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
         m_K.add(first + a, first + b, em.stiffness(a, b));
       }
     }
+    const BeamElement& el = m_spec.elements[e];
+    if (el.mass_damping > 0.0 || el.stiffness_damping > 0.0) {
+      // proportional damping of the element: alpha M_e + beta K_e
+      for (Index a = 0; a < 4; ++a) {
+        for (Index b = 0; b <= a; ++b)
+          m_C.add(first + a, first + b,
+                  el.mass_damping * em.mass(a, b) +
+                      el.stiffness_damping * em.stiffness(a, b));
+      }
+    }
   }
   for (const RigidBody& body : m_spec.bodies) {
     m_M.add(2 * body.node, 2 * body.node, body.mass);
@@ -148,11 +158,11 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
         m_C.add(j + d, j, m_spec.structural_damping * m_K(j + d, j));
       }
     }
-    if (!m_C.data().allFinite()) {
-      throw InvalidArgument(
-          "structural_damping times the stiffness overflows: structural_damping is "
-          "too large");
-    }
+  }
+  if (!m_C.data().allFinite()) {
+    throw InvalidArgument(
+        "the structural damping matrix overflows: structural_damping, or an "
+        "element's mass_damping or stiffness_damping, is too large");
   }
   m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
                       m_K.infinity_norm()};

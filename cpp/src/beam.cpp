@@ -57,6 +57,8 @@ void validate(const BeamElement& e) {
       throw InvalidArgument(msg.str());
     }
   }
+  require_nonnegative("element mass_damping", e.mass_damping);
+  require_nonnegative("element stiffness_damping", e.stiffness_damping);
   require_positive("element youngs_modulus", e.youngs_modulus);
   require_positive("element density", e.density);
   require_nonnegative("element shear_modulus", e.shear_modulus);

@@ -20,6 +20,7 @@ from ambopt.modal import Modes
 from ambopt.model import (
     Disk,
     MagneticBearing,
+    PointMass,
     Ring,
     RotorModel,
     ShaftSection,
@@ -47,6 +48,7 @@ __all__ = [
     "ModelError",
     "Modes",
     "NumericalError",
+    "PointMass",
     "Ring",
     "RotorModel",
     "RotorSystem",

@@ -37,6 +37,7 @@ __all__ = [
     "Controller",
     "Disk",
     "MagneticBearing",
+    "PointMass",
     "Ring",
     "RotorModel",
     "ShaftSection",
@@ -96,6 +97,10 @@ class ShaftSection:
         keeps its start value). Each element is itself conical (its matrices
         integrated exactly, ``cpp/include/ambopt/beam.hpp``); not with the
         Timoshenko shear correction.
+    mass_damping, stiffness_damping : float, optional
+        Proportional damping of the section's elements, C_e = alpha M_e + beta K_e:
+        alpha [1/s] and beta [s], >= 0 (default 0; as ROSS's ``ShaftElement``
+        alpha, beta). Adds to the model's ``structural_damping`` (eta Kc).
     """
 
     length: float
@@ -107,6 +112,8 @@ class ShaftSection:
     shear_modulus: float | None = None
     outer_radius_end: float | None = None
     inner_radius_end: float | None = None
+    mass_damping: float = 0.0
+    stiffness_damping: float = 0.0
 
     @property
     def tapered(self) -> bool:
@@ -153,6 +160,8 @@ class ShaftSection:
                 f"radius there ({ro_e} m)"
             )
         integer(f"{where}.elements", self.elements, 1, MAX_ELEMENTS)
+        nonnegative(f"{where}.mass_damping", self.mass_damping, "1/s")
+        nonnegative(f"{where}.stiffness_damping", self.stiffness_damping, "s")
         positive(f"{where}.youngs_modulus", self.youngs_modulus, "Pa")
         positive(f"{where}.density", self.density, "kg/m^3")
         if self.shear_modulus is not None:
@@ -256,6 +265,28 @@ class Ring:
 
 
 @dataclass(frozen=True)
+class PointMass:
+    """An isotropic point mass at a node (no rotary or polar inertia).
+
+    Parameters
+    ----------
+    node : int
+        Node index.
+    mass : float
+        Mass [kg], > 0.
+    name : str, optional
+    """
+
+    node: int
+    mass: float
+    name: str = ""
+
+    def _validate(self, where: str, n_nodes: int) -> None:
+        integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        positive(f"{where}.mass", self.mass, "kg")
+
+
+@dataclass(frozen=True)
 class MagneticBearing:
     """A radial active magnetic bearing at a node, linearized (paper eq. 4-1).
 
@@ -330,6 +361,8 @@ class RotorModel:
         Rigid bodies at nodes.
     bearings : sequence of MagneticBearing, optional
         Bearing b (0-based) owns gains kp_{b+1}, kd_{b+1}; at distinct nodes.
+    point_masses : sequence of PointMass, optional
+        Isotropic point masses at nodes.
     name : str, optional
     rotary_inertia : bool, optional
         Rayleigh beam elements (True, default) or Euler-Bernoulli (no rotary inertia
@@ -356,9 +389,10 @@ class RotorModel:
     shear: bool = False
     structural_damping: float = 0.0
     gains: Mapping[str, tuple[float, ...]] | None = field(default=None)
+    point_masses: Sequence[PointMass] = ()
 
     def __post_init__(self) -> None:
-        for attr in ("sections", "disks", "rings", "bearings"):
+        for attr in ("sections", "disks", "rings", "bearings", "point_masses"):
             value = getattr(self, attr)
             if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
                 raise ModelError(f"{attr} must be a sequence, got {value!r}")
@@ -377,6 +411,7 @@ class RotorModel:
             ("disks", Disk),
             ("rings", Ring),
             ("bearings", MagneticBearing),
+            ("point_masses", PointMass),
         ):
             for i, part in enumerate(getattr(self, attr)):
                 if not isinstance(part, kind):
@@ -491,6 +526,37 @@ class RotorModel:
         ]
         return replace(self, bearings=tuple(bearings))
 
+    def refined(self, factor: int) -> RotorModel:
+        """This model with every beam element split into ``factor`` equal ones (a
+        mesh convergence study): node i becomes node ``factor * i``, and disks,
+        rings, point masses, bearings and sensors move with their nodes."""
+        factor = integer("factor", factor, 1, MAX_ELEMENTS)
+        if self.n_elements * factor > MAX_ELEMENTS:
+            raise ModelError(
+                f"factor {factor} gives {self.n_elements * factor} elements; at most "
+                f"{MAX_ELEMENTS}"
+            )
+
+        def moved(part: Any) -> Any:
+            return replace(part, node=part.node * factor)
+
+        bearings = []
+        for b in self.bearings:
+            c = b.controller
+            if c is not None and c.sensor_node is not None:
+                c = replace(c, sensor_node=c.sensor_node * factor)
+            bearings.append(replace(b, node=b.node * factor, controller=c))
+        return replace(
+            self,
+            sections=tuple(
+                replace(s, elements=s.elements * factor) for s in self.sections
+            ),
+            disks=tuple(map(moved, self.disks)),
+            rings=tuple(map(moved, self.rings)),
+            point_masses=tuple(map(moved, self.point_masses)),
+            bearings=tuple(bearings),
+        )
+
     @property
     def n_elements(self) -> int:
         """Number of beam elements."""
@@ -522,17 +588,19 @@ class RotorModel:
             [
                 [
                     s.length / s.elements, ro_a, ri_a, s.youngs_modulus, s.density,
-                    s.shear_modulus or 0.0, ro_b, ri_b,
+                    s.shear_modulus or 0.0, ro_b, ri_b, s.mass_damping,
+                    s.stiffness_damping,
                 ]
                 for s in self.sections
                 for ro_a, ri_a, ro_b, ri_b in s.element_radii()
             ],
             dtype=float,
-        ).reshape(-1, 8)  # fmt: skip
+        ).reshape(-1, 10)  # fmt: skip
         bodies = [
             [d.node, d.mass, d.polar_inertia, d.diametral_inertia] for d in self.disks
         ]
         bodies += [[r.node, *r.inertia()] for r in self.rings]
+        bodies += [[p.node, p.mass, 0.0, 0.0] for p in self.point_masses]
         bearings = [[b.node, b.position_stiffness, b.kappa] for b in self.bearings]
         return (
             elements,
@@ -561,6 +629,8 @@ class RotorModel:
             "rings": [part(r) for r in self.rings],
             "bearings": [part(b) for b in self.bearings],
         }
+        if self.point_masses:
+            out["point_masses"] = [part(p) for p in self.point_masses]
         if self.gains is not None:
             out["gains"] = {k: list(v) for k, v in self.gains.items()}
         return out
@@ -588,6 +658,7 @@ class RotorModel:
             "rings",
             "bearings",
             "gains",
+            "point_masses",
         }
         check_keys("model", data, required={"sections"}, allowed=top)
 
@@ -645,6 +716,7 @@ class RotorModel:
                 Ring,
                 {"node", "outer_radius", "inner_radius", "length", "density"},
             ),
+            point_masses=parts("point_masses", PointMass, {"node", "mass"}),
             bearings=parts(
                 "bearings",
                 MagneticBearing,

@@ -67,7 +67,8 @@ struct RotorSpec {
   std::vector<Bearing> bearings;      // bearing b is gain index b
   bool rotary_inertia = true;         // Rayleigh (true) or Euler-Bernoulli beam
   bool shear = false;                 // Timoshenko shear correction
-  double structural_damping = 0.0;    // Cc = eta Kc, eta [s]
+  // Cc = eta Kc (eta [s]) + sum_e (alpha_e M_e + beta_e K_e) (BeamElement)
+  double structural_damping = 0.0;
   // Empty: the paper's PD bearings. Else one per bearing (controller.hpp).
   std::vector<Controller> controllers;
 };

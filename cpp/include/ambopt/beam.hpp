@@ -29,6 +29,10 @@ struct BeamElement {
   double shear_modulus;   // [Pa], used only with the Timoshenko correction
   double outer_radius_end = std::numeric_limits<double>::quiet_NaN();  // [m]
   double inner_radius_end = std::numeric_limits<double>::quiet_NaN();  // [m]
+  // Proportional damping of the element, C_e = alpha M_e + beta K_e (M_e with its
+  // rotary inertia): alpha [1/s], beta [s], both >= 0.
+  double mass_damping = 0.0;
+  double stiffness_damping = 0.0;
 
   bool tapered() const {
     return !std::isnan(outer_radius_end) &&

@@ -151,3 +151,29 @@ def test_cost_cli_with_a_corner(capsys, tmp_path, model):
     err = capsys.readouterr().err
     assert code == 2 and "--corner must be NAME=HZ" in err and err[-1] == "\n"
     assert err.count("\n") == 1
+
+
+def test_continuation_keeps_the_corners_of_its_modes(system):
+    """(Found by review: continue_modes rebuilt the gains from kp, kd, ki and so
+    moved the corners back to the model's.)"""
+    at = {"amplifier_hz1": 1300.0}
+    modes = system.modes(5000.0, n_modes=6, corners=at)
+    assert modes.gains[6] == 1300.0
+    moved = system.continue_modes(modes, 5100.0)
+    assert moved.gains[6] == 1300.0
+    fresh = system.modes(5100.0, n_modes=6, corners=at)
+    for lam in moved.eigenvalues:
+        assert np.min(np.abs(fresh.eigenvalues - lam)) < 1e-9 * abs(lam)
+
+
+def test_corner_inputs_beyond_what_the_solvers_resolve(system):
+    with pytest.raises(ValueError, match="gain_scan over a free corner"):
+        system.gain_scan("1B", "amplifier_hz1", [1500.0, 2500.0], 5000.0)
+    with pytest.raises(ValueError, match=r"amplifier_hz1 = 1e\+300 Hz is outside"):
+        system.gains(corners={"amplifier_hz1": 1e300})
+    bounds = [(0.1, 1.0)] * 2 + [(1e-4, 1e-2)] * 2 + [(0.1, 10.0)] * 2
+    bounds += [(-1e6, 1e6)] + [(1000.0, 6000.0)] * 3
+    with pytest.raises(ValueError, match=r"low bound of amplifier_hz1 must be > 0"):
+        optimize(system, 5000, params="kd,amplifier_hz1", bounds=bounds, max_iter=2)
+    with pytest.raises(ValueError, match="4 free corners"):
+        system._core.n_modes(np.ones(6))

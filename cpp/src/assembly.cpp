@@ -189,6 +189,7 @@ void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
     msg << "gains must have " << n_gains() << " entries [kp_1..kp_" << n_bearings()
         << ", kd_1..kd_" << n_bearings();
     if (controlled()) msg << ", ki_1..ki_" << n_bearings();
+    if (!m_corners.empty()) msg << ", " << m_corners.size() << " free corners [Hz]";
     msg << "], got " << gains.size();
     throw InvalidArgument(msg.str());
   }

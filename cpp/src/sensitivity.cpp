@@ -359,6 +359,10 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
         out.status(k) = code(ModeStatus::not_converged);
       }
     } catch (const std::exception&) {  // (no exception may leave a worker thread)
+      // as a mode whose steps all failed: its start values, not converged
+      out.values(k) = from.values(k);
+      out.vectors.col(k) = from.vectors.col(k);
+      if (out.left.size() && from.left.size()) out.left.col(k) = from.left.col(k);
       out.status(k) = code(ModeStatus::not_converged);
     }
   });

@@ -547,6 +547,11 @@ class Optimization:
             for name, low, free in zip(
                 self.system.gain_names, self._bounds[:, 0], self._free
             ):
+                if name in self.system.corner_names and not low > 0:
+                    raise ValueError(
+                        f"bounds: the low bound of {name} must be > 0 [Hz] (a corner "
+                        f"frequency), got {low:g}"
+                    )
                 if free and name.startswith("ki") and not low > 0:
                     raise ValueError(
                         f"bounds: the low bound of {name} must be > 0 [1/s], got "

@@ -97,7 +97,7 @@ class EigenSensitivities:
             parts.append(tail)
         g = np.concatenate(parts)
         if g.shape != self.modes.gains.shape:
-            names = ", ".join(sorted({x[:2] for x in self.gain_names}))
+            names = ", ".join(sorted({x[:2] for x in self.gain_names[: 3 * nb]}))
             raise ValueError(f"{names} must have one entry per bearing each")
         lam = self.modes.eigenvalues + self.dlambda @ (g - self.modes.gains)
         if speed_rpm is not None:
@@ -198,6 +198,7 @@ def continue_modes(
         kp0 if kp is None else kp,
         kd0 if kd is None else kd,
         ki0 if ki is None else ki,
+        system.split(modes.gains).get("corners"),  # the free corners: the modes'
     )
     c = _core.continue_modes(
         system._core,
@@ -213,7 +214,9 @@ def continue_modes(
     if not ok.all():
         # Fall back to a full solve for the modes whose continuation failed.
         kp1, kd1, ki1 = gain_parts(gains, nb)
-        full = rotor_modes(system, speed, kp1, kd1, ki=ki1)
+        full = rotor_modes(
+            system, speed, kp1, kd1, ki=ki1, corners=system.split(gains).get("corners")
+        )
         predicted = EigenSensitivities.compute(system, modes).predict(
             kp1, kd1, speed, ki=ki1
         )
@@ -302,7 +305,13 @@ def gain_scan(
     """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4; see
     :meth:`RotorSystem.gain_scan`)."""
     gains = system.gains(kp, kd, ki)
-    names = system.gain_names
+    names = system.gain_names[: system.n_gains - len(system.corner_names)]
+    if gain in system.corner_names:
+        raise ValueError(
+            f"gain_scan over a free corner ({gain}) is not supported: the first-order "
+            "prediction and the continuation here vary kp, kd and ki only; scan "
+            "model.with_corners(...) models, or use EigenSensitivities.dlambda"
+        )
     m = names.index(check_choice("gain", gain, names))
     speed = check_speed(speed_rpm)
     if values is None:

@@ -44,6 +44,11 @@ Gains = Sequence[float] | np.ndarray
 MAX_BEARING_COEFFICIENT = 1e14
 
 
+# A free controller corner [Hz] beyond these is not a filter the solvers resolve
+# (s / sigma over- or underflows next to the rotor's frequencies).
+CORNER_RANGE_HZ = (1e-3, 1e9)
+
+
 class RotorSystem:
     """A :class:`~ambopt.model.RotorModel` assembled into finite-element matrices.
 
@@ -243,6 +248,16 @@ class RotorSystem:
         Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
         double-precision eigen-solvers can resolve next to the FE matrices. A
         descent whose trial gains get there treats them as an unstable point."""
+        if self._corners:
+            tail = g[g.size - len(self._corners) :]
+            for name, hz in zip(self.corner_names, tail):
+                # (<= 0 is no corner at all: the core refuses it, naming the entry)
+                if hz > 0 and not CORNER_RANGE_HZ[0] <= hz <= CORNER_RANGE_HZ[1]:
+                    return (
+                        f"{name} = {float(hz):g} Hz is outside the range of corner "
+                        f"frequencies the solvers resolve, [{CORNER_RANGE_HZ[0]:g}, "
+                        f"{CORNER_RANGE_HZ[1]:g}] Hz"
+                    )
         if not (np.abs(g) * self._kappa > MAX_BEARING_COEFFICIENT).any():
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings

@@ -58,7 +58,8 @@ void validate(const BeamElement& e);
 //   M = int rho A N^T N + rho I N'^T N',  G = 2 int rho I N'^T N',
 //   K = int E I N''^T N'' dx,
 // A(x) quadratic and I(x) quartic in x, so the integrands are polynomials of degree
-// <= 10: 6-point Gauss-Legendre is exact (and gives the uniform closed forms back).
+// <= 8: 6-point Gauss-Legendre (exact to degree 11) is exact (and gives the uniform
+// closed forms back).
 BeamMatrices beam_matrices(const BeamElement& e, bool rotary_inertia, bool shear);
 
 // Shear coefficient k_s of a hollow circular section (Cowper 1966):

@@ -30,11 +30,21 @@ using CornerTuple = std::tuple<Index, double>;
 using ControllerTuple =
     std::tuple<double, std::vector<FactorTuple>, Index, std::vector<CornerTuple>>;
 
+std::vector<Support> support_list(const Eigen::Ref<const RowMatrix>& supports) {
+  std::vector<Support> out;
+  for (Index i = 0; i < supports.rows(); ++i) {
+    const auto r = supports.row(i);
+    out.push_back(Support{as_node(r(0), "supports", i), r(1), r(2), r(3), r(4)});
+  }
+  return out;
+}
+
 Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
                  const Eigen::Ref<const RowMatrix>& bodies,
                  const Eigen::Ref<const RowMatrix>& bearings, bool rotary_inertia,
                  bool shear, double structural_damping,
-                 const std::vector<ControllerTuple>& controllers) {
+                 const std::vector<ControllerTuple>& controllers,
+                 const Eigen::Ref<const RowMatrix>& supports) {
   if (elements.cols() != 6 && elements.cols() != 8 && elements.cols() != 10) {
     std::ostringstream msg;
     msg << "elements must have 6, 8 or 10 columns [length, ro, ri, E, rho, G, "
@@ -44,6 +54,8 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   }
   require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
   require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
+  if (supports.size())
+    require_shape("supports", supports.rows(), supports.cols(), supports.rows(), 5);
   RotorSpec spec;
   for (Index i = 0; i < elements.rows(); ++i) {
     const auto r = elements.row(i);
@@ -66,6 +78,7 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
     const auto r = bearings.row(i);
     spec.bearings.push_back(Bearing{as_node(r(0), "bearings", i), r(1), r(2)});
   }
+  if (supports.size()) spec.supports = support_list(supports);
   spec.rotary_inertia = rotary_inertia;
   spec.shear = shear;
   spec.structural_damping = structural_damping;
@@ -87,18 +100,33 @@ void bind_assembly(py::module_& m) {
           py::init(&make_rotor), "elements"_a, "bodies"_a, "bearings"_a,
           "rotary_inertia"_a = true, "shear"_a = false, "structural_damping"_a = 0.0,
           "controllers"_a = std::vector<ControllerTuple>{},
+          "supports"_a = RowMatrix(0, 5),
           "elements: (n, 6) [length, ro, ri, E, rho, G] or (n, 8) [.., ro_end, ri_end] "
           "(conical); bodies: (m, 4) [node, mass, "
           "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
           "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
           "bearing: F(s) = product of c (sI - A)^-1 b + d; sensor node (-1: the "
           "bearing's); free corners [(factor, nominal_hz), ...] (factor -1: the "
-          "derivative filter), parameters after the ki's (controller.hpp)")
+          "derivative filter), parameters after the ki's (controller.hpp); "
+          "supports: (s, 5) [node, k, c, k_yz, c_yz] passive isotropic supports "
+          "with skew-symmetric cross-coupling (assembly.hpp Support)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)
       .def_property_readonly("n_gains", &Rotor::n_gains)
       .def_property_readonly("controlled", &Rotor::controlled)
+      .def_property_readonly("cross_coupled", &Rotor::cross_coupled,
+                             "true if a passive support is cross-coupled")
+      .def(
+          "with_supports",
+          [](const Rotor& r, const Eigen::Ref<const RowMatrix>& supports) {
+            require_shape("supports", supports.rows(), supports.cols(), supports.rows(),
+                          5);
+            return r.with_supports(support_list(supports));
+          },
+          "supports"_a,
+          "this rotor with more passive supports (s, 5) [node, k, c, k_yz, c_yz], "
+          "the assembly reused")
       .def_property_readonly("symmetric", &Rotor::symmetric,
                              "false if a sensor is beside its actuator")
       .def_property_readonly("sensor_dofs",

@@ -34,7 +34,7 @@ class ShiftInvert {
   ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains)
       : m_rotor(rotor),
         m_omega(omega),
-        m_cb(rotor.bearing_damping(gains)),
+        m_terms(rotor.node_terms(gains)),
         m_lu(pencil(rotor, omega, gains, 0.0), VectorXcd::Zero(rotor.n_dof()),
              VectorXcd::Zero(rotor.n_dof()), 1.0),
         m_rhs(rotor.n_dof() + 1, 1),
@@ -51,9 +51,9 @@ class ShiftInvert {
     r += m_t;  // + Cc z1
     band_multiply(m_rotor.gyroscopic(), z1, m_t);
     r += Complex(0.0, -m_omega) * m_t;  // - j Omega G z1
-    for (Index b = 0; b < m_rotor.n_bearings(); ++b) {
-      const Index i = m_rotor.bearing_dof(b);
-      r(i) += m_cb(b) * z1(i);  // + Cb z1
+    for (std::size_t b = 0; b < m_terms.dof.size(); ++b) {
+      const Index i = m_terms.dof[b];
+      r(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
     }
     m_rhs(n, 0) = 0.0;
     m_lu.solve(m_rhs);  // [K 0; 0 1] [x; 0] = [r; 0]
@@ -64,7 +64,7 @@ class ShiftInvert {
  private:
   const Rotor& m_rotor;
   double m_omega;
-  VectorXd m_cb;
+  NodeTerms m_terms;
   BorderedBandLU m_lu;  // K with a trivial border: its band LU
   MatrixXcd m_rhs;
   VectorXcd m_t;

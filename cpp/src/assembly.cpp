@@ -79,6 +79,29 @@ void validate_spec(const RotorSpec& spec) {
       }
     }
   }
+  for (std::size_t i = 0; i < spec.supports.size(); ++i) {
+    const Support& sp = spec.supports[i];
+    std::ostringstream msg;
+    msg << "support " << i << " ";
+    if (sp.node < 0 || sp.node >= n_nodes) {
+      msg << "node must be in [0, " << n_nodes - 1 << "], got " << sp.node;
+      throw InvalidArgument(msg.str());
+    }
+    const std::pair<const char*, double> values[] = {
+        {"stiffness [N/m]", sp.stiffness},
+        {"cross_stiffness [N/m]", sp.cross_stiffness},
+        {"cross_damping [N s/m]", sp.cross_damping}};
+    for (const auto& [name, v] : values) {
+      if (!(std::isfinite(v) && std::abs(v) <= 1e14)) {
+        msg << name << " must be finite with |value| <= 1e14, got " << v;
+        throw InvalidArgument(msg.str());
+      }
+    }
+    if (!(std::isfinite(sp.damping) && sp.damping >= 0.0 && sp.damping <= 1e14)) {
+      msg << "damping must be in [0, 1e14] [N s/m], got " << sp.damping;
+      throw InvalidArgument(msg.str());
+    }
+  }
   if (!spec.controllers.empty()) {
     if (spec.controllers.size() != spec.bearings.size()) {
       std::ostringstream msg;
@@ -175,6 +198,7 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
     for (std::size_t i = 0; i < c.free.size(); ++i)
       m_corners.push_back(Corner{static_cast<Index>(b), static_cast<Index>(i)});
   }
+  for (const Support& sp : m_spec.supports) m_cross_coupled |= sp.cross_coupled();
   m_pencil_bandwidth = kBandwidth;
   for (Index b = 0; b < n_bearings(); ++b) {
     const Index gap = std::abs(sensor_dof(b) - bearing_dof(b));
@@ -278,8 +302,41 @@ Realization Rotor::controller_realization(
                  gains(nb + b), gains(2 * nb + b));
 }
 
+Rotor Rotor::with_supports(const std::vector<Support>& extra) const {
+  RotorSpec spec;  // validated alone: the rest of the spec already was
+  spec.elements = m_spec.elements;
+  spec.supports = extra;
+  validate_spec(spec);
+  Rotor out(*this);
+  for (const Support& sp : extra) {
+    out.m_spec.supports.push_back(sp);
+    out.m_cross_coupled |= sp.cross_coupled();
+  }
+  return out;
+}
+
+NodeTerms Rotor::node_terms(const Eigen::Ref<const VectorXd>& gains) const {
+  const VectorXd kb = bearing_stiffness(gains), cb = bearing_damping(gains);
+  const Index nb = n_bearings(), ns = static_cast<Index>(m_spec.supports.size());
+  NodeTerms t{std::vector<Index>(static_cast<std::size_t>(nb + ns)), VectorXcd(nb + ns),
+              VectorXcd(nb + ns)};
+  for (Index b = 0; b < nb; ++b) {
+    t.dof[static_cast<std::size_t>(b)] = bearing_dof(b);
+    t.k(b) = kb(b);
+    t.c(b) = cb(b);
+  }
+  for (Index i = 0; i < ns; ++i) {
+    const Support& sp = m_spec.supports[static_cast<std::size_t>(i)];
+    t.dof[static_cast<std::size_t>(nb + i)] = 2 * sp.node;
+    t.k(nb + i) = sp.complex_stiffness();
+    t.c(nb + i) = sp.complex_damping();
+  }
+  return t;
+}
+
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
-  if (controlled()) return false;  // the energy argument needs a static PD law
+  if (controlled()) return false;     // the energy argument needs a static PD law
+  if (cross_coupled()) return false;  // circulatory forces do work
   const VectorXd c = bearing_damping(gains);
   if (m_spec.structural_damping < 0.0 || (c.size() && c.minCoeff() < 0.0)) return false;
   return stiffness_positive_definite(gains);
@@ -298,15 +355,25 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
   // against the terms it is the difference of (k_y < 0 and kappa kp), 1e3 eps
   // above their size: not the round-off left of a cancellation.
   constexpr double eps = std::numeric_limits<double>::epsilon();
-  Index restrained = 0;
+  // Held nodes are counted once each (two terms at one node do not stop a tilt
+  // about it).
+  std::vector<Index> held;
+  const auto hold = [&held](Index node) {
+    if (std::find(held.begin(), held.end(), node) == held.end()) held.push_back(node);
+  };
   bool structural = true;
   for (Index b = 0; b < n_bearings(); ++b) {
     const Bearing& brg = m_spec.bearings[b];
     const double size =
         std::abs(brg.position_stiffness) + std::abs(brg.kappa * gains(b));
     if (!(k(b) >= 0.0)) structural = false;
-    if (k(b) > 1e3 * eps * size) ++restrained;
+    if (k(b) > 1e3 * eps * size) hold(brg.node);
   }
+  for (const Support& sp : m_spec.supports) {  // the real part (Hermitian part of K)
+    if (sp.stiffness < 0.0) structural = false;
+    if (sp.stiffness > 0.0) hold(sp.node);
+  }
+  const Index restrained = static_cast<Index>(held.size());
   if (structural && restrained >= 2) return true;
   // Otherwise decided numerically:
   // K = Kc + diag(k_y + kappa kp), scaled to a unit diagonal (S K S, S =
@@ -321,6 +388,7 @@ bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains)
   const Index n = n_dof(), bw = m_K.bandwidth();
   MatrixXd L = m_K.data();  // L(d, j) = K(j + d, j), overwritten by the factor
   for (Index b = 0; b < n_bearings(); ++b) L(0, bearing_dof(b)) += k(b);
+  for (const Support& sp : m_spec.supports) L(0, 2 * sp.node) += sp.stiffness;
   VectorXd scale(n);
   for (Index j = 0; j < n; ++j) {
     if (!(L(0, j) > 0.0)) return false;  // a diagonal entry <= 0: not definite
@@ -383,10 +451,10 @@ MatrixXcd Rotor::D(double omega, const Eigen::Ref<const VectorXd>& gains) const 
   if (!std::isfinite(omega)) {
     throw InvalidArgument("speed must be finite");
   }
-  const VectorXd c = bearing_damping(gains);
-  // D = Cc + Cb - j Omega G (eq. 2-11)
+  const NodeTerms t = node_terms(gains);
+  // D = Cc + Cb - j Omega G (eq. 2-11), with the supports' damping
   MatrixXcd D = m_C.dense().cast<Complex>() - Complex(0.0, omega) * m_G.dense();
-  for (Index b = 0; b < n_bearings(); ++b) D(bearing_dof(b), bearing_dof(b)) += c(b);
+  for (std::size_t i = 0; i < t.dof.size(); ++i) D(t.dof[i], t.dof[i]) += t.c(i);
   if (!D.allFinite()) {
     throw InvalidArgument("D = Cc + Cb - j Omega G overflows: speed or kd too large");
   }
@@ -394,9 +462,9 @@ MatrixXcd Rotor::D(double omega, const Eigen::Ref<const VectorXd>& gains) const 
 }
 
 MatrixXcd Rotor::K(const Eigen::Ref<const VectorXd>& gains) const {
-  const VectorXd k = bearing_stiffness(gains);
+  const NodeTerms t = node_terms(gains);
   MatrixXcd K = m_K.dense().cast<Complex>();
-  for (Index b = 0; b < n_bearings(); ++b) K(bearing_dof(b), bearing_dof(b)) += k(b);
+  for (std::size_t i = 0; i < t.dof.size(); ++i) K(t.dof[i], t.dof[i]) += t.k(i);
   if (!K.allFinite()) throw InvalidArgument("K = Kc + Kb overflows: kp too large");
   return K;
 }

@@ -46,12 +46,10 @@ class ShiftedBand {
         m_K(m_bw + i - j, j) = rotor.structural_stiffness()(i, j);
       }
     }
-    const VectorXd kb = rotor.bearing_stiffness(gains),
-                   cb = rotor.bearing_damping(gains);
-    for (Index b = 0; b < rotor.n_bearings(); ++b) {
-      const Index i = rotor.bearing_dof(b);
-      m_K(m_bw, i) += kb(b);
-      m_D(m_bw, i) += cb(b);
+    const NodeTerms t = rotor.node_terms(gains);  // bearings and supports
+    for (std::size_t b = 0; b < t.dof.size(); ++b) {
+      m_K(m_bw, t.dof[b]) += t.k(b);
+      m_D(m_bw, t.dof[b]) += t.c(b);
     }
   }
 
@@ -61,7 +59,7 @@ class ShiftedBand {
     const Index kl = m_bw, kv = 2 * m_bw;
     m_lu.setZero();
     const Complex s2 = s * s;
-    m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K.cast<Complex>();
+    m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K;
     // a controlled rotor's kappa_b C_b(s) at its bearings (controller.hpp)
     m_rotor.controller_terms(m_gains, s, m_z);
     for (std::size_t b = 0; b < m_z.size(); ++b) {  // at (actuator, sensor)
@@ -116,7 +114,7 @@ class ShiftedBand {
           const Index r = m_bw + i - j;
           const LC d(m_D(r, j).real(), m_D(r, j).imag());
           const LC p = s2 * static_cast<long double>(m_M(r, j)) + s * d +
-                       static_cast<long double>(m_K(r, j));
+                       LC(m_K(r, j).real(), m_K(r, j).imag());
           acc -= p * LC(X(j, c).real(), X(j, c).imag());
         }
         for (std::size_t b = 0; b < m_z.size(); ++b) {
@@ -160,7 +158,7 @@ class ShiftedBand {
   Complex m_s;
   MatrixXd m_M;
   MatrixXcd m_D;
-  MatrixXd m_K;
+  MatrixXcd m_K;  // complex with cross-coupled supports
   MatrixXcd m_lu;
   Eigen::VectorXi m_pivot;
 };

@@ -36,8 +36,8 @@ double max_mag(const Eigen::Ref<const VectorXcd>& z) {
   return z.size() ? (z.real().cwiseAbs() + z.imag().cwiseAbs()).maxCoeff() : 0.0;
 }
 
-struct Pieces {  // everything the residual needs, at one speed and gains
-  VectorXd kb, cb;
+struct Pieces {     // everything the residual needs, at one speed and gains
+  NodeTerms terms;  // the bearings' and supports' diagonal k and c
   double omega;
   VectorXd gains;  // for the controller terms of a controlled rotor
 };
@@ -111,10 +111,8 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
       }
     }
   }
-  for (Index b = 0; b < rotor.n_bearings(); ++b) {
-    const Index i = rotor.bearing_dof(b);
-    Du(i) += pc.cb(b) * u(i);
-  }
+  const NodeTerms& t = pc.terms;
+  for (std::size_t b = 0; b < t.dof.size(); ++b) Du(t.dof[b]) += t.c(b) * u(t.dof[b]);
   // A controlled rotor adds kappa_b C_b(lambda) at its bearings:
   // r = T(lambda) u, w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (controller.hpp).
   w = (2.0 * lambda) * Mu + Du;
@@ -136,32 +134,30 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   if (extended) {
     LVector rl = LVector::Zero(n);
     band_apply(rotor.structural_stiffness(), u, rl);
-    for (Index b = 0; b < rotor.n_bearings(); ++b) {
-      const Index i = rotor.bearing_dof(b);
-      rl(i) += static_cast<long double>(pc.kb(b)) * LComplex(u(i).real(), u(i).imag());
+    for (std::size_t b = 0; b < t.dof.size(); ++b) {
+      const Index i = t.dof[b];
+      rl(i) +=
+          LComplex(t.k(b).real(), t.k(b).imag()) * LComplex(u(i).real(), u(i).imag());
     }
     for (Index i = 0; i < n; ++i) rl(i) += LComplex(r(i).real(), r(i).imag());
     r = to_double(rl);
   } else {
-    for (Index b = 0; b < rotor.n_bearings(); ++b) {
-      const Index i = rotor.bearing_dof(b);
-      Ku(i) += pc.kb(b) * u(i);
-    }
+    for (std::size_t b = 0; b < t.dof.size(); ++b) Ku(t.dof[b]) += t.k(b) * u(t.dof[b]);
     r += Ku;
   }
 }
 
 // A floor of the problem's own frequency scale, 1e-7 sqrt(||K|| / ||M||), for the
 // relative steps of tiny eigenvalues: their absolute accuracy is what counts.
-double lambda_floor(const Rotor& rotor, const VectorXd& kb) {
+double lambda_floor(const Rotor& rotor, const NodeTerms& t) {
   return 1e-7 *
-         std::sqrt((rotor.norms().K + (kb.size() ? kb.cwiseAbs().maxCoeff() : 0.0)) /
+         std::sqrt((rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0)) /
                    rotor.norms().M);
 }
 
 Pieces pieces(const Rotor& rotor, double omega,
               const Eigen::Ref<const VectorXd>& gains) {
-  return Pieces{rotor.bearing_stiffness(gains), rotor.bearing_damping(gains), omega,
+  return Pieces{rotor.node_terms(gains), omega,
                 rotor.controlled() ? VectorXd(gains) : VectorXd()};
 }
 
@@ -218,10 +214,9 @@ ComplexBand pencil(const Rotor& rotor, double omega,
       P(j, i) = v;
     }
   }
-  for (Index b = 0; b < rotor.n_bearings(); ++b) {
-    const Index i = rotor.bearing_dof(b);
-    P(i, i) += lambda * pc.cb(b) + pc.kb(b);
-  }
+  const NodeTerms& t = pc.terms;
+  for (std::size_t b = 0; b < t.dof.size(); ++b)
+    P(t.dof[b], t.dof[b]) += lambda * t.c(b) + t.k(b);
   if (rotor.controlled()) {  // kappa C(lambda) at the bearings
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
@@ -264,8 +259,8 @@ double relative_residual(const Rotor& rotor, double omega,
   const double a = std::abs(lambda);
   const auto& nrm = rotor.norms();
   const double normD = nrm.C + std::abs(omega) * nrm.G +
-                       (pc.cb.size() ? pc.cb.cwiseAbs().maxCoeff() : 0.0);
-  double normK = nrm.K + (pc.kb.size() ? pc.kb.cwiseAbs().maxCoeff() : 0.0);
+                       (pc.terms.c.size() ? pc.terms.c.cwiseAbs().maxCoeff() : 0.0);
+  double normK = nrm.K + (pc.terms.k.size() ? pc.terms.k.cwiseAbs().maxCoeff() : 0.0);
   std::vector<Jet> z;
   rotor.controller_terms(pc.gains, lambda, z);
   double largest = 0.0;
@@ -291,7 +286,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   VectorXcd r, w;
   Complex uMu;
   double last_step = std::numeric_limits<double>::infinity();
-  const double floor = lambda_floor(rotor, pc.kb);
+  const double floor = lambda_floor(rotor, pc.terms);
   VectorXcd F(n + 1);
   for (int it = 1; it <= max_iter; ++it) {
     // Always in extended precision: with a double residual the rigid-body modes
@@ -393,7 +388,7 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
   Complex lam = lambda;
   VectorXcd x = u, left;
   RefineStatus status;
-  const double floor = lambda_floor(rotor, pc.kb);
+  const double floor = lambda_floor(rotor, pc.terms);
   VectorXcd r, Tu, Tw, F(n + 1);
   Complex half;
   double last_step = std::numeric_limits<double>::infinity();

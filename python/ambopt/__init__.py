@@ -15,11 +15,13 @@ from __future__ import annotations
 from ambopt.campbell import CampbellDiagram
 from ambopt.checks import rpm_to_rad_s
 from ambopt.errors import ModelError, NumericalError, UnstableSystemError
+from ambopt.level1 import Level1Result
 from ambopt.margins import AxisResponses, Margins
 from ambopt.modal import Modes
 from ambopt.model import (
     Disk,
     MagneticBearing,
+    PassiveBearing,
     PointMass,
     Ring,
     RotorModel,
@@ -42,12 +44,14 @@ __all__ = [
     "EigenSensitivities",
     "GainScan",
     "H2Table",
+    "Level1Result",
     "MagneticBearing",
     "Margins",
     "ModalModel",
     "ModelError",
     "Modes",
     "NumericalError",
+    "PassiveBearing",
     "PointMass",
     "Ring",
     "RotorModel",

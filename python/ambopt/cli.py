@@ -65,26 +65,29 @@ from ambopt.weights import Weights
 __all__ = ["main"]
 
 
-def parse_speed_range(text: str) -> np.ndarray:
-    """'START:STOP:COUNT' [rpm] -> COUNT evenly spaced speeds (COUNT >= 1)."""
+def parse_speed_range(
+    text: str, option: str = "--speeds", unit: str = "rpm"
+) -> np.ndarray:
+    """'START:STOP:COUNT' -> COUNT evenly spaced values (COUNT >= 1) of the
+    command-line ``option`` (for the messages)."""
     parts = text.split(":")
     if len(parts) != 3:
-        raise ValueError(f"--speeds must be START:STOP:COUNT (rpm), got '{text}'")
+        raise ValueError(f"{option} must be START:STOP:COUNT ({unit}), got '{text}'")
     try:
         start, stop = float(parts[0]), float(parts[1])
         count = int(parts[2])
     except ValueError:
         raise ValueError(
-            f"--speeds must be START:STOP:COUNT with numbers and an "
+            f"{option} must be START:STOP:COUNT with numbers and an "
             f"integer COUNT, got '{text}'"
         ) from None
     if not (math.isfinite(start) and math.isfinite(stop)):
-        raise ValueError(f"--speeds START and STOP must be finite, got '{text}'")
+        raise ValueError(f"{option} START and STOP must be finite, got '{text}'")
     if not 1 <= count <= 100_000:
-        raise ValueError(f"--speeds COUNT must be in [1, 100000], got {count}")
+        raise ValueError(f"{option} COUNT must be in [1, 100000], got {count}")
     if count > 1 and start == stop:
         raise ValueError(
-            f"--speeds START and STOP must differ when COUNT > 1, got '{text}'"
+            f"{option} START and STOP must differ when COUNT > 1, got '{text}'"
         )
     return np.linspace(start, stop, count)
 
@@ -315,6 +318,27 @@ def _parser() -> argparse.ArgumentParser:
         help="peak |S| at the zone boundaries A/B, B/C, C/D (default 3,4,5)",
     )  # fmt: skip
     g.add_argument("--plot", metavar="FILE.png", help="Bode plots of S, T, G_o")
+
+    lv = sub.add_parser(
+        "level1",
+        help="API 617 Level-I screening: log decrement vs applied cross-coupling Q",
+    )
+    lv.set_defaults(handler=_level1)
+    common(lv)
+    lv.add_argument("--speed", type=float, required=True, help="rotor speed [rpm]")
+    lv.add_argument(
+        "--node", type=int, action="append", required=True, metavar="N",
+        help="node where Q acts (repeatable: the same Q at each)",
+    )  # fmt: skip
+    lv.add_argument(
+        "--q", required=True, metavar="START:STOP:COUNT",
+        help="applied cross-coupling Q [N/m], e.g. 0:2e5:21",
+    )  # fmt: skip
+    lv.add_argument(
+        "--modes", type=int, default=6,
+        help="modes continued in Q (default 6); the screened one is 1F",
+    )  # fmt: skip
+    lv.add_argument("--plot", metavar="FILE.png", help="write the plot as PNG")
 
     u = sub.add_parser("unbalance", help="steady-state unbalance response vs speed")
     u.set_defaults(handler=_unbalance)
@@ -585,6 +609,24 @@ def _margin(args: argparse.Namespace) -> None:
         return
     for m in margins:
         print(m.table())
+    if args.plot:
+        print(f"wrote {args.plot}")
+
+
+def _level1(args: argparse.Namespace) -> None:
+    system = _system(args)
+    _check_png(args.plot)
+    q = parse_speed_range(args.q, "--q", "N/m")
+    result = system.level1(
+        args.speed, args.node, q, args.kp, args.kd, ki=args.ki,
+        n_modes=_modes_arg(system, args.modes),
+    )  # fmt: skip
+    if args.plot:
+        result.plot(args.plot)
+    if args.json:
+        _print_json(args, result.to_dict())
+        return
+    print(result.table())
     if args.plot:
         print(f"wrote {args.plot}")
 

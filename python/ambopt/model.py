@@ -37,6 +37,7 @@ __all__ = [
     "Controller",
     "Disk",
     "MagneticBearing",
+    "PassiveBearing",
     "PointMass",
     "Ring",
     "RotorModel",
@@ -47,6 +48,8 @@ __all__ = [
 
 
 MAX_ELEMENTS = 100_000  # per model; band storage keeps even this small
+# Largest |coefficient| of a passive support [N/m or N s/m] (as the core's check).
+MAX_SUPPORT_COEFFICIENT = 1e14
 
 
 def read_table(
@@ -66,6 +69,10 @@ def read_table(
         return tomllib.loads(text) if suffix == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise error(f"cannot parse {what} file '{path}': {exc}") from None
+
+
+# The part lists of a RotorModel (each a sequence of one kind of part).
+PARTS = ("sections", "disks", "rings", "bearings", "point_masses", "passive_bearings")
 
 
 # --- the parts of a rotor ---------------------------------------------------------
@@ -346,6 +353,77 @@ class MagneticBearing:
             self.controller.validate(f"{where}.controller", self.node, n_nodes)
 
 
+@dataclass(frozen=True)
+class PassiveBearing:
+    """A passive support at a node: a plain bearing, seal or damper (or an applied
+    cross-coupling, :mod:`ambopt.level1`), isotropic, with skew-symmetric
+    cross-coupling.
+
+    Its force on the rotor is
+
+        f_y = -(k y + k_yz z + c y' + c_yz z'),
+        f_z = -(-k_yz y + k z - c_yz y' + c z'),
+
+    i.e. k_zz = k_yy = k, k_zy = -k_yz (and so for c): in complex coordinates
+    f = -(k - j k_yz) p - (c - j c_yz) p'. A positive ``cross_stiffness`` drives
+    forward whirl unstable (API 617's destabilizing Q). Anisotropic supports
+    (k_yy != k_zz) break the complex-coordinate form and are out of scope.
+
+    Parameters
+    ----------
+    node : int
+        Node index (it may hold a magnetic bearing or other supports too: they add).
+    stiffness : float, optional
+        k [N/m] (finite, any sign; default 0).
+    damping : float, optional
+        c [N s/m], >= 0 (default 0).
+    cross_stiffness : float, optional
+        k_yz = -k_zy [N/m] (default 0).
+    cross_damping : float, optional
+        c_yz = -c_zy [N s/m] (default 0).
+    name : str, optional
+    """
+
+    node: int
+    stiffness: float = 0.0
+    damping: float = 0.0
+    cross_stiffness: float = 0.0
+    cross_damping: float = 0.0
+    name: str = ""
+
+    @property
+    def cross_coupled(self) -> bool:
+        """True if k_yz or c_yz is nonzero."""
+        return self.cross_stiffness != 0.0 or self.cross_damping != 0.0
+
+    def _validate(self, where: str, n_nodes: int) -> None:
+        integer(f"{where}.node", self.node, 0, n_nodes - 1)
+        for attr, unit in (
+            ("stiffness", "N/m"),
+            ("cross_stiffness", "N/m"),
+            ("cross_damping", "N s/m"),
+        ):
+            v = number(f"{where}.{attr}", getattr(self, attr))
+            if abs(v) > MAX_SUPPORT_COEFFICIENT:
+                raise ModelError(
+                    f"{where}.{attr} must be in [-{MAX_SUPPORT_COEFFICIENT:g}, "
+                    f"{MAX_SUPPORT_COEFFICIENT:g}] [{unit}], got {v}"
+                )
+        c = nonnegative(f"{where}.damping", self.damping, "N s/m")
+        if c > MAX_SUPPORT_COEFFICIENT:
+            raise ModelError(
+                f"{where}.damping must be in [0, {MAX_SUPPORT_COEFFICIENT:g}] "
+                f"[N s/m], got {c}"
+            )
+
+    def row(self) -> list[float]:
+        """[node, k, c, k_yz, c_yz] for ``_core.Rotor``."""
+        return [
+            self.node, self.stiffness, self.damping, self.cross_stiffness,
+            self.cross_damping,
+        ]  # fmt: skip
+
+
 # --- the rotor ---------------------------------------------------------------------
 
 
@@ -363,6 +441,8 @@ class RotorModel:
         Bearing b (0-based) owns gains kp_{b+1}, kd_{b+1}; at distinct nodes.
     point_masses : sequence of PointMass, optional
         Isotropic point masses at nodes.
+    passive_bearings : sequence of PassiveBearing, optional
+        Passive supports (bearings, seals, dampers) at nodes; they have no gains.
     name : str, optional
     rotary_inertia : bool, optional
         Rayleigh beam elements (True, default) or Euler-Bernoulli (no rotary inertia
@@ -390,9 +470,10 @@ class RotorModel:
     structural_damping: float = 0.0
     gains: Mapping[str, tuple[float, ...]] | None = field(default=None)
     point_masses: Sequence[PointMass] = ()
+    passive_bearings: Sequence[PassiveBearing] = ()
 
     def __post_init__(self) -> None:
-        for attr in ("sections", "disks", "rings", "bearings", "point_masses"):
+        for attr in PARTS:
             value = getattr(self, attr)
             if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
                 raise ModelError(f"{attr} must be a sequence, got {value!r}")
@@ -412,6 +493,7 @@ class RotorModel:
             ("rings", Ring),
             ("bearings", MagneticBearing),
             ("point_masses", PointMass),
+            ("passive_bearings", PassiveBearing),
         ):
             for i, part in enumerate(getattr(self, attr)):
                 if not isinstance(part, kind):
@@ -554,6 +636,7 @@ class RotorModel:
             disks=tuple(map(moved, self.disks)),
             rings=tuple(map(moved, self.rings)),
             point_masses=tuple(map(moved, self.point_masses)),
+            passive_bearings=tuple(map(moved, self.passive_bearings)),
             bearings=tuple(bearings),
         )
 
@@ -582,8 +665,20 @@ class RotorModel:
         """Assemble the finite-element model (once; speed and gains are cheap)."""
         return RotorSystem(self)
 
-    def _core_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Element, rigid-body and bearing tables for ``_core.Rotor``."""
+    @property
+    def cross_coupled(self) -> bool:
+        """True if a passive bearing is cross-coupled (the energy certificate of
+        stability is then void: stability is computed)."""
+        return any(p.cross_coupled for p in self.passive_bearings)
+
+    def with_passive_bearings(self, extra: Sequence[PassiveBearing]) -> RotorModel:
+        """This model with more passive supports (e.g. an applied cross-coupling)."""
+        return replace(self, passive_bearings=(*self.passive_bearings, *extra))
+
+    def _core_arrays(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Element, rigid-body, bearing and support tables for ``_core.Rotor``."""
         elements = np.array(
             [
                 [
@@ -606,6 +701,9 @@ class RotorModel:
             elements,
             np.array(bodies, dtype=float).reshape(-1, 4),
             np.array(bearings, dtype=float).reshape(-1, 3),
+            np.array([p.row() for p in self.passive_bearings], dtype=float).reshape(
+                -1, 5
+            ),
         )
 
     # --- files ---
@@ -614,7 +712,8 @@ class RotorModel:
         """The model as plain data, in the layout of the model file."""
 
         def part(obj: Any) -> dict[str, Any]:
-            d = {f.name: getattr(obj, f.name) for f in fields(obj)}
+            # numpy scalars (accepted by the checks) as plain Python numbers
+            d = {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
             if isinstance(d.get("controller"), Controller):
                 d["controller"] = d["controller"].to_dict()
             return {k: v for k, v in d.items() if v is not None and v != ""}
@@ -631,6 +730,8 @@ class RotorModel:
         }
         if self.point_masses:
             out["point_masses"] = [part(p) for p in self.point_masses]
+        if self.passive_bearings:
+            out["passive_bearings"] = [part(p) for p in self.passive_bearings]
         if self.gains is not None:
             out["gains"] = {k: list(v) for k, v in self.gains.items()}
         return out
@@ -659,6 +760,7 @@ class RotorModel:
             "bearings",
             "gains",
             "point_masses",
+            "passive_bearings",
         }
         check_keys("model", data, required={"sections"}, allowed=top)
 
@@ -717,6 +819,7 @@ class RotorModel:
                 {"node", "outer_radius", "inner_radius", "length", "density"},
             ),
             point_masses=parts("point_masses", PointMass, {"node", "mass"}),
+            passive_bearings=parts("passive_bearings", PassiveBearing, {"node"}),
             bearings=parts(
                 "bearings",
                 MagneticBearing,
@@ -748,6 +851,11 @@ class RotorModel:
             path.write_text(_to_toml(self.to_dict()), encoding="utf-8")
         else:
             raise ModelError(f"model file must end in .toml or .json, got '{path}'")
+
+
+def _plain(v: Any) -> Any:
+    """A numpy scalar as the Python number it holds; anything else unchanged."""
+    return v.item() if isinstance(v, np.generic) else v
 
 
 def _toml_value(v: Any) -> str:

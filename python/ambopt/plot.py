@@ -12,6 +12,7 @@ from ambopt.checks import check_bearing
 
 if TYPE_CHECKING:
     from ambopt.campbell import CampbellDiagram
+    from ambopt.level1 import Level1Result
     from ambopt.margins import AxisResponses
     from ambopt.optimize import OptimizationResult
     from ambopt.reduction import H2Table
@@ -26,6 +27,7 @@ __all__ = [
     "plot_convergence",
     "plot_gain_scan",
     "plot_h2_table",
+    "plot_level1",
     "plot_responses",
     "plot_schedule",
     "plot_unbalance",
@@ -155,6 +157,35 @@ def plot_h2_table(
     ax.set_title(f"H2 model reduction error at {table.speed_rpm:g} rpm")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_xticks(table.modes)
+    return _finish(ax, path, own)
+
+
+def plot_level1(
+    result: Level1Result, path: str | Path | None = None, ax: Any = None
+) -> Any:
+    """API 617 Level I: log decrement of every continued mode vs the applied
+    cross-coupling Q, the screened mode bold, Q0 marked."""
+    plt = _pyplot()
+    own = ax is None
+    if own:
+        _, ax = plt.subplots(figsize=(6.5, 4.5), dpi=120)
+    ld = result.log_decrements
+    for k, lab in enumerate(result.labels):
+        bold = lab == result.mode
+        ax.plot(result.q, ld[:, k], "-", lw=2.4 if bold else 1.0,
+                alpha=1.0 if bold else 0.6, label=lab)  # fmt: skip
+    ax.axhline(0.0, color="k", lw=0.8)
+    if result.q0 is not None:
+        ax.axvline(result.q0, color="C3", ls="--", lw=1.0,
+                   label=f"Q0 = {result.q0:.4g} N/m")  # fmt: skip
+    ax.set_xlabel("applied cross-coupling Q [N/m]")
+    ax.set_ylabel("log decrement")
+    ax.set_title(
+        f"API 617 Level I at {result.speed_rpm:g} rpm (Q at nodes "
+        f"{', '.join(map(str, result.nodes))})"
+    )
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
     return _finish(ax, path, own)
 
 

@@ -12,6 +12,7 @@ from ambopt import _core
 from ambopt.campbell import CampbellDiagram, campbell_diagram
 from ambopt.checks import RPM, check_speed, gain_labels, gain_parts, rpm_to_rad_s
 from ambopt.controllers import controllers_tuple
+from ambopt.level1 import Level1Result, level1
 from ambopt.margins import (
     BAND_HZ,
     ZONE_LIMITS,
@@ -70,7 +71,7 @@ class RotorSystem:
             np.tile([b.kappa for b in model.bearings], 3 if model.controlled else 2),
             np.zeros(len(self._corners)),
         ])  # fmt: skip
-        elements, bodies, bearings = model._core_arrays()
+        elements, bodies, bearings, supports = model._core_arrays()
         self._core = _core.Rotor(
             elements,
             bodies,
@@ -81,6 +82,7 @@ class RotorSystem:
             controllers=controllers_tuple([b.controller for b in model.bearings])
             if model.controlled
             else [],
+            supports=supports,
         )
 
     def __repr__(self) -> str:
@@ -387,6 +389,26 @@ class RotorSystem:
     ) -> CampbellDiagram:
         """Damped frequencies of the lowest ``n_modes`` modes vs speed [rpm]."""
         return campbell_diagram(self, speeds_rpm, kp, kd, n_modes, ki=ki)
+
+    def level1(
+        self,
+        speed_rpm: float,
+        nodes: Sequence[int],
+        q: Sequence[float] | np.ndarray,
+        kp: Gains | None = None,
+        kd: Gains | None = None,
+        *,
+        ki: Gains | None = None,
+        n_modes: int = 6,
+        weights: Sequence[float] | None = None,
+        mode: str = "1F",
+    ) -> Level1Result:
+        """API 617 Level-I screening: log decrements vs the cross-coupling Q [N/m]
+        applied at ``nodes``, and Q0 (:func:`ambopt.level1.level1`)."""
+        return level1(
+            self, speed_rpm, nodes, q, kp, kd, ki=ki, n_modes=n_modes,
+            weights=weights, mode=mode,
+        )  # fmt: skip
 
     def modal_model(
         self,

@@ -61,10 +61,38 @@ struct Bearing {
   double kappa;               // k_i k_s k_c [N/m per unit gain]
 };
 
+// A passive support at a node (plain bearing, seal, damper; or an applied
+// destabilizing cross-coupling, API 617 Level I): isotropic, with skew-symmetric
+// cross-coupling k_zy = -k_yz, c_zy = -c_yz. Its force on the rotor,
+//   f_y = -(k y + k_yz z + c y' + c_yz z'),  f_z = -(-k_yz y + k z - c_yz y' + c z'),
+// is in complex coordinates f_y + j f_z = -(k - j k_yz) p - (c - j c_yz) p': one
+// complex stiffness and damping on the diagonal of K and D at the node's
+// displacement DOF (T(lambda) stays complex symmetric). k_yz > 0 drives forward
+// whirl (Im lambda > 0) unstable.
+struct Support {
+  Index node;
+  double stiffness = 0.0;        // k [N/m]
+  double damping = 0.0;          // c [N s/m]
+  double cross_stiffness = 0.0;  // k_yz = -k_zy [N/m]
+  double cross_damping = 0.0;    // c_yz = -c_zy [N s/m]
+  Complex complex_stiffness() const { return {stiffness, -cross_stiffness}; }
+  Complex complex_damping() const { return {damping, -cross_damping}; }
+  bool cross_coupled() const { return cross_stiffness != 0.0 || cross_damping != 0.0; }
+};
+
+// The diagonal terms at displacement DOFs, at given gains: bearing b's
+// k_y + kappa kp and kappa kd first (k_y and 0 for a controlled rotor), then each
+// support's complex stiffness and damping (several may share a DOF: they add).
+struct NodeTerms {
+  std::vector<Index> dof;
+  VectorXcd k, c;
+};
+
 struct RotorSpec {
   std::vector<BeamElement> elements;  // element e joins nodes e and e + 1
   std::vector<RigidBody> bodies;      // disks and rings
   std::vector<Bearing> bearings;      // bearing b is gain index b
+  std::vector<Support> supports;      // passive supports (no gains)
   bool rotary_inertia = true;         // Rayleigh (true) or Euler-Bernoulli beam
   bool shear = false;                 // Timoshenko shear correction
   // Cc = eta Kc (eta [s]) + sum_e (alpha_e M_e + beta_e K_e) (BeamElement)
@@ -126,6 +154,14 @@ class Rotor {
   // (k_y and 0 for a controlled rotor: its gains act through controller_terms()).
   VectorXd bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const;
   VectorXd bearing_damping(const Eigen::Ref<const VectorXd>& gains) const;
+  // The bearings' and supports' diagonal terms of K and D (NodeTerms; checked gains).
+  NodeTerms node_terms(const Eigen::Ref<const VectorXd>& gains) const;
+  // True if a support is cross-coupled: K and D are then not real symmetric
+  // positive (semi-)definite plus -j Omega G, and the energy argument is void.
+  bool cross_coupled() const { return m_cross_coupled; }
+  // This rotor with `extra` supports added (validated; the assembled matrices are
+  // shared by value, not rebuilt: O(n) copy), e.g. an applied cross-coupling Q.
+  Rotor with_supports(const std::vector<Support>& extra) const;
   // kappa_b C_b(s) and its first two s-derivatives for each bearing of a controlled
   // rotor at the gains; `out` is resized to n_bearings (left empty if the rotor is
   // not controlled). Unchecked gains (the callers check them once).
@@ -156,15 +192,19 @@ class Rotor {
   //   Re lambda = -|lambda|^2 u^* C u / (|lambda|^2 u^* M u + u^* K u) <= 0,
   // with equality only for a mode that C does not damp (a node at every bearing
   // and no structural damping). This holds for the model class of this core
-  // (symmetric M, C, G, K; collocated, decentralized PD bearings); controller states
-  // or cross-coupled bearings would need an eigenvalue test instead: false for a
-  // controlled rotor.
+  // (symmetric M, C, G, K; collocated, decentralized PD bearings; passive supports
+  // with k >= 0, c >= 0 add to K and C); controller states or cross-coupled
+  // supports need an eigenvalue test instead: false for a controlled or a
+  // cross-coupled rotor.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
   // K = Kc + Kb(kp) positive definite: then lambda = 0 is no eigenvalue (the
   // rotor is held in every direction). Proven from the structure when every
   // bearing stiffness k_y + kappa kp is >= 0 and two of them are > 0 (resolved
   // above the round-off of k_y + kappa kp): Kc is positive semi-definite with the
-  // rigid motions as null space, which two held nodes exclude (any mesh size, O(nb)).
+  // rigid motions as null space, which two held nodes exclude (any mesh size, O(nb));
+  // a passive support's k counts as a bearing's. For a cross-coupled rotor the same
+  // holds for the Hermitian part of K (then v^* K v has a positive real part, so K
+  // is still nonsingular).
   // Else certified in floating point (band Cholesky of K scaled to a unit
   // diagonal, and its smallest eigenvalue by inverse iteration 100x above the
   // factor's backward error). False also when K is too close to singular to tell,
@@ -191,6 +231,7 @@ class Rotor {
   std::vector<Corner> m_corners;      // gain 3 nb + i is m_corners[i]
   std::vector<Index> m_first_corner;  // gain index of bearing b's first free corner
   bool m_symmetric = true;
+  bool m_cross_coupled = false;
   Index m_pencil_bandwidth = 3;
 };
 

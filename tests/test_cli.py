@@ -213,3 +213,14 @@ def test_an_unreachable_scheduler_is_named_within_the_timeout(capsys):
     assert main(["sweep", "flywheel", "--speeds", "0:0:1", "--scheduler",
                  "tcp://127.0.0.1:1", "--scheduler-timeout", "0"]) == 2  # fmt: skip
     assert "--scheduler-timeout must be > 0" in capsys.readouterr().err
+
+
+def test_version_is_the_package_version(capsys):
+    """``ambopt --version`` prints the version that pyproject.toml declares."""
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    declared = tomllib.loads(pyproject.read_text())["project"]["version"]
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"ambopt {declared}"

@@ -50,6 +50,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from ambopt import __version__
 from ambopt.checks import check_count, gain_dict, gain_kind, gain_parts
 from ambopt.errors import NumericalError, UnstableSystemError
 from ambopt.margins import check_limits
@@ -106,6 +107,7 @@ def _parser() -> argparse.ArgumentParser:
         "modes, Campbell diagrams, PD-gain optimization, time responses. "
         "'ambopt reproduce' runs the whole paper.",
     )
+    p.add_argument("--version", action="version", version=f"ambopt {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     rp = sub.add_parser(
         "reproduce",

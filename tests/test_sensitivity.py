@@ -125,3 +125,25 @@ def test_gain_scan_first_order_error_is_reported(flywheel_system):
     assert err.max() > 0.01  # but not "negligibly small" over +-10 %
     data = scan.to_dict()
     assert data["max_relative_error"] == pytest.approx(err.max())
+
+
+@pytest.mark.parametrize("label", ["1B", "1F", "2F", "1C"])
+def test_gain_scan_of_a_controlled_model_follows_the_labelled_mode(flywheel, label):
+    """Bug fixed: gain_scan kept the k + 1 smallest |lambda| and took the k-th, so
+    with integrator modes (1C, small |lambda|, labelled last) it scanned another
+    mode. At the nominal gain the scan must give the labelled mode's eigenvalue of
+    a fresh solve, and a value away from it must stay near that branch."""
+    from dataclasses import replace
+
+    model = replace(
+        flywheel, gains={"kp": (0.4, 0.4), "kd": (0.001, 0.001), "ki": (20.0, 20.0)}
+    )
+    system = model.assemble()
+    modes = system.modes(5000.0)
+    lam = modes.eigenvalues[modes.index(label)]
+    scan = system.gain_scan(label, "kp1", [0.39, 0.4, 0.41], 5000.0)
+    assert scan.exact[1] == pytest.approx(lam, rel=1e-10)
+    moved = system.modes(5000.0, kp=[0.41, 0.4])
+    assert scan.exact[2] == pytest.approx(
+        moved.eigenvalues[moved.index(label)], rel=1e-9
+    )

@@ -133,6 +133,16 @@ class Modes:
                 f"{', '.join(self.labels[:6])}, ..."
             ) from None
 
+    def select(self, indices: Any) -> Modes:
+        """The modes at these positions (in the given order)."""
+        idx = np.atleast_1d(np.asarray(indices, dtype=int))
+        return Modes(
+            self.speed_rpm, self.gains, self.eigenvalues[idx],
+            None if self.vectors is None else self.vectors[:, idx],
+            self.whirl[idx], self.number[idx], self.n_bearings,
+            None if self.left is None else self.left[:, idx],
+        )  # fmt: skip
+
     def retained(
         self, n_modes: int | None = None, cutoff_hz: float | None = None
     ) -> Modes:

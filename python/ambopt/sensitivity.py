@@ -322,11 +322,13 @@ def gain_scan(
     nb = system.n_bearings
     kp0, kd0, ki0 = gain_parts(gains, nb)
     nominal = rotor_modes(system, speed, kp0, kd0, ki=ki0)
-    k = nominal.index(label)
-    sens = EigenSensitivities.compute(system, nominal.retained(n_modes=k + 1))
+    # the labelled mode alone (not the k + 1 smallest |lambda|: a controlled model's
+    # slow C modes come first by |lambda| but last by label)
+    start = nominal.select([nominal.index(label)])
+    sens = EigenSensitivities.compute(system, start)
     first = np.array(
         [
-            sens.predict(*gain_parts(g, nb)[:2], ki=gain_parts(g, nb)[2])[k]
+            sens.predict(*gain_parts(g, nb)[:2], ki=gain_parts(g, nb)[2])[0]
             for g in (_with(gains, m, v) for v in vals)
         ]
     )
@@ -334,7 +336,6 @@ def gain_scan(
     # from the nominal gain in both directions; picking the mode by label at every
     # value could switch branch where modes swap order.
     exact = np.empty(len(vals), complex)
-    start = nominal.retained(n_modes=k + 1)
     for direction in (1, -1):
         order = np.argsort(vals)
         order = (

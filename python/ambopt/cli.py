@@ -769,13 +769,18 @@ def _sweep(args: argparse.Namespace) -> None:
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:
-    """'--speeds -20000:0:101' -> '--speeds=-20000:0:101' (argparse would take a
-    value starting with '-' that is not a plain number for an option)."""
+    """'--speeds -20000:0:101' -> '--speeds=-20000:0:101', and so for --q (argparse
+    would take a value starting with '-' that is not a plain number for an
+    option)."""
     out: list[str] = []
     i = 0
     while i < len(argv):
-        if argv[i] == "--speeds" and i + 1 < len(argv) and argv[i + 1].startswith("-"):
-            out.append(f"--speeds={argv[i + 1]}")
+        if (
+            argv[i] in ("--speeds", "--q")
+            and i + 1 < len(argv)
+            and argv[i + 1].startswith("-")
+        ):
+            out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
             continue
         out.append(argv[i])

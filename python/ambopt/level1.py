@@ -24,6 +24,7 @@ continuation, with the same exact derivative.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -45,8 +46,8 @@ MAX_Q = 1e14
 # a corrected eigenvalue may differ from its prediction by this fraction of the
 # predicted change.
 GUARD = 0.25
-MAX_HALVINGS = 8
-NEWTON_STEPS = 40
+MIN_STEP_EXPONENT = 24  # the smallest step: 2^-24 of the interval
+NEWTON_STEPS = 60
 
 
 @dataclass(frozen=True)
@@ -73,8 +74,11 @@ class Level1Result:
     mode : str
         The screened mode (default 1F).
     q0 : float or None
-        Q [N/m] at which the screened mode's log decrement is zero; None if its
-        real part does not reach zero (Q does not destabilize it).
+        The smallest Q >= 0 [N/m] at which the screened mode's log decrement is
+        zero (0 if it is unstable without applied Q); None if it stays stable up
+        to ``q_max``.
+    q_max : float
+        The end of the search for Q0 [N/m].
     """
 
     speed_rpm: float
@@ -86,6 +90,7 @@ class Level1Result:
     labels: list[str]
     mode: str
     q0: float | None
+    q_max: float
 
     @property
     def log_decrements(self) -> np.ndarray:
@@ -119,6 +124,7 @@ class Level1Result:
                 for q, d in zip(self.q, ld)
             ],
             "q0": self.q0,
+            "q_max": self.q_max,
             "modes": {
                 lab: [_finite(d) for d in self.log_decrements[:, k]]
                 for k, lab in enumerate(self.labels)
@@ -137,7 +143,11 @@ class Level1Result:
             lines.append(
                 f"{q:12.5g}" + "".join(f"{d:9.4f}" for d in self.log_decrements[i])
             )
-        q0 = "not reached" if self.q0 is None else f"{self.q0:.6g} N/m"
+        q0 = (
+            f"not reached up to {self.q_max:.4g} N/m"
+            if self.q0 is None
+            else f"{self.q0:.6g} N/m"
+        )
         lines.append(f"Q0 ({self.mode} log decrement = 0): {q0}")
         return "\n".join(lines)
 
@@ -165,6 +175,7 @@ def level1(
     n_modes: int = 6,
     weights: Sequence[float] | None = None,
     mode: str = "1F",
+    q_max: float | None = None,
 ) -> Level1Result:
     """API 617 Level-I screening: log decrements versus applied cross-coupling.
 
@@ -187,6 +198,10 @@ def level1(
         Q's share at each node, k_yz = w_n Q (default: 1 at every node).
     mode : str, optional
         The mode screened for Q0 (default "1F", the first forward mode).
+    q_max : float, optional
+        Q0 is searched in [0, q_max] N/m (default: 1000 times the stiffest
+        bearing's |k_y| + kappa |kp| or support's |k|; q0 is None if the mode is
+        still stable there). 0 if the mode is unstable at Q = 0.
 
     Returns
     -------
@@ -203,7 +218,7 @@ def level1(
     n_nodes = system.n_nodes
     nodes_t = _nodes(nodes, n_nodes)
     w = _weights(weights, len(nodes_t))
-    qs = _q_values(q)
+    qs = _q_values(q, w)
     count = check_count("n_modes", n_modes, 2 * system.n_dof)
     base = system.modes(speed, kp, kd, count, ki=ki)
     if mode not in base.labels:
@@ -218,9 +233,16 @@ def level1(
         state = path.advance(state, float(qi))
         rows[i] = state.values
     target = base.labels.index(mode)
-    q0 = path.root(path.start(base.eigenvalues, base.vectors, base.left), target)
+    limit = _q_max(system, base.gains, q_max, w)
+    try:
+        q0 = path.root(
+            path.start(base.eigenvalues, base.vectors, base.left), target, limit
+        )
+    except NumericalError as exc:
+        warnings.warn(f"Q0 not found (q0 = None): {exc}", stacklevel=2)
+        q0 = None
     return Level1Result(
-        float(speed), base.gains, nodes_t, w, qs, rows, base.labels, mode, q0
+        float(speed), base.gains, nodes_t, w, qs, rows, base.labels, mode, q0, limit
     )
 
 
@@ -286,54 +308,98 @@ class _Path:
         return _State(q, new, np.array(c.vectors), out_left)
 
     def advance(self, s: _State, q: float, keep: np.ndarray | None = None) -> _State:
-        """s continued to q, halving the step where the guard asks."""
+        """s continued to q in adaptive steps: a step the guard rejects is halved
+        and retried, an accepted one lets the next grow by half (so a close
+        approach of two branches costs small steps only where it is)."""
         keep = np.arange(len(s.values)) if keep is None else keep
-        if q == s.q:
+        span = q - s.q
+        if span == 0.0:
             return s
-        steps = 1
-        for _ in range(MAX_HALVINGS + 1):
-            cur, ok = s, True
-            for k in range(1, steps + 1):
-                nxt = self._correct(cur, s.q + (q - s.q) * k / steps, keep)
-                if nxt is None:
-                    ok = False
-                    break
-                cur = nxt
-            if ok:
-                return cur
-            steps *= 2
+        cur, h = s, span
+        smallest = abs(span) * 2.0**-MIN_STEP_EXPONENT
+        while cur.q != q:
+            h = span / abs(span) * min(abs(h), abs(q - cur.q))
+            nxt = self._correct(cur, q if abs(q - cur.q) <= abs(h) else cur.q + h, keep)
+            if nxt is None:
+                h /= 2.0
+                if abs(h) < smallest:
+                    raise NumericalError(
+                        f"the continuation in Q could not follow the modes past Q = "
+                        f"{cur.q:.6g} N/m (on the way to {q:.6g}): steps below "
+                        f"{abs(h):.3g} N/m were rejected (a mode crossing or a "
+                        "degenerate pair)"
+                    )
+                continue
+            cur, h = nxt, 1.5 * h
+        return cur
+
+    def root(self, s: _State, target: int, q_max: float) -> float | None:
+        """The smallest Q in [0, q_max] where Re lambda of mode `target` reaches
+        zero, or None if it stays negative there.
+
+        Marching in Q along the continuation, each step the Newton step to
+        Re lambda = 0 when the slope drives the mode towards it (else a step that
+        doubles), until the sign changes; then Newton inside the bracket, kept
+        there by bisection."""
+        keep = np.array([0])
+        a = _State(s.q, s.values[[target]], s.vectors[:, [target]],
+                   None if s.left is None else s.left[:, [target]])  # fmt: skip
+        if a.values[0].real >= 0.0:
+            return 0.0  # unstable without applied Q: no margin
+        step = q_max / 1024.0
+        b: _State | None = None
+        while b is None:
+            dre = float(self.slope(a)[0].real)
+            newton = -a.values[0].real / dre if dre > 0.0 else math.inf
+            dq = min(newton * 1.02, 2.0 * step, q_max - a.q)  # aim just past it
+            if dq <= 0.0:
+                return None
+            nxt = self.advance(a, a.q + dq, keep)
+            step = dq
+            if nxt.values[0].real >= 0.0:
+                b = nxt
+            else:
+                a = nxt
+                if a.q >= q_max:
+                    return None
+        for _ in range(NEWTON_STEPS):  # Newton in [a.q, b.q], from the nearer end
+            near = a if -a.values[0].real <= b.values[0].real else b
+            dre = float(self.slope(near)[0].real)
+            q = near.q - near.values[0].real / dre if dre != 0.0 else math.nan
+            if not a.q < q < b.q:
+                q = 0.5 * (a.q + b.q)
+            mid = self.advance(near, q, keep)
+            lam = complex(mid.values[0])
+            if abs(lam.real) <= 1e-13 * abs(lam) or b.q - a.q <= 1e-13 * b.q:
+                return float(mid.q)
+            if lam.real < 0.0:
+                a = mid
+            else:
+                b = mid
         raise NumericalError(
-            f"the continuation in Q could not follow the modes from Q = {s.q:.6g} "
-            f"to {q:.6g} N/m in {steps // 2} steps (a mode crossing or a "
-            "degenerate pair)"
+            f"Q0 was not resolved in {NEWTON_STEPS} Newton steps in "
+            f"[{a.q:.6g}, {b.q:.6g}] N/m"
         )
 
-    def root(self, s: _State, target: int) -> float | None:
-        """Q where Re lambda of mode `target` is zero (Newton on the
-        continuation), or None if Q does not move it there."""
-        keep = np.array([target])
-        cur = _State(s.q, s.values[keep], s.vectors[:, keep],
-                     None if s.left is None else s.left[:, keep])  # fmt: skip
-        one = np.array([0])
-        for it in range(NEWTON_STEPS):
-            lam = complex(cur.values[0])
-            dre = float(self.slope(cur)[0].real)
-            if it == 0 and not (dre > 0.0 or (dre < 0.0 and lam.real > 0.0)):
-                return None  # Q > 0 moves the mode away from the stability edge
-            if dre == 0.0:
-                return None
-            dq = -lam.real / dre
-            if abs(cur.q + dq) > MAX_Q:
-                return None
-            cur = self.advance(cur, cur.q + dq, one)
-            lam = complex(cur.values[0])
-            if abs(lam.real) <= 1e-13 * abs(lam) or abs(dq) <= 1e-13 * max(
-                abs(cur.q), 1.0
-            ):
-                return float(cur.q)
-        raise NumericalError(
-            f"Newton's method for Q0 did not converge in {NEWTON_STEPS} steps"
-        )
+
+def _q_max(
+    system: RotorSystem, gains: np.ndarray, q_max: float | None, weights: np.ndarray
+) -> float:
+    """The end of the Q0 search [N/m]: given, or 1000 x the stiffest support."""
+    if q_max is not None:
+        v = float(q_max)
+        if not (math.isfinite(v) and 0.0 < v <= MAX_Q / float(weights.max())):
+            raise ValueError(
+                f"q_max must be in (0, {MAX_Q / float(weights.max()):g}] N/m "
+                f"(|k_yz| = weight x Q <= {MAX_Q:g}), got {q_max}"
+            )
+        return v
+    model = system.model
+    stiff = [abs(b.position_stiffness) + b.kappa * abs(gains[i])
+             for i, b in enumerate(model.bearings)]  # fmt: skip
+    stiff += [abs(p.stiffness) for p in model.passive_bearings]
+    largest = max(stiff, default=0.0)
+    return min(1e3 * largest, MAX_Q / float(weights.max())) if largest > 0 else 1e9
 
 
 def _nodes(nodes: Sequence[int], n_nodes: int) -> tuple[int, ...]:
@@ -364,10 +430,21 @@ def _weights(weights: Sequence[float] | None, n: int) -> np.ndarray:
     return w
 
 
-def _q_values(q: Sequence[float] | np.ndarray) -> np.ndarray:
-    qs = np.atleast_1d(np.asarray(q, float))
-    if qs.ndim != 1 or len(qs) == 0:
-        raise ValueError("q must list at least one value [N/m]")
+def _q_values(q: Sequence[float] | np.ndarray, weights: np.ndarray) -> np.ndarray:
+    try:
+        qs = np.atleast_1d(np.asarray(q, float))
+    except (TypeError, ValueError):
+        raise ValueError(f"q must be a list of numbers [N/m], got {q!r}") from None
+    if qs.ndim != 1:
+        raise ValueError(f"q must be a 1-D list of values [N/m], got shape {qs.shape}")
+    if len(qs) == 0:
+        raise ValueError("q must list at least one value [N/m], got none")
+    if np.all(np.isfinite(qs)) and float(np.abs(qs).max() * weights.max()) > MAX_Q:
+        worst = float(qs[np.argmax(np.abs(qs))])
+        raise ValueError(
+            f"q must be within +-{MAX_Q / float(weights.max()):g} N/m (|k_yz| = "
+            f"weight x q <= {MAX_Q:g}, the support limit), got {worst}"
+        )
     if not (np.all(np.isfinite(qs)) and np.all(np.abs(qs) <= MAX_Q)):
         bad = qs[~(np.isfinite(qs) & (np.abs(qs) <= MAX_Q))][0]
         raise ValueError(f"q must be finite with |q| <= {MAX_Q:g} N/m, got {bad}")

@@ -98,6 +98,45 @@ class ModalModel:
             )
         )
 
+    def real_state_space(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) of this model in real coordinates, for real signals.
+
+        The complex model zeta' = A zeta + B g, p = C zeta with g = g_y + j g_z and
+        p = y + j z splits into its real and imaginary parts exactly (the complex
+        equation of motion is the two-plane real one, p = y + j z):
+
+            d/dt [Re zeta; Im zeta] = [[Re A, -Im A], [Im A, Re A]] [Re zeta; Im zeta]
+                                      + [[Re B, -Im B], [Im B, Re B]] [g_y; g_z],
+            [y; z] = [[Re C, -Im C], [Im C, Re C]] [Re zeta; Im zeta],   D = 0.
+
+        Inputs: the bearing forces [g_y1 .. g_ynb, g_z1 .. g_znb] [N]; outputs: the
+        bearing displacements [y_1 .. y_nb, z_1 .. z_nb] [m] (the order of the real
+        control axes, :mod:`ambopt.margins`). Each complex mode lambda becomes the
+        real pair lambda, conj(lambda) (2 n_modes real states). Built at gains, it is
+        the closed loop seen from force disturbances at the bearings; at kp = kd = 0
+        it is the plant (k_y only) for controller synthesis.
+        """
+
+        def real(X: np.ndarray) -> np.ndarray:
+            return np.block([[X.real, -X.imag], [X.imag, X.real]])
+
+        nb = self.B.shape[1]
+        return real(self.A), real(self.B), real(self.C), np.zeros((2 * nb, 2 * nb))
+
+    def to_control(self) -> Any:
+        """This model as a python-control ``StateSpace`` (the realization of
+        :meth:`real_state_space`; needs ``pip install 'ambopt[control]'``), e.g. for
+        H-infinity or mu synthesis with python-control or slycot."""
+        try:
+            import control
+        except ImportError:
+            raise ImportError(
+                "to_control needs python-control: pip install 'ambopt[control]'"
+            ) from None
+        return control.ss(*self.real_state_space())
+
     def retained(
         self, n_modes: int | None = None, cutoff_hz: float | None = None
     ) -> ModalModel:

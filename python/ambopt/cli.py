@@ -53,6 +53,7 @@ import numpy as np
 from ambopt import __version__
 from ambopt.checks import check_count, gain_dict, gain_kind, gain_parts
 from ambopt.errors import NumericalError, UnstableSystemError
+from ambopt.interop import from_ross
 from ambopt.margins import check_limits
 from ambopt.model import builtin_models, load_model
 from ambopt.objective import CONTROL_CONVENTIONS, Z0_CONVENTIONS, PerformanceIndex
@@ -341,6 +342,23 @@ def _parser() -> argparse.ArgumentParser:
         help="modes continued in Q (default 6); the screened one is 1F",
     )  # fmt: skip
     lv.add_argument("--plot", metavar="FILE.png", help="write the plot as PNG")
+
+    ir = sub.add_parser(
+        "import-ross",
+        help="convert a rotor saved by ROSS (Rotor.save, .toml/.json) to an ambopt "
+        "model file",
+    )
+    ir.set_defaults(handler=_import_ross)
+    ir.add_argument("ross_file", help="the ROSS rotor file (.toml or .json)")
+    ir.add_argument(
+        "--out", required=True, metavar="MODEL.toml",
+        help="the ambopt model file to write (.toml or .json)",
+    )  # fmt: skip
+    ir.add_argument(
+        "--symmetrize", action="store_true",
+        help="import anisotropic bearings and seals as their isotropic mean (and "
+        "skew part), with a warning naming each and the size of the change",
+    )  # fmt: skip
 
     u = sub.add_parser("unbalance", help="steady-state unbalance response vs speed")
     u.set_defaults(handler=_unbalance)
@@ -631,6 +649,19 @@ def _level1(args: argparse.Namespace) -> None:
     print(result.table())
     if args.plot:
         print(f"wrote {args.plot}")
+
+
+def _import_ross(args: argparse.Namespace) -> None:
+    model, notes = from_ross(args.ross_file, args.symmetrize)
+    for note in notes:
+        warnings.warn(note, stacklevel=1)
+    model.save(args.out)
+    print(
+        f"wrote {args.out}: {model.n_elements} elements, {model.n_nodes} nodes, "
+        f"{len(model.disks)} disks, {len(model.bearings)} magnetic bearings, "
+        f"{len(model.passive_bearings)} passive bearings, "
+        f"{len(model.point_masses)} point masses"
+    )
 
 
 def _unbalance(args: argparse.Namespace) -> None:

@@ -76,7 +76,7 @@ def check_speed(value: Any, name: str = "speed_rpm") -> float:
 
 
 def check_speeds(
-    values: Sequence[float] | np.ndarray,
+    values: float | Sequence[float] | np.ndarray,
     name: str = "speeds_rpm",
     distinct: bool = False,
 ) -> np.ndarray:

@@ -288,7 +288,7 @@ def label(
     if system.controlled:
         mask = _core.controller_modes(
             system._core, speed_rpm * RPM, gains, values, vectors,
-            [] if left is None else left,
+            np.zeros((0, 0), complex) if left is None else left,
         )  # fmt: skip
     whirl, number, order = _core.label_modes(values, mask)
     return np.asarray(whirl), np.asarray(number), np.asarray(order)

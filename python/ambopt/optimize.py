@@ -670,6 +670,7 @@ class Optimization:
             settings["bounds"] = self._bounds.tolist()
         settings["restarts"] = self.restarts
         assert best.gradient is not None
+        assert self.settings.method is not None  # Settings.checked chose it
         self.result = OptimizationResult(
             method=self.settings.method,
             speed_rpm=f.speed_rpm,

@@ -148,3 +148,21 @@ def test_refined_moves_everything_with_its_node():
     np.testing.assert_allclose(f3, f1, rtol=1e-4)
     with pytest.raises(ValueError, match="factor must be in"):
         base.refined(0)
+
+
+def test_level1_beyond_the_dense_limit(fine):
+    """API 617 Level I on 2102 DOF (node 500 = the coarse model's node 10): Q0 as on
+    the 21-element mesh (mesh convergence), and at Q0 a fresh Krylov solve of the
+    model with that cross-coupling has the 1F mode on the stability edge (the bug
+    fixed: the guard's floor was below these eigenvalues' accuracy, and the search
+    ended just short of the root)."""
+    from ambopt import PassiveBearing
+
+    coarse = load_model("flywheel").assemble().level1(5000.0, [10], [0.0])
+    r = fine.level1(5000.0, [500], [0.0, 1e5])
+    assert r.q0 is not None and coarse.q0 is not None
+    assert r.q0 == pytest.approx(coarse.q0, rel=1e-6)
+    at_q0 = split(50).with_passive_bearings([PassiveBearing(500, cross_stiffness=r.q0)])
+    modes = at_q0.assemble().modes(5000.0, n_modes=6)
+    lam = modes.eigenvalues[modes.index("1F")]
+    assert abs(lam.real) < 1e-7 * abs(lam)

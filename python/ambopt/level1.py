@@ -46,6 +46,7 @@ MAX_Q = 1e14
 # a corrected eigenvalue may differ from its prediction by this fraction of the
 # predicted change.
 GUARD = 0.25
+GUARD_FLOOR = 1e-8
 MIN_STEP_EXPONENT = 24  # the smallest step: 2^-24 of the interval
 NEWTON_STEPS = 60
 
@@ -301,7 +302,10 @@ class _Path:
         )
         new = np.array(c.values)
         ok = np.asarray(c.status) == 0
-        tol = GUARD * np.abs(predicted - values) + 1e-10 * np.abs(values)
+        # + a floor above the eigenvalues' own accuracy (1e-13 on the flywheel,
+        # ~1e-9 on meshes of thousands of elements), far below a jump to another
+        # branch
+        tol = GUARD * np.abs(predicted - values) + GUARD_FLOOR * np.abs(values)
         if not (ok.all() and np.all(np.abs(new - predicted) <= tol)):
             return None
         out_left = np.array(c.left) if np.asarray(c.left).size else None
@@ -368,9 +372,14 @@ class _Path:
             q = near.q - near.values[0].real / dre if dre != 0.0 else math.nan
             if not a.q < q < b.q:
                 q = 0.5 * (a.q + b.q)
+            step = abs(q - near.q)
             mid = self.advance(near, q, keep)
             lam = complex(mid.values[0])
-            if abs(lam.real) <= 1e-13 * abs(lam) or b.q - a.q <= 1e-13 * b.q:
+            if (
+                abs(lam.real) <= 1e-13 * abs(lam)
+                or step <= 1e-12 * abs(q)
+                or b.q - a.q <= 1e-13 * b.q
+            ):
                 return float(mid.q)
             if lam.real < 0.0:
                 a = mid

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import RPM, check_count, check_speeds, gain_dict
 from ambopt.errors import NumericalError
 from ambopt.modal import (
@@ -60,6 +60,16 @@ class CampbellDiagram:
     whirl: np.ndarray
     number: np.ndarray
     n_bearings: int = -1  # -1: two gains per bearing
+
+    def to_pandas(self) -> Any:
+        """One row per (speed, branch).
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.campbell_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def gain_dict(self) -> dict[str, list[float]]:

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import RPM, check_count, check_speed
 from ambopt.errors import NumericalError
 
@@ -92,6 +92,16 @@ class Level1Result:
     mode: str
     q0: float | None
     q_max: float
+
+    def to_pandas(self) -> Any:
+        """One row per (Q, branch).
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.level1_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def log_decrements(self) -> np.ndarray:

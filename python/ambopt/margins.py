@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import (
     RPM,
     check_count,
@@ -156,6 +156,16 @@ class Margins:
     gains: np.ndarray
     limits: tuple[float, float, float]
     axes: list[AxisPeak]
+
+    def to_pandas(self) -> Any:
+        """One row per bearing and axis; tables.margins_frame takes a list of speeds.
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.margins_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def worst(self) -> AxisPeak:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import RPM, check_count, check_speed, gain_dict
 
 # The full (all-modes) eigen-solve is dense, limited to this many DOF (the core's
@@ -89,6 +89,16 @@ class Modes:
     n_bearings: int = -1  # -1: two gains per bearing (len(gains) // 2)
     # left eigenvectors (w^T T' u = 1) with a sensor beside its actuator; None: = u
     left: np.ndarray | None = None
+
+    def to_pandas(self) -> Any:
+        """One row per mode: label, lambda, frequencies [Hz], damping, log decrement.
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.modes_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def gain_dict(self) -> dict[str, list[float]]:

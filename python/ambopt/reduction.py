@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import check_count
 from ambopt.modal import MAX_DENSE_DOF, Modes, rotor_modes
 from ambopt.plot import plot_h2_table
@@ -161,6 +161,16 @@ class H2Table:
     modes: np.ndarray
     reduced: np.ndarray
     error: np.ndarray
+
+    def to_pandas(self) -> Any:
+        """One row per number of retained modes.
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.h2_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def relative_error(self) -> np.ndarray:

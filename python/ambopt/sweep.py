@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import (
     RPM,
     check_bool,
@@ -101,6 +101,16 @@ class GainSchedule:
 
     rows: list[dict[str, Any]]
     weights: list[Weights]
+
+    def to_pandas(self) -> Any:
+        """The rows, one per (weight set, speed).
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.schedule_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def columns(self) -> tuple[str, ...]:

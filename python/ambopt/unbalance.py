@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ambopt import _core
+from ambopt import _core, tables
 from ambopt.checks import RPM, check_real, check_speeds, check_threads
 from ambopt.plot import plot_unbalance
 
@@ -95,6 +95,16 @@ class UnbalanceResponse:
     force: np.ndarray
     current: np.ndarray
     _system: Any = None
+
+    def to_pandas(self) -> Any:
+        """One row per (speed, node): amplitude [m], phase [deg].
+
+        A pandas DataFrame (``pip install 'ambopt[pandas]'``).
+        """
+        return tables.unbalance_frame(self)
+
+    def _repr_html_(self) -> str | None:
+        return tables.html(self.to_pandas)
 
     @property
     def amplitude(self) -> np.ndarray:

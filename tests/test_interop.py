@@ -462,3 +462,38 @@ def test_cli_import_ross(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert err.count("ambopt: warning:") == 2 and "11 %" in err
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("g0", 0.0, r"'AMB A'.*g0 = 0.0 must be > 0"),
+        ("nw", -3.0, r"'AMB A'.*nw = -3.0 must be > 0"),
+        ("k_sense", 0.0, r"'AMB A'.*k_sense = 0.0 must be > 0"),
+        ("n", True, r"'AMB A'.*n must be a node number >= 0, got True"),
+        ("n", "1", r"'AMB A'.*n must be a node number >= 0, got '1'"),
+    ],
+)
+def test_odd_magnetic_bearing_values_are_named(key, value, message) -> None:
+    """From the review: g0 = 0 crashed (ZeroDivisionError), other non-positive
+    geometry was blamed on a custom controller, and True or "1" passed as node 1."""
+    data = table("amb")
+    data["BearingElement_AMB A"][key] = value
+    with pytest.raises(ModelError, match=message):
+        from_ross(data)
+
+
+def test_odd_files_and_frequencies(tmp_path) -> None:
+    path = tmp_path / "list.json"
+    path.write_text("[1, 2]")
+    with pytest.raises(ModelError, match=r"must hold a table of elements, got a list"):
+        from_ross(path)
+    data = table("amb")
+    amb = data["BearingElement_AMB A"]
+    amb["frequency"] = [0.0, *list(amb["frequency"])[1:]]
+    with pytest.raises(ModelError, match=r"'AMB A'.*frequencies .* must be > 0"):
+        from_ross(data)
+    data = table("amb")
+    del data["BearingElement_AMB A"]["frequency"]
+    with pytest.raises(ModelError, match=r"'AMB A'.*has \d+ values but frequency"):
+        from_ross(data)

@@ -753,3 +753,44 @@ def test_controlled_model_q0(fly, ki):
     assert rel(r.q0, q0) < 1e-9
     # the controller changes Q0 (the test would not see a controller ignored)
     assert rel(r.q0, fly.level1(speed, nodes, [0.0]).q0) > 1e-3
+
+
+# --- fixes from the review ----------------------------------------------------------
+
+
+def test_q_max_weights_and_mode_reach_the_api_and_the_cli(capsys, fly):
+    """q_max was documented but not passed by RotorSystem.level1 (TypeError), and
+    the CLI had no --mode, --weights, --q-max."""
+    full = fly.level1(5000.0, [14], [0.0])
+    assert full.q0 is not None
+    short = fly.level1(5000.0, [14], [0.0], q_max=0.5 * full.q0)
+    assert short.q0 is None and short.q_max == 0.5 * full.q0
+    code, out, err = cli(capsys, "--speed", "5000", "--node", "14", "--q", "0:1e5:2",
+                         "--q-max", str(0.5 * full.q0), "--json")  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["q0"] is None
+    weighted = fly.level1(5000.0, [14], [0.0], weights=[2.0], mode="2F")
+    code, out, err = cli(capsys, "--speed", "5000", "--node", "14", "--q", "0:1e5:2",
+                         "--weights", "2", "--mode", "2F", "--json")  # fmt: skip
+    assert code == 0, err
+    data = json.loads(out)
+    assert data["rows"][0]["label"] == "2F" and data["weights"] == [2.0]
+    assert data["q0"] == weighted.q0
+
+
+def test_nodes_true_is_refused(fly):
+    with pytest.raises(ValueError, match="nodes must be integers, got True"):
+        fly.level1(5000.0, True, [0.0])
+
+
+def test_non_oscillating_branches_have_an_infinite_log_decrement(fly):
+    """A real (R) mode's Im lambda is round-off: its log decrement is +-inf, not
+    2.9e15, and the table keeps its columns."""
+    r = fly.level1(0.0, [10], [0.0, 1e5], kd=[0.005, 0.005], n_modes=8)
+    lam = r.eigenvalues
+    still = np.abs(lam.imag) <= 0.02 * np.abs(lam.real)
+    assert still.any()
+    assert np.all(np.isinf(r.log_decrements[still]))
+    assert np.all(np.isfinite(r.log_decrements[~still]))
+    widths = {len(line) for line in r.table().splitlines()[2:-1]}
+    assert len(widths) == 1

@@ -983,3 +983,32 @@ def test_krylov_and_full_paths_agree_below_the_dense_limit():
     assert not few.is_stable
     ref, _ = sparse_lowest_modes(sparse_real_reference(n_el, supports), rpm * RPM, 6)
     assert match_error(few.eigenvalues, ref) < 1e-10
+
+
+def test_a_rotor_on_passive_supports_alone():
+    """From the review: with no magnetic bearing, the unbalance response defaulted
+    to no node at all, and the AMB analyses crashed (ZeroDivisionError in the H2
+    table) or said 'gain must be one of , ...'. Now the orbits are at the supports
+    and each AMB analysis is one line saying why it does not apply."""
+    model = ambopt.RotorModel(
+        sections=[ambopt.ShaftSection(1.0, 0.03, 10, 2.1e11, 7800.0)],
+        disks=[ambopt.Disk(5, 10.0, 0.1, 0.05)],
+        passive_bearings=[
+            ambopt.PassiveBearing(1, 1e7, 100.0),
+            ambopt.PassiveBearing(9, 1e7, 100.0),
+        ],
+    )
+    system = model.assemble()
+    resp = system.unbalance_response([1000.0, 2000.0], ambopt.Unbalance(5, 1e-5))
+    assert resp.nodes == [1, 9] and np.all(resp.amplitude > 0)
+    from ambopt.objective import PerformanceIndex
+
+    for call in (
+        lambda: system.h2_table(3000.0),
+        lambda: system.sensitivity_margins(3000.0),
+        lambda: system.gain_scan("1B", "kp1"),
+        lambda: PerformanceIndex(system, 3000.0),
+    ):
+        with pytest.raises(ValueError, match="no magnetic bearings") as info:
+            call()
+        assert "\n" not in str(info.value)

@@ -240,3 +240,13 @@ def check_gain_vector(
             f"gains must be {n} finite numbers {span}, got {[float(v) for v in g]}"
         )
     return g
+
+
+def check_has_bearings(n_bearings: int, what: str) -> None:
+    """ValueError unless the model has magnetic bearings: ``what`` (e.g. "the
+    performance index J") is defined by their gains and control axes."""
+    if n_bearings == 0:
+        raise ValueError(
+            f"{what}: the model has no magnetic bearings (passive supports only), "
+            "and this needs their gains and control axes"
+        )

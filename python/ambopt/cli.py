@@ -341,6 +341,18 @@ def _parser() -> argparse.ArgumentParser:
         "--modes", type=int, default=6,
         help="modes continued in Q (default 6); the screened one is 1F",
     )  # fmt: skip
+    lv.add_argument(
+        "--mode", default="1F",
+        help="the mode screened for Q0 (default 1F, the first forward mode)",
+    )  # fmt: skip
+    lv.add_argument(
+        "--weights", type=float, nargs="+", metavar="W",
+        help="Q's share at each --node, k_yz = W Q (default 1 each)",
+    )  # fmt: skip
+    lv.add_argument(
+        "--q-max", type=float, default=None, metavar="Q",
+        help="search Q0 up to this Q [N/m] (default: 1000 x the stiffest support)",
+    )  # fmt: skip
     lv.add_argument("--plot", metavar="FILE.png", help="write the plot as PNG")
 
     ir = sub.add_parser(
@@ -639,7 +651,8 @@ def _level1(args: argparse.Namespace) -> None:
     q = parse_speed_range(args.q, "--q", "N/m")
     result = system.level1(
         args.speed, args.node, q, args.kp, args.kd, ki=args.ki,
-        n_modes=_modes_arg(system, args.modes),
+        n_modes=_modes_arg(system, args.modes), weights=args.weights,
+        mode=args.mode, q_max=args.q_max,
     )  # fmt: skip
     if args.plot:
         result.plot(args.plot)
@@ -681,7 +694,16 @@ def _unbalance(args: argparse.Namespace) -> None:
         f"unbalance {args.amount:g} kg m at node {args.node}, {len(speeds)} speeds "
         f"{speeds[0]:g}..{speeds[-1]:g} rpm"
     )
-    for peak in response.peaks():
+    found = response.peaks()
+    if not found:
+        top = response.amplitude.max(axis=0)
+        print(
+            "  no resonance peak inside this speed range; largest orbit radius: "
+            + ", ".join(
+                f"node {n}: {a * 1e6:.4g} um" for n, a in zip(response.nodes, top)
+            )
+        )
+    for peak in found:
         af = peak["amplification_factor"]
         print(
             f"  node {peak['node']}: peak {peak['amplitude'] * 1e6:.4g} um at "

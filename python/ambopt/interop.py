@@ -167,6 +167,11 @@ def _read(source: Any) -> tuple[Mapping[str, Any], str]:
             )
         except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
             raise ModelError(f"cannot parse ROSS rotor file '{path}': {exc}") from None
+        if not isinstance(data, Mapping):
+            raise ModelError(
+                f"ROSS rotor file '{path}' must hold a table of elements, got a "
+                f"{type(data).__name__}"
+            )
         return data, path.stem
     try:
         import ross
@@ -221,6 +226,9 @@ class _Element:
         return x
 
     def node(self) -> int:
+        raw = self.table.get("n")
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            raise self.fail(f"n must be a node number >= 0, got {raw!r}")
         n = self.number("n")
         if n != int(n) or n < 0:
             raise self.fail(f"n must be a node number >= 0, got {n}")
@@ -597,10 +605,19 @@ class _Importer:
         n_f = el.number("n_f", 1e4, finite=False)  # [rad/s]; inf: no filter
         if n_f <= 0.0:
             raise el.fail(f"n_f = {n_f} rad/s must be > 0")
+        for key, v in (("g0", g0), ("ag", ag), ("nw", nw), ("i0", i0),
+                       ("k_amp", k_amp), ("k_sense", k_sense)):  # fmt: skip
+            if not v > 0.0:
+                raise el.fail(f"{key} = {v} must be > 0")
         flux = MU0 * nw * nw * ag * cos_alpha  # [N m^2 / A^2]
         k_i, k_y = flux * i0 / g0**2, -flux * i0 * i0 / g0**3  # [N/A], [N/m]
         kappa = k_i * k_sense * k_amp
         w = el.values("frequency", [1.0])  # [rad/s]
+        if not np.all(w > 0.0):
+            raise el.fail(
+                f"its coefficients are saved at frequencies {w.tolist()} rad/s: they "
+                "must be > 0 to check them against the PID"
+            )
         s = 1j * w
         C = kp + ki / s + kd * s / (1.0 + s / n_f)
         k_eq, c_eq = k_y + kappa * C.real, kappa * C.imag / w
@@ -611,7 +628,12 @@ class _Importer:
             saved = el.values(key)
             scale = np.max(np.abs(c_eq if key[0] == "c" else k_eq))
             j = int(np.argmax(np.abs(saved - want))) if saved.size == w.size else 0
-            if saved.size != w.size or abs(saved[j] - want[j]) > AMB_TOL * scale:
+            if saved.size != w.size:
+                raise el.fail(
+                    f"{key} has {saved.size} values but frequency has {w.size} (a "
+                    "missing or partial frequency list)"
+                )
+            if abs(saved[j] - want[j]) > AMB_TOL * scale:
                 raise el.fail(
                     f"its saved {key} ({saved[j]:.6g} at {w[j]:.6g} rad/s) is not that "
                     f"of its pole geometry and PID gains ({want[j]:.6g}): a custom "

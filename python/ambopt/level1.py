@@ -49,6 +49,7 @@ GUARD = 0.25
 GUARD_FLOOR = 1e-8
 MIN_STEP_EXPONENT = 24  # the smallest step: 2^-24 of the interval
 NEWTON_STEPS = 60
+MARCH_STEPS = 200  # steps towards the first sign change (they double: ample)
 
 
 @dataclass(frozen=True)
@@ -105,11 +106,15 @@ class Level1Result:
 
     @property
     def log_decrements(self) -> np.ndarray:
-        """-2 pi Re lambda / |Im lambda| of every branch, shape (len(q), n_modes)
-        (inf for a non-oscillating mode)."""
+        """-2 pi Re lambda / |Im lambda| of every branch, shape (len(q), n_modes);
+        +-inf for a non-oscillating mode (|Im lambda| <= 0.02 |Re lambda|, as the
+        labels' R: its Im is round-off)."""
         lam = self.eigenvalues
-        with np.errstate(divide="ignore"):
-            return -2.0 * np.pi * lam.real / np.abs(lam.imag)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = -2.0 * np.pi * lam.real / np.abs(lam.imag)
+        still = np.abs(lam.imag) <= 0.02 * np.abs(lam.real)
+        out[still] = np.copysign(np.inf, -lam.real[still])
+        return out
 
     @property
     def frequencies_hz(self) -> np.ndarray:
@@ -152,7 +157,7 @@ class Level1Result:
         ]
         for i, q in enumerate(self.q):
             lines.append(
-                f"{q:12.5g}" + "".join(f"{d:9.4f}" for d in self.log_decrements[i])
+                f"{q:12.5g}" + "".join(f" {d:8.4g}" for d in self.log_decrements[i])
             )
         q0 = (
             f"not reached up to {self.q_max:.4g} N/m"
@@ -210,9 +215,10 @@ def level1(
     mode : str, optional
         The mode screened for Q0 (default "1F", the first forward mode).
     q_max : float, optional
-        Q0 is searched in [0, q_max] N/m (default: 1000 times the stiffest
-        bearing's |k_y| + kappa |kp| or support's |k|; q0 is None if the mode is
-        still stable there). 0 if the mode is unstable at Q = 0.
+        Q0 is searched in [0, q_max] N/m (default: where the largest weight x Q
+        is 1000 times the stiffest bearing's |k_y| + kappa |kp| or support's |k|;
+        q0 is None if the mode is still stable there). 0 if the mode is unstable
+        at Q = 0.
 
     Returns
     -------
@@ -235,7 +241,7 @@ def level1(
     if mode not in base.labels:
         raise ValueError(
             f"mode must be one of the retained modes ({', '.join(base.labels)}), "
-            f"got {mode!r}; raise n_modes to retain it"
+            f"got {mode!r}; raise n_modes (--modes) to retain it"
         )
     path = _Path(system, speed * RPM, base.gains, nodes_t, w)
     state = path.start(base.eigenvalues, base.vectors, base.left)
@@ -362,7 +368,9 @@ class _Path:
             return 0.0  # unstable without applied Q: no margin
         step = q_max / 1024.0
         b: _State | None = None
-        while b is None:
+        for _ in range(MARCH_STEPS):
+            if b is not None:
+                break
             dre = float(self.slope(a)[0].real)
             newton = -a.values[0].real / dre if dre > 0.0 else math.inf
             dq = min(newton * 1.02, 2.0 * step, q_max - a.q)  # aim just past it
@@ -376,6 +384,11 @@ class _Path:
                 a = nxt
                 if a.q >= q_max:
                     return None
+        if b is None:
+            raise NumericalError(
+                f"no sign change of Re lambda found in {MARCH_STEPS} steps up to Q = "
+                f"{a.q:.6g} N/m"
+            )
         for _ in range(NEWTON_STEPS):  # Newton in [a.q, b.q], from the nearer end
             near = a if -a.values[0].real <= b.values[0].real else b
             dre = float(self.slope(near)[0].real)
@@ -417,11 +430,14 @@ def _q_max(
     stiff = [abs(b.position_stiffness) + b.kappa * abs(gains[i])
              for i, b in enumerate(model.bearings)]  # fmt: skip
     stiff += [abs(p.stiffness) for p in model.passive_bearings]
-    largest = max(stiff, default=0.0)
-    return min(1e3 * largest, MAX_Q / float(weights.max())) if largest > 0 else 1e9
+    largest = max(stiff, default=0.0) or 1e6
+    # k_yz = weight x Q up to 1000 x the stiffest support
+    return min(1e3 * largest, MAX_Q) / float(weights.max())
 
 
 def _nodes(nodes: Sequence[int], n_nodes: int) -> tuple[int, ...]:
+    if isinstance(nodes, bool):
+        raise ValueError(f"nodes must be integers, got {nodes!r}")
     if isinstance(nodes, (int, np.integer)):
         nodes = [int(nodes)]
     out = []

@@ -52,6 +52,7 @@ from ambopt import _core, tables
 from ambopt.checks import (
     RPM,
     check_count,
+    check_has_bearings,
     check_speed,
     check_speeds,
     check_threads,
@@ -261,6 +262,7 @@ def sensitivity_margins(
     list of Margins
         One per speed, in the order given.
     """
+    check_has_bearings(system.n_bearings, "the sensitivity margins")
     speeds = check_speeds(speeds_rpm)
     lim = check_limits(limits)
     g = system.gains(kp, kd, ki)
@@ -342,6 +344,7 @@ def axis_responses(
 ) -> AxisResponses:
     """S, T and G_o of every control axis at the frequencies [Hz] (default: 1000
     points, logarithmic over 1 Hz .. 10 kHz)."""
+    check_has_bearings(system.n_bearings, "the axis responses")
     speed = check_speed(speed_rpm)
     g = system.gains(kp, kd, ki)
     if frequency_hz is None:

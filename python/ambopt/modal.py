@@ -189,16 +189,7 @@ class Modes:
                     f"no mode has a frequency below cutoff_hz = {cut} Hz "
                     f"(the lowest is {f.min():.4g} Hz)"
                 )
-        return Modes(
-            self.speed_rpm,
-            self.gains,
-            self.eigenvalues[keep],
-            None if self.vectors is None else self.vectors[:, keep],
-            self.whirl[keep],
-            self.number[keep],
-            self.n_bearings,
-            None if self.left is None else self.left[:, keep],
-        )
+        return self.select(keep)
 
     def to_dict(self, n_modes: int | None = None) -> dict[str, Any]:
         """JSON-ready data: ``{"speed_rpm", "gains", "modes": [...]}``.

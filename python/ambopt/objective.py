@@ -39,6 +39,7 @@ from ambopt.checks import (
     check_choice,
     check_count,
     check_gain_vector,
+    check_has_bearings,
     check_speed,
 )
 from ambopt.errors import NumericalError, UnstableSystemError
@@ -168,6 +169,7 @@ class PerformanceIndex:
     ) -> None:
         self.system = system
         self.speed_rpm = check_speed(speed_rpm)
+        check_has_bearings(system.n_bearings, "the performance index J")
         self.weights = check_weights(weights, system.n_bearings)
         self.control = check_choice("control", control, CONTROL_CONVENTIONS)
         self.z0 = check_choice("z0", z0, Z0_CONVENTIONS)

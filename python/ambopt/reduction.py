@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core, tables
-from ambopt.checks import check_count
+from ambopt.checks import check_count, check_has_bearings
 from ambopt.modal import MAX_DENSE_DOF, Modes, rotor_modes
 from ambopt.plot import plot_h2_table
 
@@ -266,6 +266,9 @@ def h2_table(
 ) -> H2Table:
     """H2 norms of the full model and of the reduction errors for 2, 4, ...,
     ``max_modes`` retained modes (eq. 2-9, 2-10; paper Fig. 3)."""
+    check_has_bearings(
+        system.n_bearings, "the H2 table (bearing forces to displacements)"
+    )
     total = 2 * system.n_dof
     max_modes = check_count("max_modes", max_modes, total)
     if system.n_dof > MAX_DENSE_DOF:

@@ -9,7 +9,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core
-from ambopt.checks import RPM, check_choice, check_speed, gain_labels, gain_parts
+from ambopt.checks import (
+    RPM,
+    check_choice,
+    check_has_bearings,
+    check_speed,
+    gain_labels,
+    gain_parts,
+)
 from ambopt.modal import Modes, label, rotor_modes, take_nearest
 from ambopt.plot import plot_gain_scan
 
@@ -304,6 +311,7 @@ def gain_scan(
 ) -> GainScan:
     """Eigenvalue ``label`` vs one gain, exact and first order (paper Fig. 4; see
     :meth:`RotorSystem.gain_scan`)."""
+    check_has_bearings(system.n_bearings, "gain_scan")
     gains = system.gains(kp, kd, ki)
     names = system.gain_names[: system.n_gains - len(system.corner_names)]
     if gain in system.corner_names:

@@ -303,9 +303,12 @@ class RotorSystem:
         Checks that K = Kc + Kb(kp) is positive definite (every bearing stiffness
         k_y + kappa kp large enough) and C = Cc + Cb(kd) positive semi-definite
         (kd >= 0). Then d/dt (p'^* M p' + p^* K p) = -2 p'^* C p' <= 0 (the
-        gyroscopic forces do no work), so Re lambda <= 0 for every mode. This is a
-        band Cholesky, O(n); the converse does not hold in general (gyroscopic
-        stabilization), so False means "not certified", see :meth:`eigenvalues`.
+        gyroscopic forces do no work), so Re lambda <= 0 for every mode. Passive
+        supports add their k to K and c to C; a cross-coupled one (k_yz or c_yz)
+        makes this False (circulatory forces do work; stability is then computed).
+        Proven from the structure, or a band Cholesky, O(n); the converse does not
+        hold in general (gyroscopic stabilization), so False means "not
+        certified", see :meth:`eigenvalues`.
         """
         return bool(self._core.energy_stable(self.gains(kp, kd, ki)))
 
@@ -402,12 +405,13 @@ class RotorSystem:
         n_modes: int = 6,
         weights: Sequence[float] | None = None,
         mode: str = "1F",
+        q_max: float | None = None,
     ) -> Level1Result:
         """API 617 Level-I screening: log decrements vs the cross-coupling Q [N/m]
         applied at ``nodes``, and Q0 (:func:`ambopt.level1.level1`)."""
         return level1(
             self, speed_rpm, nodes, q, kp, kd, ki=ki, n_modes=n_modes,
-            weights=weights, mode=mode,
+            weights=weights, mode=mode, q_max=q_max,
         )  # fmt: skip
 
     def modal_model(

@@ -310,7 +310,9 @@ def unbalance_response(
         raise ValueError("unbalances must be an Unbalance or a non-empty list of them")
     items = [u.checked(system.n_nodes) for u in items]
     g = system.gains(kp, kd, ki)
-    bearing_nodes = [int(d) // 2 for d in system.bearing_dofs]
+    bearing_nodes = [int(d) // 2 for d in system.bearing_dofs] or sorted(
+        {p.node for p in system.model.passive_bearings}
+    )  # a rotor on passive supports alone: at those
     at = bearing_nodes if nodes is None else list(nodes)
     for node in at:
         if (

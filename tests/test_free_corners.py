@@ -660,7 +660,8 @@ def test_freeing_corners_leaves_j_and_the_gain_gradient_unchanged(
     g_free, ev_free = nominal
     ev_fixed = every_mode_index(fixed_system).evaluate(G6)
     assert ev_fixed.gradient.size == 6 and ev_free.gradient.size == 14
-    # (seen: bit-identical, here and below)
+    # (seen: bit-identical in the release build; the sanitizer build's rounding
+    # differs)
     assert pytest.approx(ev_fixed.J, rel=1e-12) == ev_free.J
     # rtol 1e-11: the same sums by two paths (1.2e-12 apart in the sanitizer build)
     np.testing.assert_allclose(ev_free.gradient[:6], ev_fixed.gradient, rtol=1e-11)
@@ -668,7 +669,7 @@ def test_freeing_corners_leaves_j_and_the_gain_gradient_unchanged(
     a = PerformanceIndex(fixed_system, SPEED, ki=KI).evaluate(G6)
     b = PerformanceIndex(free_system, SPEED, ki=KI).evaluate(g_free)
     assert pytest.approx(a.J, rel=1e-12) == b.J
-    np.testing.assert_allclose(b.gradient[:6], a.gradient, rtol=1e-12)
+    np.testing.assert_allclose(b.gradient[:6], a.gradient, rtol=1e-11)  # 2.3e-12 seen
     # and the eigenvalues
     omega = SPEED * RPM
     lam_a = np.array(_core.rotor_modes(fixed_system._core, omega, G6, False, -1).values)

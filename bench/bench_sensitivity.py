@@ -36,16 +36,21 @@ def lowest_modes(system: ambopt.RotorSystem, n_modes: int = 10) -> Modes:
     op = scipy.sparse.linalg.LinearOperator(
         A0.shape, matvec=lambda x: lu.solve(A0 @ x), dtype=complex
     )
-    nu, W = scipy.sparse.linalg.eigs(op, k=n_modes + 6)
+    # a fixed start vector and a generous basis: ARPACK's random start left the
+    # outermost Ritz pair of 16 too rough for 8 Newton steps in one CI run
+    v0 = np.ones(A0.shape[0], complex)
+    nu, W = scipy.sparse.linalg.eigs(op, k=n_modes + 6, ncv=48, v0=v0, tol=1e-12)
     lam = sigma + 1.0 / nu
     n = system.n_dof
     g = system.gains(KP, KD)
     values, vectors = [], []
-    for k in np.argsort(np.abs(lam)):
+    for rank, k in enumerate(np.argsort(np.abs(lam))):
         u = W[n:, k]
         u = u / np.sqrt(u @ ((2 * lam[k] * M + D) @ u))
         lk, uk, ok, _, _ = _core.refine_mode(system._core, OMEGA, g, lam[k], u, 8)
-        assert ok
+        if not ok:  # only the n_modes of smallest |lambda| are needed
+            assert rank >= n_modes, f"the Ritz pair {lam[k]} did not refine"
+            continue
         values.append(lk)
         vectors.append(uk)
     values, vectors = np.array(values), np.array(vectors).T

@@ -47,6 +47,7 @@ add_library(ambopt_core STATIC
   cpp/src/assembly.cpp
   cpp/src/bordered.cpp
   cpp/src/modal.cpp
+  cpp/src/slow_modes.cpp
   cpp/src/arnoldi.cpp
   cpp/src/refine.cpp
   cpp/src/lyapunov.cpp

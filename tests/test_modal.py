@@ -368,8 +368,20 @@ def test_a_singular_stiffness_is_never_certified(sections, nodes):
     K = system.matrices(0.0, kp, kd)[2]
     assert abs(scaled_min_eigenvalue(K)) < 1e-14  # singular (LAPACK)
     assert not system.energy_stable(kp, kd)
-    with pytest.raises(ambopt.NumericalError, match="rigid-body"):
-        system.modes(0.0, kp, kd)
+    # The net stiffness is zero to working precision: exact zeros (issue 16,
+    # ambopt/slow_modes.hpp), never genuine-looking noise of either sign.
+    values = np.asarray(system.eigenvalues(0.0, kp, kd).eigenvalues)
+    assert np.all(values[np.abs(values) < 1.0] == 0.0)  # |lambda| < 1: zeros only
+    if len(nodes) > 1:  # translation and tilt damped: two simple zeros, normalizable
+        assert np.all(values[values != 0.0].real < 0)
+        assert np.count_nonzero(values == 0.0) == 2
+        modes = system.modes(0.0, kp, kd)
+        assert np.count_nonzero(modes.eigenvalues == 0.0) == 2
+        assert not modes.is_stable
+    else:  # the tilt about the one bearing is undamped: a defective double zero
+        assert np.count_nonzero(values == 0.0) == 3
+        with pytest.raises(ambopt.NumericalError, match="rigid-body"):
+            system.modes(0.0, kp, kd)
 
 
 def test_the_flywheel_is_certified_down_to_its_critical_gain(flywheel_system):

@@ -98,7 +98,11 @@ Factor Controller::series() const {
 }
 
 Jet ControllerBasis::combine(double kp_gain, double kd_gain, double ki_gain) const {
-  return kp_gain * kp + kd_gain * kd + ki_gain * ki;
+  // (a zero gain adds nothing, also where its basis function has a pole: ki / s at
+  // s = 0, where 0 * inf would be NaN)
+  Jet out = kp_gain * kp + kd_gain * kd;
+  if (ki_gain != 0.0) out = out + ki_gain * ki;
+  return out;
 }
 
 FilterTransfer::FilterTransfer(const Controller& c, Index first_parameter) {

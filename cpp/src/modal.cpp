@@ -11,6 +11,7 @@
 
 #include "ambopt/arnoldi.hpp"
 #include "ambopt/refine.hpp"
+#include "ambopt/slow_modes.hpp"
 
 namespace ambopt {
 
@@ -428,7 +429,69 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   if (!low.ok) return false;
   VectorXcd values = low.values.head(max_modes);
   MatrixXcd U = low.vectors.leftCols(max_modes);
+  // Ritz values within 1e-7 of the frequency scale of 0: rigid-body zeros or
+  // slow modes of a nearly free rotor, from the reduction (slow_modes.hpp) as in
+  // rotor_modes(); Newton cannot resolve them.
+  std::vector<bool> slow(static_cast<std::size_t>(max_modes), false);
+  {
+    const NodeTerms t = rotor.node_terms(gains);
+    const double zero =
+        1e-7 *
+        std::sqrt((rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0)) /
+                  rotor.norms().M);
+    double gap = std::numeric_limits<double>::infinity();
+    bool any = false;
+    for (Index k = 0; k < low.values.size(); ++k) {
+      if (std::abs(low.values(k)) > zero) {
+        gap = std::min(gap, std::abs(low.values(k)));
+      } else {
+        any = any || k < max_modes;
+      }
+    }
+    if (any) {
+      std::vector<SlowMode> found =
+          slow_modes(rotor, omega, gains, std::min(zero, 0.1 * gap));
+      std::vector<bool> used(found.size(), false);
+      for (Index k = 0; k < max_modes; ++k) {
+        if (std::abs(values(k)) > zero) continue;
+        Index best = -1;
+        double best_d = 0.0, best_a = 0.0;
+        for (std::size_t i = 0; i < found.size(); ++i) {
+          if (used[i]) continue;
+          const double d = std::abs(found[i].value - values(k));
+          const double a = std::abs(Complex(found[i].vector.dot(U.col(k)))) /
+                           (found[i].vector.norm() * U.col(k).norm());
+          if (best < 0 || d < best_d - 1e-12 * zero ||
+              (d <= best_d + 1e-12 * zero && a > best_a)) {
+            best = static_cast<Index>(i);
+            best_d = d;
+            best_a = a;
+          }
+        }
+        if (best < 0) return false;
+        SlowMode& sm = found[static_cast<std::size_t>(best)];
+        used[static_cast<std::size_t>(best)] = true;
+        if (!normalize_mode(rotor, omega, gains, sm.value, sm.vector)) {
+          if (!vectors) {
+            values(k) = sm.value;
+            slow[k] = true;
+            continue;
+          }
+          std::ostringstream msg;
+          msg << "the rotor has rigid-body modes (eigenvalue " << sm.value
+              << "): it is free in some direction and the mode is defective, so its "
+                 "eigenvectors cannot be normalized by u^T T'(lambda) u = 1; add "
+                 "bearings or ask for eigenvalues only";
+          throw NumericalError(msg.str());
+        }
+        values(k) = sm.value;
+        U.col(k) = sm.vector;
+        slow[k] = true;
+      }
+    }
+  }
   for (Index k = 0; k < max_modes; ++k) {
+    if (slow[k]) continue;
     VectorXcd u = U.col(k);
     VectorXcd w;
     Complex uMu;
@@ -456,6 +519,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   }
   for (Index k = 0; k < max_modes; ++k) {
     for (Index l = k + 1; l < max_modes; ++l) {
+      if (slow[k] && slow[l]) continue;  // (two exact zeros are two modes)
       if (std::abs(values(k) - values(l)) < 1e-10 * std::max(std::abs(values(k)), 1.0))
         return false;  // two Ritz values refined onto one eigenvalue
     }
@@ -487,7 +551,8 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
              "its eigenpairs did not refine, and the model is beyond the dense "
              "eigen-solve's limit of "
           << kMaxDenseDof
-          << " DOF (a mesh this fine is ill-conditioned: use fewer "
+          << " DOF (a mesh this fine is ill-conditioned, or the rotor is nearly "
+             "free, its bearings' net static stiffness cancelling: use fewer "
              "elements)";
       throw NumericalError(msg.str());
     }
@@ -566,7 +631,49 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // (A controlled rotor: no rigid-body zero is assumed; a tiny eigenvalue is
   // refined like any other, e.g. a slow integrator mode.)
   const bool can_be_zero = !ctl && !rotor.stiffness_positive_definite(gains);
+  // Eigenvalues within `zero` of 0: from the rigid-body reduction
+  // (slow_modes.hpp), exact rigid-body zeros told from genuine slow modes; they
+  // replace the Schur values they are nearest to (which no solve on the assembled
+  // matrices resolves).
+  std::vector<bool> slow(m, false);
+  std::vector<Index> near_zero;
+  for (const Index k : selected)
+    if (std::abs(values(k)) <= zero) near_zero.push_back(k);
+  if (!near_zero.empty()) {
+    // (the reduction's expansion about 0 needs the other eigenvalues well outside)
+    double gap = std::numeric_limits<double>::infinity();
+    for (Index k = 0; k < m; ++k)
+      if (std::abs(values(k)) > zero) gap = std::min(gap, std::abs(values(k)));
+    for (SlowMode& sm : slow_modes(rotor, omega, gains, std::min(zero, 0.1 * gap))) {
+      Index best = -1;
+      for (const Index k : near_zero) {
+        if (slow[k]) continue;
+        if (best < 0 || std::abs(schur.values(k) - sm.value) <
+                            std::abs(schur.values(best) - sm.value))
+          best = k;
+      }
+      if (best < 0) break;
+      slow[best] = true;
+      values(best) = sm.value;
+      if (normalize(sm.value, sm.vector)) {
+        U.col(best) = sm.vector;
+        if (two_sided) Wl.col(best) = last_left;
+        refined[best] = true;
+      } else if (vectors) {
+        std::ostringstream msg;
+        msg << "the rotor has rigid-body modes (eigenvalue " << sm.value
+            << (sm.exact_zero ? " exactly: the net static stiffness is zero to "
+                                "working precision"
+                              : "")
+            << "): it is free in some direction and the mode is defective, so its "
+               "eigenvectors cannot be normalized by u^T T'(lambda) u = 1; add "
+               "bearings or ask for eigenvalues only";
+        throw NumericalError(msg.str());
+      }
+    }
+  }
   for (const Index k : selected) {
+    if (slow[k]) continue;
     // A tiny eigenvalue is either genuine (it refines like any other) or the
     // defective double zero of a rigid-body mode (it cannot be refined).
     const bool tiny = can_be_zero && std::abs(values(k)) <= zero;
@@ -611,7 +718,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // (The bi-orthogonality product is that of the QEP: not for a controlled rotor.)
   for (const Index k : selected) {
     for (const Index l : selected) {
-      if (ctl || l <= k || !refined[k] || !refined[l]) continue;
+      if (ctl || l <= k || !refined[k] || !refined[l] || slow[k] || slow[l]) continue;
       const double size = std::max(std::abs(values(k)), 1.0);
       if (std::abs(values(k) - values(l)) >= 1e-10 * size) continue;
       const Complex overlap =
@@ -723,13 +830,37 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
     // a diagram); rigid-body zeros as in rotor_modes().
     const QuadraticEigen qe = solve_closed_loop(rotor, omegas(s), gains, false);
     VectorXcd values = qe.values;
-    for (Index k = 0; k < values.size(); ++k) {
-      if (std::abs(values(k)) > 1e-7 * qe.scale) continue;
-      Complex lam = values(k);  // tiny: refine it, or it is a rigid-body zero
-      VectorXcd u;
-      const bool ok = null_vector(rotor, omegas(s), gains, lam, u) &&
-                      refine_mode(rotor, omegas(s), gains, lam, u).converged;
-      values(k) = ok ? lam : Complex(0.0);
+    // tiny ones: rigid-body zeros or slow modes, as in rotor_modes()
+    const double zero = 1e-7 * qe.scale;
+    std::vector<Index> near_zero;
+    for (Index k = 0; k < values.size(); ++k)
+      if (std::abs(values(k)) <= zero) near_zero.push_back(k);
+    if (!near_zero.empty()) {
+      std::vector<bool> taken(static_cast<std::size_t>(values.size()), false);
+      double gap = std::numeric_limits<double>::infinity();
+      for (Index k = 0; k < values.size(); ++k)
+        if (std::abs(values(k)) > zero) gap = std::min(gap, std::abs(values(k)));
+      for (const SlowMode& sm :
+           slow_modes(rotor, omegas(s), gains, std::min(zero, 0.1 * gap))) {
+        Index best = -1;
+        for (const Index k : near_zero) {
+          if (taken[k]) continue;
+          if (best < 0 ||
+              std::abs(qe.values(k) - sm.value) < std::abs(qe.values(best) - sm.value))
+            best = k;
+        }
+        if (best < 0) break;
+        taken[best] = true;
+        values(best) = sm.value;
+      }
+      for (const Index k : near_zero) {  // (the reduction did not apply)
+        if (taken[k]) continue;
+        Complex lam = values(k);  // refine it, or it is a rigid-body zero
+        VectorXcd u;
+        const bool ok = null_vector(rotor, omegas(s), gains, lam, u) &&
+                        refine_mode(rotor, omegas(s), gains, lam, u).converged;
+        values(k) = ok ? lam : Complex(0.0);
+      }
     }
     std::vector<bool> mask;  // controller modes, from their null vectors
     if (rotor.controlled()) {

@@ -197,8 +197,9 @@ Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>
 
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                   bool transposed) {
+                   bool transposed, bool shaft_stiffness) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
+  const double with_kc = shaft_stiffness ? 1.0 : 0.0;
   const Index kb = rotor.pencil_bandwidth();
   const Pieces pc = pieces(rotor, omega, gains);
   ComplexBand P(n, kb, kb);
@@ -209,7 +210,7 @@ ComplexBand pencil(const Rotor& rotor, double omega,
       const Complex v =
           lam2 * rotor.mass()(i, j) +
           lambda * (rotor.structural_damping()(i, j) + jw * rotor.gyroscopic()(i, j)) +
-          rotor.structural_stiffness()(i, j);
+          with_kc * rotor.structural_stiffness()(i, j);
       P(i, j) = v;
       P(j, i) = v;
     }

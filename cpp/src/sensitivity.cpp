@@ -9,6 +9,7 @@
 #include "ambopt/modal.hpp"
 #include "ambopt/parallel.hpp"
 #include "ambopt/refine.hpp"
+#include "ambopt/slow_modes.hpp"
 
 namespace ambopt {
 
@@ -121,40 +122,120 @@ MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor,
   return rhs;
 }
 
-// correct_pair() of a rotor that is not symmetric: refine_pair(), then both
-// sensitivity systems (two band factorizations).
-bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& gains,
-                            bool with_speed, PairState& st, int& iterations) {
+// The sensitivities of a converged pair from both bordered systems of
+// sensitivity_rhs_two_sided() (two band factorizations); with st.w empty (a
+// symmetric rotor) from the first alone, with w = u. False if a solve fails.
+bool two_sided_sensitivities(const Rotor& rotor, double omega, const VectorXd& gains,
+                             bool with_speed, PairState& st) {
   const Index n = rotor.n_dof(), ng = rotor.n_gains();
-  const RefineStatus rs = refine_pair(rotor, omega, gains, st.lambda, st.u, st.w, 8,
-                                      kTrackTolLambda, kTrackTolVector);
-  iterations += rs.iterations;
-  if (!rs.converged) return false;
+  const bool symmetric = st.w.size() == 0;
+  const VectorXcd& w = symmetric ? st.u : st.w;
   VectorXcd Tu, Tw;
   Complex half;
   derivative_products(rotor, omega, gains, st.lambda, st.u, Tu, half);
-  derivative_products(rotor, omega, gains, st.lambda, st.w, Tw, half, true);
-  const Complex d = half_second_product(rotor, gains, st.lambda, st.w, st.u);
-  MatrixXcd R =
-      sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, st.w, with_speed, false);
-  MatrixXcd L =
-      sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, st.w, with_speed, true);
+  if (!symmetric)
+    derivative_products(rotor, omega, gains, st.lambda, w, Tw, half, true);
+  const VectorXcd& Tw_ = symmetric ? Tu : Tw;
+  const Complex d = half_second_product(rotor, gains, st.lambda, w, st.u);
+  // (a symmetric rotor: the same system with w = u, eq. 2-23 with its last row
+  // not doubled)
+  MatrixXcd R = symmetric
+                    ? sensitivity_rhs(rotor, gains, st.lambda, st.u, with_speed, 1.0)
+                    : sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, w,
+                                                with_speed, false);
+  // A parameter whose T_,m is infinite at lambda (ki / lambda at an exact zero:
+  // d lambda / d ki is unbounded there) gets NaN sensitivities, the others theirs.
+  std::vector<Index> unbounded;
+  for (Index c = 0; c < R.cols(); ++c) {
+    if (R.col(c).allFinite()) continue;
+    unbounded.push_back(c);
+    R.col(c).setZero();
+  }
+  MatrixXcd L;
   try {
     // (refined past the usual normwise 1e-11: the right-hand sides are small
     // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
-    BorderedSolver(pencil(rotor, omega, gains, st.lambda), Tu, Tw, d)
+    BorderedSolver(pencil(rotor, omega, gains, st.lambda), Tu, Tw_, d)
         .solve(R, true, 1e-16);
-    BorderedSolver(pencil(rotor, omega, gains, st.lambda, true), Tw, Tu, d)
-        .solve(L, true, 1e-16);
+    if (!symmetric) {
+      L = sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, w, with_speed, true);
+      for (const Index c : unbounded) L.col(c).setZero();
+      BorderedSolver(pencil(rotor, omega, gains, st.lambda, true), Tw_, Tu, d)
+          .solve(L, true, 1e-16);
+    }
   } catch (const NumericalError&) {
     return false;
   }
   st.du = MatrixXcd::Constant(n, ng + 1, std::numeric_limits<double>::quiet_NaN());
-  st.dw = st.du;
   st.dlambda = VectorXcd::Constant(ng + 1, std::numeric_limits<double>::quiet_NaN());
   st.du.leftCols(R.cols()) = R.topRows(n);
-  st.dw.leftCols(L.cols()) = L.topRows(n);
   st.dlambda.head(R.cols()) = R.row(n).transpose();
+  if (!symmetric) {
+    st.dw = st.du;
+    st.dw.leftCols(L.cols()) = L.topRows(n);
+  }
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  for (const Index c : unbounded) {
+    st.du.col(c).setConstant(nan);
+    if (!symmetric) st.dw.col(c).setConstant(nan);
+    st.dlambda(c) = nan;
+  }
+  return true;
+}
+
+// correct_pair() of a rotor that is not symmetric: refine_pair(), then both
+// sensitivity systems.
+bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& gains,
+                            bool with_speed, PairState& st, int& iterations) {
+  const RefineStatus rs = refine_pair(rotor, omega, gains, st.lambda, st.u, st.w, 8,
+                                      kTrackTolLambda, kTrackTolVector);
+  iterations += rs.iterations;
+  if (!rs.converged) return false;
+  return two_sided_sensitivities(rotor, omega, gains, with_speed, st);
+}
+
+// A slow mode of a nearly free rotor (slow_modes.hpp): |lambda| below 1e-7 of the
+// problem's frequency scale, where Newton on the assembled T cannot resolve it.
+// The eigenpair nearest to st.lambda from the rigid-body reduction, normalized,
+// with its sensitivities. False if the reduction does not apply (then Newton).
+bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
+                       bool with_speed, PairState& st) {
+  const NodeTerms t = rotor.node_terms(gains);
+  const double radius =
+      1e-7 *
+      std::sqrt((rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0)) /
+                rotor.norms().M);
+  if (!(std::abs(st.lambda) <= radius)) return false;
+  const std::vector<SlowMode> slow = slow_modes(rotor, omega, gains, radius);
+  // the nearest; among equal values (two exact zeros) the one whose vector is
+  // nearest in direction to st.u
+  const auto alignment = [&](const SlowMode& sm) {
+    return std::abs(Complex(sm.vector.dot(st.u))) / sm.vector.norm();
+  };
+  const SlowMode* best = nullptr;
+  for (const SlowMode& sm : slow) {
+    const double d = std::abs(sm.value - st.lambda);
+    const double dbest = best ? std::abs(best->value - st.lambda) : 0.0;
+    if (!best || d < dbest - 1e-12 * radius ||
+        (d <= dbest + 1e-12 * radius && alignment(sm) > alignment(*best)))
+      best = &sm;
+  }
+  if (!best) return false;
+  PairState trial = st;
+  trial.lambda = best->value;
+  trial.u = best->vector;
+  if (rotor.symmetric()) {
+    if (!normalize_mode(rotor, omega, gains, trial.lambda, trial.u)) return false;
+  } else {
+    fix_sign(trial.u);
+    if (!left_vector(rotor, omega, gains, trial.lambda, trial.u, trial.w)) return false;
+    const double r = std::sqrt(trial.w.cwiseAbs().maxCoeff() /
+                               trial.u.cwiseAbs().maxCoeff());  // |u| ~ |w|
+    trial.u *= r;
+    trial.w /= r;
+  }
+  if (!two_sided_sensitivities(rotor, omega, gains, with_speed, trial)) return false;
+  st = trial;
   return true;
 }
 
@@ -162,6 +243,7 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
 // Jacobian. False if Newton fails.
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
+  if (correct_slow_pair(rotor, omega, gains, with_speed, st)) return true;
   if (!rotor.symmetric())
     return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations);
   const Index n = rotor.n_dof();

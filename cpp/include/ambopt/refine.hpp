@@ -12,10 +12,11 @@ namespace ambopt {
 
 // P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3, or
 // Rotor::pencil_bandwidth() with sensors beside their actuators); `transposed`:
-// P(lambda)^T (it differs only there).
+// P(lambda)^T (it differs only there). Without `shaft_stiffness`: P(lambda) - Kc,
+// the terms that do work on a rigid motion (slow_modes.hpp).
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                   bool transposed = false);
+                   bool transposed = false, bool shaft_stiffness = true);
 
 // w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces. For a
 // controlled rotor (controller.hpp) everything here is of T(lambda): P(lambda) is

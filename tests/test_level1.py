@@ -794,3 +794,36 @@ def test_non_oscillating_branches_have_an_infinite_log_decrement(fly):
     assert np.all(np.isfinite(r.log_decrements[~still]))
     widths = {len(line) for line in r.table().splitlines()[2:-1]}
     assert len(widths) == 1
+
+
+def test_a_branch_the_continuation_loses_costs_only_its_column(fly, monkeypatch):
+    """Regression (review): one branch the continuation cannot follow aborted the
+    whole grid. With the corrector made to reject every step of 3B beyond Q = 4e4
+    N/m, the other branches are those of the untouched run, 3B is NaN from there
+    on with a warning naming it, and Q0 (of 1F) is unchanged."""
+    from ambopt import level1 as l1
+
+    qs = np.linspace(0.0, 1e5, 6)
+    ref = fly.level1(5000.0, [10], qs)
+    bad = ref.labels.index("3B")
+    lam0 = fly.modes(5000.0, n_modes=6).eigenvalues
+    lam_bad = lam0[bad]
+    near = 0.3 * np.min(np.abs(np.delete(lam0, bad) - lam_bad))  # 3B alone here
+    original = l1._Path._correct
+
+    def failing(self, s, q, keep):
+        hit = np.abs(s.values[keep] - lam_bad) < near
+        if q > 4e4 and hit.any():
+            return None
+        return original(self, s, q, keep)
+
+    monkeypatch.setattr(l1._Path, "_correct", failing)
+    with pytest.warns(UserWarning, match="could not follow 3B past Q = "):
+        got = fly.level1(5000.0, [10], qs)
+    lam_ref, lam_got = ref.log_decrements, got.log_decrements
+    others = [k for k in range(len(ref.labels)) if k != bad]
+    assert np.allclose(lam_got[:, others], lam_ref[:, others], rtol=1e-9, atol=1e-12)
+    assert np.all(np.isnan(lam_got[qs > 4e4, bad]))
+    assert np.allclose(lam_got[qs <= 4e4, bad], lam_ref[qs <= 4e4, bad], rtol=1e-9)
+    assert got.q0 == pytest.approx(ref.q0, rel=1e-12)
+    assert json.loads(json.dumps(got.to_dict()))  # NaN -> null, valid JSON

@@ -426,8 +426,9 @@ ENERGY_CASES = {
     "tiny_cross_stiffness": (
         [(0, 1e7, 500.0, 1e-3, 0), (12, 1e7, 500.0, 0, 0)], None, False
     ),
+    # skew damping does no work (like the gyroscopic term): still certified
     "cross_damping_only": (
-        [(0, 1e7, 500.0, 0, 10.0), (12, 1e7, 500.0, 0, 0)], None, False
+        [(0, 1e7, 500.0, 0, 10.0), (12, 1e7, 500.0, 0, 0)], None, True
     ),
     "one_node_twice": ([(0, 1e7, 500.0, 0, 0), (0, 1e7, 500.0, 0, 0)], None, False),
     # K = Kc + diag(k) is still positive definite: a valid certificate (ambopt
@@ -442,7 +443,8 @@ ENERGY_CASES = {
     ),
     "amb_and_one_support": ([(0, 1e7, 500.0, 0, 0)], (9, 1.0, 2e-3), True),
     "amb_node_only": ([(9, 1e7, 500.0, 0, 0)], (9, 1.0, 2e-3), False),
-    "amb_and_cross_coupling": ([(0, 1e7, 500.0, 0, 1.0)], (9, 1.0, 2e-3), False),
+    "amb_and_cross_damping": ([(0, 1e7, 500.0, 0, 1.0)], (9, 1.0, 2e-3), True),
+    "amb_and_cross_stiffness": ([(0, 1e7, 500.0, 1.0, 0)], (9, 1.0, 2e-3), False),
 }  # fmt: skip
 
 
@@ -460,7 +462,7 @@ def test_energy_certificate(case):
     ref = real_reference(12, supports, amb)
     k_min = rm.scaled_min_eigenvalue(ref["K"])  # the real K's symmetric part
     if certified:
-        assert not cross
+        assert not any(kyz for _, _, _, kyz, _ in supports)  # no circulatory force
         assert k_min > 0
         for rpm in (0.0, 5000.0, 20000.0):
             s = reference_eigenvalues(*complex_pencil(ref, rpm * RPM))
@@ -473,18 +475,18 @@ def test_energy_certificate(case):
     elif case == "one_node_twice":  # free to tilt about the node: K is singular
         assert abs(k_min) < 1e-9
     elif cross:
-        # not certified: computed. The cross-damping-only rotor is in fact stable
-        # (skew damping does no work), the tiny k_yz one too.
+        # not certified: computed (the tiny k_yz one is in fact stable)
         s = reference_eigenvalues(ref["M"], ref["C"], ref["K"])
         assert s.real.max() < 0
 
 
 def test_undamped_cross_damping_is_conservative():
     """Skew-symmetric damping alone acts like a gyroscopic force: with c = 0 and
-    c_yz != 0 every mode stays on the imaginary axis (reference and ambopt)."""
+    c_yz != 0 every mode stays on the imaginary axis (reference and ambopt), as
+    the energy certificate (kept for cross damping alone) says: no mode grows."""
     supports = [(0, 1e7, 0.0, 0.0, 800.0), (12, 8e6, 0.0, 0.0, -300.0)]
     system = api_model(12, supports).assemble()
-    assert not system.energy_stable([], [])
+    assert system.energy_stable([], [])
     for rpm in (0.0, 9000.0):
         lam = system.modes(rpm, [], []).eigenvalues
         pencil = complex_pencil(real_reference(12, supports), rpm * RPM)

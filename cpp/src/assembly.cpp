@@ -335,8 +335,12 @@ NodeTerms Rotor::node_terms(const Eigen::Ref<const VectorXd>& gains) const {
 }
 
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
-  if (controlled()) return false;     // the energy argument needs a static PD law
-  if (cross_coupled()) return false;  // circulatory forces do work
+  if (controlled()) return false;  // the energy argument needs a static PD law
+  // Circulatory forces (k_yz) do work; a skew-symmetric damping (c_yz) does not:
+  // in complex coordinates it is -j c_yz at the DOF, like -j Omega G, and
+  // u^* (-j c_yz e e^T) u is imaginary.
+  for (const Support& sp : m_spec.supports)
+    if (sp.cross_stiffness != 0.0) return false;
   const VectorXd c = bearing_damping(gains);
   if (m_spec.structural_damping < 0.0 || (c.size() && c.minCoeff() < 0.0)) return false;
   return stiffness_positive_definite(gains);

@@ -229,7 +229,8 @@ def level1(
     ValueError
         For a node, Q, weight, count or mode out of range.
     NumericalError
-        If the continuation cannot follow the modes.
+        Not for a branch the continuation cannot follow: that mode's column is
+        NaN from there on, with a warning (Q0 is still searched for ``mode``).
     """
     speed = check_speed(speed_rpm)
     n_nodes = system.n_nodes
@@ -244,11 +245,7 @@ def level1(
             f"got {mode!r}; raise n_modes (--modes) to retain it"
         )
     path = _Path(system, speed * RPM, base.gains, nodes_t, w)
-    state = path.start(base.eigenvalues, base.vectors, base.left)
-    rows = np.empty((len(qs), len(base)), complex)
-    for i, qi in enumerate(qs):
-        state = path.advance(state, float(qi))
-        rows[i] = state.values
+    rows = _continue_rows(path, base, qs)
     target = base.labels.index(mode)
     limit = _q_max(system, base.gains, q_max, w)
     try:
@@ -263,12 +260,56 @@ def level1(
     )
 
 
+def _continue_rows(path: _Path, base: Any, qs: np.ndarray) -> np.ndarray:
+    """The retained modes continued along the reported Q values, all together;
+    after a failure of the joint step each mode alone, so that one branch the
+    continuation cannot follow (a crossing of two modes it does not screen)
+    loses only its own column: NaN from there on, with a warning naming it."""
+    n = len(base)
+    rows = np.full((len(qs), n), complex(np.nan, np.nan))
+    state = path.start(base.eigenvalues, base.vectors, base.left)
+    single: list[_State | None] | None = None  # per mode, after a joint failure
+    lost = []
+    for i, qi in enumerate(qs):
+        if single is None:
+            try:
+                state = path.advance(state, float(qi))
+                rows[i] = state.values
+                continue
+            except NumericalError:
+                single = [state.mode(k) for k in range(n)]
+        for k, sk in enumerate(single):
+            if sk is None:
+                continue
+            try:
+                nxt = path.advance(sk, float(qi))
+            except NumericalError:
+                single[k] = None
+                lost.append(f"{base.labels[k]} past Q = {sk.q:.6g} N/m")
+                continue
+            single[k] = nxt
+            rows[i, k] = nxt.values[0]
+    if lost:
+        warnings.warn(
+            "the continuation in Q could not follow "
+            + ", ".join(lost)
+            + " (a mode crossing or a degenerate pair): NaN from there on",
+            stacklevel=3,
+        )
+    return rows
+
+
 @dataclass
 class _State:
     q: float
     values: np.ndarray
     vectors: np.ndarray
     left: np.ndarray | None
+
+    def mode(self, k: int) -> _State:
+        """Mode k alone."""
+        left = None if self.left is None else self.left[:, [k]]
+        return _State(self.q, self.values[[k]], self.vectors[:, [k]], left)
 
 
 class _Path:

@@ -304,8 +304,9 @@ class RotorSystem:
         k_y + kappa kp large enough) and C = Cc + Cb(kd) positive semi-definite
         (kd >= 0). Then d/dt (p'^* M p' + p^* K p) = -2 p'^* C p' <= 0 (the
         gyroscopic forces do no work), so Re lambda <= 0 for every mode. Passive
-        supports add their k to K and c to C; a cross-coupled one (k_yz or c_yz)
-        makes this False (circulatory forces do work; stability is then computed).
+        supports add their k to K and c to C; a cross damping c_yz does no work
+        (like the gyroscopic term), a cross stiffness k_yz does (a circulatory
+        force) and makes this False (stability is then computed).
         Proven from the structure, or a band Cholesky, O(n); the converse does not
         hold in general (gyroscopic stabilization), so False means "not
         certified", see :meth:`eigenvalues`.

@@ -193,9 +193,10 @@ class Rotor {
   // with equality only for a mode that C does not damp (a node at every bearing
   // and no structural damping). This holds for the model class of this core
   // (symmetric M, C, G, K; collocated, decentralized PD bearings; passive supports
-  // with k >= 0, c >= 0 add to K and C); controller states or cross-coupled
-  // supports need an eigenvalue test instead: false for a controlled or a
-  // cross-coupled rotor.
+  // with k >= 0, c >= 0 add to K and C, a cross damping c_yz to the skew part of
+  // D as the gyroscopic term does); controller states or a cross stiffness k_yz
+  // (circulatory) need an eigenvalue test instead: false for a controlled rotor or
+  // a support with k_yz != 0.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
   // K = Kc + Kb(kp) positive definite: then lambda = 0 is no eigenvalue (the
   // rotor is held in every direction). Proven from the structure when every

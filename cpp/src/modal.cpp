@@ -434,11 +434,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   // rotor_modes(); Newton cannot resolve them.
   std::vector<bool> slow(static_cast<std::size_t>(max_modes), false);
   {
-    const NodeTerms t = rotor.node_terms(gains);
-    const double zero =
-        1e-7 *
-        std::sqrt((rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0)) /
-                  rotor.norms().M);
+    const double zero = slow_mode_radius(rotor, gains);
     double gap = std::numeric_limits<double>::infinity();
     bool any = false;
     for (Index k = 0; k < low.values.size(); ++k) {
@@ -637,14 +633,16 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // matrices resolves).
   std::vector<bool> slow(m, false);
   std::vector<Index> near_zero;
+  const double slow_radius = slow_mode_radius(rotor, gains);
   for (const Index k : selected)
-    if (std::abs(values(k)) <= zero) near_zero.push_back(k);
+    if (std::abs(values(k)) <= slow_radius) near_zero.push_back(k);
   if (!near_zero.empty()) {
     // (the reduction's expansion about 0 needs the other eigenvalues well outside)
     double gap = std::numeric_limits<double>::infinity();
     for (Index k = 0; k < m; ++k)
-      if (std::abs(values(k)) > zero) gap = std::min(gap, std::abs(values(k)));
-    for (SlowMode& sm : slow_modes(rotor, omega, gains, std::min(zero, 0.1 * gap))) {
+      if (std::abs(values(k)) > slow_radius) gap = std::min(gap, std::abs(values(k)));
+    for (SlowMode& sm :
+         slow_modes(rotor, omega, gains, std::min(slow_radius, 0.1 * gap))) {
       Index best = -1;
       for (const Index k : near_zero) {
         if (slow[k]) continue;
@@ -831,7 +829,7 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
     const QuadraticEigen qe = solve_closed_loop(rotor, omegas(s), gains, false);
     VectorXcd values = qe.values;
     // tiny ones: rigid-body zeros or slow modes, as in rotor_modes()
-    const double zero = 1e-7 * qe.scale;
+    const double zero = slow_mode_radius(rotor, gains);
     std::vector<Index> near_zero;
     for (Index k = 0; k < values.size(); ++k)
       if (std::abs(values(k)) <= zero) near_zero.push_back(k);

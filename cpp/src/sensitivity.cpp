@@ -200,13 +200,13 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
 // with its sensitivities. False if the reduction does not apply (then Newton).
 bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                        bool with_speed, PairState& st) {
-  const NodeTerms t = rotor.node_terms(gains);
-  const double radius =
-      1e-7 *
-      std::sqrt((rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0)) /
-                rotor.norms().M);
+  const double radius = slow_mode_radius(rotor, gains);
   if (!(std::abs(st.lambda) <= radius)) return false;
-  const std::vector<SlowMode> slow = slow_modes(rotor, omega, gains, radius);
+  // (a disk about 0 well inside the nearest other eigenvalues, which are not
+  // known here: a few times the mode's own size)
+  const std::vector<SlowMode> slow =
+      slow_modes(rotor, omega, gains,
+                 std::min(radius, std::max(4.0 * std::abs(st.lambda), 1e-2 * radius)));
   // the nearest; among equal values (two exact zeros) the one whose vector is
   // nearest in direction to st.u
   const auto alignment = [&](const SlowMode& sm) {

@@ -76,48 +76,86 @@ Reduced reduce(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd
   return r;
 }
 
-// The eigenvalue mu of smallest modulus of (A + mu B) a = 0 and its a.
+// |cos| of the angle between two directions.
+double alignment(const Eigen::Vector2cd& x, const Eigen::Vector2cd& y) {
+  return std::abs(Complex(x.dot(y))) / (x.norm() * y.norm());
+}
+
+// The eigenvalue mu of smallest modulus of (A + mu B) a = 0 and its a; with
+// `avoid`, the one whose a is least aligned with it (the other of two nearly equal
+// roots: translation and tilt on identical bearings, both at -k/c).
 bool nearest_root(const Matrix2c& A, const Matrix2c& B, Complex& mu,
-                  Eigen::Vector2cd& a) {
+                  Eigen::Vector2cd& a, const Eigen::Vector2cd* avoid = nullptr) {
   const Eigen::FullPivLU<Matrix2c> lu(B);
   if (!lu.isInvertible()) return false;
   const Eigen::ComplexEigenSolver<Matrix2c> es(-lu.solve(A));
   if (es.info() != Eigen::Success) return false;
   const VectorXcd& ev = es.eigenvalues();
-  const Index k = std::abs(ev(0)) <= std::abs(ev(1)) ? 0 : 1;
-  mu = es.eigenvalues()(k);
+  Index k = std::abs(ev(0)) <= std::abs(ev(1)) ? 0 : 1;
+  if (avoid) {
+    k = alignment(es.eigenvectors().col(0), *avoid) <=
+                alignment(es.eigenvectors().col(1), *avoid)
+            ? 0
+            : 1;
+  }
+  mu = ev(k);
   a = es.eigenvectors().col(k);
   return std::isfinite(std::abs(mu));
 }
 
-// The round-off scale of S(0): eps times the ingredients of the static terms
-// (|k_y| + |kappa C(0)| per bearing, |k| + |k_yz| per support) on V.
-double static_ingredients(const Rotor& rotor, const Eigen::Ref<const VectorXd>& g,
-                          const MatrixXcd& V) {
+// The static terms of S(0) (k_y, kappa C(0) per bearing, k + k_yz per support) as
+// (actuator DOF, sensor DOF, size): S(0) is their sum on V, and its round-off eps
+// times the sum of their sizes.
+struct StaticTerm {
+  Index a, s;
+  double size;
+};
+std::vector<StaticTerm> static_terms(const Rotor& rotor,
+                                     const Eigen::Ref<const VectorXd>& g) {
   const auto& spec = rotor.spec();
   const Index nb = rotor.n_bearings();
   std::vector<Jet> z;
   rotor.controller_terms(g, 0.0, z);
-  double total = 0.0;
-  const auto add = [&](Index a, Index s, double size) {
-    total += size * V.row(a).cwiseAbs().maxCoeff() * V.row(s).cwiseAbs().maxCoeff();
-  };
+  std::vector<StaticTerm> out;
   for (Index b = 0; b < nb; ++b) {
     const Bearing& br = spec.bearings[static_cast<std::size_t>(b)];
-    add(rotor.bearing_dof(b), rotor.bearing_dof(b), std::abs(br.position_stiffness));
+    out.push_back(
+        {rotor.bearing_dof(b), rotor.bearing_dof(b), std::abs(br.position_stiffness)});
     const double fed = rotor.controlled()
                            ? std::abs(z[static_cast<std::size_t>(b)].value)
                            : std::abs(br.kappa * g(b));
-    add(rotor.bearing_dof(b), rotor.sensor_dof(b), fed);
+    out.push_back({rotor.bearing_dof(b), rotor.sensor_dof(b), fed});
   }
-  for (const Support& s : spec.supports)
-    add(2 * s.node, 2 * s.node, std::abs(s.stiffness) + std::abs(s.cross_stiffness));
-  return total;
+  for (const Support& sp : spec.supports)
+    out.push_back({2 * sp.node, 2 * sp.node,
+                   std::abs(sp.stiffness) + std::abs(sp.cross_stiffness)});
+  return out;
+}
+
+// 64 eps times the static terms' share of S(0) a: the round-off of S(0) a in
+// direction a (a = 0 for the bound of all directions, |a| = 1 in max norm).
+double static_noise(const std::vector<StaticTerm>& terms, const MatrixXcd& V,
+                    const Eigen::Vector2cd* a) {
+  double total = 0.0;
+  for (const StaticTerm& t : terms) {
+    const double rows = V.row(t.a).cwiseAbs().maxCoeff();
+    const double cols =
+        a ? std::abs(Complex(V.row(t.s) * *a)) / a->cwiseAbs().maxCoeff()
+          : V.row(t.s).cwiseAbs().maxCoeff();
+    total += t.size * rows * cols;
+  }
+  return 64.0 * kEps * total;
 }
 
 double norm2x2(const Matrix2c& A) { return A.cwiseAbs().maxCoeff(); }
 
 }  // namespace
+
+double slow_mode_radius(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains) {
+  const NodeTerms t = rotor.node_terms(gains);
+  const double k = rotor.norms().K + (t.k.size() ? t.k.cwiseAbs().maxCoeff() : 0.0);
+  return 1e-7 * std::sqrt(k / rotor.norms().M);
+}
 
 std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
                                  const Eigen::Ref<const VectorXd>& gains,
@@ -143,7 +181,8 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
   const Matrix2c S0 = S(0.0), Sp = S(h), Sm = S(-h);
   const Matrix2c S1 = (Sp - Sm) / (2.0 * h);
   const Matrix2c S2 = (Sp + Sm - 2.0 * S0) / (2.0 * h * h);
-  const double noise = 64.0 * kEps * static_ingredients(rotor, gains, V);
+  const std::vector<StaticTerm> terms = static_terms(rotor, gains);
+  const double noise = static_noise(terms, V, nullptr);
   // roots of the quadratic model: a 4 x 4 companion matrix (S2 ~ V^T M V, the rigid
   // mass, is invertible), else of the linear one
   std::vector<Complex> starts;
@@ -174,9 +213,30 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
   // singular there to working precision (its static terms cancel), whatever
   // lambda the noise gives it.
   const auto is_zero = [&](Complex lam, const Eigen::Vector2cd& a) {
-    return (S0 * a).cwiseAbs().maxCoeff() <= noise * a.cwiseAbs().maxCoeff() ||
+    return (S0 * a).cwiseAbs().maxCoeff() <=
+               static_noise(terms, V, &a) * a.cwiseAbs().maxCoeff() ||
            std::abs(lam) <= 1e-3 * kEps * radius;
   };
+  // Newton for the nonlinear eigenproblem: lambda += the root of
+  // S(lambda) + mu S'(lambda) nearest 0 (or, with `avoid`, in the other direction)
+  const auto newton = [&](Complex lam, Eigen::Vector2cd& a,
+                          const Eigen::Vector2cd* avoid, bool& converged) {
+    converged = false;
+    for (int it = 0; it < 30 && !converged; ++it) {
+      const double step = std::max(1e-4 * std::abs(lam), 1e-3 * h);
+      const Matrix2c d = (S(lam + step) - S(lam - step)) / (2.0 * step);
+      Complex mu;
+      if (!nearest_root(S(lam), d, mu, a, avoid)) break;
+      lam += mu;
+      // S carries the round-off `noise` of its static terms: lambda is resolved
+      // to about noise / ||S'|| (the stopping rule allows 4 times that)
+      converged =
+          std::abs(mu) <= 1e-12 * std::abs(lam) + 4.0 * noise / norm2x2(d) || mu == 0.0;
+      if (is_zero(lam, a)) break;
+    }
+    return lam;
+  };
+  std::vector<Eigen::Vector2cd> out_dirs;
   std::vector<SlowMode> zeros;
   std::vector<Eigen::Vector2cd> zero_dirs;
   for (std::size_t i = 0; i < starts.size(); ++i) {
@@ -190,22 +250,18 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
       zero_dirs.push_back(directions[i]);
       continue;
     }
-    // Newton for the nonlinear eigenproblem: lambda += the root of
-    // S(lambda) + mu S'(lambda) nearest 0
-    Complex lam = start;
     Eigen::Vector2cd a = directions[i];
     bool converged = false;
-    for (int it = 0; it < 30 && !converged; ++it) {
-      const double step = std::max(1e-4 * std::abs(lam), 1e-3 * h);
-      const Matrix2c d = (S(lam + step) - S(lam - step)) / (2.0 * step);
-      Complex mu;
-      if (!nearest_root(S(lam), d, mu, a)) break;
-      lam += mu;
-      // S carries the round-off `noise` of its static terms: lambda is resolved
-      // to about noise / ||S'|| (the stopping rule allows 4 times that)
-      converged =
-          std::abs(mu) <= 1e-12 * std::abs(lam) + 4.0 * noise / norm2x2(d) || mu == 0.0;
-      if (is_zero(lam, a)) break;
+    Complex lam = newton(start, a, nullptr, converged);
+    // the same root as one found before (value and direction): then the other
+    // of a nearly double pair, if there is one
+    for (std::size_t o = 0; o < out.size() && converged && !is_zero(lam, a); ++o) {
+      if (std::abs(out[o].value - lam) <= 1e-6 * std::abs(lam) &&
+          alignment(out_dirs[o], a) > 0.99) {
+        a = directions[i];
+        lam = newton(start, a, &out_dirs[o], converged);
+        break;
+      }
     }
     if (is_zero(lam, a)) {
       m.value = 0.0;
@@ -216,13 +272,15 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
     }
     if (!converged || !(std::abs(lam) <= radius)) continue;
     bool seen = false;
-    for (const SlowMode& o : out)
-      seen = seen || std::abs(o.value - lam) <= 1e-8 * std::abs(lam);
+    for (std::size_t o = 0; o < out.size(); ++o)
+      seen = seen || (std::abs(out[o].value - lam) <= 1e-6 * std::abs(lam) &&
+                      alignment(out_dirs[o], a) > 0.99);
     if (seen) continue;
     const Reduced r = reduce(rotor, omega, gains, V, lam);
     m.value = lam;
     m.vector = (V - r.X) * a;
     out.push_back(m);
+    out_dirs.push_back(a);
   }
   // the exact zeros: the rigid motions S(0) does not resolve
   if (!zeros.empty()) {

@@ -45,6 +45,12 @@ struct SlowMode {
   bool exact_zero = false;
 };
 
+// The radius below which eigenvalues are taken from slow_modes() wherever they are
+// computed (solves, Campbell sweeps, continuation): 1e-7 of the frequency scale
+// sqrt((||Kc|| + max |k|) / ||Mc||) [rad/s] (infinity norms), where Newton on the
+// assembled matrices loses the digits that set them.
+double slow_mode_radius(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains);
+
 // The roots of T(lambda) with |lambda| <= radius [rad/s] by the reduction above,
 // smallest |lambda| first. Empty when it does not apply: an integrator (ki != 0:
 // C has a pole at 0), or a controller pole within 10 radius of 0.

@@ -105,7 +105,7 @@ class ModalModel:
 
         The complex model zeta' = A zeta + B g, p = C zeta with g = g_y + j g_z and
         p = y + j z splits into its real and imaginary parts exactly (the complex
-        equation of motion is the two-plane real one, p = y + j z):
+        equation of motion is the two-plane real one, p = y + j z)::
 
             d/dt [Re zeta; Im zeta] = [[Re A, -Im A], [Im A, Re A]] [Re zeta; Im zeta]
                                       + [[Re B, -Im B], [Im B, Re B]] [g_y; g_z],

@@ -198,20 +198,15 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
 // problem's frequency scale, where Newton on the assembled T cannot resolve it.
 // The eigenpair nearest to st.lambda from the rigid-body reduction, normalized,
 // with its sensitivities. False if the reduction does not apply (then Newton).
-// With `fallback` (Newton failed) for any |lambda|: the rigid modes of a nearly
-// free fine mesh (the damped pair at -c/m) are as ill-conditioned on the assembled
-// matrices as the slow pair, and exact from the reduction too.
 bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
-                       bool with_speed, PairState& st, bool fallback = false) {
+                       bool with_speed, PairState& st) {
   const double radius = slow_mode_radius(rotor, gains);
-  if (!fallback && !(std::abs(st.lambda) <= radius)) return false;
+  if (!(std::abs(st.lambda) <= radius)) return false;
   // (a disk about 0 well inside the nearest other eigenvalues, which are not
   // known here: a few times the mode's own size)
-  const double search =
-      fallback ? 4.0 * std::abs(st.lambda)
-               : std::min(radius, std::max(4.0 * std::abs(st.lambda), 1e-2 * radius));
-  if (!(search > 0.0)) return false;
-  const std::vector<SlowMode> slow = slow_modes(rotor, omega, gains, search);
+  const std::vector<SlowMode> slow =
+      slow_modes(rotor, omega, gains,
+                 std::min(radius, std::max(4.0 * std::abs(st.lambda), 1e-2 * radius)));
   // the nearest; among equal values (two exact zeros) the one whose vector is
   // nearest in direction to st.u
   const auto alignment = [&](const SlowMode& sm) {
@@ -225,10 +220,7 @@ bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
         (d <= dbest + 1e-12 * radius && alignment(sm) > alignment(*best)))
       best = &sm;
   }
-  // (and near the mode it continues: not another root of the disk)
-  if (!best ||
-      std::abs(best->value - st.lambda) > 0.5 * std::abs(st.lambda) + 1e-3 * radius)
-    return false;
+  if (!best) return false;
   PairState trial = st;
   trial.lambda = best->value;
   trial.u = best->vector;
@@ -253,14 +245,12 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
   if (correct_slow_pair(rotor, omega, gains, with_speed, st)) return true;
   if (!rotor.symmetric())
-    return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations) ||
-           correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+    return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations);
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
   iterations += np.status.iterations;
-  if (!np.status.converged)
-    return correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+  if (!np.status.converged) return false;
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, np.lambda_j, np.u_j, with_speed, 2.0);
   try {
     np.jacobian->solve(rhs);

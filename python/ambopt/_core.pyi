@@ -229,11 +229,7 @@ def continue_modes(
     max_halvings: int = 4,
 ) -> Continuation: ...
 def arnoldi_modes(
-    rotor: Rotor,
-    omega: float,
-    gains: NDArray[np.float64],
-    n_modes: int,
-    shift: float = 0.0,
+    rotor: Rotor, omega: float, gains: NDArray[np.float64], n_modes: int
 ) -> tuple[NDArray[np.complex128], NDArray[np.complex128], bool]: ...
 
 class TrackedModes:

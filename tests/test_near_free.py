@@ -203,3 +203,57 @@ def test_campbell_continues_slow_modes_and_exact_zeros() -> None:
     for row in diagram.eigenvalues:
         assert np.count_nonzero(row == 0.0) == 2
         assert np.all(row[row != 0.0].real < 0)
+
+
+@pytest.mark.parametrize("controller", [False, True])
+def test_exact_zeros_continue_along_the_speed(controller) -> None:
+    """Regression: the continuation predicted an exact zero from its bordered speed
+    sensitivity, round-off of a multiple root of the singular T(0) = K (about
+    1e-11j), and its guard then refused the corrected exact zero; the Campbell
+    diagram recovered by fresh solves in one build and failed with a collision in
+    another. Exact zeros continue as themselves, at every speed."""
+    from ambopt import _core
+
+    system = model(controller).assemble()
+    g = system.gains()
+    start = _core.rotor_modes(system._core, 0.0, g, True, 4)
+    values = np.asarray(start.values)
+    assert np.count_nonzero(values == 0.0) == 2
+    tracked = _core.correct_modes(
+        system._core, 0.0, g, values, np.asarray(start.vectors), True
+    )
+    for speed in (1000.0, 3000.0):
+        tracked = _core.track_modes(system._core, tracked, speed * RPM, g)
+        assert np.asarray(tracked.ok).all()
+        got = np.asarray(tracked.values)
+        assert np.count_nonzero(got == 0.0) == 2
+        fresh = np.asarray(system.eigenvalues(speed).eigenvalues)
+        for lam in got[got != 0.0]:
+            assert np.min(np.abs(fresh - lam)) < 1e-9 * abs(lam)
+
+
+def test_beyond_the_dense_limit() -> None:
+    """The mesh split 60 times (1202 DOF, no dense solve): K is singular to working
+    precision, so shift-invert Arnoldi runs about a small positive shift and the
+    rigid block's roots (the slow pair and the damped pair) come from the
+    reduction: the slow modes as on the 10-element mesh (the rigid rotor is the
+    same), exact zeros for the exact cancellation, and a Campbell diagram that
+    continues them (the rigid rotor's at 4000 rpm)."""
+    kp = (0.5 * (1 + 1e-8), 0.5 * (1 + 3e-8))
+    k_net = [AMB["position_stiffness"] + KAPPA * k for k in kp]
+    c = [KAPPA * d for d in KD]
+    system = model().refined(60).assemble()
+    assert system.n_dof > ambopt._core.MAX_DENSE_DOF
+    coarse = model().assemble()
+    modes = system.modes(0.0, kp, KD, n_modes=4)
+    for r in rigid_slow_modes(k_net, c, 0.0):
+        assert np.min(np.abs(modes.eigenvalues - r)) < 1e-7 * abs(r)
+    damped = smallest(coarse.modes(0.0, kp, KD).eigenvalues, 4)[2:]  # -c/m pair
+    for r in damped:
+        assert np.min(np.abs(modes.eigenvalues - r)) < 1e-5 * abs(r)
+    assert modes.is_stable
+    free = system.modes(0.0, n_modes=4).eigenvalues
+    assert np.count_nonzero(free == 0.0) == 2 and np.all(free[free != 0].real < 0)
+    diagram = system.campbell([0.0, 2000.0, 4000.0], kp, KD, n_modes=4)
+    for r in rigid_slow_modes(k_net, c, 4000.0):
+        assert np.min(np.abs(diagram.eigenvalues[-1] - r)) < 1e-7 * abs(r)

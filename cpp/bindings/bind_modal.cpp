@@ -1,3 +1,5 @@
+#include <cmath>
+
 #include "ambopt/arnoldi.hpp"
 #include "ambopt/modal.hpp"
 #include "ambopt/refine.hpp"
@@ -112,17 +114,19 @@ void bind_modal(py::module_& m) {
   m.def(
       "arnoldi_modes",
       [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
-         Index n_modes) {
+         Index n_modes, double shift) {
         rotor.check_gains(gains);
+        if (!std::isfinite(shift)) throw InvalidArgument("shift must be finite");
         LowModes low;
         {
           py::gil_scoped_release release;
-          low = lowest_modes_arnoldi(rotor, omega, gains, n_modes);
+          low = lowest_modes_arnoldi(rotor, omega, gains, n_modes, shift);
         }
         return py::make_tuple(low.values, low.vectors, low.ok);
       },
-      "rotor"_a, "omega"_a, "gains"_a, "n_modes"_a,
-      "(values, vectors, ok): unrefined lowest modes by shift-invert Arnoldi");
+      "rotor"_a, "omega"_a, "gains"_a, "n_modes"_a, "shift"_a = 0.0,
+      "(values, vectors, ok): unrefined lowest modes by shift-invert Arnoldi about "
+      "the shift [rad/s]");
   m.def(
       "sweep_speeds",
       [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

@@ -27,26 +27,32 @@ void band_multiply(const SymBand& S, const Eigen::Ref<const VectorXcd>& x,
   }
 }
 
-// The shift-invert operator w = (A - sigma I)^-1 z at sigma = 0:
-// w1 = -K^-1 (M z2 + D z1), w2 = z1.
+// The shift-invert operator w = (A - sigma I)^-1 z (header):
+// w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1), w2 = z1 + sigma w1.
 class ShiftInvert {
  public:
-  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains)
+  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, double sigma)
       : m_rotor(rotor),
         m_omega(omega),
+        m_sigma(sigma),
         m_terms(rotor.node_terms(gains)),
-        m_lu(pencil(rotor, omega, gains, 0.0), VectorXcd::Zero(rotor.n_dof()),
+        m_lu(pencil(rotor, omega, gains, sigma), VectorXcd::Zero(rotor.n_dof()),
              VectorXcd::Zero(rotor.n_dof()), 1.0),
         m_rhs(rotor.n_dof() + 1, 1),
         m_t(rotor.n_dof()) {}
 
   bool ok() const { return m_lu.ok(); }
+  double sigma() const { return m_sigma; }
 
   void apply(const Eigen::Ref<const VectorXcd>& z, Eigen::Ref<VectorXcd> w) {
     const Index n = m_rotor.n_dof();
     const auto z1 = z.head(n), z2 = z.tail(n);
     auto r = m_rhs.col(0).head(n);
-    band_multiply(m_rotor.mass(), z2, r);  // M z2
+    if (m_sigma != 0.0) {
+      band_multiply(m_rotor.mass(), z2 + m_sigma * z1, r);  // M (z2 + sigma z1)
+    } else {
+      band_multiply(m_rotor.mass(), z2, r);  // M z2
+    }
     band_multiply(m_rotor.structural_damping(), z1, m_t);
     r += m_t;  // + Cc z1
     band_multiply(m_rotor.gyroscopic(), z1, m_t);
@@ -56,16 +62,16 @@ class ShiftInvert {
       r(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
     }
     m_rhs(n, 0) = 0.0;
-    m_lu.solve(m_rhs);  // [K 0; 0 1] [x; 0] = [r; 0]
+    m_lu.solve(m_rhs);  // [P(sigma) 0; 0 1] [x; 0] = [r; 0]
     w.head(n) = -m_rhs.col(0).head(n);
-    w.tail(n) = z1;
+    w.tail(n) = z1 + m_sigma * w.head(n);
   }
 
  private:
   const Rotor& m_rotor;
-  double m_omega;
+  double m_omega, m_sigma;
   NodeTerms m_terms;
-  BorderedBandLU m_lu;  // K with a trivial border: its band LU
+  BorderedBandLU m_lu;  // P(sigma) with a trivial border: its band LU
   MatrixXcd m_rhs;
   VectorXcd m_t;
 };
@@ -114,7 +120,7 @@ std::vector<Ritz> arnoldi(ShiftInvert& op, Index N, Index m) {
     y.normalize();
     // ||op z - theta z|| = |h_{m+1,m}| |y_m| for the Ritz vector z = V y
     const double residual = tail * std::abs(y(steps - 1));
-    out.push_back({1.0 / theta, V.leftCols(steps) * y,
+    out.push_back({op.sigma() + 1.0 / theta, V.leftCols(steps) * y,
                    steps < m || residual <= 1e-8 * std::abs(theta)});
   }
   std::sort(out.begin(), out.end(), [](const Ritz& a, const Ritz& b) {
@@ -126,7 +132,8 @@ std::vector<Ritz> arnoldi(ShiftInvert& op, Index N, Index m) {
 }  // namespace
 
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
-                              const Eigen::Ref<const VectorXd>& gains, Index n_modes) {
+                              const Eigen::Ref<const VectorXd>& gains, Index n_modes,
+                              double shift) {
   const Index n = rotor.n_dof(), N = 2 * n;
   LowModes out;
   if (n_modes < 0 || n_modes > N) throw InvalidArgument("n_modes out of range");
@@ -134,8 +141,8 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
     out.ok = true;
     return out;
   }
-  ShiftInvert op(rotor, omega, gains);
-  if (!op.ok()) return out;  // K singular: a free rotor (the dense solve handles it)
+  ShiftInvert op(rotor, omega, gains, shift);
+  if (!op.ok()) return out;  // P(shift) singular (K: a free rotor; the caller shifts)
   for (Index m = std::min(N, std::max<Index>(2 * n_modes + 8, 24));;
        m = std::min(N, 2 * m)) {
     const std::vector<Ritz> ritz = arnoldi(op, N, m);

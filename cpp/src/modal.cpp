@@ -407,34 +407,54 @@ namespace {
 // normalized and refined by Newton. False if Arnoldi cannot certify its selection or
 // a refinement fails (the caller then solves densely).
 bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
-                       Index max_modes, Index extra, bool vectors, ModalSolution& out);
+                       Index max_modes, Index extra, double shift, bool vectors,
+                       ModalSolution& out);
 
 bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
                   Index max_modes, bool vectors, ModalSolution& out) {
   // The highest selected Ritz pairs are the least converged (on fine meshes a few
   // end up nearer a neighbour after refinement): then again with a few more modes
-  // asked of Arnoldi, the selected ones well inside its converged set.
+  // asked of Arnoldi, the selected ones well inside its converged set. A rotor
+  // free or nearly free in some direction (K singular to working precision): the
+  // same with a small positive shift, 10 slow_mode_radius (arnoldi.hpp).
   const Index all = 2 * rotor.n_dof();
-  for (const Index extra : {Index(0), Index(4), Index(12)}) {
-    if (max_modes + extra > all) break;
-    if (krylov_modes_from(rotor, omega, gains, max_modes, extra, vectors, out))
-      return true;
+  for (const double shift : {0.0, 10.0 * slow_mode_radius(rotor, gains)}) {
+    for (const Index extra : {Index(0), Index(4), Index(12)}) {
+      if (max_modes + extra > all) break;
+      if (krylov_modes_from(rotor, omega, gains, max_modes, extra, shift, vectors, out))
+        return true;
+    }
   }
   return false;
 }
 
 bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
-                       Index max_modes, Index extra, bool vectors, ModalSolution& out) {
-  const LowModes low = lowest_modes_arnoldi(rotor, omega, gains, max_modes + extra);
+                       Index max_modes, Index extra, double shift, bool vectors,
+                       ModalSolution& out) {
+  const LowModes low =
+      lowest_modes_arnoldi(rotor, omega, gains, max_modes + extra, shift);
   if (!low.ok) return false;
   VectorXcd values = low.values.head(max_modes);
   MatrixXcd U = low.vectors.leftCols(max_modes);
   // Ritz values within 1e-7 of the frequency scale of 0: rigid-body zeros or
   // slow modes of a nearly free rotor, from the reduction (slow_modes.hpp) as in
   // rotor_modes(); Newton cannot resolve them.
+  // With a shift (K singular to working precision, krylov_modes()) the rigid-body
+  // Ritz values of a fine mesh are off by O(1) (P(shift) is as ill-conditioned as
+  // K there): all of the rigid block's roots (up to 4: the slow pair and the
+  // damped pair) come from the reduction, up to a clear gap below the flexible
+  // modes (a factor of 10 in |lambda|).
   std::vector<bool> slow(static_cast<std::size_t>(max_modes), false);
   {
-    const double zero = slow_mode_radius(rotor, gains);
+    double zero = slow_mode_radius(rotor, gains);
+    if (shift != 0.0) {
+      std::vector<double> a;
+      for (Index k = 0; k < low.values.size(); ++k)
+        a.push_back(std::abs(low.values(k)));
+      std::sort(a.begin(), a.end());
+      for (std::size_t k = 1; k < a.size() && k <= 4; ++k)
+        if (a[k] >= 10.0 * a[k - 1]) zero = std::max(zero, 0.1 * a[k]);
+    }
     double gap = std::numeric_limits<double>::infinity();
     bool any = false;
     for (Index k = 0; k < low.values.size(); ++k) {
@@ -450,21 +470,9 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
       std::vector<bool> used(found.size(), false);
       for (Index k = 0; k < max_modes; ++k) {
         if (std::abs(values(k)) > zero) continue;
-        Index best = -1;
-        double best_d = 0.0, best_a = 0.0;
-        for (std::size_t i = 0; i < found.size(); ++i) {
-          if (used[i]) continue;
-          const double d = std::abs(found[i].value - values(k));
-          const double a = std::abs(Complex(found[i].vector.dot(U.col(k)))) /
-                           (found[i].vector.norm() * U.col(k).norm());
-          if (best < 0 || d < best_d - 1e-12 * zero ||
-              (d <= best_d + 1e-12 * zero && a > best_a)) {
-            best = static_cast<Index>(i);
-            best_d = d;
-            best_a = a;
-          }
-        }
-        if (best < 0) return false;
+        const Index best =
+            nearest_slow_mode(found, values(k), U.col(k), 1e-12 * zero, &used);
+        if (best < 0) continue;  // (not from the reduction: Newton below)
         SlowMode& sm = found[static_cast<std::size_t>(best)];
         used[static_cast<std::size_t>(best)] = true;
         if (!normalize_mode(rotor, omega, gains, sm.value, sm.vector)) {

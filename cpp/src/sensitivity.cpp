@@ -198,29 +198,26 @@ bool correct_pair_two_sided(const Rotor& rotor, double omega, const VectorXd& ga
 // problem's frequency scale, where Newton on the assembled T cannot resolve it.
 // The eigenpair nearest to st.lambda from the rigid-body reduction, normalized,
 // with its sensitivities. False if the reduction does not apply (then Newton).
+// With `fallback` (Newton failed) for any |lambda|: the rigid modes of a nearly
+// free fine mesh (the damped pair at -c/m) are as ill-conditioned on the assembled
+// matrices as the slow pair, and exact from the reduction too.
 bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
-                       bool with_speed, PairState& st) {
+                       bool with_speed, PairState& st, bool fallback = false) {
   const double radius = slow_mode_radius(rotor, gains);
-  if (!(std::abs(st.lambda) <= radius)) return false;
+  if (!fallback && !(std::abs(st.lambda) <= radius)) return false;
   // (a disk about 0 well inside the nearest other eigenvalues, which are not
   // known here: a few times the mode's own size)
-  const std::vector<SlowMode> slow =
-      slow_modes(rotor, omega, gains,
-                 std::min(radius, std::max(4.0 * std::abs(st.lambda), 1e-2 * radius)));
-  // the nearest; among equal values (two exact zeros) the one whose vector is
-  // nearest in direction to st.u
-  const auto alignment = [&](const SlowMode& sm) {
-    return std::abs(Complex(sm.vector.dot(st.u))) / sm.vector.norm();
-  };
-  const SlowMode* best = nullptr;
-  for (const SlowMode& sm : slow) {
-    const double d = std::abs(sm.value - st.lambda);
-    const double dbest = best ? std::abs(best->value - st.lambda) : 0.0;
-    if (!best || d < dbest - 1e-12 * radius ||
-        (d <= dbest + 1e-12 * radius && alignment(sm) > alignment(*best)))
-      best = &sm;
-  }
-  if (!best) return false;
+  const double search =
+      fallback ? 4.0 * std::abs(st.lambda)
+               : std::min(radius, std::max(4.0 * std::abs(st.lambda), 1e-2 * radius));
+  if (!(search > 0.0)) return false;
+  const std::vector<SlowMode> slow = slow_modes(rotor, omega, gains, search);
+  const Index i = nearest_slow_mode(slow, st.lambda, st.u, 1e-12 * radius);
+  const SlowMode* best = i < 0 ? nullptr : &slow[static_cast<std::size_t>(i)];
+  // (and near the mode it continues: not another root of the disk)
+  if (!best ||
+      std::abs(best->value - st.lambda) > 0.5 * std::abs(st.lambda) + 1e-3 * radius)
+    return false;
   PairState trial = st;
   trial.lambda = best->value;
   trial.u = best->vector;
@@ -245,12 +242,14 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
   if (correct_slow_pair(rotor, omega, gains, with_speed, st)) return true;
   if (!rotor.symmetric())
-    return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations);
+    return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations) ||
+           correct_slow_pair(rotor, omega, gains, with_speed, st, true);
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
   iterations += np.status.iterations;
-  if (!np.status.converged) return false;
+  if (!np.status.converged)
+    return correct_slow_pair(rotor, omega, gains, with_speed, st, true);
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, np.lambda_j, np.u_j, with_speed, 2.0);
   try {
     np.jacobian->solve(rhs);
@@ -409,23 +408,32 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
           delta.head(p - 1) = (b - a) * (gains1 - from.gains);
           delta(p - 1) = (b - a) * (omega1 - from.omega);
           // Predictor: eq. 2-19 / 2-20 (the speed column only when the speed
-          // changes: without speed sensitivities it is NaN).
+          // changes: without speed sensitivities it is NaN). An exact rigid-body
+          // zero (slow_modes.hpp) is not predicted: it is a multiple root of the
+          // singular T(0) = K (translation and tilt), whose bordered sensitivities
+          // are round-off; it is corrected from itself (the reduction's root
+          // nearest 0, ties by direction) and stays on its branch while it is a
+          // slow mode (T(0) does not depend on the speed: it stays exactly 0 there).
           const Index q = omega1 != from.omega ? p : p - 1;
           const Complex lambda0 = st.lambda;
+          const bool exact_zero = lambda0 == 0.0;
           const Complex predicted =
-              lambda0 +
-              st.dlambda.head(q).cwiseProduct(delta.head(q).cast<Complex>()).sum();
+              exact_zero ? lambda0
+                         : lambda0 + st.dlambda.head(q)
+                                         .cwiseProduct(delta.head(q).cast<Complex>())
+                                         .sum();
           st.lambda = predicted;
-          st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
+          if (!exact_zero) st.u += st.du.leftCols(q) * delta.head(q).cast<Complex>();
           try {
             ok = correct_pair(rotor, w1, g1, with_speed, st, out.iterations(k));
           } catch (const NumericalError&) {
             ok = false;
           }
           // Guard: the correction must be small against the predicted change.
-          ok = ok &&
-               std::abs(st.lambda - predicted) <=
-                   0.25 * std::abs(predicted - lambda0) + 1e-10 * std::abs(lambda0);
+          ok = ok && (exact_zero ? std::abs(st.lambda) <= slow_mode_radius(rotor, g1)
+                                 : std::abs(st.lambda - predicted) <=
+                                       0.25 * std::abs(predicted - lambda0) +
+                                           1e-10 * std::abs(lambda0));
         }
         if (ok) {
           fix_sign_with(st);

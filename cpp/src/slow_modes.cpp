@@ -132,18 +132,13 @@ std::vector<StaticTerm> static_terms(const Rotor& rotor,
   return out;
 }
 
-// 64 eps times the static terms' share of S(0) a: the round-off of S(0) a in
-// direction a (a = 0 for the bound of all directions, |a| = 1 in max norm).
-double static_noise(const std::vector<StaticTerm>& terms, const MatrixXcd& V,
-                    const Eigen::Vector2cd* a) {
+// 64 eps times the static terms' sizes on V: a bound of the round-off of S(0) a
+// for |a| = 1 (max norm) in every direction.
+double static_noise(const std::vector<StaticTerm>& terms, const MatrixXcd& V) {
   double total = 0.0;
-  for (const StaticTerm& t : terms) {
-    const double rows = V.row(t.a).cwiseAbs().maxCoeff();
-    const double cols =
-        a ? std::abs(Complex(V.row(t.s) * *a)) / a->cwiseAbs().maxCoeff()
-          : V.row(t.s).cwiseAbs().maxCoeff();
-    total += t.size * rows * cols;
-  }
+  for (const StaticTerm& t : terms)
+    total +=
+        t.size * V.row(t.a).cwiseAbs().maxCoeff() * V.row(t.s).cwiseAbs().maxCoeff();
   return 64.0 * kEps * total;
 }
 
@@ -182,7 +177,7 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
   const Matrix2c S1 = (Sp - Sm) / (2.0 * h);
   const Matrix2c S2 = (Sp + Sm - 2.0 * S0) / (2.0 * h * h);
   const std::vector<StaticTerm> terms = static_terms(rotor, gains);
-  const double noise = static_noise(terms, V, nullptr);
+  const double noise = static_noise(terms, V);
   // roots of the quadratic model: a 4 x 4 companion matrix (S2 ~ V^T M V, the rigid
   // mass, is invertible), else of the linear one
   std::vector<Complex> starts;
@@ -209,13 +204,20 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
       directions.push_back(es.eigenvectors().col(k));
     }
   }
-  // A root in direction a is a rigid-body zero if S(0) a is round-off: S(0) is
-  // singular there to working precision (its static terms cancel), whatever
-  // lambda the noise gives it.
+  // A root (lambda, a) is a rigid-body zero if S(0) a is round-off (S(0) is
+  // singular in direction a to working precision: its static terms cancel) and
+  // lambda no more than that round-off moves a root at 0: |lambda| |S1 a| +
+  // |lambda|^2 |S2 a| within a few times it. (A damped rigid mode at -c/m in a
+  // direction where S(0) cancels is a genuine root, not a zero.)
   const auto is_zero = [&](Complex lam, const Eigen::Vector2cd& a) {
-    return (S0 * a).cwiseAbs().maxCoeff() <=
-               static_noise(terms, V, &a) * a.cwiseAbs().maxCoeff() ||
-           std::abs(lam) <= 1e-3 * kEps * radius;
+    // (the bound of all directions: in a direction that does not move a bearing
+    // the static terms' share vanishes, and the round-off of the rest remains)
+    const double round_off = noise * a.cwiseAbs().maxCoeff();
+    const double l = std::abs(lam);
+    const double moved =
+        l * (S1 * a).cwiseAbs().maxCoeff() + l * l * (S2 * a).cwiseAbs().maxCoeff();
+    return ((S0 * a).cwiseAbs().maxCoeff() <= round_off && moved <= 4.0 * round_off) ||
+           l <= 1e-3 * kEps * radius;
   };
   // Newton for the nonlinear eigenproblem: lambda += the root of
   // S(lambda) + mu S'(lambda) nearest 0 (or, with `avoid`, in the other direction)
@@ -304,6 +306,26 @@ std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
   });
   out.insert(out.begin(), zeros.begin(), zeros.end());
   return out;
+}
+
+Index nearest_slow_mode(const std::vector<SlowMode>& found, Complex lambda,
+                        const Eigen::Ref<const VectorXcd>& u, double tie,
+                        const std::vector<bool>* taken) {
+  const double un = u.norm();
+  Index best = -1;
+  double best_d = 0.0, best_a = 0.0;
+  for (std::size_t i = 0; i < found.size(); ++i) {
+    if (taken && (*taken)[i]) continue;
+    const double d = std::abs(found[i].value - lambda);
+    const double a =
+        std::abs(Complex(found[i].vector.dot(u))) / (found[i].vector.norm() * un);
+    if (best < 0 || d < best_d - tie || (d <= best_d + tie && a > best_a)) {
+      best = static_cast<Index>(i);
+      best_d = d;
+      best_a = a;
+    }
+  }
+  return best;
 }
 
 }  // namespace ambopt

@@ -229,7 +229,11 @@ def continue_modes(
     max_halvings: int = 4,
 ) -> Continuation: ...
 def arnoldi_modes(
-    rotor: Rotor, omega: float, gains: NDArray[np.float64], n_modes: int
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    n_modes: int,
+    shift: float = 0.0,
 ) -> tuple[NDArray[np.complex128], NDArray[np.complex128], bool]: ...
 
 class TrackedModes:

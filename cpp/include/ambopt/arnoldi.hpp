@@ -19,15 +19,19 @@ namespace ambopt {
 // With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D];
 // Arnoldi runs on (A - sigma I)^-1, whose action is
 //   w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1),  w2 = z1 + sigma w1,
-// with P(sigma) = sigma^2 M + sigma D + K factored once in band form. The shift is
-// sigma = 0 (K nonsingular: a rotor on bearings) or, for a rotor free in some
-// direction, a small positive real shift.
+// with P(sigma) = sigma^2 M + sigma D + K factored once in band form, and
+// lambda = sigma + 1 / theta for a Ritz value theta. The shift is sigma = 0 (K
+// nonsingular: a rotor on bearings) or, for a rotor free or nearly free in some
+// direction (K singular to working precision), a small positive real `shift`
+// [rad/s] (right of every stable eigenvalue; the modes nearest it, the slow ones,
+// converge first, then the others by |lambda - sigma| ~ |lambda|).
 struct LowModes {
   VectorXcd values;   // lambda, approximate
   MatrixXcd vectors;  // u, not normalized
   bool ok = false;
 };
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
-                              const Eigen::Ref<const VectorXd>& gains, Index n_modes);
+                              const Eigen::Ref<const VectorXd>& gains, Index n_modes,
+                              double shift = 0.0);
 
 }  // namespace ambopt

@@ -24,12 +24,14 @@
 // model of S about 0 (S(0), S'(0), S''(0) / 2 by central differences: S is analytic
 // far beyond the radius) and Newton's method for nonlinear eigenproblems on S.
 //
-// A root with null vector a is an exact rigid-body zero if S(0) a is below the
-// round-off of S(0)'s ingredients (|k_y| + |kappa C(0)| per bearing, |k| + |k_yz|
-// per support: the net stiffness k_y + kappa kp carries an error of eps times
-// these): the net stiffness that would set it is not resolved by the model's
-// numbers, and lambda = 0 exactly (whatever lambda the noise gives it). Else it is
-// genuine and returned to the accuracy of S (noise / ||S'||).
+// A root (lambda, a) is an exact rigid-body zero if S(0) a is below the round-off
+// of S(0)'s ingredients (a bound over all directions: |k_y| + |kappa C(0)| per bearing,
+// |k| + |k_yz| per support: the net stiffness k_y + kappa kp carries an error of eps
+// times these) and lambda is no larger than that round-off can move a root at 0
+// (|lambda| |S'(0) a| + |lambda|^2 |S''(0) a| / 2 within 4 times it): the net
+// stiffness that would set it is not resolved by the model's numbers, and lambda
+// = 0 exactly. Else it is genuine (a slow mode, or a damped rigid mode at -c/m)
+// and returned to the accuracy of S (noise / ||S'||).
 #pragma once
 
 #include <vector>
@@ -57,5 +59,13 @@ double slow_mode_radius(const Rotor& rotor, const Eigen::Ref<const VectorXd>& ga
 std::vector<SlowMode> slow_modes(const Rotor& rotor, double omega,
                                  const Eigen::Ref<const VectorXd>& gains,
                                  double radius);
+
+// The root of `found` nearest to lambda among those `taken` does not mark (-1: none
+// left); of roots equally near (within `tie` [rad/s]: two exact zeros) the one whose
+// vector is nearest in direction to u (|a^H u| / (|a| |u|)). Used wherever a
+// computed eigenvalue (a Ritz value, a continued mode) is replaced by its root.
+Index nearest_slow_mode(const std::vector<SlowMode>& found, Complex lambda,
+                        const Eigen::Ref<const VectorXcd>& u, double tie,
+                        const std::vector<bool>* taken = nullptr);
 
 }  // namespace ambopt

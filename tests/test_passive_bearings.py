@@ -1014,3 +1014,29 @@ def test_a_rotor_on_passive_supports_alone():
         with pytest.raises(ValueError, match="no magnetic bearings") as info:
             call()
         assert "\n" not in str(info.value)
+
+
+def test_default_bounds_count_the_passive_support_at_the_bearing():
+    """Regression: the default low bound of kp was 1.001 x where the AMB alone
+    cancels its k_y; with a passive support at the same node the static stiffness
+    vanishes at a lower kp, so a stable start below the AMB's own zero was refused
+    ("start gains must lie within the bounds")."""
+    from ambopt.model import PassiveBearing
+    from ambopt.optimize import optimize
+
+    model = ambopt.load_model("flywheel")
+    k_support = 1e5
+    model = model.with_passive_bearings(
+        [PassiveBearing(node=b.node, stiffness=k_support) for b in model.bearings]
+    )
+    system = model.assemble()
+    b = model.bearings[0]
+    amb_zero = -b.position_stiffness / b.kappa
+    held_zero = -(b.position_stiffness + k_support) / b.kappa
+    kp = 0.8 * amb_zero  # below the AMB's own zero, above the held one
+    assert held_zero < kp < amb_zero
+    assert system.modes(5000.0, [kp, kp], [1e-3, 1e-3]).is_stable
+    result = optimize(system, 5000.0, [kp, kp], [1e-3, 1e-3], method="lbfgsb",
+                      max_iter=3)  # fmt: skip
+    low = np.array(result.settings["bounds"])[:2, 0]
+    np.testing.assert_allclose(low, 1.001 * held_zero, rtol=1e-12)

@@ -62,6 +62,12 @@ def check_real(name: str, value: Any, unit: str) -> float:
 # Beyond any machine (1e9 rpm is 1e8 rad/s) and well inside what the solvers
 # resolve: at far larger speeds the gyroscopic terms overflow the eigen-solvers.
 MAX_SPEED_RPM = 1e9
+# Largest |coefficient| of a bearing (|kappa kp| [N/m], |kappa kd| [N s/m]) or a
+# passive support (k, k_yz [N/m], c, c_yz [N s/m]; an applied Q of API 617 Level I
+# is one): far above any real bearing (1e5..1e9 N/m), below where such terms swamp
+# the FE matrices in the solvers. The core checks supports against the same value
+# (assembly.cpp).
+MAX_COEFFICIENT = 1e14
 
 
 def check_speed(value: Any, name: str = "speed_rpm") -> float:

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambopt import _core, tables
-from ambopt.checks import RPM, check_count, check_speed
+from ambopt.checks import MAX_COEFFICIENT, RPM, check_count, check_speed
 from ambopt.errors import NumericalError
 
 if TYPE_CHECKING:
@@ -40,8 +40,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Level1Result", "level1"]
 
-# Largest |Q| [N/m] (the core's limit on a support coefficient).
-MAX_Q = 1e14
+# Largest |Q| [N/m]: a support coefficient (checks.MAX_COEFFICIENT).
+MAX_Q = MAX_COEFFICIENT
 # The continuation's guard (as the core's speed continuation, sensitivity.hpp):
 # a corrected eigenvalue may differ from its prediction by this fraction of the
 # predicted change.

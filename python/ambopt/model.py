@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ambopt import _core
+from ambopt.checks import MAX_COEFFICIENT
 from ambopt.controllers import Controller
 from ambopt.errors import ModelError
 from ambopt.system import RotorSystem
@@ -48,8 +49,8 @@ __all__ = [
 
 
 MAX_ELEMENTS = 100_000  # per model; band storage keeps even this small
-# Largest |coefficient| of a passive support [N/m or N s/m] (as the core's check).
-MAX_SUPPORT_COEFFICIENT = 1e14
+# Largest |coefficient| of a passive support [N/m or N s/m] (checks.MAX_COEFFICIENT).
+MAX_SUPPORT_COEFFICIENT = MAX_COEFFICIENT
 
 
 def read_table(

@@ -10,7 +10,14 @@ import numpy as np
 
 from ambopt import _core
 from ambopt.campbell import CampbellDiagram, campbell_diagram
-from ambopt.checks import RPM, check_speed, gain_labels, gain_parts, rpm_to_rad_s
+from ambopt.checks import (
+    MAX_COEFFICIENT,
+    RPM,
+    check_speed,
+    gain_labels,
+    gain_parts,
+    rpm_to_rad_s,
+)
 from ambopt.controllers import controllers_tuple
 from ambopt.level1 import Level1Result, level1
 from ambopt.margins import (
@@ -40,9 +47,8 @@ __all__ = ["Gains", "RotorSystem", "rpm_to_rad_s"]
 # Gains of one kind (kp or kd), one per bearing.
 Gains = Sequence[float] | np.ndarray
 
-# Largest |kappa kp| [N/m] and |kappa kd| [N s/m] accepted: far above any AMB
-# (1e5..1e8 N/m), below where the bearing terms swamp the FE matrices.
-MAX_BEARING_COEFFICIENT = 1e14
+# Largest |kappa kp| [N/m] and |kappa kd| [N s/m] accepted (checks.MAX_COEFFICIENT).
+MAX_BEARING_COEFFICIENT = MAX_COEFFICIENT
 
 
 # A free controller corner [Hz] beyond these is not a filter the solvers resolve

@@ -232,6 +232,35 @@ def test_exact_zeros_continue_along_the_speed(controller) -> None:
             assert np.min(np.abs(fresh - lam)) < 1e-9 * abs(lam)
 
 
+@pytest.mark.parametrize("rel", [1e-10, 1e-8, -1e-7])
+def test_exact_zeros_continued_to_new_gains_are_right_or_refused(rel) -> None:
+    """From an exact cancellation to kp (1 + rel): the zeros become genuine slow
+    modes (-k_net / c). A continued mode is either refused (the caller solves
+    afresh) or one of the fresh solve's slow modes, each taken once (from an
+    independent review: both zeros were put on one Newton value and marked ok)."""
+    from ambopt import _core
+
+    system = model().assemble()
+    g = system.gains()
+    start = _core.rotor_modes(system._core, 0.0, g, True, 4)
+    tracked = _core.correct_modes(
+        system._core, 0.0, g, np.asarray(start.values), np.asarray(start.vectors), True
+    )
+    assert np.count_nonzero(np.asarray(tracked.values) == 0.0) == 2
+    g1 = g.copy()
+    g1[:2] *= 1 + rel
+    out = _core.track_modes(system._core, tracked, 0.0, g1)
+    fresh = smallest(system.eigenvalues(0.0, g1[:2], g1[2:]).eigenvalues, 4)
+    taken = []
+    for lam, ok in zip(np.asarray(out.values), np.asarray(out.ok)):
+        if not ok:
+            continue
+        j = int(np.argmin(np.abs(fresh - lam)))
+        assert abs(fresh[j] - lam) <= 1e-6 * abs(fresh[j])
+        taken.append(j)
+    assert len(taken) == len(set(taken))
+
+
 def test_beyond_the_dense_limit() -> None:
     """The mesh split 60 times (1202 DOF, no dense solve): K is singular to working
     precision, so shift-invert Arnoldi runs about a small positive shift and the

@@ -1040,3 +1040,22 @@ def test_default_bounds_count_the_passive_support_at_the_bearing():
                       max_iter=3)  # fmt: skip
     low = np.array(result.settings["bounds"])[:2, 0]
     np.testing.assert_allclose(low, 1.001 * held_zero, rtol=1e-12)
+
+
+def test_default_kp_bound_never_excludes_the_start():
+    """The low bound of kp is 1.001 x the node's zero of static stiffness, but at
+    most the start (a start just above the zero keeps a bound: itself); a start
+    below the zero (held by supports elsewhere) gets none from it."""
+    from ambopt.optimize import _bounds
+
+    model = ambopt.load_model("flywheel")
+    system = model.assemble()
+    b = model.bearings[0]
+    kp_zero = -b.position_stiffness / b.kappa
+    for kp, expected in (
+        (2.0 * kp_zero, 1.001 * kp_zero),
+        (1.0005 * kp_zero, 1.0005 * kp_zero),
+        (0.9 * kp_zero, 0.25 * 0.9 * kp_zero),
+    ):
+        low = _bounds(system, np.array([kp, kp, 1e-3, 1e-3]), None)[:2, 0]
+        np.testing.assert_allclose(low, expected, rtol=1e-12)

@@ -472,7 +472,12 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
         if (std::abs(values(k)) > zero) continue;
         const Index best =
             nearest_slow_mode(found, values(k), U.col(k), 1e-12 * zero, &used);
-        if (best < 0) continue;  // (not from the reduction: Newton below)
+        // (none within 1e-7 of the frequency scale: the reduction could not resolve
+        // it, the next try; beyond that, in the shift's wider rigid block, Newton)
+        if (best < 0) {
+          if (std::abs(values(k)) <= slow_mode_radius(rotor, gains)) return false;
+          continue;
+        }
         SlowMode& sm = found[static_cast<std::size_t>(best)];
         used[static_cast<std::size_t>(best)] = true;
         if (!normalize_mode(rotor, omega, gains, sm.value, sm.vector)) {

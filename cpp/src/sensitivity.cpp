@@ -241,15 +241,20 @@ bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
   if (correct_slow_pair(rotor, omega, gains, with_speed, st)) return true;
+  // Newton failed: the rigid block's roots from the reduction (a nearly free fine
+  // mesh: its rigid modes are as ill-conditioned on the assembled matrices as
+  // the slow pair)
+  const auto rigid_fallback = [&] {
+    return correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+  };
   if (!rotor.symmetric())
     return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations) ||
-           correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+           rigid_fallback();
   const Index n = rotor.n_dof();
   NewtonPair np = newton_pair(rotor, omega, gains, st.lambda, st.u, 8, kTrackTolLambda,
                               kTrackTolVector);
   iterations += np.status.iterations;
-  if (!np.status.converged)
-    return correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+  if (!np.status.converged) return rigid_fallback();
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, np.lambda_j, np.u_j, with_speed, 2.0);
   try {
     np.jacobian->solve(rhs);
@@ -383,6 +388,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
   }
   // speed sensitivities: needed while the speed moves, kept on request
   const bool with_speed = from.with_speed && (keep_speed || omega1 != from.omega);
+  const bool same_gains = (gains1.array() == from.gains.array()).all();
   TrackedModes out = empty_tracked(rotor, omega1, gains1, m, with_speed);
   // Each mode alone (its own columns of `out`): on `threads` threads.
   parallel_for(m, threads, [&](Index k) {
@@ -409,14 +415,15 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
           delta(p - 1) = (b - a) * (omega1 - from.omega);
           // Predictor: eq. 2-19 / 2-20 (the speed column only when the speed
           // changes: without speed sensitivities it is NaN). An exact rigid-body
-          // zero (slow_modes.hpp) is not predicted: it is a multiple root of the
-          // singular T(0) = K (translation and tilt), whose bordered sensitivities
-          // are round-off; it is corrected from itself (the reduction's root
-          // nearest 0, ties by direction) and stays on its branch while it is a
-          // slow mode (T(0) does not depend on the speed: it stays exactly 0 there).
+          // zero (slow_modes.hpp) continued in speed alone is not predicted: it is
+          // a multiple root of the singular T(0) = K (translation and tilt), whose
+          // bordered sensitivities are round-off, and T(0) does not depend on the
+          // speed; it is corrected from itself (the reduction's root nearest 0,
+          // ties by direction). New gains break the cancellation: predicted as any
+          // mode (the guard then refuses it, and the caller solves afresh).
           const Index q = omega1 != from.omega ? p : p - 1;
           const Complex lambda0 = st.lambda;
-          const bool exact_zero = lambda0 == 0.0;
+          const bool exact_zero = lambda0 == 0.0 && same_gains;
           const Complex predicted =
               exact_zero ? lambda0
                          : lambda0 + st.dlambda.head(q)
@@ -430,7 +437,7 @@ TrackedModes track_modes(const Rotor& rotor, const TrackedModes& from, double om
             ok = false;
           }
           // Guard: the correction must be small against the predicted change.
-          ok = ok && (exact_zero ? std::abs(st.lambda) <= slow_mode_radius(rotor, g1)
+          ok = ok && (exact_zero ? st.lambda == 0.0
                                  : std::abs(st.lambda - predicted) <=
                                        0.25 * std::abs(predicted - lambda0) +
                                            1e-10 * std::abs(lambda0));

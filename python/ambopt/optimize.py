@@ -758,7 +758,8 @@ def optimize(
         Gain bounds for ``"lbfgsb"``, in the order of the gain vector. Default:
         [0.25, 4] x the start gain, and P gains above 1.001 x the gain where the
         static stiffness at the bearing's node (k_y + kappa kp and the passive
-        supports' k there) vanishes.
+        supports' k there) vanishes, but not above the start (and none for a start
+        below that gain: the rotor is then held elsewhere).
     full_margin : bool
         Also compute the largest Re lambda of all modes of the full model at the
         final gains (a dense eigen-solve). Its stability is checked in any case.
@@ -833,16 +834,17 @@ def _bounds(
         low = np.where(g0 == 0, 0.0, 0.25 * size)
         high = 4.0 * size
         # P gains above 1.001 x where the static stiffness at the bearing's node,
-        # k_y + kappa kp plus the passive supports' k there, vanishes (unless the
-        # start is below it: then the rotor is held elsewhere, and it is stable)
+        # k_y + kappa kp plus the passive supports' k there, vanishes (not above
+        # the start; none if the start is below it: the rotor is then held
+        # elsewhere, and the start is stable)
         passive = system.model.passive_bearings
         for b, bearing in enumerate(system.model.bearings):
             k_static = bearing.position_stiffness + sum(
                 s.stiffness for s in passive if s.node == bearing.node
             )
             kp_zero = -k_static / bearing.kappa
-            if k_static < 0 and g0[b] > 1.001 * kp_zero:
-                low[b] = max(low[b], 1.001 * kp_zero)
+            if k_static < 0 and g0[b] > kp_zero:
+                low[b] = max(low[b], min(1.001 * kp_zero, g0[b]))
         out = np.column_stack([low, high])
     else:
         try:

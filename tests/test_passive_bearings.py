@@ -1059,3 +1059,20 @@ def test_default_kp_bound_never_excludes_the_start():
     ):
         low = _bounds(system, np.array([kp, kp, 1e-3, 1e-3]), None)[:2, 0]
         np.testing.assert_allclose(low, expected, rtol=1e-12)
+
+
+def test_the_core_and_python_share_the_coefficient_limit():
+    """checks.MAX_COEFFICIENT is the limit the core applies to a support (its own
+    check, reached here past the model layer's): accepted at it, refused above."""
+    from ambopt import _core
+    from ambopt.checks import MAX_COEFFICIENT
+
+    model = ambopt.load_model("flywheel")
+    elements, bodies, bearings, _ = model._core_arrays()
+    for k, accepted in ((MAX_COEFFICIENT, True), (1.01 * MAX_COEFFICIENT, False)):
+        supports = np.array([[4.0, k, 0.0, 0.0, 0.0]])
+        if accepted:
+            _core.Rotor(elements, bodies, bearings, supports=supports)
+        else:
+            with pytest.raises(ValueError, match="1e\\+?14"):
+                _core.Rotor(elements, bodies, bearings, supports=supports)

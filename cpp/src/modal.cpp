@@ -418,7 +418,11 @@ bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
   // free or nearly free in some direction (K singular to working precision): the
   // same with a small positive shift, 10 slow_mode_radius (arnoldi.hpp).
   const Index all = 2 * rotor.n_dof();
-  for (const double shift : {0.0, 10.0 * slow_mode_radius(rotor, gains)}) {
+  const double radius = slow_mode_radius(rotor, gains);
+  for (const double shift : {0.0, 10.0 * radius}) {
+    // (the shift only for a rotor that is nearly free: one with slow modes; on
+    // soft bearings the rigid modes are well resolved, and the failure is not theirs)
+    if (shift != 0.0 && slow_modes(rotor, omega, gains, radius).empty()) break;
     for (const Index extra : {Index(0), Index(4), Index(12)}) {
       if (max_modes + extra > all) break;
       if (krylov_modes_from(rotor, omega, gains, max_modes, extra, shift, vectors, out))

@@ -241,11 +241,12 @@ bool correct_slow_pair(const Rotor& rotor, double omega, const VectorXd& gains,
 bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
                   bool with_speed, PairState& st, int& iterations) {
   if (correct_slow_pair(rotor, omega, gains, with_speed, st)) return true;
-  // Newton failed: the rigid block's roots from the reduction (a nearly free fine
-  // mesh: its rigid modes are as ill-conditioned on the assembled matrices as
-  // the slow pair)
+  // Newton failed: the rigid block's roots from the reduction, for a rotor that is
+  // nearly free (one with slow modes: on a fine mesh its rigid modes are then as
+  // ill-conditioned on the assembled matrices as the slow pair)
   const auto rigid_fallback = [&] {
-    return correct_slow_pair(rotor, omega, gains, with_speed, st, true);
+    return !slow_modes(rotor, omega, gains, slow_mode_radius(rotor, gains)).empty() &&
+           correct_slow_pair(rotor, omega, gains, with_speed, st, true);
   };
   if (!rotor.symmetric())
     return correct_pair_two_sided(rotor, omega, gains, with_speed, st, iterations) ||

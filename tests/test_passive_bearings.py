@@ -1074,5 +1074,5 @@ def test_the_core_and_python_share_the_coefficient_limit():
         if accepted:
             _core.Rotor(elements, bodies, bearings, supports=supports)
         else:
-            with pytest.raises(ValueError, match="1e\\+?14"):
+            with pytest.raises(ValueError, match=r"1e\+?14"):
                 _core.Rotor(elements, bodies, bearings, supports=supports)

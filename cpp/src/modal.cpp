@@ -450,7 +450,8 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   // modes (a factor of 10 in |lambda|).
   std::vector<bool> slow(static_cast<std::size_t>(max_modes), false);
   {
-    double zero = slow_mode_radius(rotor, gains);
+    const double radius = slow_mode_radius(rotor, gains);
+    double zero = radius;
     if (shift != 0.0) {
       std::vector<double> a;
       for (Index k = 0; k < low.values.size(); ++k)
@@ -479,7 +480,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
         // (none within 1e-7 of the frequency scale: the reduction could not resolve
         // it, the next try; beyond that, in the shift's wider rigid block, Newton)
         if (best < 0) {
-          if (std::abs(values(k)) <= slow_mode_radius(rotor, gains)) return false;
+          if (std::abs(values(k)) <= radius) return false;
           continue;
         }
         SlowMode& sm = found[static_cast<std::size_t>(best)];

@@ -40,8 +40,6 @@ if TYPE_CHECKING:
 
 __all__ = ["Level1Result", "level1"]
 
-# Largest |Q| [N/m]: a support coefficient (checks.MAX_COEFFICIENT).
-MAX_Q = MAX_COEFFICIENT
 # The continuation's guard (as the core's speed continuation, sensitivity.hpp):
 # a corrected eigenvalue may differ from its prediction by this fraction of the
 # predicted change.
@@ -461,10 +459,10 @@ def _q_max(
     """The end of the Q0 search [N/m]: given, or 1000 x the stiffest support."""
     if q_max is not None:
         v = float(q_max)
-        if not (math.isfinite(v) and 0.0 < v <= MAX_Q / float(weights.max())):
+        if not (math.isfinite(v) and 0.0 < v <= MAX_COEFFICIENT / float(weights.max())):
             raise ValueError(
-                f"q_max must be in (0, {MAX_Q / float(weights.max()):g}] N/m "
-                f"(|k_yz| = weight x Q <= {MAX_Q:g}), got {q_max}"
+                f"q_max must be in (0, {MAX_COEFFICIENT / float(weights.max()):g}] N/m "
+                f"(|k_yz| = weight x Q <= {MAX_COEFFICIENT:g}), got {q_max}"
             )
         return v
     model = system.model
@@ -473,7 +471,7 @@ def _q_max(
     stiff += [abs(p.stiffness) for p in model.passive_bearings]
     largest = max(stiff, default=0.0) or 1e6
     # k_yz = weight x Q up to 1000 x the stiffest support
-    return min(1e3 * largest, MAX_Q) / float(weights.max())
+    return min(1e3 * largest, MAX_COEFFICIENT) / float(weights.max())
 
 
 def _nodes(nodes: Sequence[int], n_nodes: int) -> tuple[int, ...]:
@@ -515,13 +513,14 @@ def _q_values(q: Sequence[float] | np.ndarray, weights: np.ndarray) -> np.ndarra
         raise ValueError(f"q must be a 1-D list of values [N/m], got shape {qs.shape}")
     if len(qs) == 0:
         raise ValueError("q must list at least one value [N/m], got none")
-    if np.all(np.isfinite(qs)) and float(np.abs(qs).max() * weights.max()) > MAX_Q:
+    limit = MAX_COEFFICIENT
+    if np.all(np.isfinite(qs)) and float(np.abs(qs).max() * weights.max()) > limit:
         worst = float(qs[np.argmax(np.abs(qs))])
         raise ValueError(
-            f"q must be within +-{MAX_Q / float(weights.max()):g} N/m (|k_yz| = "
-            f"weight x q <= {MAX_Q:g}, the support limit), got {worst}"
+            f"q must be within +-{limit / float(weights.max()):g} N/m (|k_yz| = "
+            f"weight x q <= {limit:g}, the support limit), got {worst}"
         )
-    if not (np.all(np.isfinite(qs)) and np.all(np.abs(qs) <= MAX_Q)):
-        bad = qs[~(np.isfinite(qs) & (np.abs(qs) <= MAX_Q))][0]
-        raise ValueError(f"q must be finite with |q| <= {MAX_Q:g} N/m, got {bad}")
+    if not (np.all(np.isfinite(qs)) and np.all(np.abs(qs) <= limit)):
+        bad = qs[~(np.isfinite(qs) & (np.abs(qs) <= limit))][0]
+        raise ValueError(f"q must be finite with |q| <= {limit:g} N/m, got {bad}")
     return np.sort(qs)

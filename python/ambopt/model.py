@@ -49,8 +49,6 @@ __all__ = [
 
 
 MAX_ELEMENTS = 100_000  # per model; band storage keeps even this small
-# Largest |coefficient| of a passive support [N/m or N s/m] (checks.MAX_COEFFICIENT).
-MAX_SUPPORT_COEFFICIENT = MAX_COEFFICIENT
 
 
 def read_table(
@@ -405,16 +403,15 @@ class PassiveBearing:
             ("cross_damping", "N s/m"),
         ):
             v = number(f"{where}.{attr}", getattr(self, attr))
-            if abs(v) > MAX_SUPPORT_COEFFICIENT:
+            if abs(v) > MAX_COEFFICIENT:
                 raise ModelError(
-                    f"{where}.{attr} must be in [-{MAX_SUPPORT_COEFFICIENT:g}, "
-                    f"{MAX_SUPPORT_COEFFICIENT:g}] [{unit}], got {v}"
+                    f"{where}.{attr} must be in [-{MAX_COEFFICIENT:g}, "
+                    f"{MAX_COEFFICIENT:g}] [{unit}], got {v}"
                 )
         c = nonnegative(f"{where}.damping", self.damping, "N s/m")
-        if c > MAX_SUPPORT_COEFFICIENT:
+        if c > MAX_COEFFICIENT:
             raise ModelError(
-                f"{where}.damping must be in [0, {MAX_SUPPORT_COEFFICIENT:g}] "
-                f"[N s/m], got {c}"
+                f"{where}.damping must be in [0, {MAX_COEFFICIENT:g}] [N s/m], got {c}"
             )
 
     def row(self) -> list[float]:

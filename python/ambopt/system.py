@@ -47,9 +47,6 @@ __all__ = ["Gains", "RotorSystem", "rpm_to_rad_s"]
 # Gains of one kind (kp or kd), one per bearing.
 Gains = Sequence[float] | np.ndarray
 
-# Largest |kappa kp| [N/m] and |kappa kd| [N s/m] accepted (checks.MAX_COEFFICIENT).
-MAX_BEARING_COEFFICIENT = MAX_COEFFICIENT
-
 
 # A free controller corner [Hz] beyond these is not a filter the solvers resolve
 # (s / sigma over- or underflows next to the rotor's frequencies).
@@ -253,7 +250,7 @@ class RotorSystem:
     def out_of_range(self, g: np.ndarray) -> str:
         """Why the gain vector g is beyond what the solvers resolve, or "".
 
-        Bearing coefficients beyond MAX_BEARING_COEFFICIENT are outside what the
+        Bearing coefficients beyond MAX_COEFFICIENT are outside what the
         double-precision eigen-solvers can resolve next to the FE matrices. A
         descent whose trial gains get there treats them as an unstable point."""
         if self._corners:
@@ -266,18 +263,18 @@ class RotorSystem:
                         f"frequencies the solvers resolve, [{CORNER_RANGE_HZ[0]:g}, "
                         f"{CORNER_RANGE_HZ[1]:g}] Hz"
                     )
-        if not (np.abs(g) * self._kappa > MAX_BEARING_COEFFICIENT).any():
+        if not (np.abs(g) * self._kappa > MAX_COEFFICIENT).any():
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
         units = {"kp": "N/m", "kd": "N s/m", "ki": "N/(m s)"}
         for m, name in enumerate(self.gain_names[: self.n_gains - len(self._corners)]):
             kind, b = name[:2], m % nb
             value = self.model.bearings[b].kappa * g[m]
-            if abs(value) > MAX_BEARING_COEFFICIENT:
+            if abs(value) > MAX_COEFFICIENT:
                 return (
                     f"{name} = {float(g[m]):g} gives a bearing coefficient "
                     f"kappa * {kind} = {value:.3g} {units[kind]}; the allowed range "
-                    f"is |kappa * {kind}| <= {MAX_BEARING_COEFFICIENT:g}"
+                    f"is |kappa * {kind}| <= {MAX_COEFFICIENT:g}"
                 )
         return ""
 

@@ -277,7 +277,8 @@ def controller_tf(
             pid = pid + kd * s * wd / (s + wd)
         else:
             pid = pid + kd * s
-    return filter_tf(ctl, s) * pid
+        # (at a pole of the derivative filter: inf * 0 is NaN, for the caller to see)
+        return filter_tf(ctl, s) * pid
 
 
 # ---------------------------------------------------------------------------
@@ -778,6 +779,8 @@ def _newton_rational(Tfun, lam: complex, x: np.ndarray, iterations: int):
     converged = False
     for _ in range(iterations):
         TL = Tfun(lam, np.clongdouble)
+        if not np.all(np.isfinite(TL)):  # at a pole of C: an uncontrollable one
+            return lam0, False
         r = TL @ x.astype(np.clongdouble)
         h = 1e-6 * max(abs(lam), 1.0)
         dT = (Tfun(lam + h, complex) - Tfun(lam - h, complex)) / (2 * h)

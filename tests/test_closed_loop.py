@@ -308,6 +308,28 @@ def test_sensors_beside_the_actuators_gradient_against_differences(beside):
         assert fd == pytest.approx(ev.gradient[m], rel=1e-6)  # seen: 4e-8
 
 
+def test_sensors_beside_the_actuators_eigenvalue_sensitivities(beside):
+    """RotorSystem.sensitivities (both bordered systems, left and right vectors)
+    against central differences of fresh solves. Before: the one-sided system
+    (w = u) gave bearing 2's up to 78 % off (found by review)."""
+    system, _ = beside
+    sens = system.sensitivities(5000.0, n_modes=10, **kwargs(GAINS))
+    lam = sens.modes.eigenvalues
+    for m in range(6):
+        h = 1e-5 * abs(GAINS[m])
+        fresh = []
+        for sign in (1, -1):
+            g = GAINS.copy()
+            g[m] += sign * h
+            fresh.append(system.eigenvalues(5000.0, **kwargs(g)).eigenvalues)
+        for i, mu in enumerate(lam):
+            a, b = (f[np.argmin(np.abs(f - mu))] for f in fresh)
+            fd = (a - b) / (2 * h)
+            assert abs(sens.dlambda[i, m] - fd) <= 1e-5 * abs(fd) + 1e-7 * abs(
+                mu
+            ) / abs(GAINS[m]), (i, m)
+
+
 def test_sensors_beside_the_actuators_time_response(beside):
     from ambopt.simulate import step
 

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 from ambopt.errors import ModelError
 from ambopt.interop import from_ross, write_ross_model
-from ambopt.model import PassiveBearing, RotorModel
+from ambopt.model import PassiveBearing, Pedestal, RotorModel
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -54,7 +54,7 @@ def frozen(model: RotorModel, coefficients: dict[str, Any]) -> RotorModel:
     extra = []
     for b in model.bearings:
         k, c = coefficients[b.name]["k"], coefficients[b.name]["c"]
-        extra.append(PassiveBearing(b.node, k[0], c[0], k[1], c[1], b.name))
+        extra.append(PassiveBearing(b.node, k[0], c[0], k[1], c[1], b.name, b.pedestal))
     return replace(
         model,
         bearings=(),
@@ -127,6 +127,7 @@ def normwise(errs: list[np.ndarray], name: str) -> float:
         "point_masses",  # Euler-Bernoulli, masses at shaft nodes
         "conical",  # conical hollow Rayleigh elements, two materials, alpha, beta
         "compressor_frozen",  # ROSS's compressor: 91 elements, 36 layered spans
+        "pedestals",  # bearings on support masses (n_link), one cross-coupled
     ],
 )
 def test_eigenvalues_match_ross(name: str) -> None:
@@ -346,7 +347,7 @@ def test_magnetic_bearing_mapping(name: str) -> None:
 def test_magnetic_bearing_eigenvalues() -> None:
     """With the coefficients ROSS evaluated at the speed, ROSS's eigenvalues exactly;
     with ambopt's closed loop (C(lambda), not C(j speed)) they differ by that."""
-    for name in ("amb", "amb_pid", "rotor_amb_example"):
+    for name in ("amb", "amb_pid", "rotor_amb_example", "amb_pedestal"):
         model, _ = from_ross(DATA / f"{name}.toml")
         frozen_errors = errors(model, name, freeze=True)
         assert normwise(frozen_errors, name) < EXACT
@@ -367,6 +368,72 @@ def test_magnetic_bearing_eigenvalues() -> None:
     ):
         flexible = np.array([abs(complex(d["re"], d["im"])) > 100 for d in modes])
         assert e[flexible].max() < 3e-4
+
+
+def test_support_masses_become_pedestals() -> None:
+    """ROSS's support node (a point mass and a bearing to ground, linked by a
+    bearing's n_link) is the pedestal of the bearing that links it; with the
+    magnetic bearing's closed loop ambopt differs from ROSS as without one (ROSS
+    evaluates C at the speed)."""
+    model, warnings = from_ross(DATA / "pedestals.toml")
+    assert not warnings and not model.point_masses
+    assert [(p.node, p.pedestal) for p in model.passive_bearings] == [
+        (0, Pedestal(12.0, 5e7, 3e3)),
+        (10, Pedestal(9.0, 4e7, 1e2)),
+    ]
+    assert model.passive_bearings[1].cross_stiffness == 2e6
+    model, _ = from_ross(DATA / "amb_pedestal.toml")
+    assert [b.pedestal for b in model.bearings] == [Pedestal(8.0, 6e7, 1e3), None]
+    e = errors(model, "amb_pedestal", refined=False, converse=False)
+    assert worst(e[:2]) < 2e-5 and worst(e) < 2e-4
+
+
+def test_an_anisotropic_support_under_a_pedestal_is_symmetrized_with_a_warning():
+    data = table("pedestals")
+    data["BearingElement_Support 0"]["kyy"] = [6e7]
+    with pytest.raises(ModelError, match=r"'Support 0'.*kxx = 5e\+07 != kyy = 6e\+07"):
+        from_ross(data)
+    model, warnings = from_ross(data, symmetrize=True)
+    assert model.passive_bearings[0].pedestal == Pedestal(12.0, 5.5e7, 3e3)
+    assert len(warnings) == 1 and "'Support 0'" in warnings[0]
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ("two links", r"'Bearing 1'.*n_link = 11: the support node is linked by 2"),
+        ("cross-coupled", r"'Support 0'.*cross-coupled support under a pedestal"),
+        ("no mass", r"'Bearing 0'.*n_link = 11: its support node has mass 0"),
+        ("unlinked", r"'Pedestal 1'.*node 12 is off the shaft.*no bearing links it"),
+        ("shaft link", r"'Bearing 0'.*n_link = 5: a bearing between two shaft nodes"),
+        ("chain", r"'Support 1'.*from support node 12: a chain of support nodes"),
+    ],
+)
+def test_support_nodes_ambopt_cannot_model_are_refused(change, message) -> None:
+    data = table("pedestals")
+    if change == "two links":
+        data["BearingElement_Bearing 1"]["n_link"] = 11
+    elif change == "cross-coupled":
+        data["BearingElement_Support 0"]["kxy"] = [1e6]
+        data["BearingElement_Support 0"]["kyx"] = [-1e6]
+    elif change == "no mass":
+        del data["PointMass_Pedestal 0"]
+    elif change == "unlinked":
+        del data["BearingElement_Bearing 1"]["n_link"]
+        del data["BearingElement_Support 1"]
+    elif change == "chain":  # support node 12 linked on to a node 13
+        data["BearingElement_Support 1"]["n_link"] = 13
+        data["PointMass_Pedestal 2"] = {"n": 13, "m": 1.0, "tag": "Pedestal 2"}
+        data["BearingElement_Support 2"] = {
+            **data["BearingElement_Support 0"],
+            "n": 13,
+            "tag": "Support 2",
+        }
+    else:
+        data["BearingElement_Bearing 0"]["n_link"] = 5
+        del data["BearingElement_Support 0"], data["PointMass_Pedestal 0"]
+    with pytest.raises(ModelError, match=message):
+        from_ross(data)
 
 
 def test_magnetic_bearing_refusals() -> None:
@@ -424,7 +491,7 @@ def test_json_source(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["cross_coupled", "amb_pid", "compressor_frozen", "conical"]
+    "name", ["cross_coupled", "amb_pid", "compressor_frozen", "conical", "amb_pedestal"]
 )
 @pytest.mark.parametrize("suffix", [".toml", ".json"])
 def test_round_trip(tmp_path: Path, name: str, suffix: str) -> None:
@@ -452,6 +519,10 @@ def test_cli_import_ross(tmp_path, capsys):
     )
     assert RotorModel.load(out) == from_ross(DATA / "cross_coupled.toml")[0]
     assert "wrote" in capsys.readouterr().out
+    out = tmp_path / "pedestals.toml"
+    assert main(["import-ross", str(DATA / "pedestals.toml"), "--out", str(out)]) == 0
+    assert RotorModel.load(out) == from_ross(DATA / "pedestals.toml")[0]
+    assert "2 passive bearings, 0 point masses, 2 pedestals" in capsys.readouterr().out
     src = str(DATA / "rotor_example.toml")
     assert main(["import-ross", src, "--out", str(tmp_path / "a.toml")]) == 2
     err = capsys.readouterr().err.strip()

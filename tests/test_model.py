@@ -151,3 +151,20 @@ def test_disk_from_geometry_in_a_file(tmp_path):
 
 def test_builtin_models_listed():
     assert "flywheel" in ambopt.builtin_models()
+
+
+def test_the_readme_model_file_outline_is_a_model(tmp_path):
+    """The README's model-file outline parses, builds and solves as it stands (one
+    magnetic bearing on a pedestal and a passive bearing hold the rotor)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text("utf-8")
+    block = re.search(r"## Model files.*?```toml\n(.*?)```", text, re.S)
+    assert block is not None
+    path = tmp_path / "outline.toml"
+    path.write_text(block.group(1), encoding="utf-8")
+    model = ambopt.RotorModel.load(path)
+    assert model.bearings[0].pedestal == ambopt.Pedestal(25.0, 4e7, 3e3)
+    modes = model.assemble().modes(0.0, [0.4], [0.001], n_modes=4)
+    assert modes.is_stable and len(modes.eigenvalues) == 4

@@ -286,3 +286,24 @@ def test_beyond_the_dense_limit() -> None:
     diagram = system.campbell([0.0, 2000.0, 4000.0], kp, KD, n_modes=4)
     for r in rigid_slow_modes(k_net, c, 4000.0):
         assert np.min(np.abs(diagram.eigenvalues[-1] - r)) < 1e-7 * abs(r)
+
+
+def test_the_fallback_keeps_a_double_zero_on_two_eigenpairs():
+    """take_nearest: two continued modes at an exact double zero hold both zeros
+    of the fresh solve, so a failed mode takes the free eigenpair (before, both
+    were put on the first zero and the failed mode took the second)."""
+    from types import SimpleNamespace
+
+    from ambopt.modal import take_nearest
+
+    full = SimpleNamespace(
+        eigenvalues=np.array([0.0, 0.0, -1.0 + 50.0j]), vectors=np.eye(3, dtype=complex)
+    )
+    values = np.array([0.0, 0.0, -1.1 + 49.0j])
+    vectors = np.zeros((3, 3), complex)
+    take_nearest(full, values, vectors, np.array([True, True, False]), values.copy())
+    assert values[2] == -1.0 + 50.0j and vectors[2, 2] == 1.0
+    # a failed mode predicted at 0 still takes the free eigenpair, not a held zero
+    values = np.array([0.0, 0.0, 1e-9 + 0.0j])
+    take_nearest(full, values, vectors, np.array([True, True, False]), values.copy())
+    assert values[2] == -1.0 + 50.0j

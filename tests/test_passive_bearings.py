@@ -1042,6 +1042,18 @@ def test_default_bounds_count_the_passive_support_at_the_bearing():
     np.testing.assert_allclose(low, 1.001 * held_zero, rtol=1e-12)
 
 
+def test_default_bounds_count_a_support_on_a_pedestal_in_series():
+    """A passive support on a pedestal holds the node statically with k k_p /
+    (k + k_p), not k (found by review)."""
+    from ambopt.model import PassiveBearing, Pedestal
+    from ambopt.optimize import _static_stiffness
+
+    plain = PassiveBearing(node=4, stiffness=3e5)
+    assert _static_stiffness(plain) == 3e5
+    on = PassiveBearing(node=4, stiffness=3e5, pedestal=Pedestal(5.0, 1e5))
+    assert _static_stiffness(on) == pytest.approx(3e5 * 1e5 / 4e5, rel=1e-15)
+
+
 def test_default_kp_bound_never_excludes_the_start():
     """The low bound of kp is 1.001 x the node's zero of static stiffness, but at
     most the start (a start just above the zero keeps a bound: itself); a start

@@ -652,7 +652,8 @@ def test_dynamic_cost_lyapunov_equals_modal(fly_damped):
     assert pytest.approx(rc.closed_loop_cost(*args, refine=4), rel=1e-12) == J
     assert pytest.approx(rc.closed_loop_cost(*args, refine=0), rel=2e-5) == J
     assert pytest.approx(rc.closed_loop_cost(*args, method="modal"), rel=1e-6) == J
-    assert pytest.approx(0.1515945991742, rel=1e-11) == J
+    # the value first computed (numpy 1.26): LAPACK builds move it by ~2e-10
+    assert pytest.approx(0.1515945991742, rel=1e-9) == J
 
 
 def test_lags_destabilize_the_undamped_flywheels_top_modes(fly):

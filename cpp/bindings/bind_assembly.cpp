@@ -30,11 +30,27 @@ using CornerTuple = std::tuple<Index, double>;
 using ControllerTuple =
     std::tuple<double, std::vector<FactorTuple>, Index, std::vector<CornerTuple>>;
 
+void check_bearing_index(const Rotor& r, Index b) {
+  if (b < 0 || b >= r.n_bearings()) throw InvalidArgument("bearing index out of range");
+}
+
+void check_support_shape(const Eigen::Ref<const RowMatrix>& supports) {
+  if (supports.size() && supports.cols() != 5 && supports.cols() != 8) {
+    std::ostringstream msg;
+    msg << "supports must have 5 or 8 columns [node, k, c, k_yz, c_yz, (pedestal "
+           "mass, stiffness, damping)], got shape ("
+        << supports.rows() << ", " << supports.cols() << ")";
+    throw InvalidArgument(msg.str());
+  }
+}
+
 std::vector<Support> support_list(const Eigen::Ref<const RowMatrix>& supports) {
   std::vector<Support> out;
   for (Index i = 0; i < supports.rows(); ++i) {
     const auto r = supports.row(i);
-    out.push_back(Support{as_node(r(0), "supports", i), r(1), r(2), r(3), r(4)});
+    Support sp{as_node(r(0), "supports", i), r(1), r(2), r(3), r(4)};
+    if (supports.cols() == 8) sp.pedestal = Pedestal{r(5), r(6), r(7)};
+    out.push_back(sp);
   }
   return out;
 }
@@ -53,9 +69,14 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
     throw InvalidArgument(msg.str());
   }
   require_shape("bodies", bodies.rows(), bodies.cols(), bodies.rows(), 4);
-  require_shape("bearings", bearings.rows(), bearings.cols(), bearings.rows(), 3);
-  if (supports.size())
-    require_shape("supports", supports.rows(), supports.cols(), supports.rows(), 5);
+  if (bearings.size() && bearings.cols() != 3 && bearings.cols() != 6) {
+    std::ostringstream msg;
+    msg << "bearings must have 3 or 6 columns [node, k_y, kappa, (pedestal mass, "
+           "stiffness, damping)], got shape ("
+        << bearings.rows() << ", " << bearings.cols() << ")";
+    throw InvalidArgument(msg.str());
+  }
+  check_support_shape(supports);
   RotorSpec spec;
   for (Index i = 0; i < elements.rows(); ++i) {
     const auto r = elements.row(i);
@@ -76,7 +97,9 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
   }
   for (Index i = 0; i < bearings.rows(); ++i) {
     const auto r = bearings.row(i);
-    spec.bearings.push_back(Bearing{as_node(r(0), "bearings", i), r(1), r(2)});
+    Bearing b{as_node(r(0), "bearings", i), r(1), r(2)};
+    if (bearings.cols() == 6) b.pedestal = Pedestal{r(3), r(4), r(5)};
+    spec.bearings.push_back(b);
   }
   if (supports.size()) spec.supports = support_list(supports);
   spec.rotary_inertia = rotary_inertia;
@@ -94,6 +117,7 @@ Rotor make_rotor(const Eigen::Ref<const RowMatrix>& elements,
 }  // namespace
 
 void bind_assembly(py::module_& m) {
+  m.attr("MAX_PEDESTAL_RATIO") = kMaxPedestalRatio;  // k / m [1/s^2] of a pedestal
   py::class_<Rotor>(
       m, "Rotor", "Assembled rotor-bearing FE model (DOF 2i: p, 2i+1: slope of node i)")
       .def(
@@ -103,13 +127,15 @@ void bind_assembly(py::module_& m) {
           "supports"_a = RowMatrix(0, 5),
           "elements: (n, 6) [length, ro, ri, E, rho, G] or (n, 8) [.., ro_end, ri_end] "
           "(conical); bodies: (m, 4) [node, mass, "
-          "Ip, Id]; bearings: (b, 3) [node, k_y, kappa]; controllers: empty (PD "
+          "Ip, Id]; bearings: (b, 3) [node, k_y, kappa] or (b, 6) [.., pedestal mass, "
+          "stiffness, damping] (mass 0: none); controllers: empty (PD "
           "bearings) or one (derivative_filter [rad/s], [(A, b, c, d), ...]) per "
           "bearing: F(s) = product of c (sI - A)^-1 b + d; sensor node (-1: the "
           "bearing's); free corners [(factor, nominal_hz), ...] (factor -1: the "
           "derivative filter), parameters after the ki's (controller.hpp); "
           "supports: (s, 5) [node, k, c, k_yz, c_yz] passive isotropic supports "
-          "with skew-symmetric cross-coupling (assembly.hpp Support)")
+          "with skew-symmetric cross-coupling (assembly.hpp Support), or (s, 8) "
+          "[.., pedestal mass, stiffness, damping] (mass 0: none)")
       .def_property_readonly("n_nodes", &Rotor::n_nodes)
       .def_property_readonly("n_dof", &Rotor::n_dof)
       .def_property_readonly("n_bearings", &Rotor::n_bearings)
@@ -120,12 +146,12 @@ void bind_assembly(py::module_& m) {
       .def(
           "with_supports",
           [](const Rotor& r, const Eigen::Ref<const RowMatrix>& supports) {
-            require_shape("supports", supports.rows(), supports.cols(), supports.rows(),
-                          5);
+            check_support_shape(supports);
             return r.with_supports(support_list(supports));
           },
           "supports"_a,
-          "this rotor with more passive supports (s, 5) [node, k, c, k_yz, c_yz], "
+          "this rotor with more passive supports (s, 5) [node, k, c, k_yz, c_yz] "
+          "(or (s, 8) with pedestals), "
           "the assembly reused")
       .def_property_readonly("symmetric", &Rotor::symmetric,
                              "false if a sensor is beside its actuator")
@@ -143,34 +169,61 @@ void bind_assembly(py::module_& m) {
           "controller_transfer",
           [](const Rotor& r, Index b, const VectorXd& gains, Complex s) {
             r.check_gains(gains);
-            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
-            if (b < 0 || b >= r.n_bearings())
-              throw InvalidArgument("bearing index out of range");
+            if (!r.rational()) throw InvalidArgument("the rotor has no controllers");
+            check_bearing_index(r, b);
+            const Jet t = r.controller_force(b, s, gains);
+            return py::make_tuple(t.value, t.d1, t.d2);
+          },
+          "bearing"_a, "gains"_a, "s"_a,
+          "kappa_b C_b(s) and its first two s-derivatives (controlled rotors, or "
+          "kappa_b (kp + kd s) of a PD rotor with a pedestal)")
+      .def(
+          "bearing_term",
+          [](const Rotor& r, Index b, const VectorXd& gains, Complex s) {
+            r.check_gains(gains);
+            if (!r.rational()) throw InvalidArgument("the rotor has no rational terms");
+            check_bearing_index(r, b);
             std::vector<Jet> z;
             r.controller_terms(gains, s, z);
             const Jet& t = z[static_cast<std::size_t>(b)];
             return py::make_tuple(t.value, t.d1, t.d2);
           },
           "bearing"_a, "gains"_a, "s"_a,
-          "kappa_b C_b(s) and its first two s-derivatives (controlled rotors)")
+          "bearing b's term of T(s) (kappa_b C_b(s), or Z_b(s) = B P / (B + P) on a "
+          "pedestal) and its first two s-derivatives (rational rotors)")
+      .def(
+          "pedestal_factor",
+          [](const Rotor& r, Index i, const VectorXd& gains, Complex s) {
+            r.check_gains(gains);
+            if (i < 0 || i >= r.n_terms())
+              throw InvalidArgument("term index out of range");
+            return r.pedestal_factor(i, s, gains).value;
+          },
+          "term"_a, "gains"_a, "s"_a,
+          "rho_i(s) = P / (B + P): the relative displacement p - q per unit rotor "
+          "displacement p of term i (bearing i, then the supports on pedestals in "
+          "order; 1 for a bearing without one)")
+      .def_property_readonly("rational", &Rotor::rational,
+                             "true if T(lambda) has rational terms (controllers or "
+                             "pedestals)")
+      .def_property_readonly("n_pedestals", &Rotor::n_pedestals)
       .def(
           "controller_gain_term",
           [](const Rotor& r, Index m, const VectorXd& gains, Complex s) {
             r.check_gains(gains);
-            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
+            if (!r.rational()) throw InvalidArgument("the rotor has no controllers");
             const Jet t = r.controller_gain_term(m, s, gains);
             return py::make_tuple(t.value, t.d1);
           },
           "gain"_a, "gains"_a, "s"_a,
-          "d(kappa_b C_b)/d(gain m) at s and its s-derivative, b the gain's bearing "
-          "(controlled rotors; a free corner per Hz)")
+          "d(term_b)/d(gain m) at s and its s-derivative, b the gain's bearing "
+          "(rational rotors; a free corner per Hz)")
       .def(
           "controller_realization",
           [](const Rotor& r, Index b, const VectorXd& gains) {
             r.check_gains(gains);
-            if (!r.controlled()) throw InvalidArgument("the rotor has no controllers");
-            if (b < 0 || b >= r.n_bearings())
-              throw InvalidArgument("bearing index out of range");
+            if (!r.rational()) throw InvalidArgument("the rotor has no controllers");
+            check_bearing_index(r, b);
             const Realization z = r.controller_realization(b, gains);
             return py::make_tuple(z.A, z.b, z.c, z.d0, z.d1);
           },

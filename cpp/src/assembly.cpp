@@ -47,6 +47,32 @@ namespace {
 
 constexpr Index kBandwidth = 3;  // two nodes of 2 DOF per element
 
+// A pedestal given (any value nonzero) must have mass, stiffness in (0, 1e14] and
+// damping in [0, 1e14]; `msg` holds the owner's name ("bearing 0 ").
+void validate(const Pedestal& pd, std::ostringstream& msg) {
+  if (pd.mass == 0.0 && pd.stiffness == 0.0 && pd.damping == 0.0) return;
+  const std::pair<const char*, double> values[] = {{"mass [kg]", pd.mass},
+                                                   {"stiffness [N/m]", pd.stiffness}};
+  for (const auto& [name, v] : values) {
+    if (!(std::isfinite(v) && v > 0.0 && v <= 1e14)) {
+      msg << "pedestal " << name << " must be in (0, 1e14], got " << v;
+      throw InvalidArgument(msg.str());
+    }
+  }
+  if (!(std::isfinite(pd.damping) && pd.damping >= 0.0 && pd.damping <= 1e14)) {
+    msg << "pedestal damping [N s/m] must be in [0, 1e14], got " << pd.damping;
+    throw InvalidArgument(msg.str());
+  }
+  // (a pedestal mode far above the rotor's, |lambda| ~ 1e10 rad/s, takes the
+  // dense solve's accuracy from the low modes: it is a rigid support)
+  if (!(pd.stiffness / pd.mass <= kMaxPedestalRatio)) {
+    msg << "pedestal stiffness / mass must be <= " << kMaxPedestalRatio
+        << " 1/s^2 (natural frequency <= 1e8 rad/s), got " << pd.stiffness / pd.mass
+        << ": a pedestal this light and stiff is a rigid support (leave it out)";
+    throw InvalidArgument(msg.str());
+  }
+}
+
 void validate_spec(const RotorSpec& spec) {
   if (spec.elements.empty()) {
     throw InvalidArgument("the rotor needs at least one shaft element, got 0");
@@ -71,6 +97,21 @@ void validate_spec(const RotorSpec& spec) {
       msg << "bearing " << i << " kappa (k_i k_s k_c) must be finite and > 0, got "
           << b.kappa;
       throw InvalidArgument(msg.str());
+    }
+    const Pedestal& pd = b.pedestal;
+    {
+      std::ostringstream owner;
+      owner << "bearing " << i << " ";
+      validate(pd, owner);
+    }
+    if (pd.present()) {
+      if (i < spec.controllers.size() && spec.controllers[i].sensor_node != -1 &&
+          spec.controllers[i].sensor_node != b.node) {
+        msg << "bearing " << i << " is on a pedestal: its sensor must be at its own "
+            << "node " << b.node << " (a sensor beside the actuator on a pedestal is "
+            << "not supported), got sensor_node " << spec.controllers[i].sensor_node;
+        throw InvalidArgument(msg.str());
+      }
     }
     for (std::size_t k = 0; k < i; ++k) {
       if (spec.bearings[k].node == b.node) {
@@ -101,6 +142,7 @@ void validate_spec(const RotorSpec& spec) {
       msg << "damping must be in [0, 1e14] [N s/m], got " << sp.damping;
       throw InvalidArgument(msg.str());
     }
+    validate(sp.pedestal, msg);
   }
   if (!spec.controllers.empty()) {
     if (spec.controllers.size() != spec.bearings.size()) {
@@ -199,12 +241,26 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
       m_corners.push_back(Corner{static_cast<Index>(b), static_cast<Index>(i)});
   }
   for (const Support& sp : m_spec.supports) m_cross_coupled |= sp.cross_coupled();
+  count_pedestals();
   m_pencil_bandwidth = kBandwidth;
   for (Index b = 0; b < n_bearings(); ++b) {
     const Index gap = std::abs(sensor_dof(b) - bearing_dof(b));
     if (gap != 0) m_symmetric = false;
     m_pencil_bandwidth = std::max(m_pencil_bandwidth, gap);
   }
+}
+
+void Rotor::count_pedestals() {
+  m_n_pedestals = 0;
+  m_pedestal_supports.clear();
+  for (const Bearing& b : m_spec.bearings)
+    m_n_pedestals += b.pedestal.present() ? 1 : 0;
+  for (std::size_t i = 0; i < m_spec.supports.size(); ++i) {
+    if (!m_spec.supports[i].pedestal.present()) continue;
+    m_pedestal_supports.push_back(static_cast<Index>(i));
+    ++m_n_pedestals;
+  }
+  m_rational = controlled() || m_n_pedestals > 0;
 }
 
 void Rotor::check_gains(const Eigen::Ref<const VectorXd>& gains) const {
@@ -236,43 +292,137 @@ VectorXd Rotor::bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const
   VectorXd k(n_bearings());
   for (Index b = 0; b < n_bearings(); ++b) {
     const Bearing& brg = m_spec.bearings[b];
-    k(b) = brg.position_stiffness + (controlled() ? 0.0 : brg.kappa * gains(b));
+    k(b) = on_pedestal(b)
+               ? 0.0
+               : brg.position_stiffness + (rational() ? 0.0 : brg.kappa * gains(b));
   }
   return k;
 }
 
+namespace {
+// P(s) = m s^2 + c s + k of a pedestal, with its derivatives.
+Jet pedestal_jet(const Pedestal& pd, Complex s) {
+  return Jet{pd.mass * s * s + pd.damping * s + pd.stiffness,
+             2.0 * pd.mass * s + pd.damping, 2.0 * pd.mass};
+}
+// A passive support's (k - j k_yz) + (c - j c_yz) s, with its derivatives.
+Jet support_jet(const Support& sp, Complex s) {
+  return Jet{sp.complex_stiffness() + sp.complex_damping() * s, sp.complex_damping(),
+             0.0};
+}
+}  // namespace
+
 void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
                              std::vector<Jet>& out) const {
   out.clear();
-  if (!controlled()) return;
+  if (!rational()) return;
   const Index nb = n_bearings();
-  out.resize(static_cast<std::size_t>(nb));
+  out.resize(static_cast<std::size_t>(n_terms()));
   for (Index b = 0; b < nb; ++b) {
-    const double kappa = m_spec.bearings[b].kappa;
-    const Jet c = controller_basis(b, s, gains)
-                      .combine(gains(b), gains(nb + b), gains(2 * nb + b));
-    out[b] = Jet{kappa * c.value, kappa * c.d1, kappa * c.d2};
+    if (on_pedestal(b)) {  // Z = B P / (B + P)
+      const Jet B = bearing_impedance(b, s, gains), P = pedestal_impedance(b, s);
+      out[b] = (B * P) / (B + P);
+    } else {
+      out[b] = controller_force(b, s, gains);
+    }
   }
+  for (Index i = nb; i < n_terms(); ++i) {  // supports on pedestals
+    const Support& sp = term_support(i);
+    out[static_cast<std::size_t>(i)] =
+        support_jet(sp, s) * pedestal_factor(i, s, gains);
+  }
+}
+
+Jet Rotor::pedestal_factor(Index i, Complex s,
+                           const Eigen::Ref<const VectorXd>& gains) const {
+  if (i < n_bearings()) {
+    if (!on_pedestal(i)) return Jet{1.0, 0.0, 0.0};
+    const Jet B = bearing_impedance(i, s, gains), P = pedestal_impedance(i, s);
+    return P / (B + P);
+  }
+  const Support& sp = term_support(i);
+  const Jet P = pedestal_jet(sp.pedestal, s);
+  return P / (support_jet(sp, s) + P);
+}
+
+Jet Rotor::controller_force(Index b, Complex s,
+                            const Eigen::Ref<const VectorXd>& gains) const {
+  const Index nb = n_bearings();
+  const double ki = controlled() ? gains(2 * nb + b) : 0.0;
+  const Jet c = controller_basis(b, s, gains).combine(gains(b), gains(nb + b), ki);
+  return m_spec.bearings[b].kappa * c;
+}
+
+Jet Rotor::bearing_impedance(Index b, Complex s,
+                             const Eigen::Ref<const VectorXd>& gains) const {
+  const Jet kc = controller_force(b, s, gains);
+  return Jet{m_spec.bearings[b].position_stiffness + kc.value, kc.d1, kc.d2};
+}
+
+Jet Rotor::pedestal_impedance(Index b, Complex s) const {
+  return pedestal_jet(m_spec.bearings[b].pedestal, s);
 }
 
 Jet Rotor::controller_gain_term(Index m, Complex s,
                                 const Eigen::Ref<const VectorXd>& gains) const {
   gain_dof(m);  // range check
   const Index b = gain_bearing(m);
-  const ControllerBasis basis = controller_basis(b, s, gains, m >= 3 * n_bearings());
+  const ControllerBasis basis =
+      controller_basis(b, s, gains, m >= 3 * n_bearings(), true);
   const Jet& phi = basis_term(basis, m);
   const double kappa = m_spec.bearings[b].kappa;
   return Jet{kappa * phi.value, kappa * phi.d1, kappa * phi.d2};
 }
 
+namespace {
+// Every entry of the basis times the jet f.
+void scale_basis(ControllerBasis& cb, const Jet& f) {
+  cb.kp = cb.kp * f;
+  cb.kd = cb.kd * f;
+  cb.ki = cb.ki * f;
+  for (Jet& c : cb.corners) c = c * f;
+}
+}  // namespace
+
 ControllerBasis Rotor::controller_basis(Index b, Complex s,
                                         const Eigen::Ref<const VectorXd>& gains,
-                                        bool corners) const {
+                                        bool corners, bool of_term) const {
   const Index nb = n_bearings();
   const std::size_t i = static_cast<std::size_t>(b);
-  return ambopt::controller_basis(m_spec.controllers[i], m_filters[i], s, gains,
+  ControllerBasis cb;
+  if (controlled()) {
+    cb = ambopt::controller_basis(m_spec.controllers[i], m_filters[i], s, gains,
                                   m_first_corner[i], gains(b), gains(nb + b),
                                   gains(2 * nb + b), corners);
+  } else {  // the paper's PD law C = kp + kd s
+    cb.kp = Jet{1.0, 0.0, 0.0};
+    cb.kd = Jet{s, 1.0, 0.0};
+  }
+  if (of_term && on_pedestal(b)) {  // dZ/dg = rho^2 dB/dg (Pedestal)
+    const Jet rho = pedestal_factor(b, s, gains);
+    scale_basis(cb, rho * rho);
+  }
+  return cb;
+}
+
+Jet Rotor::controller_output(Index b, Complex s,
+                             const Eigen::Ref<const VectorXd>& gains,
+                             ControllerBasis* basis) const {
+  const Index nb = n_bearings();
+  const double ki = controlled() ? gains(2 * nb + b) : 0.0;
+  const ControllerBasis own = basis ? ControllerBasis() : controller_basis(b, s, gains);
+  const ControllerBasis& cb = basis ? *basis : own;
+  const Jet c = cb.combine(gains(b), gains(nb + b), ki);
+  if (!on_pedestal(b)) return c;
+  const Jet B = bearing_impedance(b, s, gains), P = pedestal_impedance(b, s);
+  const Jet S = B + P;
+  const Jet rho = P / S;
+  // d(C rho)/dg = phi rho (1 - kappa C / S) = phi rho (P + k_y) / S
+  if (basis) {
+    const Jet ky{m_spec.bearings[b].position_stiffness, 0.0, 0.0};
+    scale_basis(*basis, rho * ((P + ky) / S));
+  }
+  return c * rho;
 }
 
 const Jet& Rotor::basis_term(const ControllerBasis& cb, Index m) const {
@@ -286,7 +436,7 @@ const Jet& Rotor::basis_term(const ControllerBasis& cb, Index m) const {
 
 Index Rotor::n_modes(const Eigen::Ref<const VectorXd>& gains) const {
   check_gains(gains);
-  Index m = 2 * n_dof();
+  Index m = 2 * n_dof() + 2 * n_pedestals();  // (bearings' and supports')
   if (controlled()) {
     for (Index b = 0; b < n_bearings(); ++b)
       m += controller_realization(b, gains).A.rows();
@@ -298,6 +448,7 @@ Realization Rotor::controller_realization(
     Index b, const Eigen::Ref<const VectorXd>& gains) const {
   const Index nb = n_bearings();
   const std::size_t i = static_cast<std::size_t>(b);
+  if (!controlled()) return realize(Controller{}, gains(b), gains(nb + b), 0.0);
   return realize(at_corners(m_spec.controllers[i], gains, m_first_corner[i]), gains(b),
                  gains(nb + b), gains(2 * nb + b));
 }
@@ -312,6 +463,7 @@ Rotor Rotor::with_supports(const std::vector<Support>& extra) const {
     out.m_spec.supports.push_back(sp);
     out.m_cross_coupled |= sp.cross_coupled();
   }
+  out.count_pedestals();
   return out;
 }
 
@@ -328,14 +480,15 @@ NodeTerms Rotor::node_terms(const Eigen::Ref<const VectorXd>& gains) const {
   for (Index i = 0; i < ns; ++i) {
     const Support& sp = m_spec.supports[static_cast<std::size_t>(i)];
     t.dof[static_cast<std::size_t>(nb + i)] = 2 * sp.node;
-    t.k(nb + i) = sp.complex_stiffness();
-    t.c(nb + i) = sp.complex_damping();
+    // (on a pedestal: in controller_terms() instead)
+    t.k(nb + i) = sp.pedestal.present() ? Complex(0.0) : sp.complex_stiffness();
+    t.c(nb + i) = sp.pedestal.present() ? Complex(0.0) : sp.complex_damping();
   }
   return t;
 }
 
 bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
-  if (controlled()) return false;  // the energy argument needs a static PD law
+  if (rational()) return false;  // the energy argument needs a static PD law
   // Circulatory forces (k_yz) do work; a skew-symmetric damping (c_yz) does not:
   // in complex coordinates it is -j c_yz at the DOF, like -j Omega G, and
   // u^* (-j c_yz e e^T) u is imaginary.
@@ -347,7 +500,7 @@ bool Rotor::energy_stable(const Eigen::Ref<const VectorXd>& gains) const {
 }
 
 bool Rotor::stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const {
-  if (controlled()) return false;
+  if (rational()) return false;
   const VectorXd k = bearing_stiffness(gains);
   // Proven from the structure (any mesh size): Kc = sum_e P_e^T K_e P_e with every
   // beam element's K_e positive semi-definite (E I > 0, shear factor >= 0) with
@@ -444,7 +597,7 @@ VectorXd Rotor::bearing_damping(const Eigen::Ref<const VectorXd>& gains) const {
   check_gains(gains);
   VectorXd c(n_bearings());
   for (Index b = 0; b < n_bearings(); ++b) {
-    c(b) = controlled() ? 0.0 : m_spec.bearings[b].kappa * gains(n_bearings() + b);
+    c(b) = rational() ? 0.0 : m_spec.bearings[b].kappa * gains(n_bearings() + b);
   }
   return c;
 }

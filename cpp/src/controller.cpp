@@ -11,17 +11,6 @@ namespace {
 
 constexpr double kPi = 3.14159265358979323846;
 
-Jet times(const Jet& f, const Jet& g) {  // the product rule, twice
-  return Jet{f.value * g.value, f.d1 * g.value + f.value * g.d1,
-             f.d2 * g.value + 2.0 * f.d1 * g.d1 + f.value * g.d2};
-}
-
-Jet operator*(double a, const Jet& f) { return Jet{a * f.value, a * f.d1, a * f.d2}; }
-
-Jet operator+(const Jet& f, const Jet& g) {
-  return Jet{f.value + g.value, f.d1 + g.d1, f.d2 + g.d2};
-}
-
 }  // namespace
 
 void validate(const Controller& c, const char* where) {
@@ -180,7 +169,7 @@ Jet FilterTransfer::evaluate(const Piece& p, Complex s,
 Jet FilterTransfer::at(Complex s, const Eigen::Ref<const VectorXd>& params) const {
   Jet F{Complex(1.0), 0.0, 0.0};
   double sigma;
-  for (const Piece& p : m_pieces) F = times(F, evaluate(p, s, params, sigma));
+  for (const Piece& p : m_pieces) F = F * evaluate(p, s, params, sigma);
   return F;
 }
 
@@ -193,13 +182,13 @@ Jet FilterTransfer::corner_derivative(Complex s,
     const Piece& p = m_pieces[k];
     const Jet f = evaluate(p, s, params, sigma);
     if (static_cast<Index>(k) != factor) {
-      F = times(F, f);
+      F = F * f;
       continue;
     }
     // df/df_c = (df/dsigma) / nominal_hz: -(s / sigma) f', -(f' + s f'') / sigma
     const double scale = 1.0 / (sigma * p.nominal_hz);
     const double nan = std::numeric_limits<double>::quiet_NaN();
-    F = times(F, Jet{-scale * s * f.d1, -scale * (f.d1 + s * f.d2), Complex(nan, nan)});
+    F = F * Jet{-scale * s * f.d1, -scale * (f.d1 + s * f.d2), Complex(nan, nan)};
   }
   return F;
 }
@@ -241,15 +230,15 @@ ControllerBasis controller_basis(const Controller& c, const FilterTransfer& F,
   const Jet derivative = derivative_part(w, s);
   const Complex r = 1.0 / s;
   const Jet integral{r, -r * r, 2.0 * r * r * r};
-  ControllerBasis out{f, times(f, derivative), times(f, integral), {}};
+  ControllerBasis out{f, (f * derivative), (f * integral), {}};
   if (!with_corners || c.free.empty()) return out;
   // the PID part kp + ki / s + kd s w / (s + w)
   const Jet pid = Jet{Complex(kp), 0.0, 0.0} + ki * integral + kd * derivative;
   for (const FreeCorner& fc : c.free) {
     if (fc.factor == -1) {
-      out.corners.push_back((2.0 * kPi * kd) * times(f, derivative_part_corner(w, s)));
+      out.corners.push_back((2.0 * kPi * kd) * (f * derivative_part_corner(w, s)));
     } else {
-      out.corners.push_back(times(F.corner_derivative(s, params, fc.factor), pid));
+      out.corners.push_back(F.corner_derivative(s, params, fc.factor) * pid);
     }
   }
   return out;

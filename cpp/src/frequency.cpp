@@ -13,7 +13,6 @@
 namespace ambopt {
 namespace {
 
-const Complex kJ(0.0, 1.0);
 // Grid maxima below this fraction of the best refined peak are not refined.
 constexpr double kCandidateRatio = 0.8;
 
@@ -63,8 +62,8 @@ class ShiftedBand {
     // a controlled rotor's kappa_b C_b(s) at its bearings (controller.hpp)
     m_rotor.controller_terms(m_gains, s, m_z);
     for (std::size_t b = 0; b < m_z.size(); ++b) {  // at (actuator, sensor)
-      const Index a = m_rotor.bearing_dof(static_cast<Index>(b));
-      const Index c = m_rotor.sensor_dof(static_cast<Index>(b));
+      const Index a = m_rotor.term_dof(static_cast<Index>(b));
+      const Index c = m_rotor.term_sensor_dof(static_cast<Index>(b));
       m_lu(kv + a - c, c) += m_z[b].value;
     }
     Index ju = 0;
@@ -118,8 +117,8 @@ class ShiftedBand {
           acc -= p * LC(X(j, c).real(), X(j, c).imag());
         }
         for (std::size_t b = 0; b < m_z.size(); ++b) {
-          if (m_rotor.bearing_dof(static_cast<Index>(b)) != i) continue;
-          const Index sd = m_rotor.sensor_dof(static_cast<Index>(b));
+          if (m_rotor.term_dof(static_cast<Index>(b)) != i) continue;
+          const Index sd = m_rotor.term_sensor_dof(static_cast<Index>(b));
           const LC z(m_z[b].value.real(), m_z[b].value.imag());
           acc -= z * LC(X(sd, c).real(), X(sd, c).imag());
         }
@@ -206,9 +205,13 @@ MatrixXcd bearing_columns(const Rotor& rotor) {
 
 // One frequency w [rad/s]: the closed-loop receptances H(j w), H(-j w) and the
 // sensitivities S_b(j w) of every bearing (see the header).
+// On a pedestal (assembly.hpp Pedestal) the loop sees the relative displacement
+// r = p - q: with the actuator's force pair f on rotor and pedestal, the closed
+// loop's r / f = rho^2 H_bb + 1 / (B + P) (H with Z at the bearing), and
+// S_b = 1 - c_b (rho^2 A + 1 / (B + P)); rho = 1, 1 / (B + P) = 0 without one.
 struct AxisPoint {
   MatrixXcd Hp, Hm;
-  VectorXcd c, S;
+  VectorXcd c, S, rho, inv;
 };
 
 class AxisResponse {
@@ -228,14 +231,20 @@ class AxisResponse {
     p.Hm = solve_at(m_P, Complex(0.0, -w), m_work, m_E, m_rows, refined);
     p.c.resize(nb);
     p.S.resize(nb);
-    std::vector<Jet> z;  // a controlled rotor: c_b = kappa C_b(j w)
-    m_rotor.controller_terms(m_gains, Complex(0.0, w), z);
+    p.rho.setOnes(nb);
+    p.inv.setZero(nb);
+    const Complex s(0.0, w);
     for (Index b = 0; b < nb; ++b) {
-      const double kappa = m_rotor.spec().bearings[b].kappa;
-      p.c(b) = z.empty() ? kappa * (m_gains(b) + m_gains(nb + b) * kJ * w)
-                         : z[static_cast<std::size_t>(b)].value;
+      // c_b = kappa C_b(j w) (PD: kappa (kp + kd j w))
+      p.c(b) = m_rotor.controller_force(b, s, m_gains).value;
+      if (m_rotor.on_pedestal(b)) {
+        const Complex B = m_rotor.spec().bearings[b].position_stiffness + p.c(b);
+        const Complex P = m_rotor.pedestal_impedance(b, s).value;
+        p.inv(b) = 1.0 / (B + P);
+        p.rho(b) = P / (B + P);
+      }
       const Complex A = 0.5 * (p.Hp(b, b) + std::conj(p.Hm(b, b)));
-      p.S(b) = 1.0 - A * p.c(b);
+      p.S(b) = 1.0 - (p.rho(b) * p.rho(b) * A + p.inv(b)) * p.c(b);
     }
     return p;
   }
@@ -256,7 +265,7 @@ class AxisResponse {
         // kappa phi_m(s) for a controlled rotor, so that
         // dH_bb(s)/dk = -t(s) H(b, q) H(q, b) and dc_b/dk_m = t(j w) if q = b.
         Complex tp, tm;
-        if (m_rotor.controlled()) {
+        if (m_rotor.rational()) {
           tp = m_rotor.controller_gain_term(m, s, m_gains).value;
           tm = m_rotor.controller_gain_term(m, -s, m_gains).value;
         } else {
@@ -268,8 +277,24 @@ class AxisResponse {
         const Complex dHp = -tp * p.Hp(b, q) * p.Hp(q, b);
         const Complex dHm = -tm * p.Hm(b, q) * p.Hm(q, b);
         const Complex dA = 0.5 * (dHp + std::conj(dHm));
-        const Complex dc = q == b ? tp : Complex(0.0);
-        const Complex dS = -(dA * p.c(b) + A * dc);
+        // dc_b/dk_m = kappa phi_m(j w) if q = b (tp, unless a pedestal made tp
+        // rho^2 kappa phi_m); on a pedestal also d(rho^2) = -2 rho^2 dc / (B + P)
+        // and d(1 / (B + P)) = -dc / (B + P)^2.
+        Complex dc = 0.0, drho2 = 0.0, dinv = 0.0;
+        if (q == b) {
+          dc = tp;
+          if (m_rotor.on_pedestal(b)) {
+            const ControllerBasis cb =
+                m_rotor.controller_basis(b, s, m_gains, m >= 3 * nb);
+            dc = m_rotor.spec().bearings[b].kappa * m_rotor.basis_term(cb, m).value;
+            drho2 = -2.0 * p.rho(b) * p.rho(b) * dc * p.inv(b);
+            dinv = -dc * p.inv(b) * p.inv(b);
+          }
+        }
+        const Complex rho2 = p.rho(b) * p.rho(b);
+        const Complex X = rho2 * A + p.inv(b);
+        const Complex dX = drho2 * A + rho2 * dA + dinv;
+        const Complex dS = -(dX * p.c(b) + X * dc);
         out(b, m) = std::real(std::conj(p.S(b)) * dS) / size;
       }
     }
@@ -297,7 +322,7 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   // The poles in the band: the lowest n_poles modes, twice as many while the
   // highest of them is still below the band's top.
   LowModes poles;
-  if (rotor.controlled() && n_poles > 0) {
+  if (rotor.rational() && n_poles > 0) {
     // the closed loop with its controller states (dense; controlled rotors have
     // no Krylov path yet): all poles
     poles.values = solve_closed_loop(rotor, omega, gains, false).values;

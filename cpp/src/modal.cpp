@@ -146,10 +146,45 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
                                  const Eigen::Ref<const VectorXd>& gains,
                                  bool vectors) {
   rotor.check_gains(gains);
-  if (!rotor.controlled())
+  if (!rotor.rational())
     return solve_quadratic(rotor.M(), rotor.D(omega, gains), rotor.K(gains), vectors);
-  const Index n = rotor.n_dof(), nb = rotor.n_bearings();
-  const MassCongruence congruence{rotor.M()};
+  const Index nr = rotor.n_dof(), nb = rotor.n_bearings();
+  // The pedestals' DOFs q after the rotor's (Pedestal): M, D, K extended by
+  // m, c, k on the diagonal, each pedestal bearing's k_y between p_b and q_b, and
+  // its actuator and sensor acting on p - q.
+  const Index n = nr + rotor.n_pedestals();
+  Index n_bearing_pedestals = 0;
+  for (Index b = 0; b < nb; ++b) n_bearing_pedestals += rotor.on_pedestal(b) ? 1 : 0;
+  MatrixXd Me = MatrixXd::Zero(n, n);
+  MatrixXcd De = MatrixXcd::Zero(n, n), Ke = MatrixXcd::Zero(n, n);
+  Me.topLeftCorner(nr, nr) = rotor.M();
+  De.topLeftCorner(nr, nr) = rotor.D(omega, gains);
+  Ke.topLeftCorner(nr, nr) = rotor.K(gains);
+  MatrixXcd E = MatrixXcd::Zero(n, nb), Es = MatrixXcd::Zero(n, nb);
+  for (Index b = 0, q = nr; b < nb; ++b) {
+    E(rotor.bearing_dof(b), b) = 1.0;
+    Es(rotor.sensor_dof(b), b) = 1.0;
+    if (!rotor.on_pedestal(b)) continue;
+    const Bearing& brg = rotor.spec().bearings[b];
+    E(q, b) = Es(q, b) = -1.0;
+    Me(q, q) = brg.pedestal.mass;
+    De(q, q) = brg.pedestal.damping;
+    Ke(q, q) = brg.pedestal.stiffness;
+    Ke += brg.position_stiffness * E.col(b) * E.col(b).transpose();
+    ++q;
+  }
+  for (Index i = nb, q = nr + n_bearing_pedestals; i < rotor.n_terms(); ++i, ++q) {
+    const Support& sp = rotor.term_support(i);  // a support on a pedestal
+    VectorXcd e = VectorXcd::Zero(n);
+    e(2 * sp.node) = 1.0;
+    e(q) = -1.0;
+    Me(q, q) = sp.pedestal.mass;
+    De(q, q) = sp.pedestal.damping;
+    Ke(q, q) = sp.pedestal.stiffness;
+    Ke += sp.complex_stiffness() * e * e.transpose();
+    De += sp.complex_damping() * e * e.transpose();
+  }
+  const MassCongruence congruence{Me};
   const auto Lt = congruence.lower();
   // The controllers, and l_b = L^-1 e_b: p_b = l_b^T y for y = L^T u.
   std::vector<Realization> ctl;
@@ -158,15 +193,10 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
     ctl.push_back(rotor.controller_realization(b, gains));
     nx += ctl.back().A.rows();
   }
-  MatrixXcd E = MatrixXcd::Zero(n, nb), Es = MatrixXcd::Zero(n, nb);
-  for (Index b = 0; b < nb; ++b) {
-    E(rotor.bearing_dof(b), b) = 1.0;
-    Es(rotor.sensor_dof(b), b) = 1.0;
-  }
   const MatrixXcd Lb = Lt.solve(E);   // columns l_b: the actuators
   const MatrixXcd Ls = Lt.solve(Es);  // the sensors: p_s = l_s^T y
-  MatrixXcd Kt = congruence(rotor.K(gains));
-  MatrixXcd Dt = congruence(rotor.D(omega, gains));
+  MatrixXcd Kt = congruence(Ke);
+  MatrixXcd Dt = congruence(De);
   for (Index b = 0; b < nb; ++b) {  // static and velocity feedthrough d0, d1
     const double kappa = rotor.spec().bearings[b].kappa;
     Kt += (kappa * ctl[b].d0) * Lb.col(b) * Ls.col(b).transpose();
@@ -197,7 +227,9 @@ QuadraticEigen solve_closed_loop(const Rotor& rotor, double omega,
     throw InvalidArgument("the closed loop overflows: speed or gains too large");
   }
   balance_tail(A, 2 * n);  // (only the x block: y and lambda y / s keep their scale)
-  return first_order_modes(A, n, s, vectors, congruence);
+  QuadraticEigen out = first_order_modes(A, n, s, vectors, congruence);
+  if (vectors) out.vectors.conservativeResize(nr, Eigen::NoChange);  // the rotor's u
+  return out;
 }
 
 double infinity_norm(const Eigen::Ref<const MatrixXd>& A) {
@@ -260,12 +292,20 @@ double controller_share(const Rotor& rotor, double omega,
   derivative_products(rotor, omega, gains, lambda, u, w, half);
   // The states' part of kappa C'(lambda): without the feedthrough d1 of an ideal
   // derivative (kd F(inf) s is no state).
-  Complex ctl = 0.0;
-  for (std::size_t b = 0; b < z.size(); ++b) {
+  // On a pedestal Z' = rho^2 B' + (B / (B + P))^2 P': the controller's part is
+  // rho^2 kappa (C' - d1), the pedestal's (a structure, not a controller) is the
+  // rotor's.
+  Complex ctl = 0.0;  // (the bearings' terms: a support's has no controller)
+  for (std::size_t b = 0; b < static_cast<std::size_t>(rotor.n_bearings()); ++b) {
     const Index bi = static_cast<Index>(b), i = rotor.bearing_dof(bi);
+    const double kappa = rotor.spec().bearings[b].kappa;
     const double d1 = rotor.controller_realization(bi, gains).d1;
-    ctl += (z[b].d1 - rotor.spec().bearings[b].kappa * d1) * l(i) *
-           u(rotor.sensor_dof(bi));
+    Complex states = z[b].d1 - kappa * d1;
+    if (rotor.on_pedestal(bi)) {
+      const Complex rho = rotor.pedestal_factor(bi, lambda, gains).value;
+      states = rho * rho * (rotor.controller_force(bi, lambda, gains).d1 - kappa * d1);
+    }
+    ctl += states * l(i) * u(rotor.sensor_dof(bi));
   }
   const Complex rotor_part = Complex(l.transpose() * w) - ctl;
   const double a = std::abs(ctl), r = std::abs(rotor_part);
@@ -394,9 +434,14 @@ void require_dense_size(const Rotor& rotor) {
     std::ostringstream msg;
     msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
         << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
-        << kMaxDenseDof / 2 - 1
-        << " elements): ask for the lowest modes only (n_modes=N, CLI --modes N, a "
-           "Krylov solve of any size)";
+        << kMaxDenseDof / 2 - 1 << " elements): ";
+    if (rotor.rational()) {
+      msg << "a model with controllers or pedestals is solved densely (its closed "
+             "loop's states), at any n_modes: use fewer elements";
+    } else {
+      msg << "ask for the lowest modes only (n_modes=N, CLI --modes N, a Krylov "
+             "solve of any size)";
+    }
     throw InvalidArgument(msg.str());
   }
 }
@@ -553,7 +598,7 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // limit); the dense solve if it cannot certify its selection.
   // (Not for a controlled rotor: its Krylov space would need the controller
   // states; the dense closed loop below has them.)
-  const bool ctl = rotor.controlled();
+  const bool ctl = rotor.rational();
   if (!ctl && max_modes > 0 && max_modes < all &&
       (rotor.n_dof() > kMaxDenseDof || 2 * max_modes + 20 < all)) {
     ModalSolution s;
@@ -879,7 +924,7 @@ SpeedSweep sweep_speeds(const Rotor& rotor, const Eigen::Ref<const VectorXd>& om
       }
     }
     std::vector<bool> mask;  // controller modes, from their null vectors
-    if (rotor.controlled()) {
+    if (rotor.rational()) {
       mask.assign(static_cast<std::size_t>(values.size()), false);
       for (Index k = 0; k < values.size(); ++k) {
         VectorXcd u, w;

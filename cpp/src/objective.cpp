@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <sstream>
+#include <utility>
 
 #include "ambopt/parallel.hpp"
 
@@ -85,7 +86,7 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
   for (Index b = 0; b < nb; ++b) {
     c(b) = options.kappa_in_control ? rotor.spec().bearings[b].kappa : 1.0;
   }
-  const bool ctl = rotor.controlled();
+  const bool ctl = rotor.rational();
   MatrixXd G = MatrixXd::Zero(nb, 2 * nb);
   MatrixXd W;
   // A controlled rotor: the control force of mode k at bearing b is
@@ -100,9 +101,10 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
     transfer.reserve(static_cast<std::size_t>(nb * r));
     for (Index k = 0; k < r; ++k) {
       for (Index b = 0; b < nb; ++b) {
-        basis.push_back(rotor.controller_basis(b, lam(k), modes.gains, true));
-        transfer.push_back(basis.back().combine(modes.gains(b), modes.gains(nb + b),
-                                                modes.gains(2 * nb + b)));
+        // (on a pedestal the output is C rho p_b: controller_output)
+        ControllerBasis cb = rotor.controller_basis(b, lam(k), modes.gains, true);
+        transfer.push_back(rotor.controller_output(b, lam(k), modes.gains, &cb));
+        basis.push_back(std::move(cb));
       }
     }
     Y.conservativeResize(3 * nb, r);
@@ -229,9 +231,16 @@ std::vector<BatchResult> evaluate_batch(const Rotor& rotor,
     BatchResult& r = out[static_cast<std::size_t>(i)];
     try {
       const VectorXd g = gains.row(i).transpose();
+      const TrackedModes& start = *starts[i];
       r.certified = rotor.energy_stable(g);
-      // a step of a descent: the speed sensitivities are not needed any more
-      r.modes = track_modes(rotor, *starts[i], omegas(i), g, 4, false);
+      // At the start's own point (a descent's first evaluation) its corrected
+      // modes and sensitivities are the answer; else a step of a descent (the
+      // speed sensitivities are not needed any more).
+      const bool at_start = start.omega == omegas(i) &&
+                            start.gains.size() == g.size() &&
+                            (start.gains.array() == g.array()).all() &&
+                            (start.status.array() == code(ModeStatus::ok)).all();
+      r.modes = at_start ? start : track_modes(rotor, start, omegas(i), g, 4, false);
       if ((r.modes.status.array() != code(ModeStatus::ok)).any()) {
         r.cost.J = std::numeric_limits<double>::quiet_NaN();  // the caller falls back
         return;

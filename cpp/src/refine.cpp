@@ -118,13 +118,13 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   w = (2.0 * lambda) * Mu + Du;
   uMu = (u.transpose() * Mu)(0);
   r = (lambda * lambda) * Mu + lambda * Du;
-  if (rotor.controlled()) {
+  if (rotor.rational()) {
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
     // at (actuator, sensor), or (sensor, actuator) for T^T
     for (std::size_t b = 0; b < z.size(); ++b) {
-      const Index a = rotor.bearing_dof(static_cast<Index>(b));
-      const Index s = rotor.sensor_dof(static_cast<Index>(b));
+      const Index a = rotor.term_dof(static_cast<Index>(b));
+      const Index s = rotor.term_sensor_dof(static_cast<Index>(b));
       const Index row = transposed ? s : a, col = transposed ? a : s;
       r(row) += z[b].value * u(col);
       w(row) += z[b].d1 * u(col);
@@ -158,7 +158,7 @@ double lambda_floor(const Rotor& rotor, const NodeTerms& t) {
 Pieces pieces(const Rotor& rotor, double omega,
               const Eigen::Ref<const VectorXd>& gains) {
   return Pieces{rotor.node_terms(gains), omega,
-                rotor.controlled() ? VectorXd(gains) : VectorXd()};
+                rotor.rational() ? VectorXd(gains) : VectorXd()};
 }
 
 }  // namespace
@@ -190,7 +190,7 @@ Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>
   rotor.controller_terms(gains, lambda, z);
   for (std::size_t b = 0; b < z.size(); ++b) {
     const Index bi = static_cast<Index>(b);
-    out += 0.5 * z[b].d2 * w(rotor.bearing_dof(bi)) * u(rotor.sensor_dof(bi));
+    out += 0.5 * z[b].d2 * w(rotor.term_dof(bi)) * u(rotor.term_sensor_dof(bi));
   }
   return out;
 }
@@ -218,12 +218,12 @@ ComplexBand pencil(const Rotor& rotor, double omega,
   const NodeTerms& t = pc.terms;
   for (std::size_t b = 0; b < t.dof.size(); ++b)
     P(t.dof[b], t.dof[b]) += lambda * t.c(b) + t.k(b);
-  if (rotor.controlled()) {  // kappa C(lambda) at the bearings
+  if (rotor.rational()) {  // kappa C(lambda) (or Z) at the bearings
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
     for (std::size_t b = 0; b < z.size(); ++b) {
-      const Index a = rotor.bearing_dof(static_cast<Index>(b));
-      const Index s = rotor.sensor_dof(static_cast<Index>(b));
+      const Index a = rotor.term_dof(static_cast<Index>(b));
+      const Index s = rotor.term_sensor_dof(static_cast<Index>(b));
       if (transposed) {
         P(s, a) += z[b].value;
       } else {

@@ -38,15 +38,16 @@ MatrixXcd sensitivity_rhs(const Rotor& rotor, const Eigen::Ref<const VectorXd>& 
   const Index n = rotor.n_dof(), nb = rotor.n_bearings(), ng = rotor.n_gains();
   const Index p = ng + (with_speed ? 1 : 0);
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
-  std::vector<ControllerBasis> basis;  // one per bearing (controlled rotors)
-  if (rotor.controlled()) {
+  std::vector<ControllerBasis> basis;  // one per bearing (rational rotors)
+  if (rotor.rational()) {
     for (Index b = 0; b < nb; ++b)
-      basis.push_back(rotor.controller_basis(b, lambda, gains, true));
+      basis.push_back(rotor.controller_basis(b, lambda, gains, true, true));
   }
   for (Index m = 0; m < ng; ++m) {
     const Index dof = rotor.gain_dof(m);
-    if (rotor.controlled()) {
+    if (rotor.rational()) {
       // T_,m = kappa phi_m(lambda) e e^T, T'_,m = kappa phi_m'(lambda) e e^T
+      // (phi_m of the bearing's term: rho^2 dC/dg on a pedestal)
       const Index q = rotor.gain_bearing(m);
       const Jet& phi = rotor.basis_term(basis[static_cast<std::size_t>(q)], m);
       const double kappa = rotor.spec().bearings[q].kappa;
@@ -99,7 +100,7 @@ MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor,
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, p);
   std::vector<ControllerBasis> basis;
   for (Index b = 0; b < nb; ++b)
-    basis.push_back(rotor.controller_basis(b, lambda, gains, true));
+    basis.push_back(rotor.controller_basis(b, lambda, gains, true, true));
   for (Index m = 0; m < ng; ++m) {
     const Index q = rotor.gain_bearing(m), a = rotor.bearing_dof(q),
                 s = rotor.sensor_dof(q);
@@ -476,6 +477,24 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   const Index n = rotor.n_dof();
   require_shape("u", u.rows(), u.cols(), n, 1);
   rotor.check_gains(gains);
+  if (!rotor.symmetric()) {
+    // A sensor beside its actuator: T is not symmetric, the left vector w differs
+    // from u, and both bordered systems are needed (two_sided_sensitivities).
+    PairState st;
+    st.lambda = lambda;
+    st.u = u;
+    if (!left_vector(rotor, omega, gains, lambda, st.u, st.w) ||
+        !two_sided_sensitivities(rotor, omega, gains, with_speed, st)) {
+      throw NumericalError(
+          "eigenpair sensitivities: the left eigenvector or the "
+          "bordered solves failed (is lambda an eigenvalue?)");
+    }
+    const Index p = rotor.n_gains() + (with_speed ? 1 : 0);
+    EigenpairSensitivity out;
+    out.du = st.du.leftCols(p);
+    out.dlambda = st.dlambda.head(p);
+    return out;
+  }
   VectorXcd w;  // (2 lambda M + D) u
   Complex uMu;
   derivative_products(rotor, omega, gains, lambda, u, w, uMu);

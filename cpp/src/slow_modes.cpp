@@ -121,9 +121,8 @@ std::vector<StaticTerm> static_terms(const Rotor& rotor,
     const Bearing& br = spec.bearings[static_cast<std::size_t>(b)];
     out.push_back(
         {rotor.bearing_dof(b), rotor.bearing_dof(b), std::abs(br.position_stiffness)});
-    const double fed = rotor.controlled()
-                           ? std::abs(z[static_cast<std::size_t>(b)].value)
-                           : std::abs(br.kappa * g(b));
+    const double fed = rotor.rational() ? std::abs(z[static_cast<std::size_t>(b)].value)
+                                        : std::abs(br.kappa * g(b));
     out.push_back({rotor.bearing_dof(b), rotor.sensor_dof(b), fed});
   }
   for (const Support& sp : spec.supports)

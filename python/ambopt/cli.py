@@ -669,11 +669,14 @@ def _import_ross(args: argparse.Namespace) -> None:
     for note in notes:
         warnings.warn(note, stacklevel=1)
     model.save(args.out)
+    pedestals = sum(b.pedestal is not None for b in model.bearings) + sum(
+        p.pedestal is not None for p in model.passive_bearings
+    )
     print(
         f"wrote {args.out}: {model.n_elements} elements, {model.n_nodes} nodes, "
         f"{len(model.disks)} disks, {len(model.bearings)} magnetic bearings, "
         f"{len(model.passive_bearings)} passive bearings, "
-        f"{len(model.point_masses)} point masses"
+        f"{len(model.point_masses)} point masses, {pedestals} pedestals"
     )
 
 

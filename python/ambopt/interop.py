@@ -43,9 +43,15 @@ in rpm, rad/s = rpm * pi / 30):
   per element. Coefficients that differ between frequencies are refused (ambopt's
   supports are constant; equal values at every frequency are fine).
 - ``PointMass`` on a shaft node -> :class:`~ambopt.model.PointMass` (mx = my, or
-  their mean with ``symmetrize``). ROSS itself places point masses only off the
-  shaft, as support masses linked through a bearing's ``n_link``: those, like
-  ``n_link`` bearings, several shafts and co-axial rotors, are refused.
+  their mean with ``symmetrize``).
+- A support node (ROSS's support mass: a node beyond the shaft with point masses
+  and bearings to ground, linked to a shaft node by one bearing's ``n_link``) ->
+  a :class:`~ambopt.model.Pedestal` under that bearing (magnetic or passive): its
+  mass the point masses' (and the support bearings' mxx), its stiffness and
+  damping the support bearings' (isotropic, without cross-coupling; with
+  ``symmetrize`` their isotropic mean, with a warning). A support node linked by
+  several bearings, a chain of them, an ``n_link`` to a shaft node, several shafts
+  and co-axial rotors are refused.
 - ``MagneticBearingElement`` (ROSS saves it as a ``BearingElement`` table with its
   pole geometry and gains) -> :class:`~ambopt.model.MagneticBearing` with k_i =
   mu0 nw^2 ag cos(alpha) i0 / g0^2 [N/A], k_y = -mu0 nw^2 ag cos(alpha) i0^2 / g0^3
@@ -85,6 +91,7 @@ from ambopt.model import (
     Disk,
     MagneticBearing,
     PassiveBearing,
+    Pedestal,
     PointMass,
     RotorModel,
     ShaftSection,
@@ -293,7 +300,10 @@ class _Importer:
 
     def build(self) -> tuple[RotorModel, list[str]]:
         rotary_inertia, shear = self.shaft()
+        self.pedestals = self.support_nodes()
         for el in self.others:
+            if self.off_shaft(el):
+                continue  # a support node's part: in its pedestal
             if el.kind == "DiskElement":
                 mass, ip, idiam = (el.number(k) for k in ("m", "Ip", "Id"))
                 disk = Disk(self.on_shaft(el), mass, ip, idiam, el.name)
@@ -493,12 +503,109 @@ class _Importer:
 
     # --- point masses and bearings ---
 
+    def off_shaft(self, el: _Element) -> bool:
+        """True for a point mass or a bearing to ground at a node beyond the shaft:
+        a support node (ROSS's support mass, linked by a bearing's n_link)."""
+        return (
+            el.kind != "DiskElement"
+            and el.table.get("n_link") is None
+            and el.node() > len(self.parts["sections"])
+        )
+
+    def support_nodes(self) -> dict[int, tuple[Pedestal, list[_Element]]]:
+        """The pedestals of the support nodes: each a support mass (point masses
+        and bearing mass coefficients) on its bearings to ground (isotropic, without
+        cross-coupling), linked to the shaft by exactly one bearing's n_link."""
+        parts: dict[int, list[_Element]] = {}
+        for el in self.others:
+            if self.off_shaft(el):
+                parts.setdefault(el.node(), []).append(el)
+        links: dict[int, list[_Element]] = {}
+        for el in self.others:
+            link = el.table.get("n_link")
+            if (
+                el.kind not in ("DiskElement", "PointMass")
+                and link is not None
+                and int(link) > len(self.parts["sections"])  # (else: pedestal())
+            ):
+                links.setdefault(int(link), []).append(el)
+        out = {}
+        for node, linked in links.items():
+            if len(linked) > 1:
+                raise linked[1].fail(
+                    f"n_link = {node}: the support node is linked by "
+                    f"{len(linked)} bearings ({', '.join(str(e) for e in linked)}); "
+                    "ambopt's pedestal sits under one bearing"
+                )
+            for el in self.others:
+                if el.table.get("n_link") is not None and el.node() == node:
+                    raise el.fail(
+                        f"n_link = {el.table['n_link']} from support node {node}: a "
+                        "chain of support nodes is not imported"
+                    )
+            mass = k = c = 0.0
+            for el in parts.get(node, []):
+                if el.kind == "PointMass":
+                    m = el.table.get("m")
+                    mx, my = el.number("mx", m), el.number("my", m)
+                    if not math.isclose(mx, my, rel_tol=TOL):
+                        raise el.fail(
+                            f"mx = {mx} != my = {my} kg: a pedestal's mass is isotropic"
+                        )
+                    mass += mx
+                    continue
+                kk, kc, dk = self.coefficients(el, "k", "N/m")
+                cc_, ccc, dc = self.coefficients(el, "c", "N s/m")
+                mm, mc, dm = self.coefficients(el, "m", "kg")
+                if kc or ccc or mc:
+                    raise el.fail(
+                        "a cross-coupled support under a pedestal (kxy, cxy or mxy "
+                        "nonzero): ambopt's pedestal is isotropic without "
+                        "cross-coupling"
+                    )
+                if max(dk, dc, dm) > 0.0:  # (symmetrize: the isotropic mean)
+                    self.warnings.append(
+                        f"{el}: symmetrized to k = {kk:.6g} N/m, c = {cc_:.6g} N s/m, "
+                        f"m = {mm:.6g} kg: changed by {100 * max(dk, dc, dm):.3g} %"
+                    )
+                k, c, mass = k + kk, c + cc_, mass + mm
+            if not (mass > 0.0 and k > 0.0):
+                raise linked[0].fail(
+                    f"n_link = {node}: its support node has mass {mass} kg and "
+                    f"stiffness to ground {k} N/m; a pedestal needs both > 0 (a "
+                    "point mass and a bearing to ground at the support node)"
+                )
+            out[node] = (Pedestal(mass, k, c), parts[node])
+        for node, els in parts.items():
+            if node not in out:
+                last = len(self.parts["sections"])
+                raise els[0].fail(
+                    f"node {node} is off the shaft (nodes 0..{last}) and no bearing "
+                    "links it (n_link): a support node belongs under one bearing"
+                )
+        return out
+
+    def pedestal(self, el: _Element) -> Pedestal | None:
+        """The pedestal under a bearing with n_link (None without)."""
+        link = el.table.get("n_link")
+        if link is None:
+            return None
+        link = int(link)
+        if link <= len(self.parts["sections"]):
+            raise el.fail(
+                f"n_link = {link}: a bearing between two shaft nodes; ambopt's "
+                "bearings connect a shaft node to ground or to a support node "
+                "(a pedestal)"
+            )
+        return self.pedestals[link][0]
+
     def on_shaft(self, el: _Element) -> int:
         n, last = el.node(), len(self.parts["sections"])
         if n > last:
             raise el.fail(
-                f"node {n} is off the shaft (nodes 0..{last}): ROSS's support nodes "
-                "(linked through a bearing's n_link) are not modelled by ambopt"
+                f"node {n} is off the shaft (nodes 0..{last}): on a support node only "
+                "point masses and bearings to ground are imported (not a chain of "
+                "support nodes, nor a disk)"
             )
         return n
 
@@ -519,14 +626,10 @@ class _Importer:
             self.add("point_masses", PointMass(node, (mx + my) / 2, el.name), el)
 
     def bearing(self, el: _Element) -> None:
-        if el.table.get("n_link") is not None:
-            raise el.fail(
-                f"n_link = {el.table['n_link']}: a bearing between two nodes (a "
-                "flexible support); ambopt's supports connect a shaft node to ground"
-            )
+        pedestal = self.pedestal(el)
         node = self.on_shaft(el)
         if "g0" in el.table:
-            self.magnetic(el, node)
+            self.magnetic(el, node, pedestal)
             return
         k, kc, dk = self.coefficients(el, "k", "N/m")
         c, cc, dc = self.coefficients(el, "c", "N s/m")
@@ -552,9 +655,8 @@ class _Importer:
                 "point_masses", PointMass(node, m, f"{el.name} (bearing mass)"), el
             )
         if (k, kc, c, cc) != (0.0, 0.0, 0.0, 0.0) or m == 0.0:
-            self.add(
-                "passive_bearings", PassiveBearing(node, k, c, kc, cc, el.name), el
-            )
+            part = PassiveBearing(node, k, c, kc, cc, el.name, pedestal)
+            self.add("passive_bearings", part, el)
 
     def coefficients(
         self, el: _Element, x: str, unit: str
@@ -594,7 +696,7 @@ class _Importer:
             )
         return (xx + yy) / 2, (xy - yx) / 2, change if change > TOL else 0.0
 
-    def magnetic(self, el: _Element, node: int) -> None:
+    def magnetic(self, el: _Element, node: int, pedestal: Pedestal | None) -> None:
         """A MagneticBearingElement: pole geometry -> k_i, k_y; its PID -> gains and
         derivative filter, checked against the coefficients ROSS saved."""
         g0, ag, nw = el.number("g0"), el.number("ag"), el.number("nw")
@@ -643,7 +745,9 @@ class _Importer:
         controller = None
         if kd != 0.0 and math.isfinite(n_f):
             controller = Controller(derivative_filter_hz=n_f / (2.0 * math.pi))
-        bearing = MagneticBearing(node, k_i, k_y, k_sense, k_amp, el.name, controller)
+        bearing = MagneticBearing(
+            node, k_i, k_y, k_sense, k_amp, el.name, controller, pedestal
+        )
         self.add("bearings", bearing, el)
         for g, v in (("kp", kp), ("kd", kd), ("ki", ki)):
             self.gains[g].append(v)

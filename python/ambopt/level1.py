@@ -235,7 +235,7 @@ def level1(
     nodes_t = _nodes(nodes, n_nodes)
     w = _weights(weights, len(nodes_t))
     qs = _q_values(q, w)
-    count = check_count("n_modes", n_modes, 2 * system.n_dof)
+    count = check_count("n_modes", n_modes, system.max_modes)
     base = system.modes(speed, kp, kd, count, ki=ki)
     if mode not in base.labels:
         raise ValueError(

@@ -264,7 +264,12 @@ def rotor_modes(
     model's)."""
     speed = check_speed(speed_rpm)
     g = system.gains(kp, kd, ki, corners)
-    count = -1 if n_modes is None else check_count("n_modes", n_modes, 2 * system.n_dof)
+    # (a controlled model has more modes than 2 n_dof: all its closed loop has at g)
+    count = (
+        -1
+        if n_modes is None
+        else check_count("n_modes", n_modes, int(system._core.n_modes(g)))
+    )
     s = _core.rotor_modes(system._core, speed * RPM, g, vectors, count)
     # copies: the caller may change them (the core's arrays are read-only views)
     return Modes(
@@ -286,7 +291,7 @@ def label(
     vectors (a controlled model; ``left``: the left vectors of a model with a
     sensor beside its actuator), as the core's full solve labels them."""
     mask: list[bool] = []
-    if system.controlled:
+    if system.rational:
         mask = _core.controller_modes(
             system._core, speed_rpm * RPM, gains, values, vectors,
             np.zeros((0, 0), complex) if left is None else left,
@@ -307,12 +312,17 @@ def take_nearest(
     nearest to its prediction ``predicted[k]`` that no other mode holds (the
     continued modes hold the eigenpairs nearest to their values)."""
     assert full.vectors is not None
-    taken = {
-        int(np.argmin(np.abs(full.eigenvalues - values[k]))) for k in np.nonzero(ok)[0]
-    }
+    taken: set[int] = set()
+
+    def nearest_free(target: complex) -> int:
+        # (the nearest of all when the full solve has no eigenpair left)
+        order = [int(i) for i in np.argsort(np.abs(full.eigenvalues - target))]
+        return next((i for i in order if i not in taken), order[0])
+
+    for k in np.nonzero(ok)[0]:  # each its own (a double zero holds both zeros)
+        taken.add(nearest_free(values[k]))
     for k in np.nonzero(~np.asarray(ok, bool))[0]:
-        order = np.argsort(np.abs(full.eigenvalues - predicted[k]))
-        j = next(int(i) for i in order if int(i) not in taken)
+        j = nearest_free(predicted[k])
         taken.add(j)
         values[k] = full.eigenvalues[j]
         vectors[:, k] = full.vectors[:, j]

@@ -292,6 +292,89 @@ class PointMass:
         positive(f"{where}.mass", self.mass, "kg")
 
 
+def _check_damping(where: str, value: Any) -> None:
+    c = nonnegative(where, value, "N s/m")
+    if c > MAX_COEFFICIENT:
+        raise ModelError(
+            f"{where} must be in [0, {MAX_COEFFICIENT:g}] [N s/m], got {c}"
+        )
+
+
+@dataclass(frozen=True)
+class Pedestal:
+    """A support structure under a bearing (magnetic or passive): a mass on a spring
+    and a damper to ground, isotropic (one extra complex DOF q).
+
+    The bearing's stator and sensor sit on it: the bearing acts between the rotor
+    and the pedestal on the relative displacement p - q its sensor measures. With
+    the bearing's impedance B(s) = k_y + kappa C(s) and P(s) = m s^2 + c s + k, the
+    rotor sees Z = B P / (B + P) at the bearing's node, and the closed loop gains
+    the pedestal's two modes. A very light, very stiff pedestal is the rigid
+    support (its natural frequency sqrt(k / m) is limited to 1e8 rad/s; give it
+    damping: undamped, under a controller that rolls off, its mode sits at Re lambda
+    ~ 0). J weights the rotor's displacement at the bearing (S1, S2) and the
+    controller's output, which acts on p - q (T).
+
+    Parameters
+    ----------
+    mass : float
+        m [kg], > 0.
+    stiffness : float
+        k [N/m] to ground, > 0.
+    damping : float, optional
+        c [N s/m] to ground, >= 0 (default 0).
+    """
+
+    mass: float
+    stiffness: float
+    damping: float = 0.0
+
+    def _validate(self, where: str) -> None:
+        for attr, unit in (("mass", "kg"), ("stiffness", "N/m")):
+            v = positive(f"{where}.{attr}", getattr(self, attr), unit)
+            if v > MAX_COEFFICIENT:
+                raise ModelError(
+                    f"{where}.{attr} must be in (0, {MAX_COEFFICIENT:g}] [{unit}], "
+                    f"got {v}"
+                )
+        _check_damping(f"{where}.damping", self.damping)
+        ratio = float(self.stiffness) / float(self.mass)
+        if not ratio <= _core.MAX_PEDESTAL_RATIO:
+            raise ModelError(
+                f"{where}: stiffness / mass must be <= "
+                f"{_core.MAX_PEDESTAL_RATIO:g} 1/s^2 (natural frequency <= 1e8 rad/s), "
+                f"got {ratio:g}: a pedestal this light and stiff is a rigid support "
+                "(leave it out)"
+            )
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str) -> Pedestal:
+        if not isinstance(data, Mapping):
+            raise ModelError(f"{where} must be a table/object, got {data!r}")
+        check_keys(where, data, required={"mass", "stiffness"},
+                   allowed={"mass", "stiffness", "damping"})  # fmt: skip
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, float]:
+        return {"mass": _plain(self.mass), "stiffness": _plain(self.stiffness),
+                "damping": _plain(self.damping)}  # fmt: skip
+
+
+def _check_pedestal(pedestal: Any, where: str) -> None:
+    if pedestal is None:
+        return
+    if not isinstance(pedestal, Pedestal):
+        raise ModelError(f"{where}.pedestal must be a Pedestal, got {pedestal!r}")
+    pedestal._validate(f"{where}.pedestal")
+
+
+def _pedestal_row(pedestal: Pedestal | None) -> list[float]:
+    """[m, k, c] of a pedestal for ``_core.Rotor`` (zeros: none)."""
+    if pedestal is None:
+        return [0.0, 0.0, 0.0]
+    return [pedestal.mass, pedestal.stiffness, pedestal.damping]
+
+
 @dataclass(frozen=True)
 class MagneticBearing:
     """A radial active magnetic bearing at a node, linearized (paper eq. 4-1).
@@ -318,6 +401,9 @@ class MagneticBearing:
     controller : Controller, optional
         The loop as built; absent, the paper's ideal PD (or, in a model with
         integral gains, the ideal PID).
+    pedestal : Pedestal, optional
+        The support structure the bearing sits on (its sensor must then be at the
+        bearing's node); absent, the bearing is fixed to ground.
     """
 
     node: int
@@ -327,6 +413,7 @@ class MagneticBearing:
     amplifier_gain: float
     name: str = ""
     controller: Controller | None = None
+    pedestal: Pedestal | None = None
 
     @property
     def kappa(self) -> float:
@@ -350,6 +437,15 @@ class MagneticBearing:
                     f"{where}.controller must be a Controller, got {self.controller!r}"
                 )
             self.controller.validate(f"{where}.controller", self.node, n_nodes)
+        _check_pedestal(self.pedestal, where)
+        if self.pedestal is not None:
+            sensor = None if self.controller is None else self.controller.sensor_node
+            if sensor is not None and sensor != self.node:
+                raise ModelError(
+                    f"{where}.controller.sensor_node must be the bearing's node "
+                    f"{self.node} on a pedestal (a sensor beside the actuator on a "
+                    f"pedestal is not supported), got {sensor}"
+                )
 
 
 @dataclass(frozen=True)
@@ -381,6 +477,10 @@ class PassiveBearing:
     cross_damping : float, optional
         c_yz = -c_zy [N s/m] (default 0).
     name : str, optional
+    pedestal : Pedestal, optional
+        The support structure it sits on: the support then acts between the rotor
+        and the pedestal (a bearing housing on a flexible frame; ROSS's support mass
+        linked by ``n_link``); absent, it is fixed to ground.
     """
 
     node: int
@@ -389,6 +489,7 @@ class PassiveBearing:
     cross_stiffness: float = 0.0
     cross_damping: float = 0.0
     name: str = ""
+    pedestal: Pedestal | None = None
 
     @property
     def cross_coupled(self) -> bool:
@@ -408,17 +509,14 @@ class PassiveBearing:
                     f"{where}.{attr} must be in [-{MAX_COEFFICIENT:g}, "
                     f"{MAX_COEFFICIENT:g}] [{unit}], got {v}"
                 )
-        c = nonnegative(f"{where}.damping", self.damping, "N s/m")
-        if c > MAX_COEFFICIENT:
-            raise ModelError(
-                f"{where}.damping must be in [0, {MAX_COEFFICIENT:g}] [N s/m], got {c}"
-            )
+        _check_damping(f"{where}.damping", self.damping)
+        _check_pedestal(self.pedestal, where)
 
     def row(self) -> list[float]:
-        """[node, k, c, k_yz, c_yz] for ``_core.Rotor``."""
+        """[node, k, c, k_yz, c_yz, pedestal m, k, c] for ``_core.Rotor``."""
         return [
             self.node, self.stiffness, self.damping, self.cross_stiffness,
-            self.cross_damping,
+            self.cross_damping, *_pedestal_row(self.pedestal),
         ]  # fmt: skip
 
 
@@ -694,13 +792,16 @@ class RotorModel:
         ]
         bodies += [[r.node, *r.inertia()] for r in self.rings]
         bodies += [[p.node, p.mass, 0.0, 0.0] for p in self.point_masses]
-        bearings = [[b.node, b.position_stiffness, b.kappa] for b in self.bearings]
+        bearings = [
+            [b.node, b.position_stiffness, b.kappa, *_pedestal_row(b.pedestal)]
+            for b in self.bearings
+        ]
         return (
             elements,
             np.array(bodies, dtype=float).reshape(-1, 4),
-            np.array(bearings, dtype=float).reshape(-1, 3),
+            np.array(bearings, dtype=float).reshape(-1, 6),
             np.array([p.row() for p in self.passive_bearings], dtype=float).reshape(
-                -1, 5
+                -1, 8
             ),
         )
 
@@ -714,6 +815,8 @@ class RotorModel:
             d = {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
             if isinstance(d.get("controller"), Controller):
                 d["controller"] = d["controller"].to_dict()
+            if isinstance(d.get("pedestal"), Pedestal):
+                d["pedestal"] = d["pedestal"].to_dict()
             return {k: v for k, v in d.items() if v is not None and v != ""}
 
         out: dict[str, Any] = {
@@ -793,6 +896,11 @@ class RotorModel:
                     item = dict(item)
                     item["controller"] = Controller.from_dict(
                         item["controller"], f"{where}.controller"
+                    )
+                if kind in (MagneticBearing, PassiveBearing) and "pedestal" in item:
+                    item = dict(item)
+                    item["pedestal"] = Pedestal.from_dict(
+                        item["pedestal"], f"{where}.pedestal"
                     )
                 out.append(kind(**item))
             return out

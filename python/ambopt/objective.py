@@ -329,7 +329,7 @@ class PerformanceIndex:
             return "", math.nan
         why = f"the full model is unstable (a mode has Re lambda = {max_real:.6g} 1/s "
         why += f">= 0) at gains {g.tolist()}"
-        if not self.system.controlled:
+        if not self.system.rational:
             k = core.bearing_stiffness(g)
             why += f"; bearing stiffnesses k_y + kappa kp = {[float(x) for x in k]} N/m"
         return why, float(max_real)
@@ -353,7 +353,8 @@ class PerformanceIndex:
         ok = np.asarray(tracked.ok)
         if ok.all():
             return tracked
-        count = min(2 * self.n_modes, 2 * self.system.n_dof)
+        # (a controlled model has more modes than 2 n_dof: all it has at g)
+        count = min(2 * self.n_modes, int(core.n_modes(g)))
         split = self.system.split(g)
         full = rotor_modes(
             self.system, self.speed_rpm, split.pop("kp"), split.pop("kd"), count,

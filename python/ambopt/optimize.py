@@ -30,6 +30,7 @@ single optimization by construction.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -696,6 +697,16 @@ class Optimization:
         self.state = "done"
 
 
+def _static_stiffness(support: Any) -> float:
+    """A passive support's static stiffness [N/m]: k, or in series with its
+    pedestal's k_p, k k_p / (k + k_p)."""
+    k, ped = support.stiffness, support.pedestal
+    if ped is None:
+        return float(k)
+    total = k + ped.stiffness
+    return float(k * ped.stiffness / total) if total != 0 else math.inf
+
+
 def optimize(
     system: RotorSystem,
     speed_rpm: float,
@@ -840,7 +851,7 @@ def _bounds(
         passive = system.model.passive_bearings
         for b, bearing in enumerate(system.model.bearings):
             k_static = bearing.position_stiffness + sum(
-                s.stiffness for s in passive if s.node == bearing.node
+                _static_stiffness(s) for s in passive if s.node == bearing.node
             )
             kp_zero = -k_static / bearing.kappa
             if k_static < 0 and g0[b] > kp_zero:

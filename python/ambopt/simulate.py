@@ -27,7 +27,9 @@ With bearing controllers (:mod:`ambopt.controllers`) the controller states start
 rest; the superposition runs over every closed-loop mode (the controllers' too),
 with the controller part of the left eigenvectors and the static state of the
 force (an integrator holds the bearing at the centre), and the current is
-k_c k_s C(s) p (see ``_controlled``).
+k_c k_s C(s) p (see ``_controlled``). Pedestals (:class:`~ambopt.model.Pedestal`)
+start at rest too; their DOFs extend the modes (q = B / (B + P) p at the node), the
+current is k_c k_s C(s) (p - q) and the AMB force k_i i + k_y (p - q).
 """
 
 from __future__ import annotations
@@ -251,9 +253,10 @@ def response(
     U, lam = modes.vectors, modes.eigenvalues
     dofs = system.bearing_dofs
     bearings = system.model.bearings
-    if system.controlled:
+    gap = None  # the bearings' p - q (on pedestals), for their force
+    if system.rational:
         W = U if modes.left is None else modes.left
-        p, v, current, static = _controlled(
+        p, v, current, static, gap = _controlled(
             system, g, M, D, K, lam, U, W, arrays["p0"], arrays["v0"],
             arrays["force"], t,
         )  # fmt: skip
@@ -271,7 +274,7 @@ def response(
         current = sensor_amp[:, None] * (g[:nb, None] * p + g[nb:, None] * v)
     i_stiff = np.array([b.current_stiffness for b in bearings])
     ky = np.array([b.position_stiffness for b in bearings])
-    amb_force = i_stiff[:, None] * current + ky[:, None] * p
+    amb_force = i_stiff[:, None] * current + ky[:, None] * (p if gap is None else gap)
     peak = np.abs(p).max(axis=1)
     ref = (
         np.where(peak > 0, peak, 1.0)
@@ -293,6 +296,51 @@ def response(
     )
 
 
+def _pedestal_columns(
+    system: RotorSystem, g: np.ndarray, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The pedestals' DOFs q (after the rotor's, the bearings' then the passive
+    supports', as the core orders them) as extra rows: (E, Es, Me, De, Ke, sigma).
+
+    E, Es (n + n_q, nb): each bearing's actuator and sensor vectors, e_a - e_q on a
+    pedestal (the bearing acts on p - q); Me, De, Ke (n_q x n_q blocks and the
+    couplings, as full (n + n_q) matrices to add); sigma (n_q, r): q_k / p_k at the
+    pedestal's node for mode k, B / (B + P) (the eliminated q, assembly.hpp
+    Pedestal)."""
+    core, n = system._core, system.n_dof
+    dofs, sensors = system.bearing_dofs, np.asarray(core.sensor_dofs)
+    owners: list[Any] = [
+        (b, br) for b, br in enumerate(system.model.bearings) if br.pedestal
+    ]
+    owners += [(None, sp) for sp in system.model.passive_bearings if sp.pedestal]
+    ne = n + len(owners)
+    E = np.zeros((ne, len(dofs)), complex)
+    E[dofs, np.arange(len(dofs))] = 1.0
+    Es = np.zeros((ne, len(dofs)), complex)
+    Es[sensors, np.arange(len(dofs))] = 1.0
+    Me, De, Ke = (np.zeros((ne, ne), complex) for _ in range(3))
+    sigma = np.empty((len(owners), lam.size), complex)
+    nb, n_supports = len(dofs), 0
+    for i, (b, part) in enumerate(owners):
+        q, ped = n + i, part.pedestal
+        Me[q, q], De[q, q], Ke[q, q] = ped.mass, ped.damping, ped.stiffness
+        e = np.zeros(ne, complex)
+        e[2 * part.node], e[q] = 1.0, -1.0
+        if b is not None:  # a bearing: k_y between p and q, its loop on p - q
+            E[q, b] = Es[q, b] = -1.0
+            Ke += part.position_stiffness * np.outer(e, e)
+            term = b
+        else:  # a passive support: (k - j k_yz) + (c - j c_yz) s between p and q
+            Ke += (part.stiffness - 1j * part.cross_stiffness) * np.outer(e, e)
+            De += (part.damping - 1j * part.cross_damping) * np.outer(e, e)
+            term = nb + n_supports  # the core's rational terms: bearings, supports
+            n_supports += 1
+        sigma[i] = 1.0 - np.array(
+            [core.pedestal_factor(term, g, complex(x)) for x in lam]
+        )
+    return E, Es, Me, De, Ke, sigma
+
+
 def _controlled(
     system: RotorSystem,
     g: np.ndarray,
@@ -306,48 +354,60 @@ def _controlled(
     v0: np.ndarray,
     force: np.ndarray,
     t: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(p, p', current at the bearings, static p) with bearing controllers, their
-    states at rest at t = 0.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """(p, p', current at the bearings, static p, the bearings' p - q or None)
+    with bearing controllers and pedestals, their states at rest (q = q' = 0, x = 0)
+    at t = 0.
 
-    With x' = A_b x + b_b p_s, v_b = c_b x + d0_b p_s + d1_b p_s' (the core's
-    realization of C_b, p_s the sensor's displacement) the closed loop is a
-    quadratic eigenproblem in (p, x) whose left eigenvectors are (w_k, -kappa
-    w_k,a c_b (lambda_k - A_b)^-1) (w = u with collocated sensors; a the actuator's
-    DOF): so, from the static state (q_s, x_s) of the constant force,
-    zeta_k(0) = w_k^T ((lambda_k M + D + kappa d1 e_a e_s^T)(p0 - q_s) + M v0)
-              + sum_b kappa_b w_k,a c_b (lambda_k - A_b)^-1 x_s,b,
-    and the controller output of mode k is C_b(lambda_k) u_k,s."""
+    The pedestals' DOFs q extend M, D, K (:func:`_pedestal_columns`; a mode's q is
+    sigma_k times its p at the pedestal's node, the left vector's alike). With
+    x' = A_b x + b_b r_b, v_b = c_b x + d0_b r_b + d1_b r_b' (the core's
+    realization of C_b, r_b = Es_b^T p the sensor's displacement, relative to a
+    pedestal) the closed loop is a quadratic eigenproblem in (p, q, x) whose left
+    eigenvectors are (w_k, -kappa (E_b^T w_k) c_b (lambda_k - A_b)^-1): so, from
+    the static state (q_s, x_s) of the constant force,
+    zeta_k(0) = w_k^T ((lambda_k M + D + kappa d1 E Es^T)(p0 - q_s) + M v0)
+              + sum_b kappa_b (E_b^T w_k) c_b (lambda_k - A_b)^-1 x_s,b,
+    and the controller output of mode k is C_b(lambda_k) (Es_b^T u_k)."""
     core, nb, n = system._core, system.n_bearings, system.n_dof
     dofs = system.bearing_dofs
-    sensors = np.asarray(core.sensor_dofs)
     kappa = np.array([b.kappa for b in system.model.bearings])
+    E, Es, Me, De, Ke, sigma = _pedestal_columns(system, g, lam)
+    ne = E.shape[0]
+    Me[:n, :n] += M
+    De[:n, :n] += D
+    Ke[:n, :n] += K
+    nodes = [2 * p.node for p in system.model.bearings if p.pedestal]
+    nodes += [2 * p.node for p in system.model.passive_bearings if p.pedestal]
+    Ue = np.vstack([U, sigma * U[nodes, :]])
+    We = np.vstack([W, sigma * W[nodes, :]])
     parts = [core.controller_realization(b, g) for b in range(nb)]
     sizes = [np.asarray(z[0]).shape[0] for z in parts]
     nx = sum(sizes)
-    # the static state: K q + sum kappa e_b (c x_b + d0 q_b) = F, A_b x_b + b_b q_b = 0
-    S = np.zeros((n + nx, n + nx), complex)
-    S[:n, :n] = K
-    Dv = D.astype(complex).copy()  # D + kappa d1 E E^T
-    at = n
+    # the static state: K q + sum kappa E_b (c x_b + d0 r_b) = F, A_b x_b + b_b r_b = 0
+    S = np.zeros((ne + nx, ne + nx), complex)
+    S[:ne, :ne] = Ke
+    Dv = De.copy()  # D + kappa d1 E Es^T
+    at = ne
     for b, (A, bb, c, d0, d1) in enumerate(parts):
-        k, e, se = sizes[b], dofs[b], sensors[b]
-        S[e, se] += kappa[b] * d0
-        S[e, at : at + k] = kappa[b] * np.asarray(c)
-        S[at : at + k, se] = np.asarray(bb)
+        k, e, es = sizes[b], E[:, b], Es[:, b]
+        S[:ne, :ne] += kappa[b] * d0 * np.outer(e, es)
+        S[:ne, at : at + k] = kappa[b] * np.outer(e, np.asarray(c))
+        S[at : at + k, :ne] = np.outer(np.asarray(bb), es)
         S[at : at + k, at : at + k] = np.asarray(A)
-        Dv[e, se] += kappa[b] * d1
+        Dv += kappa[b] * d1 * np.outer(e, es)
         at += k
-    rhs = np.concatenate([force, np.zeros(nx)])
+    rhs = np.concatenate([force, np.zeros(ne - n + nx)])
     try:
         zs = np.linalg.solve(S, rhs)
     except np.linalg.LinAlgError:
         raise UnstableSystemError(
             "the closed loop has no static state under this force (an eigenvalue at 0)"
         ) from None
-    static, xs = zs[:n], zs[n:]
-    q0 = p0 - static
-    zeta0 = lam * (W.T @ (M @ q0)) + W.T @ (Dv @ q0 + M @ v0)
+    static, xs = zs[:ne], zs[ne:]
+    q0 = np.concatenate([p0, np.zeros(ne - n)]) - static  # (the pedestals at rest)
+    ve = np.concatenate([v0, np.zeros(ne - n)])
+    zeta0 = lam * (We.T @ (Me @ q0)) + We.T @ (Dv @ q0 + Me @ ve)
     at = 0
     for b, (A, _bb, c, _d0, _d1) in enumerate(parts):
         k = sizes[b]
@@ -356,31 +416,36 @@ def _controlled(
             x = xs[at : at + k]
             A = np.asarray(A)
             eye = np.eye(k)
-            zeta0 = zeta0 + kappa[b] * W[dofs[b]] * np.array(
+            zeta0 = zeta0 + kappa[b] * (E[:, b] @ We) * np.array(
                 [c @ np.linalg.solve(lk * eye - A, x) for lk in lam]
             )
         at += k
-    E = np.exp(np.outer(lam, t)) * zeta0[:, None]
+    Ex = np.exp(np.outer(lam, t)) * zeta0[:, None]
     Ub = U[dofs, :]
-    p = Ub @ E + static[dofs, None]
-    v = (Ub * lam) @ E
-    # controller outputs: kappa C_b(lambda_k) u_k,b per mode, and the static one
+    p = Ub @ Ex + static[dofs, None]
+    v = (Ub * lam) @ Ex
+    # controller outputs: kappa C_b(lambda_k) r_b,k per mode, and the static one
     kc = np.array(
         [
             [core.controller_transfer(b, g, complex(lk))[0] for lk in lam]
             for b in range(nb)
         ]
     )
-    Us = U[sensors, :]
-    at, v_static = 0, np.empty(nb, complex)
+    Ur = Es.T @ Ue  # (nb, r): the sensors' r = p_s - q of each mode
+    r_static = Es.T @ static
+    v_static = np.empty(nb, complex)
+    at = 0
     for b, (_A, _bb, c, d0, _d1) in enumerate(parts):
         k = sizes[b]
-        v_static[b] = np.asarray(c) @ xs[at : at + k] + d0 * static[sensors[b]]
+        v_static[b] = np.asarray(c) @ xs[at : at + k] + d0 * r_static[b]
         at += k
     i_stiff = np.array([b.current_stiffness for b in system.model.bearings])
     # current i = k_s k_c v = kappa v / k_i
-    current = ((kc * Us) @ E + (kappa * v_static)[:, None]) / i_stiff[:, None]
-    return p, v, current, static
+    current = ((kc * Ur) @ Ex + (kappa * v_static)[:, None]) / i_stiff[:, None]
+    gap = None
+    if ne > n:  # the actuators' p - q
+        gap = (E.T @ Ue) @ Ex + (E.T @ static)[:, None]
+    return p, v, current, static[:n], gap
 
 
 def _bearing(system: RotorSystem, bearing: int) -> int:

@@ -216,6 +216,13 @@ class RotorSystem:
         return bool(self._core.controlled)
 
     @property
+    def rational(self) -> bool:
+        """True if the bearings act through frequency-dependent terms: controllers,
+        or a bearing on a :class:`~ambopt.model.Pedestal` (its closed loop then
+        has the controllers' and pedestals' states as well)."""
+        return bool(self._core.rational)
+
+    @property
     def n_gains(self) -> int:
         """Length of the gain vector (2 or 3 per bearing, then the free corners)."""
         return int(self._core.n_gains)
@@ -224,7 +231,7 @@ class RotorSystem:
     def max_modes(self) -> int:
         """The most closed-loop modes at any gains: 2 n_dof, plus the controller
         states of a controlled model (an integrator only where ki != 0, a
-        derivative filter only where kd != 0)."""
+        derivative filter only where kd != 0), plus 2 per pedestal."""
         return int(self._core.n_modes(np.ones(self.n_gains)))
 
     @property
@@ -289,7 +296,8 @@ class RotorSystem:
         ki: Gains | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Dense (M, D, K) of eq. 2-11 at a speed [rpm] and gains (for a controlled
-        model with k_y only: its controllers act through C(s))."""
+        model with k_y only: its controllers act through C(s); a bearing on a
+        pedestal not at all: it acts through Z(s), :class:`~ambopt.model.Pedestal`)."""
         g = self.gains(kp, kd, ki)
         omega = check_speed(speed_rpm) * RPM
         return self._core.M(), self._core.D(omega, g), self._core.K(g)
@@ -331,10 +339,11 @@ class RotorSystem:
         (eq. 2-22).
         """
         nb = self.n_bearings
-        if self.controlled:
+        if self.rational:
             raise ValueError(
-                "gain_derivatives: a controlled model's gains act through C(s), not "
-                "through K and D (see ambopt.controllers)"
+                "gain_derivatives: the gains of a model with controllers or pedestals "
+                "act through frequency-dependent terms, not through K and D (see "
+                "ambopt.controllers, ambopt.model.Pedestal)"
             )
         return [
             (

@@ -327,13 +327,17 @@ def unbalance_response(
     sensors = [int(d) for d in system._core.sensor_dofs]
     dofs = [2 * int(n) for n in at] + [int(d) for d in system.bearing_dofs] + sensors
     U = _solve(system, speeds, g, items, dofs, check_threads(threads))
-    Ua = U[:, len(at) : len(at) + nb]  # at the actuators (the bearings)
-    Us = U[:, len(at) + nb :]  # at the sensors (the same nodes unless beside)
+    Ua = U[:, len(at) : len(at) + nb].copy()  # at the actuators (the bearings)
+    Us = U[:, len(at) + nb :].copy()  # at the sensors (the same nodes unless beside)
     W = speeds * RPM
     force = np.empty((speeds.size, nb))
     current = np.empty((speeds.size, nb))
     for b, bearing in enumerate(system.model.bearings):
-        if system.controlled:  # C_b(j Omega) of the bearing's controller
+        if bearing.pedestal is not None:  # the bearing acts on p - q = rho p
+            rho = np.array([system._core.pedestal_factor(b, g, 1j * w) for w in W])
+            Ua[:, b] = Ua[:, b] * rho
+            Us[:, b] = Us[:, b] * rho
+        if system.rational:  # C_b(j Omega) of the bearing's controller
             control = (
                 np.array([system._core.controller_transfer(b, g, 1j * w)[0] for w in W])
                 / bearing.kappa

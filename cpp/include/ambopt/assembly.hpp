@@ -54,15 +54,40 @@ class SymBand {
   MatrixXd m_data;
 };
 
+// A pedestal (support structure) under a bearing: a mass m [kg] on a spring k
+// [N/m] and damper c [N s/m] to ground, isotropic. The bearing's stator and sensor
+// sit on it: its force acts between the rotor's p and the pedestal's q, on the
+// relative displacement p - q that the sensor measures. With the bearing's
+// impedance B(s) = k_y + kappa C(s) (k_y + kappa (kp + kd s) for PD) and the
+// pedestal's P(s) = m s^2 + c s + k, the pedestal's equation P q = B (p - q) gives
+// q = B / (B + P) p, and the rotor sees the series impedance
+//   Z(s) = B P / (B + P) = rho B,  rho = P / (B + P),
+// on the diagonal of T(lambda) at the bearing's DOF (T stays n x n, complex
+// symmetric, band), with dZ/dg = rho^2 dB/dg. The pedestal adds its two
+// eigenvalues (q, q') to the closed loop. m -> 0, k -> infinity: the rigid support
+// (but an undamped pedestal under a controller that rolls off keeps a mode at
+// Re lambda ~ 0: give it its damping).
+// Its natural frequency sqrt(k / m) is at most 1e8 rad/s (kMaxPedestalRatio =
+// k / m [1/s^2]).
+constexpr double kMaxPedestalRatio = 1e16;
+struct Pedestal {
+  double mass = 0.0;       // m [kg], > 0 when present
+  double stiffness = 0.0;  // k [N/m], > 0
+  double damping = 0.0;    // c [N s/m], >= 0
+  bool present() const { return mass > 0.0; }
+};
+
 // Radial AMB at a node, linearized (eq. 4-1): force = k_i i + k_y y.
 struct Bearing {
   Index node;
   double position_stiffness;  // k_y [N/m], negative for an AMB
   double kappa;               // k_i k_s k_c [N/m per unit gain]
+  Pedestal pedestal{};        // none (mass 0): the bearing is fixed to ground
 };
 
 // A passive support at a node (plain bearing, seal, damper; or an applied
-// destabilizing cross-coupling, API 617 Level I): isotropic, with skew-symmetric
+// destabilizing cross-coupling, API 617 Level I), fixed to ground or on a pedestal
+// (Pedestal, with B(s) = (k - j k_yz) + (c - j c_yz) s): isotropic, with skew-symmetric
 // cross-coupling k_zy = -k_yz, c_zy = -c_yz. Its force on the rotor,
 //   f_y = -(k y + k_yz z + c y' + c_yz z'),  f_z = -(-k_yz y + k z - c_yz y' + c z'),
 // is in complex coordinates f_y + j f_z = -(k - j k_yz) p - (c - j c_yz) p': one
@@ -75,6 +100,7 @@ struct Support {
   double damping = 0.0;          // c [N s/m]
   double cross_stiffness = 0.0;  // k_yz = -k_zy [N/m]
   double cross_damping = 0.0;    // c_yz = -c_zy [N s/m]
+  Pedestal pedestal{};           // none (mass 0): the support is fixed to ground
   Complex complex_stiffness() const { return {stiffness, -cross_stiffness}; }
   Complex complex_damping() const { return {damping, -cross_damping}; }
   bool cross_coupled() const { return cross_stiffness != 0.0 || cross_damping != 0.0; }
@@ -111,6 +137,31 @@ class Rotor {
   Index n_bearings() const { return static_cast<Index>(m_spec.bearings.size()); }
   // True if the bearings have controllers (controller.hpp); gains then include ki.
   bool controlled() const { return !m_spec.controllers.empty(); }
+  // True if T(lambda) has rational terms at the bearings: a controlled rotor, or
+  // one with a bearing on a pedestal. Its K and D then hold k_y only (not at a
+  // pedestal's bearing: there k_y is in Z), and every bearing adds its term of
+  // controller_terms() (kappa (kp + kd s) for a PD bearing), its gains acting
+  // through it.
+  bool rational() const { return m_rational; }
+  bool on_pedestal(Index b) const { return m_spec.bearings[b].pedestal.present(); }
+  // Pedestals under bearings and supports.
+  Index n_pedestals() const { return m_n_pedestals; }
+  // The rational terms of T (controller_terms()): one per bearing, then one per
+  // support on a pedestal; term i acts at (term_dof(i), term_sensor_dof(i)).
+  Index n_terms() const {
+    return n_bearings() + static_cast<Index>(m_pedestal_supports.size());
+  }
+  Index term_dof(Index i) const {
+    return i < n_bearings() ? bearing_dof(i) : 2 * term_support(i).node;
+  }
+  Index term_sensor_dof(Index i) const {
+    return i < n_bearings() ? sensor_dof(i) : 2 * term_support(i).node;
+  }
+  // The support of term i >= n_bearings().
+  const Support& term_support(Index i) const {
+    return m_spec.supports[static_cast<std::size_t>(
+        m_pedestal_supports[static_cast<std::size_t>(i - n_bearings())])];
+  }
   // Length of the gain vector: 2 per bearing, or 3 per bearing plus the free
   // corners of a controlled rotor.
   Index n_gains() const {
@@ -151,7 +202,8 @@ class Rotor {
   // > 0).
   void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
   // Equivalent bearing stiffness k_y + kappa kp [N/m] and damping kappa kd [N s/m]
-  // (k_y and 0 for a controlled rotor: its gains act through controller_terms()).
+  // (k_y and 0 for a rational rotor: its gains act through controller_terms(); 0
+  // and 0 for a bearing on a pedestal: its k_y is in Z).
   VectorXd bearing_stiffness(const Eigen::Ref<const VectorXd>& gains) const;
   VectorXd bearing_damping(const Eigen::Ref<const VectorXd>& gains) const;
   // The bearings' and supports' diagonal terms of K and D (NodeTerms; checked gains).
@@ -162,26 +214,51 @@ class Rotor {
   // This rotor with `extra` supports added (validated; the assembled matrices are
   // shared by value, not rebuilt: O(n) copy), e.g. an applied cross-coupling Q.
   Rotor with_supports(const std::vector<Support>& extra) const;
-  // kappa_b C_b(s) and its first two s-derivatives for each bearing of a controlled
-  // rotor at the gains; `out` is resized to n_bearings (left empty if the rotor is
-  // not controlled). Unchecked gains (the callers check them once).
+  // Each bearing's term of T(lambda) of a rational rotor at s and the gains, with
+  // its first two s-derivatives: kappa_b C_b(s), or Z_b(s) of its pedestal
+  // (Pedestal); then each support on a pedestal's Z; `out` is resized to n_terms()
+  // (left empty if the rotor is not rational). Unchecked gains (the callers check
+  // them once).
   void controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
                         std::vector<Jet>& out) const;
-  // d(kappa_b C_b)/d(gain m) at s and the gains with its s-derivative (d2 NaN
-  // for a corner), b = gain_bearing(m) (controlled).
+  // d(term_b)/d(gain m) at s and the gains with its s-derivative (d2 NaN for a
+  // corner), b = gain_bearing(m) (rational).
   Jet controller_gain_term(Index m, Complex s,
                            const Eigen::Ref<const VectorXd>& gains) const;
-  // dC_b/dkp, dC_b/dkd, dC_b/dki at s and the gains (without kappa; controlled
-  // rotors), with `corners` the derivatives by bearing b's free corners.
+  // dC_b/dkp, dC_b/dkd, dC_b/dki at s and the gains (without kappa; rational
+  // rotors; a PD bearing: 1, s, 0), with `corners` the derivatives by bearing b's
+  // free corners. With `of_term`, the derivatives of term_b / kappa_b instead
+  // (rho_b^2 dC_b/dg on a pedestal, Pedestal).
   ControllerBasis controller_basis(Index b, Complex s,
                                    const Eigen::Ref<const VectorXd>& gains,
-                                   bool corners = false) const;
+                                   bool corners = false, bool of_term = false) const;
+  // The controller's output per unit rotor displacement at the bearing: C_b(s), or
+  // C_b(s) rho_b(s) on a pedestal (it measures p - q = rho p). `basis`, if given,
+  // is bearing b's controller_basis(b, s, gains, corners) and is turned into the
+  // gain derivatives of this output (on a pedestal d(C rho)/dg = phi rho (P +
+  // k_y) / (B + P), phi = dC/dg).
+  Jet controller_output(Index b, Complex s, const Eigen::Ref<const VectorXd>& gains,
+                        ControllerBasis* basis = nullptr) const;
+  // kappa_b C_b(s) (kappa_b (kp + kd s) for PD) with its s-derivatives.
+  Jet controller_force(Index b, Complex s,
+                       const Eigen::Ref<const VectorXd>& gains) const;
+  // The bearing's impedance B_b(s) = k_y + kappa C_b(s) and its pedestal's P_b(s)
+  // = m s^2 + c s + k (Pedestal; bearings on a pedestal).
+  Jet bearing_impedance(Index b, Complex s,
+                        const Eigen::Ref<const VectorXd>& gains) const;
+  Jet pedestal_impedance(Index b, Complex s) const;
+  // rho_i(s) = P / (B + P) of rational term i (a bearing b < n_bearings(), then the
+  // supports on pedestals): the relative displacement p - q per unit p at its node;
+  // 1 for a bearing without a pedestal.
+  Jet pedestal_factor(Index i, Complex s,
+                      const Eigen::Ref<const VectorXd>& gains) const;
   // dC_b/d(gain m) from bearing b = gain_bearing(m)'s basis (with its corners).
   const Jet& basis_term(const ControllerBasis& cb, Index m) const;
   // Number of closed-loop eigenvalues at the gains: 2 n_dof plus the controller
-  // states of a controlled rotor (controller_realization()).
+  // states of a controlled rotor (controller_realization()), plus 2 per pedestal.
   Index n_modes(const Eigen::Ref<const VectorXd>& gains) const;
-  // The controller realization of bearing b at the gains (controlled rotors).
+  // The controller realization of bearing b at the gains (rational rotors; a PD
+  // bearing: d0 = kp, d1 = kd, no state).
   Realization controller_realization(Index b,
                                      const Eigen::Ref<const VectorXd>& gains) const;
 
@@ -195,8 +272,8 @@ class Rotor {
   // (symmetric M, C, G, K; collocated, decentralized PD bearings; passive supports
   // with k >= 0, c >= 0 add to K and C, a cross damping c_yz to the skew part of
   // D as the gyroscopic term does); controller states or a cross stiffness k_yz
-  // (circulatory) need an eigenvalue test instead: false for a controlled rotor or
-  // a support with k_yz != 0.
+  // (circulatory) need an eigenvalue test instead: false for a rational rotor
+  // (controllers or pedestals) or a support with k_yz != 0.
   bool energy_stable(const Eigen::Ref<const VectorXd>& gains) const;
   // K = Kc + Kb(kp) positive definite: then lambda = 0 is no eigenvalue (the
   // rotor is held in every direction). Proven from the structure when every
@@ -209,7 +286,7 @@ class Rotor {
   // Else certified in floating point (band Cholesky of K scaled to a unit
   // diagonal, and its smallest eigenvalue by inverse iteration 100x above the
   // factor's backward error). False also when K is too close to singular to tell,
-  // and for a controlled rotor (not decided here).
+  // and for a rational rotor (not decided here).
   bool stiffness_positive_definite(const Eigen::Ref<const VectorXd>& gains) const;
 
   // Dense system matrices of eq. 2-11 at spin speed `omega` [rad/s] and gains
@@ -231,8 +308,12 @@ class Rotor {
   };
   std::vector<Corner> m_corners;      // gain 3 nb + i is m_corners[i]
   std::vector<Index> m_first_corner;  // gain index of bearing b's first free corner
+  std::vector<Index> m_pedestal_supports;  // the supports on pedestals
+  void count_pedestals();
   bool m_symmetric = true;
   bool m_cross_coupled = false;
+  bool m_rational = false;
+  Index m_n_pedestals = 0;
   Index m_pencil_bandwidth = 3;
 };
 

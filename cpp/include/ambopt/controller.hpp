@@ -75,6 +75,23 @@ void validate(const Controller& c, const char* where);
 struct Jet {
   Complex value{0.0}, d1{0.0}, d2{0.0};
 };
+// Sums, products and quotients of jets (Leibniz rule), e.g. a pedestal's
+// Z = B P / (B + P) (assembly.hpp Pedestal).
+inline Jet operator+(const Jet& a, const Jet& b) {
+  return {a.value + b.value, a.d1 + b.d1, a.d2 + b.d2};
+}
+inline Jet operator*(const Jet& a, const Jet& b) {
+  return {a.value * b.value, a.d1 * b.value + a.value * b.d1,
+          a.d2 * b.value + 2.0 * a.d1 * b.d1 + a.value * b.d2};
+}
+inline Jet operator*(Complex c, const Jet& a) {
+  return {c * a.value, c * a.d1, c * a.d2};
+}
+inline Jet operator/(const Jet& a, const Jet& b) {
+  const Complex q = a.value / b.value;
+  const Complex q1 = (a.d1 - q * b.d1) / b.value;
+  return {q, q1, (a.d2 - 2.0 * q1 * b.d1 - q * b.d2) / b.value};
+}
 
 // F(s) and its derivatives, prepared once for evaluation at many s: the product
 // of its factors, each as partial fractions d + sum_i r_i / (s - p_i) (O(n) per s)

@@ -66,6 +66,8 @@ bool normalize_mode(const Rotor& rotor, double omega,
 // > 1/2 is a controller mode (labelled C).
 // With a sensor beside its actuator, p_x = sum_b kappa_b (C_b' - d1_b) w_a u_s and
 // p_r = w^T T' u - p_x with the left vector `left` (refine.hpp: left_vector).
+// On a pedestal the bearing's term is rho_b^2 kappa_b (C_b' - d1_b) (assembly.hpp
+// Pedestal): the pedestal's own share counts as the rotor's (a structural mode).
 double controller_share(const Rotor& rotor, double omega,
                         const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                         const Eigen::Ref<const VectorXcd>& u,

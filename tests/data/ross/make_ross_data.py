@@ -374,6 +374,61 @@ def main() -> None:
         "filter n_f = 5e3 rad/s",
     )
 
+    # Pedestals: bearings linked (n_link) to support nodes with a support mass and
+    # a bearing to ground each: a passive bearing (cross-coupled), and a magnetic
+    # bearing, each on its own pedestal.
+    ped_shaft = [rs.ShaftElement(0.1, 0.0, 0.05, material=steel) for _ in range(10)]
+    ped_disks = [
+        rs.DiskElement.from_geometry(4, steel, 0.05, 0.05, 0.28),
+        rs.DiskElement.from_geometry(7, steel, 0.05, 0.05, 0.22),
+    ]
+    write(
+        "pedestals",
+        rs.Rotor(
+            ped_shaft,
+            ped_disks,
+            [
+                rs.BearingElement(0, n_link=11, kxx=3e7, cxx=2e3, tag="Bearing 0"),
+                rs.BearingElement(
+                    10, n_link=12, kxx=2e7, kxy=2e6, kyx=-2e6, cxx=1e3, tag="Bearing 1"
+                ),
+                rs.BearingElement(11, kxx=5e7, cxx=3e3, tag="Support 0"),
+                rs.BearingElement(12, kxx=4e7, cxx=1e2, tag="Support 1"),
+            ],
+            [
+                rs.PointMass(11, m=12.0, tag="Pedestal 0"),
+                rs.PointMass(12, m=9.0, tag="Pedestal 1"),
+            ],
+        ),
+        [0.0, 300.0, 900.0],
+        "bearings on support masses (n_link): a plain and a cross-coupled one",
+    )
+    write(
+        "amb_pedestal",
+        rs.Rotor(
+            amb_shaft,
+            amb_disks,
+            [
+                rs.MagneticBearingElement(
+                    n=2,
+                    n_link=13,
+                    kp_pid=1.5,
+                    kd_pid=2e-3,
+                    n_f=1e7,
+                    tag="AMB A",
+                    **common,
+                ),
+                rs.MagneticBearingElement(
+                    n=10, kp_pid=1.2, kd_pid=1.5e-3, n_f=1e7, tag="AMB B", **common
+                ),
+                rs.BearingElement(13, kxx=6e7, cxx=1e3, tag="Support A"),
+            ],
+            [rs.PointMass(13, m=8.0, tag="Pedestal A")],
+        ),
+        [0.0, 400.0, 1200.0],
+        "a magnetic bearing (PD, n_f = 1e7 rad/s) on a support mass (n_link)",
+    )
+
 
 if __name__ == "__main__":
     ONLY.update(sys.argv[1:])  # optional: the names of the rotors to remake

@@ -292,6 +292,28 @@ def test_evaluations_continue_from_the_nearest_stable_point(flywheel_system):
     assert f.fun(near) == pytest.approx(exact_J(flywheel_system, 5000.0, near).J)
 
 
+def test_anchors_keep_the_start_and_the_most_recent_stable_points(flywheel_system):
+    """Past MAX_ANCHORS stable points the oldest but the start is replaced: the
+    kept set is the start and the newest MAX_ANCHORS - 1, each stored with its own
+    gains (the search table and the modes stay paired), and the nearest one is
+    chosen."""
+    from ambopt.objective import MAX_ANCHORS
+
+    f = PerformanceIndex(flywheel_system, 5000.0)
+    points = [START * (1 + 0.002 * k) for k in range(1, MAX_ANCHORS + 7)]
+    for g in points:
+        assert f.evaluate(g).stable
+    anchors = f._anchors
+    assert len(anchors) == MAX_ANCHORS
+    assert np.array_equal(np.asarray(anchors[0].gains), START)
+    kept = {tuple(np.asarray(a.gains)) for a in anchors[1:]}
+    assert kept == {tuple(g) for g in points[-(MAX_ANCHORS - 1) :]}
+    for a, row in zip(anchors, f._anchor_gains):
+        np.testing.assert_allclose(row * f._scale, np.asarray(a.gains), rtol=1e-15)
+    for g in (START, points[-1], points[-MAX_ANCHORS + 1]):
+        assert np.array_equal(np.asarray(f._anchor_for(g).gains), g)
+
+
 def test_a_full_model_instability_is_caught_even_if_retained_modes_look_stable(
     flywheel_system,
 ):

@@ -125,12 +125,32 @@ struct BandKernel {
 BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                                const Eigen::Ref<const VectorXcd>& c, Complex d)
     : m_P(std::move(P)), m_col(b), m_row(c) {
-  const Index n = m_P.size(), kl = m_P.kl(), ku = m_P.ku(), kv = kl + ku;
+  const Index n = m_P.size();
   if (b.size() != n || c.size() != n || n < 1) {
     throw InvalidArgument("bordered matrix: border vectors must match P's size");
   }
   m_pivot.resize(n);
   m_inv_diag.resize(n);
+  factor(d);
+}
+
+void BorderedBandLU::refactor(const ComplexBand& P,
+                              const Eigen::Ref<const VectorXcd>& b,
+                              const Eigen::Ref<const VectorXcd>& c, Complex d) {
+  if (!P.same_shape(m_P.size(), m_P.kl(), m_P.ku()) || b.size() != m_P.size() ||
+      c.size() != m_P.size()) {
+    throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
+  }
+  m_P.m_ab = P.m_ab;  // (same size: no allocation)
+  m_col = b;
+  m_row = c;
+  factor(d);
+}
+
+void BorderedBandLU::factor(Complex d) {
+  const Index n = m_P.size(), kl = m_P.kl(), ku = m_P.ku(), kv = kl + ku;
+  m_ok = true;
+  m_swap_last = false;
   auto& ab = m_P.m_ab;
   // Pivot threshold: relative to the largest entry of P.
   // Magnitudes compared as |re| + |im| (no hypot in the inner loops).
@@ -234,9 +254,9 @@ double max_mag(const MatrixXcd& X) {
 // DOF mix displacements [m] and slopes [rad], whose entries differ by the element
 // length squared; equilibrating them cuts the condition number by orders of
 // magnitude on fine meshes (and keeps Newton quadratic there).
-VectorXd equilibrate(ComplexBand& P) {
+void equilibrate(ComplexBand& P, VectorXd& S) {
   const Index n = P.size();
-  VectorXd S(n);
+  S.resize(n);
   double largest = 0.0;
   for (Index i = 0; i < n; ++i) largest = std::max(largest, mag(P(i, i)));
   for (Index i = 0; i < n; ++i) {
@@ -251,11 +271,10 @@ VectorXd equilibrate(ComplexBand& P) {
       P(i, j) *= S(i) * S(j);
     }
   }
-  return S;
 }
 
 ComplexBand scaled(ComplexBand P, VectorXd& S) {
-  S = equilibrate(P);
+  equilibrate(P, S);
   return P;
 }
 
@@ -268,6 +287,26 @@ BorderedSolver::BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>&
       m_c(m_S.cast<Complex>().cwiseProduct(c)),
       m_d(d),
       m_lu(m_P, m_b, m_c, d) {
+  prepare(d);
+}
+
+void BorderedSolver::refactor(const ComplexBand& P,
+                              const Eigen::Ref<const VectorXcd>& b,
+                              const Eigen::Ref<const VectorXcd>& c, Complex d) {
+  if (!P.same_shape(m_P.size(), m_P.kl(), m_P.ku()) || b.size() != m_P.size() ||
+      c.size() != m_P.size()) {
+    throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
+  }
+  m_P = P;  // (same size: no allocation)
+  equilibrate(m_P, m_S);
+  m_b = m_S.cast<Complex>().cwiseProduct(b);
+  m_c = m_S.cast<Complex>().cwiseProduct(c);
+  m_d = d;
+  m_lu.refactor(m_P, m_b, m_c, d);
+  prepare(d);
+}
+
+void BorderedSolver::prepare(Complex d) {
   const Index n = m_P.size();
   m_norm = mag(d);
   for (Index j = 0; j < n; ++j) {
@@ -279,20 +318,29 @@ BorderedSolver::BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>&
   }
 }
 
-// Residual of the scaled bordered system, B x - f, column by column.
+// Residual of the scaled bordered system, B x - f, column by column (the band
+// read straight from its storage: column j's entries A(i, j) = ab[kv + i - j + j ld]).
 MatrixXcd BorderedSolver::residual(const MatrixXcd& x, const MatrixXcd& f) const {
-  const Index n = m_P.size();
+  const Index n = m_P.size(), kl = m_P.kl(), ku = m_P.ku(), kv = kl + ku;
+  const MatrixXcd& ab = m_P.m_ab;
+  const Index ld = ab.rows();
   MatrixXcd r = -f;
   for (Index k = 0; k < x.cols(); ++k) {
+    const Complex* xk = x.col(k).data();
+    Complex* rk = r.col(k).data();
     for (Index j = 0; j < n; ++j) {
-      const Complex xj = x(j, k);
-      for (Index i = std::max<Index>(0, j - m_P.ku());
-           i <= std::min(n - 1, j + m_P.kl()); ++i) {
-        r(i, k) += m_P(i, j) * xj;
-      }
+      const Complex xj = xk[j];
+      const Complex* aj = ab.data() + kv - j + j * ld;  // aj[i] = A(i, j)
+      const Index i1 = std::min(n - 1, j + kl);
+      for (Index i = std::max<Index>(0, j - ku); i <= i1; ++i) rk[i] += aj[i] * xj;
     }
-    r.col(k).head(n) += m_b * x(n, k);
-    r(n, k) += m_c.cwiseProduct(x.col(k).head(n)).sum() + m_d * x(n, k);
+    const Complex xn = xk[n];
+    Complex last = m_d * xn;
+    for (Index j = 0; j < n; ++j) {
+      rk[j] += m_b(j) * xn;
+      last += m_c(j) * xk[j];
+    }
+    rk[n] += last;
   }
   return r;
 }

@@ -71,14 +71,12 @@ bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_l
   return false;
 }
 
-VectorXcd to_double(const LVector& v) {
-  VectorXcd out(v.size());
-  for (Index i = 0; i < v.size(); ++i) {
-    out(i) =
-        Complex(static_cast<double>(v(i).real()), static_cast<double>(v(i).imag()));
-  }
-  return out;
-}
+// The products residual() forms, kept by a caller that loops (no allocation per
+// call once sized).
+struct ResidualWork {
+  VectorXcd Mu, Du, Ku;
+  LVector rl;
+};
 
 // r = P(lambda) u, w = (2 lambda M + D) u and uMu = u^T M u. The residual of a
 // converged pair is a small difference of large terms; the largest by far are those
@@ -88,14 +86,20 @@ VectorXcd to_double(const LVector& v) {
 // which needs only w and uMu) everything is double.
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
-              VectorXcd& w, Complex& uMu, bool transposed = false) {
+              VectorXcd& w, Complex& uMu, bool transposed = false,
+              ResidualWork* work = nullptr) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
   const MatrixXd& Mb = rotor.mass().data();
   const MatrixXd& Cb = rotor.structural_damping().data();
   const MatrixXd& Gb = rotor.gyroscopic().data();
   const MatrixXd& Kb = rotor.structural_stiffness().data();
+  ResidualWork local;
+  ResidualWork& ws = work ? *work : local;
   // M u, D u = (Cc + Cb - j Omega G) u (and Kc u) in one pass over the bands.
-  VectorXcd Mu = VectorXcd::Zero(n), Du = VectorXcd::Zero(n), Ku = VectorXcd::Zero(n);
+  VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku;
+  Mu.setZero(n);
+  Du.setZero(n);
+  Ku.setZero(n);
   for (Index j = 0; j < n; ++j) {
     for (Index d = 0; d <= bw && j + d < n; ++d) {
       const Index i = j + d;
@@ -132,15 +136,18 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
   }
   if (extended) {
-    LVector rl = LVector::Zero(n);
+    LVector& rl = ws.rl;
+    rl.setZero(n);
     band_apply(rotor.structural_stiffness(), u, rl);
     for (std::size_t b = 0; b < t.dof.size(); ++b) {
       const Index i = t.dof[b];
       rl(i) +=
           LComplex(t.k(b).real(), t.k(b).imag()) * LComplex(u(i).real(), u(i).imag());
     }
-    for (Index i = 0; i < n; ++i) rl(i) += LComplex(r(i).real(), r(i).imag());
-    r = to_double(rl);
+    for (Index i = 0; i < n; ++i) {
+      const LComplex v = rl(i) + LComplex(r(i).real(), r(i).imag());
+      r(i) = Complex(static_cast<double>(v.real()), static_cast<double>(v.imag()));
+    }
   } else {
     for (std::size_t b = 0; b < t.dof.size(); ++b) Ku(t.dof[b]) += t.k(b) * u(t.dof[b]);
     r += Ku;
@@ -195,24 +202,46 @@ Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>
   return out;
 }
 
-ComplexBand pencil(const Rotor& rotor, double omega,
-                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                   bool transposed, bool shaft_stiffness) {
+namespace {
+
+// P = T(lambda) (pencil()) in the storage of P (no allocation when P already has
+// the pencil's shape: a Newton iteration's Jacobians), from the pieces pc.
+void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool transposed,
+                 bool shaft_stiffness, ComplexBand& P) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
   const double with_kc = shaft_stiffness ? 1.0 : 0.0;
   const Index kb = rotor.pencil_bandwidth();
-  const Pieces pc = pieces(rotor, omega, gains);
-  ComplexBand P(n, kb, kb);
-  const Complex lam2 = lambda * lambda, jw(0.0, -omega);
-  for (Index j = 0; j < n; ++j) {
-    for (Index d = 0; d <= bw && j + d < n; ++d) {
-      const Index i = j + d;
-      const Complex v =
-          lam2 * rotor.mass()(i, j) +
-          lambda * (rotor.structural_damping()(i, j) + jw * rotor.gyroscopic()(i, j)) +
-          with_kc * rotor.structural_stiffness()(i, j);
-      P(i, j) = v;
-      P(j, i) = v;
+  if (P.same_shape(n, kb, kb)) {
+    P.set_zero();
+  } else {
+    P = ComplexBand(n, kb, kb);
+  }
+  const Complex lam2 = lambda * lambda, jw(0.0, -pc.omega);
+  const SymBand &Ms = rotor.mass(), &Cs = rotor.structural_damping(),
+                &Gs = rotor.gyroscopic(), &Ks = rotor.structural_stiffness();
+  if (Cs.bandwidth() == bw && Gs.bandwidth() == bw && Ks.bandwidth() == bw) {
+    // (the usual case: one band layout, read straight from the storage)
+    const double *Mb = Ms.data().data(), *Cb = Cs.data().data(), *Gb = Gs.data().data(),
+                 *Kb = Ks.data().data();
+    const Index ld = bw + 1;
+    for (Index j = 0; j < n; ++j) {
+      for (Index d = 0; d <= bw && j + d < n; ++d) {
+        const Index e = d + j * ld;  // (j + d, j)
+        const Complex v =
+            lam2 * Mb[e] + lambda * (Cb[e] + jw * Gb[e]) + with_kc * Kb[e];
+        P(j + d, j) = v;
+        if (d > 0) P(j, j + d) = v;
+      }
+    }
+  } else {
+    for (Index j = 0; j < n; ++j) {
+      for (Index d = 0; d <= bw && j + d < n; ++d) {
+        const Index i = j + d;
+        const Complex v =
+            lam2 * Ms(i, j) + lambda * (Cs(i, j) + jw * Gs(i, j)) + with_kc * Ks(i, j);
+        P(i, j) = v;
+        P(j, i) = v;
+      }
     }
   }
   const NodeTerms& t = pc.terms;
@@ -231,6 +260,17 @@ ComplexBand pencil(const Rotor& rotor, double omega,
       }
     }
   }
+}
+
+}  // namespace
+
+ComplexBand pencil(const Rotor& rotor, double omega,
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                   bool transposed, bool shaft_stiffness) {
+  const Index kb = rotor.pencil_bandwidth();
+  ComplexBand P(rotor.n_dof(), kb, kb);
+  fill_pencil(rotor, pieces(rotor, omega, gains), lambda, transposed, shaft_stiffness,
+              P);
   return P;
 }
 
@@ -289,17 +329,23 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   double last_step = std::numeric_limits<double>::infinity();
   const double floor = lambda_floor(rotor, pc.terms);
   VectorXcd F(n + 1);
+  ComplexBand P(0, 0, 0);  // T(lambda) of each step, in one storage
+  ResidualWork work;
   for (int it = 1; it <= max_iter; ++it) {
     // Always in extended precision: with a double residual the rigid-body modes
     // stall near 1e-9 and take more iterations.
-    residual(rotor, pc, lam, x, true, r, w, uMu);
+    residual(rotor, pc, lam, x, true, r, w, uMu, false, &work);
     // F = [P u; u^T (2 lambda M + D) u - 1]
     F.head(n) = r;
     F(n) = (x.transpose() * w)(0) - 1.0;
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
-    out.jacobian.reset();
     try {
-      out.jacobian.emplace(pencil(rotor, omega, gains, lam), w, 2.0 * w, 2.0 * uMu);
+      fill_pencil(rotor, pc, lam, false, true, P);
+      if (out.jacobian) {  // (factored in the storage of the last step's)
+        out.jacobian->refactor(P, w, 2.0 * w, 2.0 * uMu);
+      } else {
+        out.jacobian.emplace(P, w, 2.0 * w, 2.0 * uMu);
+      }
       // A Newton correction needs no residual check of its own: the next
       // residual (long double near the end) judges the iterate, and the stopping
       // rule only accepts tiny steps. A band factorization that cannot be trusted

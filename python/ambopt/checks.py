@@ -205,15 +205,15 @@ def gain_dict(
     """A gain vector as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``, and
     ``"corners": {name: Hz}`` for the free corners named by ``corners``), for
     output."""
-    g = np.asarray(g, dtype=float)
+    values = np.asarray(g, dtype=float).tolist()  # plain floats
     nb = n_bearings
-    kinds = GAIN_KINDS[: (g.size - len(corners)) // max(nb, 1)]
+    kinds = GAIN_KINDS[: (len(values) - len(corners)) // max(nb, 1)]
     out: dict[str, Any] = {
-        k: [float(x) for x in g[i * nb : (i + 1) * nb]] for i, k in enumerate(kinds)
+        k: values[i * nb : (i + 1) * nb] for i, k in enumerate(kinds)
     }
     if corners:
-        tail = g[g.size - len(corners) :]
-        out["corners"] = {name: float(x) for name, x in zip(corners, tail)}
+        tail = values[len(values) - len(corners) :]
+        out["corners"] = dict(zip(corners, tail))
     return out
 
 
@@ -228,7 +228,7 @@ def check_gain_vector(
         isinstance(x, np.ndarray)
         and x.dtype == np.float64
         and x.shape == (n,)
-        and np.isfinite(x).all()
+        and all(map(math.isfinite, x.tolist()))  # (faster than numpy for a few)
     ):
         return x.copy()  # the common case, fast (a descent's own trial points)
     names = gain_labels(nb, n, corners)

@@ -215,16 +215,16 @@ class PerformanceIndex:
         self._anchors: list[Any] = [self._start]
         self._anchor_gains = np.empty((MAX_ANCHORS, start.size))  # rows in use:
         self._anchor_gains[0] = start / self._scale  # one per anchor
+        self._oldest = 1  # the slot a new anchor takes once all are in use
         self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()  # recent, by gains
+        # (the gain vector's layout, read once: check_gains runs at every evaluation)
+        self._layout = (system.n_bearings, system.n_gains, tuple(system.corner_names))
 
     # --- evaluation ---
 
     def check_gains(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """The gain vector as a float array of the right length, checked."""
-        system = self.system
-        return check_gain_vector(
-            x, system.n_bearings, system.n_gains, system.corner_names
-        )
+        return check_gain_vector(x, *self._layout)
 
     def evaluate(self, x: Sequence[float] | np.ndarray) -> Evaluation:
         """J, its gradient and the retained modes at gains ``x``."""
@@ -277,11 +277,12 @@ class PerformanceIndex:
         reason = ""
         if math.isfinite(cost.J):
             n = len(self._anchors)
-            if n == MAX_ANCHORS:  # drop the oldest but the start
-                del self._anchors[1]
-                self._anchor_gains[1:-1] = self._anchor_gains[2:]
-                n -= 1
-            self._anchors.append(tracked)
+            if n < MAX_ANCHORS:
+                self._anchors.append(tracked)
+            else:  # replace the oldest but the start (slots 1 .. MAX_ANCHORS - 1)
+                n = self._oldest
+                self._anchors[n] = tracked
+                self._oldest = n % (MAX_ANCHORS - 1) + 1
             self._anchor_gains[n] = g / self._scale
             gradient = np.array(cost.gradient)  # a copy the caller may change
         elif cost.unstable_mode < 0:

@@ -471,6 +471,7 @@ class Optimization:
         self._counts = [0, 0]  # evaluations, full solves of retired objectives
         self._nb = nb
         self._free = settings.free(system.gain_names)
+        self._all_free = bool(self._free.all())
         self._scale = settings.scale(system.gain_names)
         for name, x, free in zip(system.gain_names, start, self._free):
             if free and name.startswith("ki") and not x > 0:
@@ -500,7 +501,7 @@ class Optimization:
         if isinstance(ev, NumericalError):
             self._fail(ev)
             return
-        if ev.gradient is not None and not self._free.all():
+        if ev.gradient is not None and not self._all_free:
             # fixed gains: the steppers see no slope along them
             ev = replace(ev, gradient=ev.gradient * self._free)
         try:

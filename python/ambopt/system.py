@@ -74,6 +74,7 @@ class RotorSystem:
             np.tile([b.kappa for b in model.bearings], 3 if model.controlled else 2),
             np.zeros(len(self._corners)),
         ])  # fmt: skip
+        self._kappa_list = self._kappa.tolist()  # (for out_of_range's fast path)
         elements, bodies, bearings, supports = model._core_arrays()
         self._core = _core.Rotor(
             elements,
@@ -270,7 +271,9 @@ class RotorSystem:
                         f"frequencies the solvers resolve, [{CORNER_RANGE_HZ[0]:g}, "
                         f"{CORNER_RANGE_HZ[1]:g}] Hz"
                     )
-        if not (np.abs(g) * self._kappa > MAX_COEFFICIENT).any():
+        if not any(
+            abs(x) * k > MAX_COEFFICIENT for x, k in zip(g.tolist(), self._kappa_list)
+        ):
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
         units = {"kp": "N/m", "kd": "N s/m", "ki": "N/(m s)"}

@@ -32,9 +32,15 @@ class ComplexBand {
   Complex& operator()(Index i, Index j) { return m_ab(m_kl + m_ku + i - j, j); }
   Complex operator()(Index i, Index j) const { return m_ab(m_kl + m_ku + i - j, j); }
   MatrixXcd dense() const;
+  // All entries (and the fill rows) to 0, keeping the storage.
+  void set_zero() { m_ab.setZero(); }
+  bool same_shape(Index n, Index kl, Index ku) const {
+    return m_n == n && m_kl == kl && m_ku == ku;
+  }
 
  private:
   friend class BorderedBandLU;
+  friend class BorderedSolver;
   Index m_n, m_kl, m_ku;
   MatrixXcd m_ab;
 };
@@ -44,6 +50,10 @@ class BorderedBandLU {
   // Factors B; `P` is consumed (its storage holds the factors).
   BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                  const Eigen::Ref<const VectorXcd>& c, Complex d);
+  // Factors another B of the same shape in this object's storage (no allocation):
+  // a Newton iteration's Jacobians, one per step.
+  void refactor(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
+                const Eigen::Ref<const VectorXcd>& c, Complex d);
   // False if a pivot of the band part was negligible (see the header comment) or
   // the final 2 x 2 block is singular; solve() must not be used then.
   bool ok() const { return m_ok; }
@@ -51,6 +61,7 @@ class BorderedBandLU {
   void solve(Eigen::Ref<MatrixXcd> rhs) const;
 
  private:
+  void factor(Complex d);   // of m_P, m_col, m_row as set
   ComplexBand m_P;          // L multipliers below, U on and above the diagonal
   Eigen::VectorXi m_pivot;  // row swapped with row j at step j
   VectorXcd m_inv_diag;     // 1 / U(j, j), j < n - 1
@@ -71,6 +82,10 @@ class BorderedSolver {
  public:
   BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                  const Eigen::Ref<const VectorXcd>& c, Complex d);
+  // Scales and factors another B with P of the same shape in this object's storage
+  // (no allocation): a Newton iteration's Jacobians, one per step.
+  void refactor(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
+                const Eigen::Ref<const VectorXcd>& c, Complex d);
   Index size() const { return m_P.size(); }  // n (B is n + 1 square)
   // Solves B X = rhs for each column of rhs ((n + 1) x k), in place. With
   // `checked` false the residual check (and with it the refinement and the dense
@@ -81,8 +96,9 @@ class BorderedSolver {
 
  private:
   MatrixXcd residual(const MatrixXcd& x, const MatrixXcd& f) const;
-  VectorXd m_S;     // the scaling (declared first: m_P's initializer sets it)
-  ComplexBand m_P;  // scaled, unfactored (residuals, dense fallback)
+  void prepare(Complex d);  // scaling and norm of m_P, m_b, m_c as set
+  VectorXd m_S;             // the scaling (declared first: m_P's initializer sets it)
+  ComplexBand m_P;          // scaled, unfactored (residuals, dense fallback)
   VectorXcd m_b, m_c;
   Complex m_d;
   double m_norm = 0.0;  // infinity norm of the scaled B (column sums)

@@ -311,7 +311,7 @@ def test_anchors_keep_the_start_and_the_most_recent_stable_points(flywheel_syste
     for a, row in zip(anchors, f._anchor_gains):
         np.testing.assert_allclose(row * f._scale, np.asarray(a.gains), rtol=1e-15)
     for g in (START, points[-1], points[-MAX_ANCHORS + 1]):
-        assert np.array_equal(np.asarray(f._anchor_for(g).gains), g)
+        assert np.array_equal(np.asarray(f._anchor_for(g / f._scale).gains), g)
 
 
 def test_a_full_model_instability_is_caught_even_if_retained_modes_look_stable(

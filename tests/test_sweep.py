@@ -339,10 +339,10 @@ def test_a_numerical_failure_at_one_point_is_a_row_and_the_sweep_goes_on(
     bad = 8000.0
     real_from_batch = PerformanceIndex._from_batch
 
-    def from_batch(self, g, row):
+    def from_batch(self, g, row, gs):
         if self.speed_rpm == bad:
             raise NumericalError("forced failure")
-        return real_from_batch(self, g, row)
+        return real_from_batch(self, g, row, gs)
 
     monkeypatch.setattr(PerformanceIndex, "_from_batch", from_batch)
     rows = sweep(flywheel_system, SPEEDS, method=method).rows

@@ -9,6 +9,18 @@ namespace ambopt {
 ComplexBand::ComplexBand(Index n, Index kl, Index ku)
     : m_n(n), m_kl(kl), m_ku(ku), m_ab(MatrixXcd::Zero(2 * kl + ku + 1, n)) {}
 
+void ComplexBand::set_zero_outside(Index d) {
+  // storage row kv + i - j holds diagonal i - j: rows kv - d .. kv + d are kept
+  const Index kv = m_kl + m_ku, rows = m_ab.rows();
+  const Index first = std::clamp<Index>(kv - d, 0, rows);
+  const Index end = std::clamp<Index>(kv + d + 1, first, rows);
+  Complex* a = m_ab.data();
+  for (Index j = 0; j < m_n; ++j, a += rows) {  // (column by column: few rows)
+    std::fill(a, a + first, Complex(0.0));
+    std::fill(a + end, a + rows, Complex(0.0));
+  }
+}
+
 MatrixXcd ComplexBand::dense() const {
   MatrixXcd A = MatrixXcd::Zero(m_n, m_n);
   for (Index j = 0; j < m_n; ++j) {
@@ -250,11 +262,11 @@ double max_mag(const MatrixXcd& X) {
   return m;
 }
 
-// Symmetric diagonal scaling S = diag(|P_ii|^-1/2), applied to P in place: the FE
-// DOF mix displacements [m] and slopes [rad], whose entries differ by the element
-// length squared; equilibrating them cuts the condition number by orders of
-// magnitude on fine meshes (and keeps Newton quadratic there).
-void equilibrate(ComplexBand& P, VectorXd& S) {
+// Symmetric diagonal scaling S = diag(|P_ii|^-1/2): the FE DOF mix displacements
+// [m] and slopes [rad], whose entries differ by the element length squared;
+// equilibrating them cuts the condition number by orders of magnitude on fine
+// meshes (and keeps Newton quadratic there).
+void diagonal_scaling(const ComplexBand& P, VectorXd& S) {
   const Index n = P.size();
   S.resize(n);
   double largest = 0.0;
@@ -265,16 +277,36 @@ void equilibrate(ComplexBand& P, VectorXd& S) {
         1.0 /
         std::sqrt(a > 1e-30 * largest && a > 0.0 ? a : (largest > 0 ? largest : 1.0));
   }
+}
+
+// Q = S P S on the band's entries (Q of P's shape, or P itself), the band read
+// straight from its storage: A(i, j) = ab[kv + i - j + j ld]. Returns the largest
+// column sum of |.| of the scaled [P b; c^T d] (b, c already scaled).
+double scale_band(const ComplexBand& P, const VectorXd& S, const VectorXcd& b,
+                  const VectorXcd& c, Complex d, ComplexBand& Q) {
+  const Index n = P.size(), kl = P.kl(), ku = P.ku(), kv = kl + ku, ld = P.ld();
+  const double* s = S.data();
+  double norm = mag(d);
   for (Index j = 0; j < n; ++j) {
-    for (Index i = std::max<Index>(0, j - P.ku()); i <= std::min(n - 1, j + P.kl());
-         ++i) {
-      P(i, j) *= S(i) * S(j);
+    const Complex* pj = P.data() + kv - j + j * ld;  // pj[i] = P(i, j)
+    Complex* qj = Q.data() + kv - j + j * ld;
+    const double sj = s[j];
+    double col = mag(b(j)) + mag(c(j));
+    const Index i1 = std::min(n - 1, j + kl);
+    for (Index i = std::max<Index>(0, j - ku); i <= i1; ++i) {
+      qj[i] = pj[i] * (s[i] * sj);
+      col += mag(qj[i]);
     }
+    norm = std::max(norm, col);
   }
+  return norm;
 }
 
 ComplexBand scaled(ComplexBand P, VectorXd& S) {
-  equilibrate(P, S);
+  diagonal_scaling(P, S);
+  const Index n = P.size();
+  const VectorXcd zero = VectorXcd::Zero(n);
+  scale_band(P, S, zero, zero, 0.0, P);  // (in place; the norm comes in prepare)
   return P;
 }
 
@@ -297,13 +329,14 @@ void BorderedSolver::refactor(const ComplexBand& P,
       c.size() != m_P.size()) {
     throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
   }
-  m_P = P;  // (same size: no allocation)
-  equilibrate(m_P, m_S);
+  // (m_P's storage outside the band, the fill rows, is 0 from the first P: only
+  // m_lu's copy is ever factored)
+  diagonal_scaling(P, m_S);
   m_b = m_S.cast<Complex>().cwiseProduct(b);
   m_c = m_S.cast<Complex>().cwiseProduct(c);
   m_d = d;
+  m_norm = scale_band(P, m_S, m_b, m_c, d, m_P);  // (copied and scaled in one pass)
   m_lu.refactor(m_P, m_b, m_c, d);
-  prepare(d);
 }
 
 void BorderedSolver::prepare(Complex d) {

@@ -254,9 +254,11 @@ bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
 }
 
 bool fix_sign(Eigen::Ref<VectorXcd> u) {
+  // (squared moduli: the same first entry within 1e-8 of the largest, no hypot)
   Index imax = 0;
-  const double amax = u.cwiseAbs().maxCoeff();
-  while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
+  const double amax2 = u.cwiseAbs2().maxCoeff();
+  const double below = (1.0 - 1e-8) * (1.0 - 1e-8);
+  while (std::norm(u(imax)) < below * amax2) ++imax;
   const Complex pivot = u(imax);
   if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) {
     u = -u;

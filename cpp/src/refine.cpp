@@ -212,7 +212,7 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
   const double with_kc = shaft_stiffness ? 1.0 : 0.0;
   const Index kb = rotor.pencil_bandwidth();
   if (P.same_shape(n, kb, kb)) {
-    P.set_zero();
+    P.set_zero_outside(bw);  // (the diagonals |i - j| <= bw are all written below)
   } else {
     P = ComplexBand(n, kb, kb);
   }
@@ -313,6 +313,21 @@ double relative_residual(const Rotor& rotor, double omega,
 
 namespace {
 
+// Each thread's storage for the Newton iterations (no allocation once it has the
+// model's size): the pencil of a step, the residual's work vectors, and a
+// Jacobian handed back by recycle() for the next newton_pair() to factor in.
+struct NewtonWork {
+  ComplexBand P{0, 0, 0};
+  ResidualWork residual;
+  VectorXcd r, w, w2, F;
+  std::optional<BorderedSolver> spare;
+};
+
+NewtonWork& newton_work() {
+  thread_local NewtonWork work;
+  return work;
+}
+
 NewtonPair newton_iteration(const Rotor& rotor, double omega,
                             const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
                             VectorXcd& u, int max_iter, double tol_lambda,
@@ -324,27 +339,31 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   VectorXcd x = u;
   NewtonPair out;
   RefineStatus& status = out.status;
-  VectorXcd r, w;
+  NewtonWork& ws = newton_work();
+  VectorXcd &r = ws.r, &w = ws.w, &F = ws.F;
   Complex uMu;
   double last_step = std::numeric_limits<double>::infinity();
   const double floor = lambda_floor(rotor, pc.terms);
-  VectorXcd F(n + 1);
-  ComplexBand P(0, 0, 0);  // T(lambda) of each step, in one storage
-  ResidualWork work;
+  F.resize(n + 1);
+  ComplexBand& P = ws.P;  // T(lambda) of each step, in one storage
+  const Index kb = rotor.pencil_bandwidth();
+  if (ws.spare && ws.spare->same_shape(n, kb, kb)) out.jacobian = std::move(ws.spare);
+  ws.spare.reset();
   for (int it = 1; it <= max_iter; ++it) {
     // Always in extended precision: with a double residual the rigid-body modes
     // stall near 1e-9 and take more iterations.
-    residual(rotor, pc, lam, x, true, r, w, uMu, false, &work);
+    residual(rotor, pc, lam, x, true, r, w, uMu, false, &ws.residual);
     // F = [P u; u^T (2 lambda M + D) u - 1]
     F.head(n) = r;
     F(n) = (x.transpose() * w)(0) - 1.0;
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
     try {
       fill_pencil(rotor, pc, lam, false, true, P);
+      ws.w2 = 2.0 * w;
       if (out.jacobian) {  // (factored in the storage of the last step's)
-        out.jacobian->refactor(P, w, 2.0 * w, 2.0 * uMu);
+        out.jacobian->refactor(P, w, ws.w2, 2.0 * uMu);
       } else {
-        out.jacobian.emplace(P, w, 2.0 * w, 2.0 * uMu);
+        out.jacobian.emplace(P, w, ws.w2, 2.0 * uMu);
       }
       // A Newton correction needs no residual check of its own: the next
       // residual (long double near the end) judges the iterate, and the stopping
@@ -353,7 +372,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
       // solves.
       out.jacobian->solve(F, checked);
     } catch (const NumericalError&) {
-      out.jacobian.reset();
+      recycle(out);
       return out;
     }
     out.lambda_j = lam;
@@ -365,7 +384,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
     }
   }
   if (!status.converged) {
-    out.jacobian.reset();
+    recycle(out);
     return out;
   }
   lambda = lam;
@@ -375,6 +394,11 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
 
 }  // namespace
 
+void recycle(NewtonPair& np) {
+  if (np.jacobian) newton_work().spare = std::move(np.jacobian);
+  np.jacobian.reset();
+}
+
 NewtonPair newton_pair(const Rotor& rotor, double omega,
                        const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
                        VectorXcd& u, int max_iter, double tol_lambda,
@@ -382,6 +406,7 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
   NewtonPair out = newton_iteration(rotor, omega, gains, lambda, u, max_iter,
                                     tol_lambda, tol_vector, false);
   if (out.status.converged) return out;
+  recycle(out);
   const int spent = out.status.iterations;
   out = newton_iteration(rotor, omega, gains, lambda, u, max_iter, tol_lambda,
                          tol_vector, true);

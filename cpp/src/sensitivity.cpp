@@ -261,8 +261,10 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   try {
     np.jacobian->solve(rhs);
   } catch (const NumericalError&) {
+    recycle(np);
     return false;
   }
+  recycle(np);  // (its storage for the next pair's Newton iterations)
   const Index ng = rotor.n_gains();
   st.du.resize(n, ng + 1);
   st.dlambda.resize(ng + 1);

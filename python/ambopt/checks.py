@@ -205,7 +205,10 @@ def gain_dict(
     """A gain vector as ``{"kp": [...], "kd": [...]}`` (and ``"ki"``, and
     ``"corners": {name: Hz}`` for the free corners named by ``corners``), for
     output."""
-    values = np.asarray(g, dtype=float).tolist()  # plain floats
+    if type(g) is list and all(type(x) is float for x in g):
+        values = g  # (already plain floats: a history's rows)
+    else:
+        values = np.asarray(g, dtype=float).tolist()  # plain floats
     nb = n_bearings
     kinds = GAIN_KINDS[: (len(values) - len(corners)) // max(nb, 1)]
     out: dict[str, Any] = {

@@ -65,12 +65,13 @@ def drive(
                 for run, answer in zip(asking, answers):
                     run.tell(answer)
             checking = [r for r in live if r.state == "check"]
-            if len(checking) > 1:
+            if len(checking) > 1 and threads != 1:  # (Krylov solves, GIL released)
                 if pool is None:
                     pool = ThreadPoolExecutor(threads or os.cpu_count() or 1)
                 list(pool.map(lambda r: r.check(), checking))
-            elif checking:
-                checking[0].check()
+            else:  # (one thread: no hand-offs to a pool)
+                for run in checking:
+                    run.check()
             finished = [r for r in live if r.state == "done"]
             for run in finished:
                 live.remove(run)

@@ -26,7 +26,6 @@ Conventions (the paper is ambiguous; these are the defaults):
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -213,10 +212,11 @@ class PerformanceIndex:
         # Stable points whose modes new evaluations continue from (the nearest one),
         # with their gains scaled by the start's.
         self._anchors: list[Any] = [self._start]
-        self._anchor_gains = np.empty((MAX_ANCHORS, start.size))  # rows in use:
-        self._anchor_gains[0] = start / self._scale  # one per anchor
+        # (a row per anchor; a free slot is infinitely far from any gains)
+        self._anchor_gains = np.full((MAX_ANCHORS, start.size), np.inf)
+        self._anchor_gains[0] = start / self._scale
         self._oldest = 1  # the slot a new anchor takes once all are in use
-        self._cache: OrderedDict[bytes, Evaluation] = OrderedDict()  # recent, by gains
+        self._cache: dict[bytes, Evaluation] = {}  # the most recent, by gains
         # (the gain vector's layout, read once: check_gains runs at every evaluation)
         self._layout = (system.n_bearings, system.n_gains, tuple(system.corner_names))
 
@@ -233,15 +233,17 @@ class PerformanceIndex:
             raise out
         return out
 
-    def _from_batch(self, g: np.ndarray, row: Any) -> Evaluation:
-        """The evaluation at g from its row of ``_core.evaluate_batch``; where the
-        batch could not decide (the continuation failed, the full model is not
-        certified, the core raised), the careful serial path."""
+    def _from_batch(self, g: np.ndarray, row: Any, gs: np.ndarray) -> Evaluation:
+        """The evaluation at g (``gs``: scaled by the start's) from its row of
+        ``_core.evaluate_batch``; where the batch could not decide (the
+        continuation failed, the full model is not certified, the core raised),
+        the careful serial path."""
         if row.error:
             return self._evaluate_carefully(g)
-        if not row.certified or math.isnan(row.cost.J):
+        cost = row.cost
+        if not row.certified or math.isnan(cost.J):
             return self._evaluate_carefully(g, row.modes)
-        return self._record(g, row.modes, row.cost)
+        return self._record(g, row.modes, cost, gs)
 
     def _evaluate_carefully(self, g: np.ndarray, tracked: Any = None) -> Evaluation:
         """The full model's stability first (a dense solve where the energy
@@ -267,15 +269,18 @@ class PerformanceIndex:
             self.z0 == "impulse",
             True,
         )
-        return self._record(g, tracked, cost)
+        return self._record(g, tracked, cost, g / self._scale)
 
-    def _record(self, g: np.ndarray, tracked: Any, cost: Any) -> Evaluation:
+    def _record(
+        self, g: np.ndarray, tracked: Any, cost: Any, gs: np.ndarray
+    ) -> Evaluation:
         """An evaluation from the core's modes and cost; stable points become
-        anchors of later continuations."""
+        anchors of later continuations (``gs``: g scaled by the start's)."""
         self.n_evaluations += 1
         gradient: np.ndarray | None = None
         reason = ""
-        if math.isfinite(cost.J):
+        J = cost.J
+        if math.isfinite(J):
             n = len(self._anchors)
             if n < MAX_ANCHORS:
                 self._anchors.append(tracked)
@@ -283,7 +288,7 @@ class PerformanceIndex:
                 n = self._oldest
                 self._anchors[n] = tracked
                 self._oldest = n % (MAX_ANCHORS - 1) + 1
-            self._anchor_gains[n] = g / self._scale
+            self._anchor_gains[n] = gs
             gradient = np.array(cost.gradient)  # a copy the caller may change
         elif cost.unstable_mode < 0:
             raise NumericalError(f"J is not finite at gains {g.tolist()}")
@@ -301,16 +306,17 @@ class PerformanceIndex:
                 f"1/s >= 0) at gains {g.tolist()}"
             )
         ev = Evaluation(
-            self.speed_rpm, g, float(cost.J), gradient, float(cost.max_real), reason,
-            tracked, self.system,
+            self.speed_rpm, g, J, gradient, cost.max_real, reason, tracked,
+            self.system,
         )  # fmt: skip
         self._remember(ev)
         return ev
 
     def _remember(self, ev: Evaluation) -> None:
-        if len(self._cache) >= MAX_ANCHORS:
-            self._cache.popitem(last=False)
-        self._cache[ev.gains.tobytes()] = ev
+        cache = self._cache
+        if len(cache) >= MAX_ANCHORS:  # the oldest goes (dicts keep their order)
+            del cache[next(iter(cache))]
+        cache[ev.gains.tobytes()] = ev
 
     def _full_model_unstable(self, g: np.ndarray) -> tuple[str, float]:
         """("", nan) if the full model has no growing mode at g, else the reason
@@ -335,20 +341,19 @@ class PerformanceIndex:
             why += f"; bearing stiffnesses k_y + kappa kp = {[float(x) for x in k]} N/m"
         return why, float(max_real)
 
-    def _anchor_for(self, g: np.ndarray) -> Any:
-        """The stable point nearest to g (in gains relative to the start's)."""
-        n = len(self._anchors)
-        if n == 1:
+    def _anchor_for(self, gs: np.ndarray) -> Any:
+        """The stable point nearest to the gains ``gs`` (relative to the start's,
+        g / self._scale)."""
+        if len(self._anchors) == 1:
             return self._anchors[0]
-        d = self._anchor_gains[:n] - g / self._scale
-        return self._anchors[int((d * d).sum(axis=1).argmin())]
+        return self._anchors[int(_nearest(self._anchor_gains[None], gs[None])[0])]
 
     def _track(self, g: np.ndarray, tracked: Any = None) -> Any:
         """Retained eigenpairs at gains g, continued from the nearest stable point;
         modes whose continuation fails take the nearest eigenpairs of a fresh solve
         of the lowest 2 n_modes modes (Krylov where they are few, so it scales)."""
         core = self.system._core
-        anchor = self._anchor_for(g)
+        anchor = self._anchor_for(g / self._scale)
         if tracked is None:
             tracked = _core.track_modes(core, anchor, self._omega, g)
         ok = np.asarray(tracked.ok)
@@ -431,7 +436,9 @@ def evaluate_many(
     ValueError.
     """
     out: list[Evaluation | NumericalError | None] = [None] * len(requests)
-    groups: dict[tuple[Any, bool, bool], list[tuple[int, PerformanceIndex, Any]]] = {}
+    groups: dict[
+        tuple[Any, bool, bool], list[tuple[int, PerformanceIndex, Any, Any]]
+    ] = {}
     for i, (f, x) in enumerate(requests):
         g = f.check_gains(x)
         hit = f._cache.get(g.tobytes())
@@ -444,26 +451,40 @@ def evaluate_many(
                 f.speed_rpm, g, math.inf, None, math.nan, beyond, None, f.system
             )
             continue
-        groups.setdefault(f._batch_key, []).append((i, f, g))
+        gs = g / f._scale  # (the anchors' coordinates)
+        groups.setdefault(f._batch_key, []).append((i, f, g, gs))
     for (core, kappa, impulse), members in groups.items():
+        weights = [f.weights for _, f, _, _ in members]
+        nearest = _nearest(
+            np.array([f._anchor_gains for _, f, _, _ in members]),
+            np.array([gs for _, _, _, gs in members]),
+        ).tolist()  # (all members at once: the anchor search of _anchor_for)
         results = _core.evaluate_batch(
             core,
-            [f._anchor_for(g) for _, f, g in members],
-            np.array([f._omega for _, f, _ in members]),
-            np.array([g for _, _, g in members]),
-            [f.weights.S1 for _, f, _ in members],
-            [f.weights.S2 for _, f, _ in members],
-            [f.weights.T for _, f, _ in members],
+            [m[1]._anchors[k] for m, k in zip(members, nearest)],
+            np.array([f._omega for _, f, _, _ in members]),
+            np.array([g for _, _, g, _ in members]),
+            [w.S1 for w in weights],
+            [w.S2 for w in weights],
+            [w.T for w in weights],
             kappa,
             impulse,
             threads,
         )
-        for (i, f, g), row in zip(members, results):
+        for (i, f, g, gs), row in zip(members, results):
             try:
-                out[i] = f._from_batch(g, row)
+                out[i] = f._from_batch(g, row, gs)
             except NumericalError as error:
                 out[i] = error
     return out  # type: ignore[return-value]
+
+
+def _nearest(tables: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """For each point (a row of ``points``), the index of its nearest row in its
+    table (``tables[i]``, rows x gains; free rows inf)."""
+    d = tables - points[:, None, :]
+    d *= d
+    return np.add.reduce(d, axis=2).argmin(axis=1)
 
 
 def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
@@ -477,7 +498,8 @@ def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
         ).values
     fresh = np.sort(np.abs(np.asarray(values)))
     current = np.sort(np.abs(np.asarray(tracked.values)))
-    return bool(np.allclose(fresh, current, rtol=1e-2, atol=0.0))
+    # (np.allclose(fresh, current, rtol=1e-2, atol=0) for finite values, cheaper)
+    return bool((np.abs(fresh - current) <= 1e-2 * np.abs(current)).all())
 
 
 def _modes_of(system: Any, speed_rpm: float, gains: np.ndarray, tracked: Any) -> Modes:

@@ -397,9 +397,9 @@ def _check_params(system: RotorSystem, params: Any) -> tuple[str, ...] | None:
 
 
 def _record(
-    i: int, ev: Evaluation, nb: int, corners: Sequence[str] = ()
+    i: int, J: float, gains: Sequence[float], nb: int, corners: Sequence[str] = ()
 ) -> dict[str, Any]:
-    return {"iteration": i, "J": float(ev.J), **gain_dict(ev.gains, nb, corners)}
+    return {"iteration": i, "J": float(J), **gain_dict(gains, nb, corners)}
 
 
 class Optimization:
@@ -459,7 +459,9 @@ class Optimization:
         self.state = "evaluate"
         self.result: OptimizationResult | None = None
         self.error: UnstableSystemError | NumericalError | None = None
-        self.history: list[dict[str, Any]] = []
+        # (iteration, J, gains) per accepted iterate; ``history`` makes the dicts
+        self._steps: list[tuple[int, float, np.ndarray]] = []
+        self._history: list[dict[str, Any]] = []
         self.iterations = 0  # gain updates over all steppers
         self.restarts = 0
         self._full_margin = full_margin
@@ -594,8 +596,20 @@ class Optimization:
         self._last_constraints = (key, (values, jac))
         return values, jac
 
+    @property
+    def history(self) -> list[dict[str, Any]]:
+        """The accepted iterates so far, ``{"iteration", "J", "kp", "kd", ...}``
+        (built on demand: a sweep's descents only need them at the end)."""
+        new = self._steps[len(self._history) :]
+        if new:  # (the gain vectors to plain floats at once)
+            corners = self.system.corner_names
+            rows = np.array([g for _, _, g in new]).tolist()
+            for (i, J, _), g in zip(new, rows):
+                self._history.append(_record(i, J, g, self._nb, corners))
+        return self._history
+
     def _note(self, i: int, ev: Evaluation) -> None:
-        self.history.append(_record(i, ev, self._nb, self.system.corner_names))
+        self._steps.append((i, ev.J, ev.gains))
         if self._callback is not None:
             self._callback(self.history[-1])
 

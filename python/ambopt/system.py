@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -271,9 +272,8 @@ class RotorSystem:
                         f"frequencies the solvers resolve, [{CORNER_RANGE_HZ[0]:g}, "
                         f"{CORNER_RANGE_HZ[1]:g}] Hz"
                     )
-        if not any(
-            abs(x) * k > MAX_COEFFICIENT for x, k in zip(g.tolist(), self._kappa_list)
-        ):
+        coefficients = map(operator.mul, map(abs, g.tolist()), self._kappa_list)
+        if not any(map(MAX_COEFFICIENT.__lt__, coefficients)):
             return ""  # the common case, at every evaluation of a descent
         nb = self.n_bearings
         units = {"kp": "N/m", "kd": "N s/m", "ki": "N/(m s)"}

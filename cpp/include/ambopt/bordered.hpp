@@ -32,8 +32,15 @@ class ComplexBand {
   Complex& operator()(Index i, Index j) { return m_ab(m_kl + m_ku + i - j, j); }
   Complex operator()(Index i, Index j) const { return m_ab(m_kl + m_ku + i - j, j); }
   MatrixXcd dense() const;
+  // The storage: entry (i, j) at data()[kl + ku + i - j + j * ld()].
+  Complex* data() { return m_ab.data(); }
+  const Complex* data() const { return m_ab.data(); }
+  Index ld() const { return m_ab.rows(); }
   // All entries (and the fill rows) to 0, keeping the storage.
   void set_zero() { m_ab.setZero(); }
+  // Every entry to 0 but the diagonals |i - j| <= d, which the caller then writes
+  // in full (a pencil's own band): the fill rows and the outer diagonals only.
+  void set_zero_outside(Index d);
   bool same_shape(Index n, Index kl, Index ku) const {
     return m_n == n && m_kl == kl && m_ku == ku;
   }
@@ -87,6 +94,10 @@ class BorderedSolver {
   void refactor(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
                 const Eigen::Ref<const VectorXcd>& c, Complex d);
   Index size() const { return m_P.size(); }  // n (B is n + 1 square)
+  // Whether refactor() takes a P of this shape.
+  bool same_shape(Index n, Index kl, Index ku) const {
+    return m_P.same_shape(n, kl, ku);
+  }
   // Solves B X = rhs for each column of rhs ((n + 1) x k), in place. With
   // `checked` false the residual check (and with it the refinement and the dense
   // fallback) is skipped whenever the band factorization succeeded.

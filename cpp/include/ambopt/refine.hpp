@@ -80,6 +80,10 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
                        const Eigen::Ref<const VectorXd>& gains, Complex& lambda,
                        VectorXcd& u, int max_iter, double tol_lambda,
                        double tol_vector);
+// Hands a used pair's Jacobian storage back to the calling thread's next
+// newton_pair(), which factors in it (no allocation: a continuation's corrector
+// runs thousands of Newton iterations of one size); `np.jacobian` is empty after.
+void recycle(NewtonPair& np);
 
 // Relative backward error ||P(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| +
 // ||K||) ||u||), residual in long double, infinity norms.

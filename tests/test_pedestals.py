@@ -556,5 +556,8 @@ def test_beyond_the_dense_limit_the_message_says_why(pd_model):
     the message must not suggest n_modes."""
     fine = pd_model.refined(25).assemble()
     assert fine.n_dof > ambopt._core.MAX_DENSE_DOF
-    with pytest.raises(ValueError, match=r"controllers or pedestals is solved densely"):
+    with pytest.raises(
+        ValueError,
+        match=r"with pedestals or with sensors beside the actuators is solved densely",
+    ):
         fine.modes(0.0, KP, KD, n_modes=6)

@@ -1,6 +1,7 @@
 #include "ambopt/arnoldi.hpp"
 
 #include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 #include <vector>
@@ -28,7 +29,14 @@ void band_multiply(const SymBand& S, const Eigen::Ref<const VectorXcd>& x,
 }
 
 // The shift-invert operator w = (A - sigma I)^-1 z (header):
-// w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1), w2 = z1 + sigma w1.
+// w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1 + r_c), w2 = z1 + sigma w1, and for
+// a controlled rotor, per bearing b with realization (A_b, b_b, c_b, d0, d1)
+// (controller.hpp) and states z3_b,
+//   r_c = sum_b kappa_b e_a (d1 z1_s - c_b^T (sigma - A_b)^-1 z3_b),
+//   w3_b = (sigma - A_b)^-1 (b_b w1_s - z3_b)
+// (the closed loop M p'' + (D + kappa d1 e_a e_s^T) p' + (K + kappa d0 e_a e_s^T) p
+// + kappa e_a c^T x = 0, x' = A x + b e_s^T p of solve_closed_loop(), with P(sigma)
+// = T(sigma) holding kappa C(sigma) at (actuator, sensor)).
 class ShiftInvert {
  public:
   ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, double sigma)
@@ -39,14 +47,41 @@ class ShiftInvert {
         m_lu(pencil(rotor, omega, gains, sigma), VectorXcd::Zero(rotor.n_dof()),
              VectorXcd::Zero(rotor.n_dof()), 1.0),
         m_rhs(rotor.n_dof() + 1, 1),
-        m_t(rotor.n_dof()) {}
+        m_t(rotor.n_dof()) {
+    if (!rotor.rational()) return;
+    m_ok = rotor.n_pedestals() == 0;  // (pedestal states: not in this operator)
+    for (Index b = 0; b < rotor.n_bearings() && m_ok; ++b) {
+      Loop loop;
+      const Realization r = rotor.controller_realization(b, gains);
+      loop.actuator = rotor.bearing_dof(b);
+      loop.sensor = rotor.sensor_dof(b);
+      loop.kappa = rotor.spec().bearings[b].kappa;
+      loop.d1 = r.d1;
+      loop.first = m_states;
+      loop.b = r.b;
+      const Index k = r.A.rows();
+      if (k > 0) {
+        const MatrixXd shifted = sigma * MatrixXd::Identity(k, k) - r.A;
+        loop.lu.compute(shifted);
+        // (sigma a controller pole, e.g. an integrator's at 0: no such operator)
+        if (!(std::abs(loop.lu.determinant()) > 0.0) || !(loop.lu.rcond() > 1e-14)) {
+          m_ok = false;
+          break;
+        }
+        loop.h = loop.lu.transpose().solve(r.c);  // (sigma - A)^-T c
+      }
+      m_states += k;
+      m_loops.push_back(std::move(loop));
+    }
+  }
 
-  bool ok() const { return m_lu.ok(); }
+  bool ok() const { return m_ok && m_lu.ok(); }
   double sigma() const { return m_sigma; }
+  Index size() const { return 2 * m_rotor.n_dof() + m_states; }
 
   void apply(const Eigen::Ref<const VectorXcd>& z, Eigen::Ref<VectorXcd> w) {
     const Index n = m_rotor.n_dof();
-    const auto z1 = z.head(n), z2 = z.tail(n);
+    const auto z1 = z.head(n), z2 = z.segment(n, n);
     auto r = m_rhs.col(0).head(n);
     if (m_sigma != 0.0) {
       band_multiply(m_rotor.mass(), z2 + m_sigma * z1, r);  // M (z2 + sigma z1)
@@ -61,19 +96,42 @@ class ShiftInvert {
       const Index i = m_terms.dof[b];
       r(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
     }
+    for (const Loop& lp : m_loops) {  // + r_c
+      Complex v = lp.d1 * z1(lp.sensor);
+      if (lp.h.size()) v -= lp.h.dot(z.segment(2 * n + lp.first, lp.h.size()));
+      r(lp.actuator) += lp.kappa * v;
+    }
     m_rhs(n, 0) = 0.0;
     m_lu.solve(m_rhs);  // [P(sigma) 0; 0 1] [x; 0] = [r; 0]
     w.head(n) = -m_rhs.col(0).head(n);
-    w.tail(n) = z1 + m_sigma * w.head(n);
+    w.segment(n, n) = z1 + m_sigma * w.head(n);
+    for (const Loop& lp : m_loops) {
+      const Index k = lp.h.size();
+      if (k == 0) continue;
+      const VectorXcd f =
+          lp.b.cast<Complex>() * w(lp.sensor) - z.segment(2 * n + lp.first, k);
+      w.segment(2 * n + lp.first, k) =
+          lp.lu.solve(f.real()).cast<Complex>() +
+          Complex(0.0, 1.0) * lp.lu.solve(f.imag()).cast<Complex>();
+    }
   }
 
  private:
+  struct Loop {  // one bearing's controller in the operator
+    Index actuator = 0, sensor = 0, first = 0;  // DOFs; its first state
+    double kappa = 1.0, d1 = 0.0;
+    VectorXd b, h;                     // input vector; (sigma - A)^-T c
+    Eigen::PartialPivLU<MatrixXd> lu;  // sigma - A
+  };
   const Rotor& m_rotor;
   double m_omega, m_sigma;
   NodeTerms m_terms;
   BorderedBandLU m_lu;  // P(sigma) with a trivial border: its band LU
   MatrixXcd m_rhs;
   VectorXcd m_t;
+  std::vector<Loop> m_loops;
+  Index m_states = 0;
+  bool m_ok = true;
 };
 
 struct Ritz {
@@ -134,15 +192,21 @@ std::vector<Ritz> arnoldi(ShiftInvert& op, Index N, Index m) {
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
                               const Eigen::Ref<const VectorXd>& gains, Index n_modes,
                               double shift) {
-  const Index n = rotor.n_dof(), N = 2 * n;
+  const Index n = rotor.n_dof();
   LowModes out;
-  if (n_modes < 0 || n_modes > N) throw InvalidArgument("n_modes out of range");
+  if (n_modes < 0 || n_modes > rotor.n_modes(gains))
+    throw InvalidArgument("n_modes out of range");
   if (n_modes == 0) {
     out.ok = true;
     return out;
   }
+  // (P(shift) singular, K of a free rotor, or the shift a controller's pole: the
+  // caller shifts; pedestals: the caller solves densely)
+  // (a shift at a controller's pole, e.g. an integrator's at 0, has no operator:
+  // the caller solves densely; see the header)
   ShiftInvert op(rotor, omega, gains, shift);
-  if (!op.ok()) return out;  // P(shift) singular (K: a free rotor; the caller shifts)
+  if (!op.ok()) return out;
+  const Index N = op.size();
   for (Index m = std::min(N, std::max<Index>(2 * n_modes + 8, 24));;
        m = std::min(N, 2 * m)) {
     const std::vector<Ritz> ritz = arnoldi(op, N, m);
@@ -162,7 +226,7 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
         // u from the better conditioned half of z = [u; lambda u]
         out.vectors.col(r) = std::abs(p.lambda) <= 1.0
                                  ? VectorXcd(p.z.head(n))
-                                 : VectorXcd(p.z.tail(n) / p.lambda);
+                                 : VectorXcd(p.z.segment(n, n) / p.lambda);
       }
       out.ok = true;
       return out;

@@ -254,11 +254,17 @@ bool normalize_mode(const Eigen::Ref<const MatrixXd>& M,
 }
 
 bool fix_sign(Eigen::Ref<VectorXcd> u) {
-  // (squared moduli: the same first entry within 1e-8 of the largest, no hypot)
+  // (squared moduli, no hypot: the same first entry within 1e-8 of the largest;
+  // the moduli themselves where the squares would leave the normal range)
   Index imax = 0;
   const double amax2 = u.cwiseAbs2().maxCoeff();
-  const double below = (1.0 - 1e-8) * (1.0 - 1e-8);
-  while (std::norm(u(imax)) < below * amax2) ++imax;
+  if (amax2 > 1e-290 && amax2 < 1e290) {
+    const double below = (1.0 - 1e-8) * (1.0 - 1e-8);
+    while (std::norm(u(imax)) < below * amax2) ++imax;
+  } else {
+    const double amax = u.cwiseAbs().maxCoeff();
+    while (std::abs(u(imax)) < (1.0 - 1e-8) * amax) ++imax;
+  }
   const Complex pivot = u(imax);
   if (pivot.real() < 0.0 || (pivot.real() == 0.0 && pivot.imag() < 0.0)) {
     u = -u;
@@ -431,15 +437,28 @@ ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
 
 }  // namespace
 
+namespace {
+// (controllers with an integrator: no shift-invert operator at 0, arnoldi.hpp)
+bool has_integrator(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains) {
+  const Index nb = rotor.n_bearings();
+  if (!rotor.controlled() || gains.size() < 3 * nb) return false;
+  return (gains.segment(2 * nb, nb).array() != 0.0).any();
+}
+}  // namespace
+
 void require_dense_size(const Rotor& rotor) {
   if (rotor.n_dof() > kMaxDenseDof) {
     std::ostringstream msg;
     msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
         << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
         << kMaxDenseDof / 2 - 1 << " elements): ";
-    if (rotor.rational()) {
-      msg << "a model with controllers or pedestals is solved densely (its closed "
-             "loop's states), at any n_modes: use fewer elements";
+    if (rotor.n_pedestals() > 0 || !rotor.symmetric()) {
+      msg << "a model with pedestals or with sensors beside the actuators is solved "
+             "densely (its closed loop's states), at any n_modes: use fewer elements";
+    } else if (rotor.rational()) {
+      msg << "ask for the lowest modes only (n_modes=N, CLI --modes N: a Krylov "
+             "solve with the controller states, of any size, for controllers "
+             "without an integrator; with ki != 0 the closed loop is solved densely)";
     } else {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N, a Krylov "
              "solve of any size)";
@@ -464,7 +483,7 @@ bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
   // asked of Arnoldi, the selected ones well inside its converged set. A rotor
   // free or nearly free in some direction (K singular to working precision): the
   // same with a small positive shift, 10 slow_mode_radius (arnoldi.hpp).
-  const Index all = 2 * rotor.n_dof();
+  const Index all = rotor.n_modes(gains);
   const double radius = slow_mode_radius(rotor, gains);
   for (const double shift : {0.0, 10.0 * radius}) {
     // (the shift only for a rotor that is nearly free: one with slow modes; on
@@ -585,7 +604,16 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
         return false;  // two Ritz values refined onto one eigenvalue
     }
   }
-  out = in_label_order(values, vectors ? &U : nullptr);
+  // Controller modes (controlled rotors): by their share of u^T T' u (as the dense
+  // path labels them)
+  std::vector<bool> mask;
+  if (rotor.rational()) {
+    mask.assign(static_cast<std::size_t>(max_modes), false);
+    for (Index k = 0; k < max_modes; ++k)
+      mask[k] = !slow[k] && controller_share(rotor, omega, gains, values(k), U.col(k)) >
+                                kControllerShare;
+  }
+  out = in_label_order(values, vectors ? &U : nullptr, mask);
   out.max_real = std::numeric_limits<double>::quiet_NaN();
   return true;
 }
@@ -595,13 +623,19 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors,
                           Index max_modes) {
-  const Index all = 2 * rotor.n_dof();
+  Index all = 2 * rotor.n_dof();
   // A few of many modes: Krylov (and the only way for models beyond the dense
   // limit); the dense solve if it cannot certify its selection.
-  // (Not for a controlled rotor: its Krylov space would need the controller
-  // states; the dense closed loop below has them.)
+  // A controlled rotor (its Krylov space has the controller states, arnoldi.hpp)
+  // only beyond the dense limit: below it the dense closed loop labels its
+  // controller modes from all of them; not with pedestals (their states are not in
+  // the operator) or sensors beside the actuators (two-sided refinement).
   const bool ctl = rotor.rational();
-  if (!ctl && max_modes > 0 && max_modes < all &&
+  const bool krylov =
+      !ctl || (rotor.n_dof() > kMaxDenseDof && rotor.symmetric() &&
+               rotor.n_pedestals() == 0 && !has_integrator(rotor, gains));
+  if (ctl) all = rotor.n_modes(gains);
+  if (krylov && max_modes > 0 && max_modes < all &&
       (rotor.n_dof() > kMaxDenseDof || 2 * max_modes + 20 < all)) {
     ModalSolution s;
     if (krylov_modes(rotor, omega, gains, max_modes, vectors, s)) return s;

@@ -508,8 +508,9 @@ RefineStatus refine_mode(const Rotor& rotor, double omega,
   constexpr double eps = std::numeric_limits<double>::epsilon();
   Complex lam = lambda;
   VectorXcd x = u;
-  RefineStatus status =
-      newton_pair(rotor, omega, gains, lam, x, max_iter, 8 * eps, 1e-12).status;
+  NewtonPair np = newton_pair(rotor, omega, gains, lam, x, max_iter, 8 * eps, 1e-12);
+  recycle(np);
+  RefineStatus status = np.status;
   if (!status.converged) return status;
   status.residual = relative_residual(rotor, omega, gains, lam, x);
   lambda = lam;

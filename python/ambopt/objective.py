@@ -346,7 +346,8 @@ class PerformanceIndex:
         g / self._scale)."""
         if len(self._anchors) == 1:
             return self._anchors[0]
-        return self._anchors[int(_nearest(self._anchor_gains[None], gs[None])[0])]
+        n = np.array([len(self._anchors)])
+        return self._anchors[int(_nearest(self._anchor_gains[None], gs[None], n)[0])]
 
     def _track(self, g: np.ndarray, tracked: Any = None) -> Any:
         """Retained eigenpairs at gains g, continued from the nearest stable point;
@@ -458,6 +459,7 @@ def evaluate_many(
         nearest = _nearest(
             np.array([f._anchor_gains for _, f, _, _ in members]),
             np.array([gs for _, _, _, gs in members]),
+            np.array([len(f._anchors) for _, f, _, _ in members]),
         ).tolist()  # (all members at once: the anchor search of _anchor_for)
         results = _core.evaluate_batch(
             core,
@@ -479,12 +481,15 @@ def evaluate_many(
     return out  # type: ignore[return-value]
 
 
-def _nearest(tables: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """For each point (a row of ``points``), the index of its nearest row in its
-    table (``tables[i]``, rows x gains; free rows inf)."""
+def _nearest(tables: np.ndarray, points: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """For each point (a row of ``points``), the index of its nearest row among the
+    first ``counts[i]`` rows of its table (``tables[i]``, rows x gains)."""
     d = tables - points[:, None, :]
     d *= d
-    return np.add.reduce(d, axis=2).argmin(axis=1)
+    distance = np.add.reduce(d, axis=2)
+    # (the free rows, and NaN from an infinite scaled gain, never nearest)
+    distance[np.arange(tables.shape[1]) >= counts[:, None]] = np.inf
+    return distance.argmin(axis=1)
 
 
 def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
@@ -499,7 +504,9 @@ def tracked_are_lowest(core: Any, tracked: Any, n_modes: int) -> bool:
     fresh = np.sort(np.abs(np.asarray(values)))
     current = np.sort(np.abs(np.asarray(tracked.values)))
     # (np.allclose(fresh, current, rtol=1e-2, atol=0) for finite values, cheaper)
-    return bool((np.abs(fresh - current) <= 1e-2 * np.abs(current)).all())
+    return bool(
+        ((np.abs(fresh - current) <= 1e-2 * np.abs(current)) | (fresh == current)).all()
+    )
 
 
 def _modes_of(system: Any, speed_rpm: float, gains: np.ndarray, tracked: Any) -> Modes:

@@ -609,7 +609,7 @@ class Optimization:
         return self._history
 
     def _note(self, i: int, ev: Evaluation) -> None:
-        self._steps.append((i, ev.J, ev.gains))
+        self._steps.append((i, ev.J, ev.gains.copy()))  # (a caller may change ev's)
         if self._callback is not None:
             self._callback(self.history[-1])
 

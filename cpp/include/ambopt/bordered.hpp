@@ -39,7 +39,10 @@ class ComplexBand {
   // All entries (and the fill rows) to 0, keeping the storage.
   void set_zero() { m_ab.setZero(); }
   // Every entry to 0 but the diagonals |i - j| <= d, which the caller then writes
-  // in full (a pencil's own band): the fill rows and the outer diagonals only.
+  // in full (a pencil's own band): the fill rows and the outer diagonals only. The
+  // storage of those diagonals outside the matrix (its corners) keeps its zeros
+  // from construction: only a factorization writes there, and BorderedBandLU
+  // factors its own copy.
   void set_zero_outside(Index d);
   bool same_shape(Index n, Index kl, Index ku) const {
     return m_n == n && m_kl == kl && m_ku == ku;
@@ -90,7 +93,9 @@ class BorderedSolver {
   BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                  const Eigen::Ref<const VectorXcd>& c, Complex d);
   // Scales and factors another B with P of the same shape in this object's storage
-  // (no allocation): a Newton iteration's Jacobians, one per step.
+  // (no allocation): a Newton iteration's Jacobians, one per step. Only P's band
+  // entries are read: the fill rows and corners stay those of the first P (zero
+  // for a band from pencil() or the ComplexBand constructor).
   void refactor(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
                 const Eigen::Ref<const VectorXcd>& c, Complex d);
   Index size() const { return m_P.size(); }  // n (B is n + 1 square)

@@ -1,0 +1,138 @@
+"""Shift-invert Arnoldi with the controllers' states (arnoldi.hpp): the lowest
+modes of a controlled rotor without a dense solve, and so beyond the dense limit.
+
+Checked against the dense closed loop (``solve_closed_loop``, its own code) on the
+flywheel, against a half-as-fine mesh solved densely, and by the residual of the
+rational problem T(lambda) u = 0 with C(s) from the independent
+``reference_controllers.controller_tf``. Before the controller states were in the
+operator, ``arnoldi_modes`` returned ok with wrong values for a controlled rotor
+(1B at 122.1 instead of 124.2 rad/s for BUILT, the controller modes missing), and
+the retained-set check of every descent compared against them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import ambopt
+import numpy as np
+import pytest
+import reference_controllers as rc
+from ambopt import _core
+from ambopt.controllers import Controller
+from ambopt.objective import tracked_are_lowest
+from test_controllers import BUILT, ETA, EXTENDED, KD, KI, KP, with_controllers
+
+RPM = math.pi / 30.0
+NO_KI = np.zeros(2)
+
+
+@pytest.fixture(scope="module")
+def flywheel():
+    return ambopt.load_model("flywheel")
+
+
+def lowest_abs(values, n):
+    return np.sort(np.abs(np.asarray(values)))[:n]
+
+
+def variants(flywheel):
+    beside = [
+        dataclasses.replace(BUILT, sensor_node=b.node + 1) for b in flywheel.bearings
+    ]
+    return {
+        "built": with_controllers(flywheel, BUILT, structural_damping=ETA),
+        "extended": with_controllers(flywheel, EXTENDED, structural_damping=ETA),
+        "ideal PD": with_controllers(flywheel, Controller()),
+        "one controlled": with_controllers(
+            flywheel, [BUILT, None], structural_damping=ETA
+        ),
+        "sensor beside": with_controllers(flywheel, beside, structural_damping=ETA),
+    }
+
+
+@pytest.mark.parametrize(
+    "name", ["built", "extended", "ideal PD", "one controlled", "sensor beside"]
+)
+@pytest.mark.parametrize("speed", [0.0, 8000.0])
+def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed):
+    system = variants(flywheel)[name].assemble()
+    g = system.gains(KP, KD, ki=NO_KI)
+    values, vectors, ok = _core.arnoldi_modes(system._core, speed * RPM, g, 10)
+    assert ok
+    dense = _core.rotor_modes(system._core, speed * RPM, g, False, 14).values
+    # (unrefined Ritz values: the controller modes' to ~1e-6; the old operator
+    # without the controller states was off by 1e-2 and missed modes)
+    np.testing.assert_allclose(lowest_abs(values, 10), lowest_abs(dense, 10), rtol=1e-5)
+    assert vectors.shape == (system.n_dof, 10)
+
+
+def test_with_an_integrator_there_is_no_operator_and_the_check_solves_densely(flywheel):
+    """ki != 0: a pole of the controller at the shift 0, so no operator (ok false);
+    the retained-set check then takes the dense closed loop and still holds."""
+    system = variants(flywheel)["built"].assemble()
+    g = system.gains(KP, KD, ki=KI)
+    _, _, ok = _core.arnoldi_modes(system._core, 5000.0 * RPM, g, 10)
+    assert not ok
+    sol = _core.rotor_modes(system._core, 5000.0 * RPM, g, True, 10)
+    tracked = _core.correct_modes(
+        system._core, 5000.0 * RPM, g, sol.values, sol.vectors, False
+    )
+    assert tracked_are_lowest(system._core, tracked, 10)
+
+
+def test_the_retained_set_check_of_a_controlled_rotor_holds_at_its_own_modes(flywheel):
+    """The check behind every descent's restart decision: its own lowest modes are
+    the lowest (with the wrong operator this compared against wrong Ritz values)."""
+    system = variants(flywheel)["extended"].assemble()
+    g = system.gains(KP, KD, ki=NO_KI)
+    sol = _core.rotor_modes(system._core, 5000.0 * RPM, g, True, 10)
+    tracked = _core.correct_modes(
+        system._core, 5000.0 * RPM, g, sol.values, sol.vectors, False
+    )
+    assert tracked_are_lowest(system._core, tracked, 10)
+
+
+@pytest.fixture(scope="module")
+def big_and_half(flywheel):
+    model = variants(flywheel)["built"]
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    assert big.n_dof > _core.MAX_DENSE_DOF >= half.n_dof
+    return big, half
+
+
+def test_a_controlled_model_beyond_the_dense_limit_gives_its_lowest_modes(big_and_half):
+    big, half = big_and_half
+    modes = big.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)
+    dense = half.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)  # (dense: below the limit)
+    assert list(modes.labels) == list(dense.labels)
+    assert sum(label.endswith("C") for label in modes.labels) == 2  # the filters'
+    # the same modes, up to the finer mesh
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-7)
+    # T(lambda) u = 0 with C(s) of the independent reference
+    M, D, K = big.matrices(5000.0, KP, KD, ki=NO_KI)
+    norms = [np.abs(X).sum(axis=0).max() for X in (M, D, K)]
+    ctl = BUILT.to_dict()
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        r = lam**2 * (M @ u) + lam * (D @ u) + K @ u
+        scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
+        for b, brg in enumerate(big.model.bearings):
+            c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], 0.0, lam)
+            dof = big.bearing_dofs[b]
+            r[dof] += c * u[dof]
+            scale += abs(c)
+        assert np.linalg.norm(r) / (scale * np.linalg.norm(u)) < 1e-12
+
+
+def test_beyond_the_dense_limit_an_integrator_or_a_sensor_beside_says_why(
+    flywheel, big_and_half
+):
+    big, _ = big_and_half
+    with pytest.raises(ValueError, match=r"without an integrator; with ki != 0"):
+        big.modes(5000.0, KP, KD, ki=KI, n_modes=10)
+    beside = variants(flywheel)["sensor beside"].refined(25).assemble()
+    with pytest.raises(
+        ValueError, match=r"sensors beside the actuators is solved dens"
+    ):
+        beside.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)

@@ -21,6 +21,7 @@ import pytest
 import reference_controllers as rc
 from ambopt import _core
 from ambopt.controllers import Controller
+from ambopt.model import Pedestal
 from ambopt.objective import tracked_are_lowest
 from test_controllers import BUILT, ETA, EXTENDED, KD, KI, KP, with_controllers
 
@@ -63,23 +64,52 @@ def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed):
     assert ok
     dense = _core.rotor_modes(system._core, speed * RPM, g, False, 14).values
     # (unrefined Ritz values: the controller modes' to ~1e-6; the old operator
-    # without the controller states was off by 1e-2 and missed modes)
+    # without the controller states was off by 1e-2 and missed modes) -- each
+    # complex value next to its own dense one, the ten lowest all found
+    nearest = [int(np.argmin(np.abs(dense - lam))) for lam in values]
+    np.testing.assert_allclose(values, dense[nearest], rtol=1e-5)
+    assert len(set(nearest)) == 10
     np.testing.assert_allclose(lowest_abs(values, 10), lowest_abs(dense, 10), rtol=1e-5)
-    assert vectors.shape == (system.n_dof, 10)
+    # and each Ritz vector nearly solves T(lambda) u = 0 (the reference's C(s))
+    M, D, K = system.matrices(speed, KP, KD, ki=NO_KI)
+    for lam, u in zip(values, vectors.T):
+        assert residual(system, M, D, K, lam, u) < 1e-6
 
 
-def test_with_an_integrator_there_is_no_operator_and_the_check_solves_densely(flywheel):
-    """ki != 0: a pole of the controller at the shift 0, so no operator (ok false);
-    the retained-set check then takes the dense closed loop and still holds."""
+def residual(system, M, D, K, lam, u):
+    """||T(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| + ||K|| + |kappa C|)
+    ||u||), with C(s) from reference_controllers."""
+    norms = [np.abs(X).sum(axis=0).max() for X in (M, D, K)]
+    r = lam**2 * (M @ u) + lam * (D @ u) + K @ u
+    scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
+    for b, brg in enumerate(system.model.bearings):
+        ctl = brg.controller.to_dict() if brg.controller is not None else {}
+        c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], 0.0, lam)
+        sensor = system.model.bearings[b].controller
+        node = (
+            brg.node
+            if sensor is None or sensor.sensor_node is None
+            else (sensor.sensor_node)
+        )
+        r[2 * brg.node] += c * u[2 * node]
+        scale += abs(c)
+    return np.linalg.norm(r) / (scale * np.linalg.norm(u))
+
+
+def test_no_operator_at_an_integrators_pole_nor_with_pedestals(flywheel):
+    """ki != 0: a pole of the controller at the shift 0; pedestals: their states
+    are not in the operator. ``ok`` is false (the callers then solve densely)."""
     system = variants(flywheel)["built"].assemble()
-    g = system.gains(KP, KD, ki=KI)
-    _, _, ok = _core.arnoldi_modes(system._core, 5000.0 * RPM, g, 10)
+    _, _, ok = _core.arnoldi_modes(system._core, 0.0, system.gains(KP, KD, ki=KI), 10)
     assert not ok
-    sol = _core.rotor_modes(system._core, 5000.0 * RPM, g, True, 10)
-    tracked = _core.correct_modes(
-        system._core, 5000.0 * RPM, g, sol.values, sol.vectors, False
-    )
-    assert tracked_are_lowest(system._core, tracked, 10)
+    bearings = [
+        dataclasses.replace(b, pedestal=Pedestal(20.0, 1e7, 1e3))
+        for b in system.model.bearings
+    ]
+    on_pedestals = dataclasses.replace(system.model, bearings=bearings).assemble()
+    g = on_pedestals.gains(KP, KD, ki=NO_KI)
+    _, _, ok = _core.arnoldi_modes(on_pedestals._core, 0.0, g, 10)
+    assert not ok
 
 
 def test_the_retained_set_check_of_a_controlled_rotor_holds_at_its_own_modes(flywheel):
@@ -96,40 +126,35 @@ def test_the_retained_set_check_of_a_controlled_rotor_holds_at_its_own_modes(fly
 
 @pytest.fixture(scope="module")
 def big_and_half(flywheel):
-    model = variants(flywheel)["built"]
-    big, half = model.refined(25).assemble(), model.refined(12).assemble()
-    assert big.n_dof > _core.MAX_DENSE_DOF >= half.n_dof
-    return big, half
+    out = {}
+    for name in ("built", "extended", "ideal PD"):
+        model = variants(flywheel)[name]
+        out[name] = model.refined(25).assemble(), model.refined(12).assemble()
+        assert out[name][0].n_dof > _core.MAX_DENSE_DOF >= out[name][1].n_dof
+    return out
 
 
-def test_a_controlled_model_beyond_the_dense_limit_gives_its_lowest_modes(big_and_half):
-    big, half = big_and_half
+@pytest.mark.parametrize("name", ["built", "extended", "ideal PD"])
+def test_a_controlled_model_beyond_the_dense_limit_gives_its_lowest_modes(
+    big_and_half, name
+):
+    big, half = big_and_half[name]
     modes = big.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)
     dense = half.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)  # (dense: below the limit)
     assert list(modes.labels) == list(dense.labels)
-    assert sum(label.endswith("C") for label in modes.labels) == 2  # the filters'
     # the same modes, up to the finer mesh
     np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-7)
     # T(lambda) u = 0 with C(s) of the independent reference
     M, D, K = big.matrices(5000.0, KP, KD, ki=NO_KI)
-    norms = [np.abs(X).sum(axis=0).max() for X in (M, D, K)]
-    ctl = BUILT.to_dict()
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
-        r = lam**2 * (M @ u) + lam * (D @ u) + K @ u
-        scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
-        for b, brg in enumerate(big.model.bearings):
-            c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], 0.0, lam)
-            dof = big.bearing_dofs[b]
-            r[dof] += c * u[dof]
-            scale += abs(c)
-        assert np.linalg.norm(r) / (scale * np.linalg.norm(u)) < 1e-12
+        assert residual(big, M, D, K, lam, u) < 1e-12
 
 
 def test_beyond_the_dense_limit_an_integrator_or_a_sensor_beside_says_why(
     flywheel, big_and_half
 ):
-    big, _ = big_and_half
-    with pytest.raises(ValueError, match=r"without an integrator; with ki != 0"):
+    big, _ = big_and_half["built"]
+    with pytest.raises(ValueError, match=r"a pole at 0 \(an integrator, ki != 0\) is"):
         big.modes(5000.0, KP, KD, ki=KI, n_modes=10)
     beside = variants(flywheel)["sensor beside"].refined(25).assemble()
     with pytest.raises(

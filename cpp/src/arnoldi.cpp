@@ -28,6 +28,38 @@ void band_multiply(const SymBand& S, const Eigen::Ref<const VectorXcd>& x,
   }
 }
 
+// A diagonal similarity of a controller's states (powers of 2, exact: C(s) is
+// unchanged), A -> D^-1 A D, b -> D^-1 b, c -> D c, that evens the row and column
+// norms of [A b; c^T 0] over the states (their units are arbitrary; the dense
+// closed loop balances them alike, modal.cpp), so that no state dominates the
+// Krylov vectors.
+void balance_states(Realization& r) {
+  const Index k = r.A.rows();
+  for (int sweep = 0; sweep < 20; ++sweep) {
+    bool changed = false;
+    for (Index i = 0; i < k; ++i) {
+      double col = std::abs(r.c(i)), row = std::abs(r.b(i));
+      for (Index j = 0; j < k; ++j) {
+        if (j == i) continue;
+        col += std::abs(r.A(j, i));
+        row += std::abs(r.A(i, j));
+      }
+      if (col == 0.0 || row == 0.0) continue;
+      double f = 1.0;
+      while (col < row / 2.0 && f < 1e150) col *= 4.0, f *= 2.0;
+      while (col >= row * 2.0 && f > 1e-150) col /= 4.0, f /= 2.0;
+      if (f != 1.0) {
+        r.A.col(i) *= f;  // state i scaled by f
+        r.A.row(i) /= f;
+        r.b(i) /= f;
+        r.c(i) *= f;
+        changed = true;
+      }
+    }
+    if (!changed) break;
+  }
+}
+
 // The shift-invert operator w = (A - sigma I)^-1 z (header):
 // w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1 + r_c), w2 = z1 + sigma w1, and for
 // a controlled rotor, per bearing b with realization (A_b, b_b, c_b, d0, d1)
@@ -52,7 +84,8 @@ class ShiftInvert {
     m_ok = rotor.n_pedestals() == 0;  // (pedestal states: not in this operator)
     for (Index b = 0; b < rotor.n_bearings() && m_ok; ++b) {
       Loop loop;
-      const Realization r = rotor.controller_realization(b, gains);
+      Realization r = rotor.controller_realization(b, gains);
+      balance_states(r);
       loop.actuator = rotor.bearing_dof(b);
       loop.sensor = rotor.sensor_dof(b);
       loop.kappa = rotor.spec().bearings[b].kappa;

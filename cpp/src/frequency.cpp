@@ -323,8 +323,9 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   // highest of them is still below the band's top.
   LowModes poles;
   if (rotor.rational() && n_poles > 0) {
-    // the closed loop with its controller states (dense; controlled rotors have
-    // no Krylov path yet): all poles
+    // the closed loop with its controller states, dense: all poles (the Krylov
+    // path with controller states has no shift at an integrator's pole, nor
+    // pedestal states; arnoldi.hpp)
     poles.values = solve_closed_loop(rotor, omega, gains, false).values;
     poles.ok = true;
     n_poles = 0;

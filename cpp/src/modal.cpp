@@ -2,6 +2,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -438,11 +439,16 @@ ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
 }  // namespace
 
 namespace {
-// (controllers with an integrator: no shift-invert operator at 0, arnoldi.hpp)
-bool has_integrator(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains) {
-  const Index nb = rotor.n_bearings();
-  if (!rotor.controlled() || gains.size() < 3 * nb) return false;
-  return (gains.segment(2 * nb, nb).array() != 0.0).any();
+// A controller with a pole at 0 (an integrator, ki != 0, or one in a user's
+// factor): the shift-invert operator has no shift there (arnoldi.hpp).
+bool pole_at_zero(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains) {
+  for (Index b = 0; b < rotor.n_bearings(); ++b) {
+    const Realization r = rotor.controller_realization(b, gains);
+    if (r.A.rows() == 0) continue;
+    const Eigen::PartialPivLU<MatrixXd> lu(r.A);
+    if (!(std::abs(lu.determinant()) > 0.0) || !(lu.rcond() > 1e-14)) return true;
+  }
+  return false;
 }
 }  // namespace
 
@@ -457,8 +463,7 @@ void require_dense_size(const Rotor& rotor) {
              "densely (its closed loop's states), at any n_modes: use fewer elements";
     } else if (rotor.rational()) {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N: a Krylov "
-             "solve with the controller states, of any size, for controllers "
-             "without an integrator; with ki != 0 the closed loop is solved densely)";
+             "solve with the controller states, of any size)";
     } else {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N, a Krylov "
              "solve of any size)";
@@ -631,10 +636,18 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // controller modes from all of them; not with pedestals (their states are not in
   // the operator) or sensors beside the actuators (two-sided refinement).
   const bool ctl = rotor.rational();
-  const bool krylov =
-      !ctl || (rotor.n_dof() > kMaxDenseDof && rotor.symmetric() &&
-               rotor.n_pedestals() == 0 && !has_integrator(rotor, gains));
+  const bool big = rotor.n_dof() > kMaxDenseDof;
+  const bool krylov = !ctl || (big && rotor.symmetric() && rotor.n_pedestals() == 0 &&
+                               !pole_at_zero(rotor, gains));
   if (ctl) all = rotor.n_modes(gains);
+  if (ctl && big && !krylov && rotor.symmetric() && rotor.n_pedestals() == 0) {
+    std::ostringstream msg;
+    msg << "the " << rotor.n_dof() << " DOF of this model are beyond the dense "
+        << "eigen-solve's limit of " << kMaxDenseDof << " DOF, and a controller with "
+        << "a pole at 0 (an integrator, ki != 0) is solved densely at any n_modes "
+        << "(the Krylov solve has no shift there): use fewer elements, or ki = 0";
+    throw InvalidArgument(msg.str());
+  }
   if (krylov && max_modes > 0 && max_modes < all &&
       (rotor.n_dof() > kMaxDenseDof || 2 * max_modes + 20 < all)) {
     ModalSolution s;

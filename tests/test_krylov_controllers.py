@@ -57,9 +57,12 @@ def variants(flywheel):
     "name", ["built", "extended", "ideal PD", "one controlled", "sensor beside"]
 )
 @pytest.mark.parametrize("speed", [0.0, 8000.0])
-def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed):
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
+def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed, ki):
+    """With ki != 0 the integrators' states are borders of the band system (their
+    pole is at the shift 0); their modes 1C, 2C are among the ten."""
     system = variants(flywheel)[name].assemble()
-    g = system.gains(KP, KD, ki=NO_KI)
+    g = system.gains(KP, KD, ki=ki)
     values, vectors, ok = _core.arnoldi_modes(system._core, speed * RPM, g, 10)
     assert ok
     dense = _core.rotor_modes(system._core, speed * RPM, g, False, 14).values
@@ -71,7 +74,7 @@ def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed):
     assert len(set(nearest)) == 10
     np.testing.assert_allclose(lowest_abs(values, 10), lowest_abs(dense, 10), rtol=1e-5)
     # and each Ritz vector nearly solves T(lambda) u = 0 (the reference's C(s))
-    M, D, K = system.matrices(speed, KP, KD, ki=NO_KI)
+    M, D, K = system.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(values, vectors.T):
         assert residual(system, M, D, K, lam, u) < 1e-6
 
@@ -96,12 +99,20 @@ def residual(system, M, D, K, lam, u):
     return np.linalg.norm(r) / (scale * np.linalg.norm(u))
 
 
-def test_no_operator_at_an_integrators_pole_nor_with_pedestals(flywheel):
-    """ki != 0: a pole of the controller at the shift 0; pedestals: their states
-    are not in the operator. ``ok`` is false (the callers then solve densely)."""
+POLE_AT_ZERO = Controller(transfer={"num": [1.0, 100.0], "den": [1.0, 0.0]})
+
+
+def test_no_operator_at_a_factors_pole_at_zero_nor_with_pedestals(flywheel):
+    """A user's factor with a pole at 0 (not the integrator, whose state is a
+    border): no shift there; pedestals: their states are not in the operator.
+    ``ok`` is false (the callers then solve densely)."""
+    system = with_controllers(flywheel, POLE_AT_ZERO).assemble()
+    for ki in (NO_KI, KI):
+        _, _, ok = _core.arnoldi_modes(
+            system._core, 0.0, system.gains(KP, KD, ki=ki), 10
+        )
+        assert not ok
     system = variants(flywheel)["built"].assemble()
-    _, _, ok = _core.arnoldi_modes(system._core, 0.0, system.gains(KP, KD, ki=KI), 10)
-    assert not ok
     bearings = [
         dataclasses.replace(b, pedestal=Pedestal(20.0, 1e7, 1e3))
         for b in system.model.bearings
@@ -135,26 +146,44 @@ def big_and_half(flywheel):
 
 
 @pytest.mark.parametrize("name", ["built", "extended", "ideal PD"])
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
 def test_a_controlled_model_beyond_the_dense_limit_gives_its_lowest_modes(
-    big_and_half, name
+    big_and_half, name, ki
 ):
     big, half = big_and_half[name]
-    modes = big.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)
-    dense = half.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)  # (dense: below the limit)
+    modes = big.modes(5000.0, KP, KD, ki=ki, n_modes=10)
+    dense = half.modes(5000.0, KP, KD, ki=ki, n_modes=10)  # (dense: below the limit)
     assert list(modes.labels) == list(dense.labels)
     # the same modes, up to the finer mesh
     np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-7)
     # T(lambda) u = 0 with C(s) of the independent reference
-    M, D, K = big.matrices(5000.0, KP, KD, ki=NO_KI)
+    # (the integrators' slow modes 1C, 2C, |lambda| ~ 6 1/s against ||K|| ~ 2e14:
+    # 2e-12 after Newton)
+    M, D, K = big.matrices(5000.0, KP, KD, ki=ki)
+    tol = 1e-11 if ki is KI else 1e-12
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
-        assert residual(big, M, D, K, lam, u) < 1e-12
+        assert residual(big, M, D, K, lam, u) < tol
 
 
-def test_beyond_the_dense_limit_an_integrator_or_a_sensor_beside_says_why(
+def test_the_integrators_modes_on_a_fine_mesh(flywheel, big_and_half):
+    """The mesh split 100 times (4202 DOF): with the integrators eliminated at a
+    small shift instead of kept as borders, their modes were 1e-3 .. 3e-2 off
+    here; now every mode agrees with the x12 mesh solved densely to the mesh."""
+    model = variants(flywheel)["built"]
+    fine = model.refined(100).assemble()
+    _, half = big_and_half["built"]
+    modes = fine.modes(5000.0, KP, KD, ki=KI, n_modes=10)
+    dense = half.modes(5000.0, KP, KD, ki=KI, n_modes=10)
+    assert list(modes.labels) == list(dense.labels)
+    assert {"1C", "2C"} <= set(modes.labels)
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-6)
+
+
+def test_beyond_the_dense_limit_a_factors_pole_at_zero_or_a_sensor_beside_says_why(
     flywheel, big_and_half
 ):
-    big, _ = big_and_half["built"]
-    with pytest.raises(ValueError, match=r"a pole at 0 \(an integrator, ki != 0\) is"):
+    big = with_controllers(flywheel, POLE_AT_ZERO).refined(25).assemble()
+    with pytest.raises(ValueError, match=r"a controller factor with a pole at 0 is"):
         big.modes(5000.0, KP, KD, ki=KI, n_modes=10)
     beside = variants(flywheel)["sensor beside"].refined(25).assemble()
     with pytest.raises(

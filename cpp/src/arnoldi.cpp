@@ -60,15 +60,41 @@ void balance_states(Realization& r) {
   }
 }
 
-// The shift-invert operator w = (A - sigma I)^-1 z (header):
-// w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1 + r_c), w2 = z1 + sigma w1, and for
-// a controlled rotor, per bearing b with realization (A_b, b_b, c_b, d0, d1)
-// (controller.hpp) and states z3_b,
-//   r_c = sum_b kappa_b e_a (d1 z1_s - c_b^T (sigma - A_b)^-1 z3_b),
-//   w3_b = (sigma - A_b)^-1 (b_b w1_s - z3_b)
-// (the closed loop M p'' + (D + kappa d1 e_a e_s^T) p' + (K + kappa d0 e_a e_s^T) p
-// + kappa e_a c^T x = 0, x' = A x + b e_s^T p of solve_closed_loop(), with P(sigma)
-// = T(sigma) holding kappa C(sigma) at (actuator, sensor)).
+// The state i moved last (a permutation of the states: C(s) is unchanged).
+void move_state_last(Realization& r, Index i) {
+  const Index k = r.A.rows();
+  Eigen::PermutationMatrix<Eigen::Dynamic> perm(k);
+  for (Index j = 0, at = 0; j < k; ++j)
+    if (j != i) perm.indices()(at++) = static_cast<int>(j);
+  perm.indices()(k - 1) = static_cast<int>(i);
+  // new state l = old state perm(l)
+  const MatrixXd A = r.A;
+  for (Index l = 0; l < k; ++l)
+    for (Index m = 0; m < k; ++m) r.A(l, m) = A(perm.indices()(l), perm.indices()(m));
+  const VectorXd b = r.b, c = r.c;
+  for (Index l = 0; l < k; ++l) {
+    r.b(l) = b(perm.indices()(l));
+    r.c(l) = c(perm.indices()(l));
+  }
+  r.integrator = k - 1;
+}
+
+// The shift-invert operator w = (A - sigma I)^-1 z (header). For a controlled
+// rotor, bearing b's realization (A_b, b_b, c_b, d0, d1) (controller.hpp) and
+// states z3_b = [z3E; z3I]: the states E are eliminated in each solve, the
+// integrator's state I (ki != 0) is kept as a border of the band system, since
+// sigma - A is singular for it at sigma = 0 (and its elimination at a small sigma
+// cancels). With S = sigma - A, S_EI = 0 (no state reads the integrator), and the
+// closed loop M p'' + (D + kappa d1 e_a e_s^T) p' + (K + kappa d0 e_a e_s^T) p +
+// kappa e_a c^T x = 0, x' = A x + b e_s^T p of solve_closed_loop():
+//   wE = S_EE^-1 (b_E w1_s - z3E),                       w2 = z1 + sigma w1,
+//   P_E(sigma) w1 + sum_b kappa c_I e_a wI = -r,
+//   phi w1_s + sigma wI = -z3I + q^T z3E,
+// with r = M z2 + (D + sigma M) z1 + sum_b kappa e_a (d1 z1_s - h^T z3E),
+// h = S_EE^-T c_E, q = S_EE^-T S_IE^T, phi = q^T b_E - b_I, and P_E = T(sigma) of
+// the gains with ki = 0 (the transfer of the states E: pencil()). The borders wI
+// (one per integrator) go by their Schur complement sigma I - Phi P_E^-1 U over
+// the band LU (U's columns kappa c_I e_a solved once).
 class ShiftInvert {
  public:
   ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, double sigma)
@@ -76,8 +102,8 @@ class ShiftInvert {
         m_omega(omega),
         m_sigma(sigma),
         m_terms(rotor.node_terms(gains)),
-        m_lu(pencil(rotor, omega, gains, sigma), VectorXcd::Zero(rotor.n_dof()),
-             VectorXcd::Zero(rotor.n_dof()), 1.0),
+        m_lu(pencil(rotor, omega, without_integrators(rotor, gains), sigma),
+             VectorXcd::Zero(rotor.n_dof()), VectorXcd::Zero(rotor.n_dof()), 1.0),
         m_rhs(rotor.n_dof() + 1, 1),
         m_t(rotor.n_dof()) {
     if (!rotor.rational()) return;
@@ -86,26 +112,46 @@ class ShiftInvert {
       Loop loop;
       Realization r = rotor.controller_realization(b, gains);
       balance_states(r);
+      if (r.integrator >= 0) move_state_last(r, r.integrator);
       loop.actuator = rotor.bearing_dof(b);
       loop.sensor = rotor.sensor_dof(b);
       loop.kappa = rotor.spec().bearings[b].kappa;
       loop.d1 = r.d1;
       loop.first = m_states;
-      loop.b = r.b;
-      const Index k = r.A.rows();
-      if (k > 0) {
-        const MatrixXd shifted = sigma * MatrixXd::Identity(k, k) - r.A;
+      const Index k = r.A.rows(), kE = r.integrator >= 0 ? k - 1 : k;
+      loop.b = r.b.head(kE);
+      if (kE > 0) {
+        const MatrixXd shifted =
+            sigma * MatrixXd::Identity(kE, kE) - r.A.topLeftCorner(kE, kE);
         loop.lu.compute(shifted);
-        // (sigma a controller pole, e.g. an integrator's at 0: no such operator)
+        // (sigma a pole of the states E, e.g. of a user's factor at 0: no such
+        // operator)
         if (!(std::abs(loop.lu.determinant()) > 0.0) || !(loop.lu.rcond() > 1e-14)) {
           m_ok = false;
           break;
         }
-        loop.h = loop.lu.transpose().solve(r.c);  // (sigma - A)^-T c
+        loop.h = loop.lu.transpose().solve(r.c.head(kE));  // S_EE^-T c_E
       }
+      if (r.integrator >= 0) {
+        if (!r.A.col(k - 1).isZero(0.0)) {  // (S_EI = 0 by construction)
+          m_ok = false;
+          break;
+        }
+        Integrator in;
+        in.loop = static_cast<Index>(m_loops.size());
+        in.state = 2 * rotor.n_dof() + m_states + kE;
+        in.kappa_c = loop.kappa * r.c(k - 1);
+        VectorXd q = VectorXd::Zero(kE);
+        if (kE > 0) q = loop.lu.transpose().solve(-r.A.row(k - 1).head(kE).transpose());
+        in.q = q;
+        in.phi = q.dot(loop.b) - r.b(k - 1);
+        m_integrators.push_back(std::move(in));
+      }
+      loop.kE = kE;
       m_states += k;
       m_loops.push_back(std::move(loop));
     }
+    if (m_ok && !m_integrators.empty()) border_schur();
   }
 
   bool ok() const { return m_ok && m_lu.ok(); }
@@ -129,17 +175,31 @@ class ShiftInvert {
       const Index i = m_terms.dof[b];
       r(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
     }
-    for (const Loop& lp : m_loops) {  // + r_c
+    for (const Loop& lp : m_loops) {  // + the controllers' terms of r
       Complex v = lp.d1 * z1(lp.sensor);
-      if (lp.h.size()) v -= lp.h.dot(z.segment(2 * n + lp.first, lp.h.size()));
+      if (lp.kE) v -= lp.h.dot(z.segment(2 * n + lp.first, lp.kE));
       r(lp.actuator) += lp.kappa * v;
     }
     m_rhs(n, 0) = 0.0;
-    m_lu.solve(m_rhs);  // [P(sigma) 0; 0 1] [x; 0] = [r; 0]
+    m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
     w.head(n) = -m_rhs.col(0).head(n);
+    if (!m_integrators.empty()) {  // the borders: wI, then w1 -= P_E^-1 U wI
+      const Index m = static_cast<Index>(m_integrators.size());
+      for (Index i = 0; i < m; ++i) {
+        const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
+        const Loop& lp = m_loops[static_cast<std::size_t>(in.loop)];
+        Complex g = -z(in.state) - in.phi * w(lp.sensor);
+        if (lp.kE) g += in.q.dot(z.segment(2 * n + lp.first, lp.kE));
+        m_wI(i) = g;
+      }
+      m_wI = m_schur.solve(m_wI);
+      w.head(n) -= m_Y * m_wI;
+      for (Index i = 0; i < m; ++i)
+        w(m_integrators[static_cast<std::size_t>(i)].state) = m_wI(i);
+    }
     w.segment(n, n) = z1 + m_sigma * w.head(n);
     for (const Loop& lp : m_loops) {
-      const Index k = lp.h.size();
+      const Index k = lp.kE;
       if (k == 0) continue;
       const VectorXcd f =
           lp.b.cast<Complex>() * w(lp.sensor) - z.segment(2 * n + lp.first, k);
@@ -152,17 +212,57 @@ class ShiftInvert {
  private:
   struct Loop {  // one bearing's controller in the operator
     Index actuator = 0, sensor = 0, first = 0;  // DOFs; its first state
+    Index kE = 0;                               // its states E (eliminated)
     double kappa = 1.0, d1 = 0.0;
-    VectorXd b, h;                     // input vector; (sigma - A)^-T c
-    Eigen::PartialPivLU<MatrixXd> lu;  // sigma - A
+    VectorXd b, h;                     // b_E; S_EE^-T c_E
+    Eigen::PartialPivLU<MatrixXd> lu;  // S_EE = sigma - A_EE
   };
+  struct Integrator {           // a border: one bearing's integrator state
+    Index loop = 0, state = 0;  // its bearing's loop; its index in z
+    double kappa_c = 0.0, phi = 0.0;
+    VectorXd q;
+  };
+
+  // The gains with every ki = 0: P_E's transfer (the states E).
+  static VectorXd without_integrators(const Rotor& rotor, const VectorXd& gains) {
+    VectorXd g = gains;
+    if (rotor.controlled())
+      g.segment(2 * rotor.n_bearings(), rotor.n_bearings()).setZero();
+    return g;
+  }
+
+  // Y = P_E^-1 U (one band solve per integrator) and the Schur complement
+  // sigma I - Phi Y of the borders, factored.
+  void border_schur() {
+    const Index n = m_rotor.n_dof(), m = static_cast<Index>(m_integrators.size());
+    MatrixXcd rhs = MatrixXcd::Zero(n + 1, m);
+    for (Index i = 0; i < m; ++i) {
+      const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
+      rhs(m_loops[static_cast<std::size_t>(in.loop)].actuator, i) = in.kappa_c;
+    }
+    m_lu.solve(rhs);
+    m_Y = rhs.topRows(n);
+    MatrixXcd S = m_sigma * MatrixXcd::Identity(m, m);
+    for (Index i = 0; i < m; ++i) {
+      const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
+      S.row(i) -= in.phi * m_Y.row(m_loops[static_cast<std::size_t>(in.loop)].sensor);
+    }
+    m_schur.compute(S);
+    if (!m_Y.allFinite() || !(m_schur.rcond() > 1e-12)) m_ok = false;
+    m_wI.resize(m);
+  }
+
   const Rotor& m_rotor;
   double m_omega, m_sigma;
   NodeTerms m_terms;
-  BorderedBandLU m_lu;  // P(sigma) with a trivial border: its band LU
+  BorderedBandLU m_lu;  // P_E(sigma) with a trivial border: its band LU
   MatrixXcd m_rhs;
   VectorXcd m_t;
   std::vector<Loop> m_loops;
+  std::vector<Integrator> m_integrators;
+  MatrixXcd m_Y;                           // P_E^-1 U
+  Eigen::PartialPivLU<MatrixXcd> m_schur;  // sigma I - Phi Y
+  VectorXcd m_wI;
   Index m_states = 0;
   bool m_ok = true;
 };

@@ -293,6 +293,7 @@ Realization realize(const Controller& c, double kp, double kd, double ki) {
   }
   out.d1 = kdi * F.d;
   if (integrator) {  // x_i' = y
+    out.integrator = ni;
     out.A.row(ni).head(nf) = F.c.transpose();
     out.b(ni) = F.d;
     out.c(ni) = ki;

@@ -439,13 +439,25 @@ ModalSolution in_label_order(const VectorXcd& values, const MatrixXcd* vectors,
 }  // namespace
 
 namespace {
-// A controller with a pole at 0 (an integrator, ki != 0, or one in a user's
-// factor): the shift-invert operator has no shift there (arnoldi.hpp).
+// A controller with a pole at 0 other than its integrator's (a user's factor's):
+// the shift-invert operator has no shift there (the integrator's state is a border
+// of its band system, arnoldi.cpp).
 bool pole_at_zero(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains) {
   for (Index b = 0; b < rotor.n_bearings(); ++b) {
     const Realization r = rotor.controller_realization(b, gains);
-    if (r.A.rows() == 0) continue;
-    const Eigen::PartialPivLU<MatrixXd> lu(r.A);
+    const Index k = r.A.rows(), i = r.integrator;
+    if (k == 0 || (i >= 0 && k == 1)) continue;
+    MatrixXd A = r.A;
+    if (i >= 0) {  // A without the integrator's row and column
+      A.resize(k - 1, k - 1);
+      for (Index l = 0, p = 0; l < k; ++l) {
+        if (l == i) continue;
+        for (Index m = 0, q = 0; m < k; ++m)
+          if (m != i) A(p, q++) = r.A(l, m);
+        ++p;
+      }
+    }
+    const Eigen::PartialPivLU<MatrixXd> lu(A);
     if (!(std::abs(lu.determinant()) > 0.0) || !(lu.rcond() > 1e-14)) return true;
   }
   return false;
@@ -643,9 +655,9 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   if (ctl && big && !krylov && rotor.symmetric() && rotor.n_pedestals() == 0) {
     std::ostringstream msg;
     msg << "the " << rotor.n_dof() << " DOF of this model are beyond the dense "
-        << "eigen-solve's limit of " << kMaxDenseDof << " DOF, and a controller with "
-        << "a pole at 0 (an integrator, ki != 0) is solved densely at any n_modes "
-        << "(the Krylov solve has no shift there): use fewer elements, or ki = 0";
+        << "eigen-solve's limit of " << kMaxDenseDof << " DOF, and a controller "
+        << "factor with a pole at 0 is solved densely at any n_modes (the Krylov "
+        << "solve has no shift there): use fewer elements, or move that pole off 0";
     throw InvalidArgument(msg.str());
   }
   if (krylov && max_modes > 0 && max_modes < all &&

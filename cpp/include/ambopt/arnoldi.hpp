@@ -27,11 +27,11 @@ namespace ambopt {
 // converge first, then the others by |lambda - sigma| ~ |lambda|).
 //
 // A controlled rotor (controller.hpp) adds its controllers' states x_b to z, the
-// closed loop of solve_closed_loop(); they are eliminated in each solve, so it is
-// still one band solve with P(sigma) = T(sigma) (arnoldi.cpp). Not at a shift that
-// is a controller's pole: an integrator's (ki != 0) at 0 (a small shift instead
-// loses the Ritz values to cancellation in the eliminated integrator states; its
-// state kept as a border of the band system would avoid that), and not with
+// closed loop of solve_closed_loop(). They are eliminated in each solve, so it is
+// still one band solve with P(sigma) = T(sigma) (arnoldi.cpp), except the
+// integrators' states (ki != 0), whose pole is at the shift 0: each is a border of
+// the band system, solved by a small Schur complement. Not at a shift that is a
+// pole of the other states (a user's factor with a pole at 0), and not with
 // pedestals (their states are not in the operator): `ok` is false then.
 struct LowModes {
   VectorXcd values;   // lambda, approximate

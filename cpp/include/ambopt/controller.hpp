@@ -159,6 +159,9 @@ struct Realization {
   MatrixXd A;
   VectorXd b, c;
   double d0 = 0.0, d1 = 0.0;
+  // The integrator's state (-1: none). No other state reads it (its column of A is
+  // zero) and its pole is at 0.
+  Index integrator = -1;
 };
 Realization realize(const Controller& c, double kp, double kd, double ki);
 

@@ -76,18 +76,18 @@ def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed, ki):
     # and each Ritz vector nearly solves T(lambda) u = 0 (the reference's C(s))
     M, D, K = system.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(values, vectors.T):
-        assert residual(system, M, D, K, lam, u) < 1e-6
+        assert residual(system, M, D, K, lam, u, ki) < 1e-6
 
 
-def residual(system, M, D, K, lam, u):
+def residual(system, M, D, K, lam, u, ki=NO_KI):
     """||T(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| + ||K|| + |kappa C|)
-    ||u||), with C(s) from reference_controllers."""
+    ||u||), with C(s) from reference_controllers (gains KP, KD, ki)."""
     norms = [np.abs(X).sum(axis=0).max() for X in (M, D, K)]
     r = lam**2 * (M @ u) + lam * (D @ u) + K @ u
     scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
     for b, brg in enumerate(system.model.bearings):
         ctl = brg.controller.to_dict() if brg.controller is not None else {}
-        c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], 0.0, lam)
+        c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], ki[b], lam)
         sensor = system.model.bearings[b].controller
         node = (
             brg.node
@@ -162,7 +162,7 @@ def test_a_controlled_model_beyond_the_dense_limit_gives_its_lowest_modes(
     M, D, K = big.matrices(5000.0, KP, KD, ki=ki)
     tol = 1e-11 if ki is KI else 1e-12
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
-        assert residual(big, M, D, K, lam, u) < tol
+        assert residual(big, M, D, K, lam, u, ki) < tol
 
 
 def test_the_integrators_modes_on_a_fine_mesh(flywheel, big_and_half):

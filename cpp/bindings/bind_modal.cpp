@@ -127,6 +127,61 @@ void bind_modal(py::module_& m) {
       "rotor"_a, "omega"_a, "gains"_a, "n_modes"_a, "shift"_a = 0.0,
       "(values, vectors, ok): unrefined lowest modes by shift-invert Arnoldi about "
       "the shift [rad/s]");
+  py::class_<ModesWithin>(m, "ModesWithin",
+                          "The closed loop's eigenvalues within a radius of 0 "
+                          "(modes_within)")
+      .def_readonly("values", &ModesWithin::values,
+                    "lambda [rad/s] with |lambda| <= radius, unrefined, by |lambda|")
+      .def_readonly("vectors", &ModesWithin::vectors, "u, not normalized")
+      .def_readonly("center", &ModesWithin::center, "[rad/s]")
+      .def_readonly("radius", &ModesWithin::radius, "[rad/s]")
+      .def_readonly("max_real", &ModesWithin::max_real,
+                    "largest Re lambda of values [1/s] (-inf: none)")
+      .def_readonly("ok", &ModesWithin::ok,
+                    "false: Arnoldi could not certify the set (or no operator)");
+  m.def(
+      "modes_within",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         Complex center, double radius) {
+        rotor.check_gains(gains);
+        if (!std::isfinite(omega)) throw InvalidArgument("omega must be finite");
+        py::gil_scoped_release release;
+        return modes_within(rotor, omega, gains, center, radius);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "center"_a, "radius"_a,
+      "ModesWithin: every eigenvalue of the closed loop with |lambda - center| <= "
+      "radius [rad/s], by shift-invert Arnoldi about the center (unrefined)");
+  m.def(
+      "stability_radius",
+      [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains, double floor) {
+        rotor.check_gains(gains);
+        return stability_radius(rotor, gains, floor);
+      },
+      "rotor"_a, "gains"_a, "floor"_a = 0.0,
+      "max(floor, 2 x the largest |pole| of the controllers) [rad/s]");
+  py::class_<StabilityMargin>(m, "StabilityMargin",
+                              "The full model's stability margin (stability_margin)")
+      .def_readonly("max_real", &StabilityMargin::max_real,
+                    "largest Re lambda of the modes looked at [1/s]")
+      .def_readonly("radius", &StabilityMargin::radius,
+                    "the band looked at, |Im lambda| <= radius [rad/s] (inf: all "
+                    "modes, dense)")
+      .def_readonly("values", &StabilityMargin::values,
+                    "beyond the dense limit: the refined modes found (empty: dense)");
+  m.def(
+      "stability_margin",
+      [](const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd>& gains,
+         double floor, bool krylov) {
+        rotor.check_gains(gains);
+        if (!std::isfinite(omega)) throw InvalidArgument("omega must be finite");
+        if (!(floor >= 0.0) || !std::isfinite(floor))
+          throw InvalidArgument("floor must be finite and >= 0");
+        py::gil_scoped_release release;
+        return stability_margin(rotor, omega, gains, floor, krylov);
+      },
+      "rotor"_a, "omega"_a, "gains"_a, "floor"_a = 0.0, "krylov"_a = false,
+      "StabilityMargin: the largest Re lambda of all modes (dense) or, beyond the "
+      "dense limit, of those with |lambda| <= stability_radius(floor)");
   m.def(
       "sweep_speeds",
       [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,

@@ -4,11 +4,13 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 #include "ambopt/bordered.hpp"
 #include "ambopt/modal.hpp"
 #include "ambopt/refine.hpp"
+#include "ambopt/slow_modes.hpp"
 
 namespace ambopt {
 namespace {
@@ -94,10 +96,11 @@ void move_state_last(Realization& r, Index i) {
 // h = S_EE^-T c_E, q = S_EE^-T S_IE^T, phi = q^T b_E - b_I, and P_E = T(sigma) of
 // the gains with ki = 0 (the transfer of the states E: pencil()). The borders wI
 // (one per integrator) go by their Schur complement sigma I - Phi P_E^-1 U over
-// the band LU (U's columns kappa c_I e_a solved once).
+// the band LU (U's columns kappa c_I e_a solved once). sigma may be complex (a
+// shift on the imaginary axis: modes_within()).
 class ShiftInvert {
  public:
-  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, double sigma)
+  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, Complex sigma)
       : m_rotor(rotor),
         m_omega(omega),
         m_sigma(sigma),
@@ -121,8 +124,8 @@ class ShiftInvert {
       const Index k = r.A.rows(), kE = r.integrator >= 0 ? k - 1 : k;
       loop.b = r.b.head(kE);
       if (kE > 0) {
-        const MatrixXd shifted =
-            sigma * MatrixXd::Identity(kE, kE) - r.A.topLeftCorner(kE, kE);
+        const MatrixXcd shifted = sigma * MatrixXcd::Identity(kE, kE) -
+                                  r.A.topLeftCorner(kE, kE).cast<Complex>();
         loop.lu.compute(shifted);
         // (sigma a pole of the states E, e.g. of a user's factor at 0: no such
         // operator)
@@ -130,7 +133,8 @@ class ShiftInvert {
           m_ok = false;
           break;
         }
-        loop.h = loop.lu.transpose().solve(r.c.head(kE));  // S_EE^-T c_E
+        loop.h =
+            loop.lu.transpose().solve(r.c.head(kE).cast<Complex>());  // S_EE^-T c_E
       }
       if (r.integrator >= 0) {
         if (!r.A.col(k - 1).isZero(0.0)) {  // (S_EI = 0 by construction)
@@ -141,10 +145,12 @@ class ShiftInvert {
         in.loop = static_cast<Index>(m_loops.size());
         in.state = 2 * rotor.n_dof() + m_states + kE;
         in.kappa_c = loop.kappa * r.c(k - 1);
-        VectorXd q = VectorXd::Zero(kE);
-        if (kE > 0) q = loop.lu.transpose().solve(-r.A.row(k - 1).head(kE).transpose());
+        VectorXcd q = VectorXcd::Zero(kE);
+        if (kE > 0)
+          q = loop.lu.transpose().solve(
+              -r.A.row(k - 1).head(kE).transpose().cast<Complex>());
         in.q = q;
-        in.phi = q.dot(loop.b) - r.b(k - 1);
+        in.phi = q.cwiseProduct(loop.b.cast<Complex>()).sum() - r.b(k - 1);
         m_integrators.push_back(std::move(in));
       }
       loop.kE = kE;
@@ -155,7 +161,7 @@ class ShiftInvert {
   }
 
   bool ok() const { return m_ok && m_lu.ok(); }
-  double sigma() const { return m_sigma; }
+  Complex sigma() const { return m_sigma; }
   Index size() const { return 2 * m_rotor.n_dof() + m_states; }
 
   void apply(const Eigen::Ref<const VectorXcd>& z, Eigen::Ref<VectorXcd> w) {
@@ -177,7 +183,7 @@ class ShiftInvert {
     }
     for (const Loop& lp : m_loops) {  // + the controllers' terms of r
       Complex v = lp.d1 * z1(lp.sensor);
-      if (lp.kE) v -= lp.h.dot(z.segment(2 * n + lp.first, lp.kE));
+      if (lp.kE) v -= lp.h.cwiseProduct(z.segment(2 * n + lp.first, lp.kE)).sum();
       r(lp.actuator) += lp.kappa * v;
     }
     m_rhs(n, 0) = 0.0;
@@ -189,7 +195,7 @@ class ShiftInvert {
         const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
         const Loop& lp = m_loops[static_cast<std::size_t>(in.loop)];
         Complex g = -z(in.state) - in.phi * w(lp.sensor);
-        if (lp.kE) g += in.q.dot(z.segment(2 * n + lp.first, lp.kE));
+        if (lp.kE) g += in.q.cwiseProduct(z.segment(2 * n + lp.first, lp.kE)).sum();
         m_wI(i) = g;
       }
       m_wI = m_schur.solve(m_wI);
@@ -203,9 +209,7 @@ class ShiftInvert {
       if (k == 0) continue;
       const VectorXcd f =
           lp.b.cast<Complex>() * w(lp.sensor) - z.segment(2 * n + lp.first, k);
-      w.segment(2 * n + lp.first, k) =
-          lp.lu.solve(f.real()).cast<Complex>() +
-          Complex(0.0, 1.0) * lp.lu.solve(f.imag()).cast<Complex>();
+      w.segment(2 * n + lp.first, k) = lp.lu.solve(f);
     }
   }
 
@@ -214,13 +218,15 @@ class ShiftInvert {
     Index actuator = 0, sensor = 0, first = 0;  // DOFs; its first state
     Index kE = 0;                               // its states E (eliminated)
     double kappa = 1.0, d1 = 0.0;
-    VectorXd b, h;                     // b_E; S_EE^-T c_E
-    Eigen::PartialPivLU<MatrixXd> lu;  // S_EE = sigma - A_EE
+    VectorXd b;                         // b_E
+    VectorXcd h;                        // S_EE^-T c_E
+    Eigen::PartialPivLU<MatrixXcd> lu;  // S_EE = sigma - A_EE
   };
   struct Integrator {           // a border: one bearing's integrator state
     Index loop = 0, state = 0;  // its bearing's loop; its index in z
-    double kappa_c = 0.0, phi = 0.0;
-    VectorXd q;
+    double kappa_c = 0.0;
+    Complex phi = 0.0;
+    VectorXcd q;
   };
 
   // The gains with every ki = 0: P_E's transfer (the states E).
@@ -253,7 +259,8 @@ class ShiftInvert {
   }
 
   const Rotor& m_rotor;
-  double m_omega, m_sigma;
+  double m_omega;
+  Complex m_sigma;
   NodeTerms m_terms;
   BorderedBandLU m_lu;  // P_E(sigma) with a trivial border: its band LU
   MatrixXcd m_rhs;
@@ -320,6 +327,12 @@ std::vector<Ritz> arnoldi(ShiftInvert& op, Index N, Index m) {
   return out;
 }
 
+// u from the better conditioned half of z = [u; lambda u]
+VectorXcd ritz_vector(const Ritz& p, Index n) {
+  return std::abs(p.lambda) <= 1.0 ? VectorXcd(p.z.head(n))
+                                   : VectorXcd(p.z.segment(n, n) / p.lambda);
+}
+
 }  // namespace
 
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
@@ -354,18 +367,74 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
       out.values.resize(n_modes);
       out.vectors.resize(n, n_modes);
       for (Index r = 0; r < n_modes; ++r) {
-        const Ritz& p = ritz[r];
-        out.values(r) = p.lambda;
-        // u from the better conditioned half of z = [u; lambda u]
-        out.vectors.col(r) = std::abs(p.lambda) <= 1.0
-                                 ? VectorXcd(p.z.head(n))
-                                 : VectorXcd(p.z.segment(n, n) / p.lambda);
+        out.values(r) = ritz[r].lambda;
+        out.vectors.col(r) = ritz_vector(ritz[r], n);
       }
       out.ok = true;
       return out;
     }
     if (m == N) return out;
   }
+}
+
+ModesWithin modes_within(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex center,
+                         double radius) {
+  if (!(radius > 0.0) || !std::isfinite(radius))
+    throw InvalidArgument("radius must be finite and > 0");
+  if (!std::isfinite(center.real()) || !std::isfinite(center.imag()))
+    throw InvalidArgument("center must be finite");
+  ModesWithin out;
+  out.radius = radius;
+  out.center = center;
+  ShiftInvert op(rotor, omega, gains, center);
+  if (!op.ok()) return out;
+  const double slow = slow_mode_radius(rotor, gains);
+  const Index N = op.size(), n = rotor.n_dof();
+  for (Index m = std::min<Index>(N, 32);; m = std::min(N, 2 * m)) {
+    std::vector<Ritz> ritz = arnoldi(op, N, m);
+    std::sort(ritz.begin(), ritz.end(), [center](const Ritz& a, const Ritz& b) {
+      return std::abs(a.lambda - center) < std::abs(b.lambda - center);
+    });
+    Index prefix = 0, inside = 0;
+    while (prefix < static_cast<Index>(ritz.size()) && ritz[prefix].converged) {
+      if (std::abs(ritz[prefix].lambda - center) <= radius) ++inside;
+      ++prefix;
+    }
+    const bool complete = prefix == static_cast<Index>(ritz.size()) &&
+                          static_cast<Index>(ritz.size()) == N;
+    if (prefix >= inside + 2 || complete) {
+      out.values.resize(inside);
+      out.vectors.resize(n, inside);
+      out.max_real = -std::numeric_limits<double>::infinity();
+      for (Index k = 0; k < inside; ++k) {
+        const Complex lam = ritz[k].lambda;
+        if (std::abs(lam) <= slow) return out;  // (a slow mode: ok stays false)
+        out.values(k) = lam;
+        out.vectors.col(k) = ritz_vector(ritz[k], n);
+        out.max_real = std::max(out.max_real, lam.real());
+      }
+      out.ok = true;
+      return out;
+    }
+    if (m == N) return out;
+  }
+}
+
+double stability_radius(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
+                        double floor) {
+  double pole = 0.0;
+  if (rotor.controlled()) {
+    for (Index b = 0; b < rotor.n_bearings(); ++b) {
+      const Realization r = rotor.controller_realization(b, gains);
+      if (r.A.rows() == 0) continue;
+      const Eigen::EigenSolver<MatrixXd> es(r.A, false);
+      if (es.info() != Eigen::Success)
+        throw NumericalError("the poles of a bearing's controller did not converge");
+      pole = std::max(pole, es.eigenvalues().cwiseAbs().maxCoeff());
+    }
+  }
+  return std::max(floor, 2.0 * pole);
 }
 
 }  // namespace ambopt

@@ -486,6 +486,32 @@ void require_dense_size(const Rotor& rotor) {
 
 namespace {
 
+// Ritz pair k of `ritz` (its value lambda, vector u) normalized (eq. 2-13) and
+// refined by Newton. Ritz values of ill-conditioned modes (the rigid-body ones on
+// fine meshes) are off by up to ~1e-3: Newton needs up to ~10 steps from there
+// (more than the default 8, seen on the flywheel split 100 times); a refined value
+// is accepted near its own Ritz value (1e-2 relative) and clearly nearer to it than
+// to any other (0.3 of the gap). False otherwise (lambda, u then undefined).
+bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
+                      const VectorXcd& ritz, Index k, Complex& lam, VectorXcd& u) {
+  VectorXcd w;
+  Complex uMu;
+  derivative_products(rotor, omega, gains, lam, u, w, uMu);
+  const Complex q = u.transpose() * w;
+  if (!(std::abs(q) > 0.0)) return false;
+  u /= std::sqrt(q);
+  const RefineStatus st = refine_mode(rotor, omega, gains, lam, u, 24);
+  double gap = std::abs(ritz(k));
+  for (Index l = 0; l < ritz.size(); ++l) {
+    if (l != k) gap = std::min(gap, std::abs(ritz(l) - ritz(k)));
+  }
+  if (!st.converged || std::abs(lam - ritz(k)) > 0.3 * gap ||
+      std::abs(lam - ritz(k)) > 1e-2 * std::abs(ritz(k)))
+    return false;
+  fix_sign(u);
+  return true;
+}
+
 // The lowest max_modes modes from shift-invert Arnoldi (arnoldi.hpp), each
 // normalized and refined by Newton. False if Arnoldi cannot certify its selection or
 // a refinement fails (the caller then solves densely).
@@ -590,27 +616,8 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   for (Index k = 0; k < max_modes; ++k) {
     if (slow[k]) continue;
     VectorXcd u = U.col(k);
-    VectorXcd w;
-    Complex uMu;
-    derivative_products(rotor, omega, gains, values(k), u, w, uMu);
-    const Complex q = u.transpose() * w;
-    if (!(std::abs(q) > 0.0)) return false;
-    u /= std::sqrt(q);
     Complex lam = values(k);
-    // Ritz values of ill-conditioned modes (the rigid-body ones on fine meshes) are
-    // off by up to ~1e-3: Newton needs up to ~10 steps from there (more than the
-    // default 8, seen on the flywheel split 100 times); accept a refined value near
-    // its own Ritz value and clearly nearer to it than to any other selected one.
-    const RefineStatus st = refine_mode(rotor, omega, gains, lam, u, 24);
-    double gap = std::abs(values(k));
-    for (Index l = 0; l < low.values.size(); ++l) {
-      if (l != k) gap = std::min(gap, std::abs(low.values(l) - low.values(k)));
-    }
-    if (!st.converged || std::abs(lam - low.values(k)) > 0.3 * gap ||
-        std::abs(lam - low.values(k)) > 1e-2 * std::abs(low.values(k))) {
-      return false;
-    }
-    fix_sign(u);
+    if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u)) return false;
     values(k) = lam;
     U.col(k) = u;
   }
@@ -636,6 +643,69 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
 }
 
 }  // namespace
+
+StabilityMargin stability_margin(const Rotor& rotor, double omega,
+                                 const Eigen::Ref<const VectorXd>& gains, double floor,
+                                 bool krylov) {
+  StabilityMargin out;
+  if (!krylov && rotor.n_dof() <= kMaxDenseDof) {
+    out.max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
+    out.radius = std::numeric_limits<double>::infinity();
+    return out;
+  }
+  const VectorXd g = gains;
+  const double R = stability_radius(rotor, gains, floor);
+  out.radius = R;
+  const auto fail = [&](const char* why, Complex center, double radius) {
+    std::ostringstream msg;
+    msg << "the stability of this model (" << rotor.n_dof()
+        << " DOF, beyond the dense limit of " << kMaxDenseDof
+        << ") could not be decided: " << why << " (the modes within " << radius
+        << " rad/s of " << center.real() << (center.imag() < 0 ? " - " : " + ")
+        << std::abs(center.imag()) << "j)";
+    return NumericalError(msg.str());
+  };
+  // The disks: |lambda| <= r0 about 0, then along each half of the imaginary axis
+  // disks about 2 a j of radius a (covering [a, 3 a] of the axis), a doubling from
+  // r0 / 2 until the band R is covered. Ritz values near a disk's edge are the least
+  // accurate (seen 1.5 % off on the flywheel split 100 times), so only those within
+  // 0.8 of its radius must refine onto their own mode; those outside refine onto
+  // some mode, or are left to the neighbouring disk. Those inner disks overlap:
+  // the region covered holds every lambda with |lambda| <= 0.8 r0 and every lambda
+  // within ~0.2 |Im lambda| of the axis up to R, i.e. every mode of the band that is
+  // growing or damped less than that.
+  const double r0 = std::min(R, std::max(floor, R / 64.0));
+  std::vector<std::pair<Complex, double>> disks{{Complex(0.0), r0}};
+  for (const double side : {1.0, -1.0})
+    for (double a = 0.5 * r0; a < R; a *= 2.0)
+      disks.emplace_back(Complex(0.0, side * 2.0 * a), a);
+  std::vector<Complex> found;
+  out.max_real = -std::numeric_limits<double>::infinity();
+  for (const auto& [center, radius] : disks) {
+    const ModesWithin w = modes_within(rotor, omega, gains, center, radius);
+    if (!w.ok)
+      throw fail("shift-invert Arnoldi did not converge, or the rotor is nearly free",
+                 center, radius);
+    for (Index k = 0; k < w.values.size(); ++k) {
+      Complex lam = w.values(k);
+      VectorXcd u = w.vectors.col(k);
+      if (!refine_ritz_pair(rotor, omega, g, w.values, k, lam, u)) {
+        if (std::abs(w.values(k) - center) > 0.8 * radius) continue;
+        throw fail("a mode's Ritz pair did not refine", center, radius);
+      }
+      // (a mode of two overlapping disks: once)
+      const bool seen = std::any_of(found.begin(), found.end(), [&](Complex f) {
+        return std::abs(f - lam) <= 1e-8 * std::abs(lam);
+      });
+      if (seen) continue;
+      found.push_back(lam);
+      out.max_real = std::max(out.max_real, lam.real());
+    }
+  }
+  out.values =
+      Eigen::Map<const VectorXcd>(found.data(), static_cast<Index>(found.size()));
+  return out;
+}
 
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors,

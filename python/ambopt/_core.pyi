@@ -247,6 +247,45 @@ def arnoldi_modes(
     shift: float = 0.0,
 ) -> tuple[NDArray[np.complex128], NDArray[np.complex128], bool]: ...
 
+class ModesWithin:
+    @property
+    def values(self) -> NDArray[np.complex128]: ...
+    @property
+    def radius(self) -> float: ...
+    @property
+    def max_real(self) -> float: ...
+    @property
+    def vectors(self) -> NDArray[np.complex128]: ...
+    @property
+    def ok(self) -> bool: ...
+
+def modes_within(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    center: complex,
+    radius: float,
+) -> ModesWithin: ...
+def stability_radius(
+    rotor: Rotor, gains: NDArray[np.float64], floor: float = 0.0
+) -> float: ...
+
+class StabilityMargin:
+    @property
+    def max_real(self) -> float: ...
+    @property
+    def radius(self) -> float: ...
+    @property
+    def values(self) -> NDArray[np.complex128]: ...
+
+def stability_margin(
+    rotor: Rotor,
+    omega: float,
+    gains: NDArray[np.float64],
+    floor: float = 0.0,
+    krylov: bool = False,
+) -> StabilityMargin: ...
+
 class TrackedModes:
     @property
     def omega(self) -> float: ...

@@ -247,7 +247,8 @@ class PerformanceIndex:
 
     def _evaluate_carefully(self, g: np.ndarray, tracked: Any = None) -> Evaluation:
         """The full model's stability first (a dense solve where the energy
-        certificate does not apply), then the continuation with a fresh-solve
+        certificate does not apply; beyond the dense limit the modes of the band
+        of ``_core.stability_margin``), then the continuation with a fresh-solve
         fallback for the modes that fail, then J. ``tracked``: the continuation
         to g already made (by the batch)."""
         unstable_full, max_real_full = self._full_model_unstable(g)
@@ -323,14 +324,16 @@ class PerformanceIndex:
         and the largest Re lambda of all its modes.
 
         The energy certificate (K positive definite, C positive semi-definite) is
-        O(n); only where it does not apply are all eigenvalues computed. This also
+        O(n); only where it does not apply are all eigenvalues computed (beyond
+        the dense limit: those of the band that ``_core.stability_margin`` covers,
+        computed, not proven beyond it; see ``_margin``). This also
         catches instabilities of modes that are not retained, or that the
         continuation of the retained ones could miss (a pair of real eigenvalues
         splitting off a rigid-body mode)."""
         core = self.system._core
         if core.energy_stable(g):
             return "", math.nan
-        max_real = _core.rotor_modes(core, self._omega, g, False, 0).max_real
+        max_real = self._margin(g).max_real
         self.n_full_solves += 1
         if max_real < 0:
             return "", math.nan
@@ -340,6 +343,14 @@ class PerformanceIndex:
             k = core.bearing_stiffness(g)
             why += f"; bearing stiffnesses k_y + kappa kp = {[float(x) for x in k]} N/m"
         return why, float(max_real)
+
+    def _margin(self, g: np.ndarray) -> Any:
+        """``_core.stability_margin`` at g: all modes (dense) within the dense
+        limit; beyond it, by shift-invert Arnoldi, every mode near the imaginary
+        axis up to twice the controllers' largest pole and twice the start's
+        highest retained mode (``floor``), refined by Newton."""
+        floor = 2.0 * float(np.abs(np.asarray(self._start.values)).max(initial=0.0))
+        return _core.stability_margin(self.system._core, self._omega, g, floor)
 
     def _anchor_for(self, gs: np.ndarray) -> Any:
         """The stable point nearest to the gains ``gs`` (relative to the start's,
@@ -416,10 +427,13 @@ class PerformanceIndex:
         return tracked_are_lowest(self.system._core, ev.tracked, self.n_modes)
 
     def full_max_real(self, x: Sequence[float] | np.ndarray) -> float:
-        """Largest Re lambda of all modes of the full FE model at gains x [1/s]."""
+        """Largest Re lambda of all modes of the full FE model at gains x [1/s]
+        (beyond the dense limit: of the modes ``_margin`` looks at)."""
         g = self.check_gains(x)
-        values, _, _ = _core.sweep_speeds(self.system._core, np.array([self._omega]), g)
         self.n_full_solves += 1
+        if self.system._core.n_dof > _core.MAX_DENSE_DOF:
+            return float(self._margin(g).max_real)
+        values, _, _ = _core.sweep_speeds(self.system._core, np.array([self._omega]), g)
         return float(np.asarray(values).real.max())
 
 

@@ -42,4 +42,31 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
                               const Eigen::Ref<const VectorXd>& gains, Index n_modes,
                               double shift = 0.0);
 
+// Every eigenvalue of the closed loop with |lambda - center| <= radius [rad/s],
+// unrefined Ritz values (ordered by |lambda - center|) with their vectors, by the
+// same operator at the shift `center` (complex: a point of the imaginary axis).
+// Accepted when the Ritz values up to two beyond the radius have converged (or the
+// whole spectrum); `ok` is false when that does not happen within the Krylov space
+// allowed, when there is no operator (see above), or when a value falls within the
+// slow-mode radius of 0 (a nearly free rotor: slow_modes.hpp, not resolved here).
+// stability_margin() (modal.hpp) covers the imaginary axis with such disks.
+struct ModesWithin {
+  VectorXcd values;
+  MatrixXcd vectors;  // u, not normalized
+  Complex center = 0.0;
+  double radius = 0.0;
+  double max_real = 0.0;  // the largest Re lambda of values (-inf: none)
+  bool ok = false;
+};
+ModesWithin modes_within(const Rotor& rotor, double omega,
+                         const Eigen::Ref<const VectorXd>& gains, Complex center,
+                         double radius);
+
+// The band of the stability check (stability_margin): the larger of `floor`
+// [rad/s] (the caller's: twice its retained modes') and twice the largest |pole|
+// of any bearing's controller (its amplifier, filters, delay and derivative
+// filter).
+double stability_radius(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
+                        double floor);
+
 }  // namespace ambopt

@@ -87,10 +87,12 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
 // is p(t) = U e^{j Omega t} with P(j Omega) U = sum m e Omega^2 e^{j phi} e_n (the
 // closed-loop pencil). Returns U at `dofs` (speeds x dofs): |U| is the radius of the
 // circular orbit (0-peak) [m], arg U its phase.
-MatrixXcd unbalance_response(const Rotor& rotor, const Eigen::Ref<const VectorXd>& omegas,
+MatrixXcd unbalance_response(const Rotor& rotor,
+                             const Eigen::Ref<const VectorXd>& omegas,
                              const Eigen::Ref<const VectorXd>& gains,
                              const Eigen::Ref<const Eigen::VectorXi>& nodes,
                              const Eigen::Ref<const VectorXcd>& unbalances,
-                             const Eigen::Ref<const Eigen::VectorXi>& dofs, int threads);
+                             const Eigen::Ref<const Eigen::VectorXi>& dofs,
+                             int threads);
 
 }  // namespace ambopt

@@ -133,6 +133,24 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors,
                           Index max_modes = -1);
 
+// The full model's stability margin at omega [rad/s] and gains: the largest
+// Re lambda [1/s] of all its modes by the dense solve (rotor_modes) within the dense
+// limit. Beyond it (or with `krylov`), that of the modes found by modes_within()
+// (arnoldi.hpp) in disks covering 0 (radius r0 = max(floor, R / 64)) and the
+// imaginary axis up to R = stability_radius(floor) [rad/s], each refined by Newton:
+// every mode with |lambda| <= 0.8 r0, or within ~0.2 |Im lambda| of the axis
+// (growing or lightly damped) with |Im lambda| <= R (modal.cpp). Computed, not
+// proven: modes beyond R are not looked at. Throws NumericalError when a disk's set
+// cannot be certified or a pair near its centre does not refine.
+struct StabilityMargin {
+  double max_real = 0.0;
+  double radius = 0.0;  // infinite: all modes (dense)
+  VectorXcd values;     // beyond the dense limit: the refined modes within radius
+};
+StabilityMargin stability_margin(const Rotor& rotor, double omega,
+                                 const Eigen::Ref<const VectorXd>& gains, double floor,
+                                 bool krylov = false);
+
 // Eigenvalues (label order) at many speeds [rad/s] for a Campbell diagram:
 // values(s, k), whirl(s, k) and number(s, k) of mode k at speed s. These are the
 // unrefined Schur eigenvalues (see rotor_modes()).

@@ -57,8 +57,8 @@ CostValue performance_index(const Rotor& rotor, const TrackedModes& modes,
 // options[i] there. The points run on `threads` threads (0: one per hardware
 // thread); each point is computed alone, so the results do not depend on the
 // thread count, bit for bit. A point that throws carries the message in `error`;
-// one whose continuation failed (a mode's status is not ok) is not evaluated (J is NaN):
-// the caller falls back to a full solve there.
+// one whose continuation failed (a mode's status is not ok) is not evaluated (J is
+// NaN): the caller falls back to a full solve there.
 struct BatchResult {
   TrackedModes modes;
   CostValue cost;

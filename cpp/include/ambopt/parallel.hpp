@@ -20,7 +20,8 @@ void check_threads(int threads);
 template <class Work>
 void parallel_for(Index n, int threads, const Work& work) {
   check_threads(threads);
-  const int hardware = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int hardware =
+      static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   const int workers = static_cast<int>(
       std::min<Index>(threads == 0 ? hardware : threads, std::max<Index>(n, 1)));
   std::atomic<Index> next{0};

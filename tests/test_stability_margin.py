@@ -1,0 +1,189 @@
+"""The full model's stability margin beyond the dense limit (issue 15):
+``_core.stability_margin`` covers 0 and the imaginary axis with disks of
+shift-invert Arnoldi on the closed loop (arnoldi.hpp ``modes_within``), each mode
+refined by Newton.
+
+Checked against the dense closed loop (``solve_closed_loop`` through
+``rotor_modes``: a QR iteration on all 2 n + n_x eigenvalues, its own code) on the
+flywheel and its mesh split 12 times, forcing the Krylov path with
+``krylov=True``; every value found is an eigenvalue of T(lambda) built with numpy
+and the independent ``reference_controllers.controller_tf``; every dense
+eigenvalue of the region the disks cover is found; and beyond the dense limit the
+mesh split 25 times agrees with the x12 mesh solved densely. The lag of the
+amplifier, filters and delay destabilizes the flywheel's ~4.3 kHz modes when the
+rotor has no structural damping (ETA = 0): the check must see that instability.
+"""
+
+from __future__ import annotations
+
+import math
+
+import ambopt
+import numpy as np
+import pytest
+import reference_controllers as rc
+from ambopt import _core
+from ambopt.controllers import Controller
+from ambopt.objective import PerformanceIndex
+from ambopt.optimize import optimize
+from test_controllers import BUILT, ETA, EXTENDED, KD, KI, KP, with_controllers
+
+RPM = math.pi / 30.0
+NO_KI = np.zeros(2)
+SPEED = 5000.0
+FLOOR = 6000.0  # [rad/s], twice the highest of the flywheel's ten lowest modes
+
+
+@pytest.fixture(scope="module")
+def flywheel():
+    return ambopt.load_model("flywheel")
+
+
+CONTROLLERS = {"built": BUILT, "extended": EXTENDED, "ideal PID": Controller()}
+
+
+def model(flywheel, name, eta):
+    return with_controllers(flywheel, CONTROLLERS[name], structural_damping=eta)
+
+
+def smallest_singular_value(system, lam, ki):
+    """sigma_min(T(lambda)) / ||T(lambda)|| with T from the dense matrices and
+    the reference C(s)."""
+    M, D, K = system.matrices(SPEED, KP, KD, ki=ki)
+    T = lam**2 * M + lam * D + K
+    for b, brg in enumerate(system.model.bearings):
+        ctl = brg.controller.to_dict() if brg.controller is not None else {}
+        T[2 * brg.node, 2 * brg.node] += brg.kappa * rc.controller_tf(
+            ctl, KP[b], KD[b], ki[b], lam
+        )
+    s = np.linalg.svd(T, compute_uv=False)
+    return s[-1] / s[0]
+
+
+def covered(values, margin):
+    """The dense eigenvalues in the region the disks cover (modal.hpp)."""
+    r0 = min(margin.radius, max(FLOOR, margin.radius / 64.0))
+    a = np.abs(values)
+    near_axis = (np.abs(values.imag) <= margin.radius) & (
+        values.real >= -0.15 * np.abs(values.imag)
+    )
+    return values[(a <= 0.75 * r0) | near_axis]
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+@pytest.mark.parametrize("eta", [ETA, 0.0], ids=["damped", "undamped"])
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
+def test_the_margin_by_krylov_is_the_dense_one(flywheel, name, eta, ki):
+    system = model(flywheel, name, eta).assemble()
+    g = system.gains(KP, KD, ki=ki)
+    margin = _core.stability_margin(system._core, SPEED * RPM, g, FLOOR, True)
+    dense = np.asarray(
+        _core.rotor_modes(system._core, SPEED * RPM, g, False, -1).values
+    )
+    found = np.asarray(margin.values)
+    # every value found is a mode (the reference T), once
+    nearest = [int(np.argmin(np.abs(dense - lam))) for lam in found]
+    np.testing.assert_allclose(found, dense[nearest], rtol=1e-9, atol=1e-9)
+    assert len(set(nearest)) == len(found)
+    for lam in found[:: max(1, len(found) // 8)]:
+        assert smallest_singular_value(system, lam, ki) < 1e-11
+    # every mode of the covered region is found
+    for lam in covered(dense, margin):
+        assert np.min(np.abs(found - lam)) <= 1e-8 * abs(lam)
+    # the margin: the largest Re of those (at least the covered region's); the
+    # dense one wherever the rightmost mode is in the band (not for the ideal PID
+    # on an undamped rotor, whose highest FE modes are undamped)
+    assert margin.max_real == pytest.approx(
+        dense[nearest].real.max(), rel=1e-9, abs=1e-9
+    )
+    assert margin.max_real >= covered(dense, margin).real.max() - 1e-9
+    if name != "ideal PID":
+        assert margin.max_real == pytest.approx(dense.real.max(), rel=1e-7)
+    if name != "ideal PID" and eta == 0.0:
+        assert margin.max_real > 20.0  # the spillover instability, seen
+
+
+@pytest.mark.parametrize(
+    ("eta", "ki"), [(ETA, NO_KI), (0.0, KI)], ids=["damped PD", "undamped PID"]
+)
+def test_beyond_the_dense_limit_the_margin_is_the_half_meshs(flywheel, eta, ki):
+    m = model(flywheel, "extended", eta)
+    big, half = m.refined(25).assemble(), m.refined(12).assemble()
+    assert big.n_dof > _core.MAX_DENSE_DOF >= half.n_dof
+    g = big.gains(KP, KD, ki=ki)
+    margin = _core.stability_margin(big._core, SPEED * RPM, g, FLOOR)
+    assert math.isfinite(margin.radius)  # (the Krylov path)
+    dense = _core.rotor_modes(half._core, SPEED * RPM, g, False, 0).max_real
+    assert margin.max_real == pytest.approx(dense, rel=1e-5)
+
+
+def test_the_dense_path_within_the_limit(flywheel):
+    system = model(flywheel, "built", ETA).assemble()
+    g = system.gains(KP, KD, ki=KI)
+    margin = _core.stability_margin(system._core, SPEED * RPM, g)
+    assert margin.radius == math.inf and len(margin.values) == 0
+    assert (
+        margin.max_real
+        == _core.rotor_modes(system._core, SPEED * RPM, g, False, 0).max_real
+    )
+
+
+def test_bad_arguments_say_which(flywheel):
+    core = model(flywheel, "built", ETA).assemble()._core
+    g = np.concatenate([KP, KD, KI])
+    with pytest.raises(ValueError, match="floor must be finite and >= 0"):
+        _core.stability_margin(core, 0.0, g, -1.0)
+    with pytest.raises(ValueError, match="radius must be finite and > 0"):
+        _core.modes_within(core, 0.0, g, 0.0, 0.0)
+    with pytest.raises(ValueError, match="center must be finite"):
+        _core.modes_within(core, 0.0, g, complex(math.nan, 0.0), 1.0)
+
+
+def test_a_controlled_descent_beyond_the_dense_limit(flywheel):
+    """The paper's descent on a controlled model of 1052 DOF: before, every
+    evaluation's stability check was the dense closed loop, refused beyond 1000
+    DOF. As on the mesh split 4 times (solved densely), the kd steps end in the
+    filters' spillover instability of a ~4.3 kHz mode at the same step, the margin
+    found alike. (The gains agree to ~5e-4 only: the gradient of J loses digits on
+    fine meshes, 3e-3 at x25 against 3e-5 at x12 -- see
+    test_the_gradient_on_fine_meshes.)"""
+    m = model(flywheel, "built", ETA)
+    fine = m.refined(25).assemble()
+    for ki in (NO_KI, KI):
+        coarse_r = optimize(m.refined(4).assemble(), SPEED, KP, KD, ki=ki, max_iter=40)
+        fine_r = optimize(fine, SPEED, KP, KD, ki=ki, max_iter=40)
+        assert fine_r.iterations == coarse_r.iterations
+        for r in (fine_r, coarse_r):
+            assert "left the stable region (the full model is unstable" in r.reason
+        assert pytest.approx(coarse_r.J, rel=1e-4) == fine_r.J
+        np.testing.assert_allclose(fine_r.gains, coarse_r.gains, rtol=1e-3)
+        assert fine_r.max_real_full == pytest.approx(coarse_r.max_real_full, rel=1e-2)
+        assert fine_r.max_real_full < 0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limitation (issue 15): dJ/dg loses digits as the mesh is refined "
+    "(J does not: 1e-9); dJ/dkp1 is 3e-3 off at x25 and 7 % at x50 against x4",
+)
+def test_the_gradient_on_fine_meshes(flywheel):
+    """The PD flywheel (no controllers: the pre-existing path): the gradient on the
+    mesh split 50 times against the mesh split 4 times, both converged in J."""
+    coarse, fine = flywheel.refined(4).assemble(), flywheel.refined(50).assemble()
+    evs = [
+        PerformanceIndex(s, SPEED, kp=KP, kd=KD).evaluate(s.gains(KP, KD))
+        for s in (coarse, fine)
+    ]
+    assert pytest.approx(evs[0].J, rel=1e-8) == evs[1].J
+    np.testing.assert_allclose(evs[1].gradient, evs[0].gradient, rtol=1e-4)
+
+
+def test_an_unstable_full_model_beyond_the_dense_limit_is_refused(flywheel):
+    """No structural damping: the retained modes are stable but a 4.3 kHz mode
+    grows (the filters' lag); the evaluation says so, beyond the dense limit."""
+    fine = model(flywheel, "built", 0.0).refined(25).assemble()
+    f = PerformanceIndex(fine, SPEED, kp=KP, kd=KD, ki=NO_KI)
+    ev = f.evaluate(fine.gains(KP, KD, ki=NO_KI))
+    assert not ev.stable
+    assert "the full model is unstable" in ev.reason
+    assert ev.max_real == pytest.approx(20.94, rel=1e-3)

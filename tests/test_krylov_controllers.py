@@ -179,14 +179,45 @@ def test_the_integrators_modes_on_a_fine_mesh(flywheel, big_and_half):
     np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-6)
 
 
-def test_beyond_the_dense_limit_a_factors_pole_at_zero_or_a_sensor_beside_says_why(
-    flywheel, big_and_half
-):
+def test_beyond_the_dense_limit_a_factors_pole_at_zero_says_why(flywheel):
     big = with_controllers(flywheel, POLE_AT_ZERO).refined(25).assemble()
     with pytest.raises(ValueError, match=r"a controller factor with a pole at 0 is"):
         big.modes(5000.0, KP, KD, ki=KI, n_modes=10)
-    beside = variants(flywheel)["sensor beside"].refined(25).assemble()
-    with pytest.raises(
-        ValueError, match=r"sensors beside the actuators is solved dens"
-    ):
-        beside.modes(5000.0, KP, KD, ki=NO_KI, n_modes=10)
+
+
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
+def test_a_sensor_beside_its_actuator_beyond_the_dense_limit(flywheel, ki):
+    """Two-sided Newton on the Ritz pairs: the right and left vectors (T^T w = 0,
+    w^T T' u = 1) of a non-symmetric rotor; before, beyond the dense limit, it was
+    refused. Against the x12 mesh solved densely, and the residuals of T(lambda) u
+    and T(lambda)^T w with the reference C(s)."""
+    model = variants(flywheel)["sensor beside"]
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    modes = big.modes(5000.0, KP, KD, ki=ki, n_modes=10)
+    dense = half.modes(5000.0, KP, KD, ki=ki, n_modes=10)
+    assert list(modes.labels) == list(dense.labels)
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-7)
+    assert modes.left is not None
+    M, D, K = big.matrices(5000.0, KP, KD, ki=ki)
+    for lam, u, w in zip(modes.eigenvalues, modes.vectors.T, modes.left.T):
+        T = lam**2 * M + lam * D + K
+        Td = 2 * lam * M + D
+        for b, brg in enumerate(big.model.bearings):
+            ctl = brg.controller.to_dict()
+            c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], ki[b], lam)
+            h = 1e-6 * abs(lam)
+            dc = (
+                brg.kappa
+                * (
+                    rc.controller_tf(ctl, KP[b], KD[b], ki[b], lam + h)
+                    - rc.controller_tf(ctl, KP[b], KD[b], ki[b], lam - h)
+                )
+                / (2 * h)
+            )
+            a, sn = 2 * brg.node, 2 * brg.controller.sensor_node
+            T[a, sn] += c
+            Td[a, sn] += dc
+        scale = np.abs(T).sum(axis=0).max()
+        assert np.linalg.norm(T @ u) / (scale * np.linalg.norm(u)) < 1e-11
+        assert np.linalg.norm(T.T @ w) / (scale * np.linalg.norm(w)) < 1e-11
+        assert w @ Td @ u == pytest.approx(1.0, abs=1e-6)

@@ -558,6 +558,6 @@ def test_beyond_the_dense_limit_the_message_says_why(pd_model):
     assert fine.n_dof > ambopt._core.MAX_DENSE_DOF
     with pytest.raises(
         ValueError,
-        match=r"with pedestals or with sensors beside the actuators is solved densely",
+        match=r"a model with pedestals is solved densely",
     ):
         fine.modes(0.0, KP, KD, n_modes=6)

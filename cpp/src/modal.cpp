@@ -470,9 +470,9 @@ void require_dense_size(const Rotor& rotor) {
     msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
         << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
         << kMaxDenseDof / 2 - 1 << " elements): ";
-    if (rotor.n_pedestals() > 0 || !rotor.symmetric()) {
-      msg << "a model with pedestals or with sensors beside the actuators is solved "
-             "densely (its closed loop's states), at any n_modes: use fewer elements";
+    if (rotor.n_pedestals() > 0) {
+      msg << "a model with pedestals is solved densely (its closed loop's states), "
+             "at any n_modes: use fewer elements";
     } else if (rotor.rational()) {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N: a Krylov "
              "solve with the controller states, of any size)";
@@ -491,16 +491,25 @@ namespace {
 // fine meshes) are off by up to ~1e-3: Newton needs up to ~10 steps from there
 // (more than the default 8, seen on the flywheel split 100 times); a refined value
 // is accepted near its own Ritz value (1e-2 relative) and clearly nearer to it than
-// to any other (0.3 of the gap). False otherwise (lambda, u then undefined).
+// to any other (0.3 of the gap). False otherwise (lambda, u then undefined). A
+// rotor that is not symmetric (a sensor beside its actuator) by the two-sided
+// Newton (refine_pair), its left vector w (w^T T' u = 1) in `left`.
 bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
-                      const VectorXcd& ritz, Index k, Complex& lam, VectorXcd& u) {
+                      const VectorXcd& ritz, Index k, Complex& lam, VectorXcd& u,
+                      VectorXcd* left = nullptr) {
+  const bool two_sided = !rotor.symmetric();
   VectorXcd w;
-  Complex uMu;
-  derivative_products(rotor, omega, gains, lam, u, w, uMu);
-  const Complex q = u.transpose() * w;
-  if (!(std::abs(q) > 0.0)) return false;
-  u /= std::sqrt(q);
-  const RefineStatus st = refine_mode(rotor, omega, gains, lam, u, 24);
+  RefineStatus st;
+  if (two_sided) {
+    st = refine_pair(rotor, omega, gains, lam, u, w, 24);
+  } else {
+    Complex uMu;
+    derivative_products(rotor, omega, gains, lam, u, w, uMu);
+    const Complex q = u.transpose() * w;
+    if (!(std::abs(q) > 0.0)) return false;
+    u /= std::sqrt(q);
+    st = refine_mode(rotor, omega, gains, lam, u, 24);
+  }
   double gap = std::abs(ritz(k));
   for (Index l = 0; l < ritz.size(); ++l) {
     if (l != k) gap = std::min(gap, std::abs(ritz(l) - ritz(k)));
@@ -508,7 +517,11 @@ bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   if (!st.converged || std::abs(lam - ritz(k)) > 0.3 * gap ||
       std::abs(lam - ritz(k)) > 1e-2 * std::abs(ritz(k)))
     return false;
-  fix_sign(u);
+  if (two_sided) {
+    if (left) *left = w;  // (refine_pair applied the sign rule to u and w)
+  } else {
+    fix_sign(u);
+  }
   return true;
 }
 
@@ -613,13 +626,20 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
       }
     }
   }
+  // Sensors beside actuators: the left vectors too (two-sided Newton); not with
+  // slow modes (their left vectors are not computed here: the dense path).
+  const bool two_sided = !rotor.symmetric();
+  if (two_sided && std::any_of(slow.begin(), slow.end(), [](bool b) { return b; }))
+    return false;
+  MatrixXcd Wl = two_sided ? MatrixXcd::Zero(U.rows(), max_modes) : MatrixXcd();
   for (Index k = 0; k < max_modes; ++k) {
     if (slow[k]) continue;
-    VectorXcd u = U.col(k);
+    VectorXcd u = U.col(k), w;
     Complex lam = values(k);
-    if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u)) return false;
+    if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u, &w)) return false;
     values(k) = lam;
     U.col(k) = u;
+    if (two_sided) Wl.col(k) = w;
   }
   for (Index k = 0; k < max_modes; ++k) {
     for (Index l = k + 1; l < max_modes; ++l) {
@@ -633,11 +653,15 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   std::vector<bool> mask;
   if (rotor.rational()) {
     mask.assign(static_cast<std::size_t>(max_modes), false);
-    for (Index k = 0; k < max_modes; ++k)
-      mask[k] = !slow[k] && controller_share(rotor, omega, gains, values(k), U.col(k)) >
-                                kControllerShare;
+    for (Index k = 0; k < max_modes; ++k) {
+      const VectorXcd w = two_sided ? VectorXcd(Wl.col(k)) : VectorXcd();
+      mask[k] =
+          !slow[k] && controller_share(rotor, omega, gains, values(k), U.col(k),
+                                       two_sided ? &w : nullptr) > kControllerShare;
+    }
   }
-  out = in_label_order(values, vectors ? &U : nullptr, mask);
+  out = in_label_order(values, vectors ? &U : nullptr, mask,
+                       two_sided && vectors ? &Wl : nullptr);
   out.max_real = std::numeric_limits<double>::quiet_NaN();
   return true;
 }
@@ -716,13 +740,13 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // A controlled rotor (its Krylov space has the controller states, arnoldi.hpp)
   // only beyond the dense limit: below it the dense closed loop labels its
   // controller modes from all of them; not with pedestals (their states are not in
-  // the operator) or sensors beside the actuators (two-sided refinement).
+  // the operator). Sensors beside the actuators: two-sided refinement.
   const bool ctl = rotor.rational();
   const bool big = rotor.n_dof() > kMaxDenseDof;
-  const bool krylov = !ctl || (big && rotor.symmetric() && rotor.n_pedestals() == 0 &&
-                               !pole_at_zero(rotor, gains));
+  const bool krylov =
+      !ctl || (big && rotor.n_pedestals() == 0 && !pole_at_zero(rotor, gains));
   if (ctl) all = rotor.n_modes(gains);
-  if (ctl && big && !krylov && rotor.symmetric() && rotor.n_pedestals() == 0) {
+  if (ctl && big && !krylov && rotor.n_pedestals() == 0) {
     std::ostringstream msg;
     msg << "the " << rotor.n_dof() << " DOF of this model are beyond the dense "
         << "eigen-solve's limit of " << kMaxDenseDof << " DOF, and a controller "

@@ -214,3 +214,40 @@ def test_numpy_scipy_controller_evaluation(benchmark, system, reference):
     assert pytest.approx(reference.J, rel=1e-7) == J
     # (the dense side is the less accurate: its eigenvector basis has cond ~1e8)
     np.testing.assert_allclose(grad, reference.gradient, rtol=1e-5)
+
+
+# --- the whole closed loop's stability, the step a descent takes at every
+# evaluation: ambopt's Krylov check (stability_margin: disks along the imaginary
+# axis, Newton-refined, linear in the DOF) against all eigenvalues of the dense
+# closed loop (numpy/LAPACK), on the flywheel split 12 times (506 DOF, 1036 states)
+MARGIN_GROUP = "whole-loop stability, PID + filters, flywheel x12 (506 DOF)"
+
+
+@pytest.fixture(scope="module")
+def fine_system():
+    return controlled_flywheel().refined(12).assemble()
+
+
+@pytest.fixture(scope="module")
+def dense_margin(fine_system):
+    A = NumpyClosedLoop(fine_system, SPEED).closed_loop(START)[0]
+    return float(np.linalg.eigvals(A).real.max())
+
+
+@pytest.mark.benchmark(group=MARGIN_GROUP)
+def test_ambopt_stability_margin(benchmark, fine_system, dense_margin):
+    core, omega = fine_system._core, SPEED * math.pi / 30
+    floor = 6000.0  # twice the highest of the ten retained modes [rad/s]
+    margin = benchmark(_core.stability_margin, core, omega, START, floor, True)
+    assert pytest.approx(dense_margin, rel=1e-6) == margin.max_real
+
+
+@pytest.mark.benchmark(group=MARGIN_GROUP)
+def test_numpy_scipy_stability_margin(benchmark, fine_system, dense_margin):
+    """The eigenvalues of the dense closed loop, its matrix built beforehand (the
+    numpy side is timed for LAPACK's geev alone: a conservative ratio)."""
+    A = NumpyClosedLoop(fine_system, SPEED).closed_loop(START)[0]
+    max_real = benchmark.pedantic(
+        lambda: float(np.linalg.eigvals(A).real.max()), rounds=3, iterations=1
+    )
+    assert max_real == dense_margin

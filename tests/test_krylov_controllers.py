@@ -77,6 +77,12 @@ def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed, ki):
     M, D, K = system.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(values, vectors.T):
         assert residual(system, M, D, K, lam, u, ki) < 1e-6
+    if ki is KI:  # the integrators' modes solve T with ki, not without it
+        for k in np.argsort(np.abs(values))[:2]:
+            lam, u = values[k], vectors[:, k]
+            assert residual(system, M, D, K, lam, u, NO_KI) > 1e3 * residual(
+                system, M, D, K, lam, u, ki
+            )
 
 
 def residual(system, M, D, K, lam, u, ki=NO_KI):

@@ -53,10 +53,10 @@ def model(flywheel, name, eta):
     return with_controllers(flywheel, CONTROLLERS[name], structural_damping=eta)
 
 
-def smallest_singular_value(system, lam, ki):
+def smallest_singular_value(system, lam, ki, speed=SPEED):
     """sigma_min(T(lambda)) / ||T(lambda)|| with T from the dense matrices and
     the reference C(s)."""
-    M, D, K = system.matrices(SPEED, KP, KD, ki=ki)
+    M, D, K = system.matrices(speed, KP, KD, ki=ki)
     T = lam**2 * M + lam * D + K
     for b, brg in enumerate(system.model.bearings):
         ctl = brg.controller.to_dict() if brg.controller is not None else {}
@@ -75,20 +75,35 @@ def covered(values, margin):
     r0 = min(margin.radius, max(FLOOR, margin.radius / 64.0))
     a = np.abs(values)
     near_axis = (np.abs(values.imag) <= margin.radius) & (
-        values.real >= -0.15 * np.abs(values.imag)
+        values.real >= -0.2 * np.abs(values.imag)
     )
-    return values[(a <= 0.75 * r0) | near_axis]
+    return values[(a <= 0.8 * r0) | near_axis]
 
 
-@pytest.mark.parametrize("name", [*CONTROLLERS, "sensor beside"])
-@pytest.mark.parametrize("eta", [ETA, 0.0], ids=["damped", "undamped"])
-@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
-def test_the_margin_by_krylov_is_the_dense_one(flywheel, name, eta, ki):
+CASES = [
+    (name, eta, ki, speed)
+    for name in [*CONTROLLERS, "sensor beside"]
+    for eta in (ETA, 0.0)
+    for ki in (NO_KI, KI)
+    for speed in (0.0, SPEED)
+    if speed == SPEED or (eta == ETA and ki is KI)
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "eta", "ki", "speed"),
+    CASES,
+    ids=[
+        f"{n}-{'damped' if e else 'undamped'}-{'PID' if k is KI else 'PD'}-{s:g}rpm"
+        for n, e, k, s in CASES
+    ],
+)
+def test_the_margin_by_krylov_is_the_dense_one(flywheel, name, eta, ki, speed):
     system = model(flywheel, name, eta).assemble()
     g = system.gains(KP, KD, ki=ki)
-    margin = _core.stability_margin(system._core, SPEED * RPM, g, FLOOR, True)
+    margin = _core.stability_margin(system._core, speed * RPM, g, FLOOR, True)
     dense = np.asarray(
-        _core.rotor_modes(system._core, SPEED * RPM, g, False, -1).values
+        _core.rotor_modes(system._core, speed * RPM, g, False, -1).values
     )
     found = np.asarray(margin.values)
     # every value found is a mode (the reference T), once
@@ -96,7 +111,7 @@ def test_the_margin_by_krylov_is_the_dense_one(flywheel, name, eta, ki):
     np.testing.assert_allclose(found, dense[nearest], rtol=1e-9, atol=1e-9)
     assert len(set(nearest)) == len(found)
     for lam in found[:: max(1, len(found) // 8)]:
-        assert smallest_singular_value(system, lam, ki) < 1e-11
+        assert smallest_singular_value(system, lam, ki, speed) < 1e-11
     # every mode of the covered region is found
     for lam in covered(dense, margin):
         assert np.min(np.abs(found - lam)) <= 1e-8 * abs(lam)
@@ -123,8 +138,15 @@ def test_beyond_the_dense_limit_the_margin_is_the_half_meshs(flywheel, eta, ki):
     g = big.gains(KP, KD, ki=ki)
     margin = _core.stability_margin(big._core, SPEED * RPM, g, FLOOR)
     assert math.isfinite(margin.radius)  # (the Krylov path)
-    dense = _core.rotor_modes(half._core, SPEED * RPM, g, False, 0).max_real
-    assert margin.max_real == pytest.approx(dense, rel=1e-5)
+    dense = np.asarray(_core.rotor_modes(half._core, SPEED * RPM, g, False, -1).values)
+    assert margin.max_real == pytest.approx(dense.real.max(), rel=1e-5)
+    # the modes found: those of the half mesh (to the mesh: 1e-5 at 100 kHz),
+    # every covered one
+    found = np.asarray(margin.values)
+    for lam in found:
+        assert np.min(np.abs(dense - lam)) <= 1e-4 * abs(lam)
+    for lam in covered(dense, margin):
+        assert np.min(np.abs(found - lam)) <= 1e-4 * abs(lam)
 
 
 def test_the_dense_path_within_the_limit(flywheel):
@@ -136,6 +158,41 @@ def test_the_dense_path_within_the_limit(flywheel):
         margin.max_real
         == _core.rotor_modes(system._core, SPEED * RPM, g, False, 0).max_real
     )
+
+
+@pytest.mark.parametrize("name", ["built", "sensor beside"])
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
+def test_unrefined_ritz_values_about_points_of_the_axis(flywheel, name, ki):
+    """modes_within alone (no Newton to hide an operator error): each Ritz value
+    about a complex shift next to its own dense eigenvalue, none missing."""
+    system = model(flywheel, name, ETA).assemble()
+    g = system.gains(KP, KD, ki=ki)
+    dense = np.asarray(
+        _core.rotor_modes(system._core, SPEED * RPM, g, False, -1).values
+    )
+    for center, radius in [(0.0, 3000.0), (8000j, 4000.0), (-32000j, 16000.0)]:
+        w = _core.modes_within(system._core, SPEED * RPM, g, center, radius)
+        assert w.ok
+        inside = dense[np.abs(dense - center) <= 0.9 * radius]
+        values = np.asarray(w.values)
+        assert len(values) >= len(inside) > 0
+        for lam in values:
+            assert np.min(np.abs(dense - lam)) <= 1e-5 * abs(lam)
+        for lam in inside:
+            assert np.min(np.abs(values - lam)) <= 1e-5 * abs(lam)
+
+
+def test_a_pd_rotor_with_negative_net_stiffness(flywheel):
+    """No controllers, kp below the AMBs' negative stiffness: two real roots grow
+    (divergence); the band is then the floor's."""
+    system = flywheel.assemble()
+    g = system.gains(np.array([0.1, 0.1]), KD)
+    dense = _core.rotor_modes(system._core, 0.0, g, False, 0).max_real
+    margin = _core.stability_margin(system._core, 0.0, g, FLOOR, True)
+    assert dense > 50.0
+    assert margin.max_real == pytest.approx(dense, rel=1e-7)
+    with pytest.raises(ValueError, match=r"floor must be > 0 \[rad/s\] for a model"):
+        _core.stability_margin(system._core, 0.0, g, 0.0, True)
 
 
 def test_bad_arguments_say_which(flywheel):

@@ -128,15 +128,18 @@ void bind_modal(py::module_& m) {
       "(values, vectors, ok): unrefined lowest modes by shift-invert Arnoldi about "
       "the shift [rad/s]");
   py::class_<ModesWithin>(m, "ModesWithin",
-                          "The closed loop's eigenvalues within a radius of 0 "
-                          "(modes_within)")
+                          "The closed loop's eigenvalues within a radius of a "
+                          "center (modes_within)")
       .def_readonly("values", &ModesWithin::values,
-                    "lambda [rad/s] with |lambda| <= radius, unrefined, by |lambda|")
+                    "lambda [rad/s] with |lambda - center| <= radius, unrefined, "
+                    "by |lambda - center|")
       .def_readonly("vectors", &ModesWithin::vectors, "u, not normalized")
+      .def_readonly("beyond", &ModesWithin::beyond,
+                    "the converged Ritz values outside the radius [rad/s]")
       .def_readonly("center", &ModesWithin::center, "[rad/s]")
       .def_readonly("radius", &ModesWithin::radius, "[rad/s]")
       .def_readonly("max_real", &ModesWithin::max_real,
-                    "largest Re lambda of values [1/s] (-inf: none)")
+                    "largest Re lambda of values [1/s] (-inf: none; NaN: not ok)")
       .def_readonly("ok", &ModesWithin::ok,
                     "false: Arnoldi could not certify the set (or no operator)");
   m.def(
@@ -155,6 +158,8 @@ void bind_modal(py::module_& m) {
       "stability_radius",
       [](const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains, double floor) {
         rotor.check_gains(gains);
+        if (!(floor >= 0.0) || !std::isfinite(floor))
+          throw InvalidArgument("floor must be finite and >= 0");
         return stability_radius(rotor, gains, floor);
       },
       "rotor"_a, "gains"_a, "floor"_a = 0.0,

@@ -157,7 +157,7 @@ class ShiftInvert {
       m_states += k;
       m_loops.push_back(std::move(loop));
     }
-    if (m_ok && !m_integrators.empty()) border_schur();
+    if (m_ok && m_lu.ok() && !m_integrators.empty()) border_schur();
   }
 
   bool ok() const { return m_ok && m_lu.ok(); }
@@ -387,11 +387,14 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
   ModesWithin out;
   out.radius = radius;
   out.center = center;
+  out.max_real = std::numeric_limits<double>::quiet_NaN();
   ShiftInvert op(rotor, omega, gains, center);
   if (!op.ok()) return out;
   const double slow = slow_mode_radius(rotor, gains);
   const Index N = op.size(), n = rotor.n_dof();
-  for (Index m = std::min<Index>(N, 32);; m = std::min(N, 2 * m)) {
+  // (at most kMaxWithin Krylov vectors: a disk holds a few modes, not thousands)
+  const Index most = std::min(N, kMaxWithin);
+  for (Index m = std::min<Index>(most, 32);; m = std::min(most, 2 * m)) {
     std::vector<Ritz> ritz = arnoldi(op, N, m);
     std::sort(ritz.begin(), ritz.end(), [center](const Ritz& a, const Ritz& b) {
       return std::abs(a.lambda - center) < std::abs(b.lambda - center);
@@ -404,12 +407,18 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
     const bool complete = prefix == static_cast<Index>(ritz.size()) &&
                           static_cast<Index>(ritz.size()) == N;
     if (prefix >= inside + 2 || complete) {
+      for (Index k = 0; k < inside; ++k)
+        if (std::abs(ritz[k].lambda) <= slow) return out;  // (a slow mode: not ok)
       out.values.resize(inside);
       out.vectors.resize(n, inside);
+      out.beyond.resize(prefix - inside);
       out.max_real = -std::numeric_limits<double>::infinity();
-      for (Index k = 0; k < inside; ++k) {
+      for (Index k = 0; k < prefix; ++k) {
         const Complex lam = ritz[k].lambda;
-        if (std::abs(lam) <= slow) return out;  // (a slow mode: ok stays false)
+        if (k >= inside) {
+          out.beyond(k - inside) = lam;
+          continue;
+        }
         out.values(k) = lam;
         out.vectors.col(k) = ritz_vector(ritz[k], n);
         out.max_real = std::max(out.max_real, lam.real());
@@ -417,7 +426,7 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
       out.ok = true;
       return out;
     }
-    if (m == N) return out;
+    if (m == most) return out;
   }
 }
 

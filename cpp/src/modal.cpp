@@ -679,30 +679,41 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
   }
   const VectorXd g = gains;
   const double R = stability_radius(rotor, gains, floor);
+  if (!(R > 0.0))
+    throw InvalidArgument(
+        "floor must be > 0 [rad/s] for a model whose controllers have no pole away "
+        "from 0 (it sets the band of the check: e.g. twice the highest mode of "
+        "interest)");
+  if (rotor.n_pedestals() > 0 || pole_at_zero(rotor, gains))
+    throw InvalidArgument(
+        "the stability check beyond the dense limit has no Krylov operator for a "
+        "model with pedestals or a controller factor with a pole at 0: use fewer "
+        "elements");
   out.radius = R;
   const auto fail = [&](const char* why, Complex center, double radius) {
     std::ostringstream msg;
     msg << "the stability of this model (" << rotor.n_dof()
-        << " DOF, beyond the dense limit of " << kMaxDenseDof
-        << ") could not be decided: " << why << " (the modes within " << radius
-        << " rad/s of " << center.real() << (center.imag() < 0 ? " - " : " + ")
-        << std::abs(center.imag()) << "j)";
+        << " DOF, by shift-invert Arnoldi) could not be decided: " << why
+        << " (the modes within " << radius << " rad/s of " << center.real()
+        << (center.imag() < 0 ? " - " : " + ") << std::abs(center.imag()) << "j)";
     return NumericalError(msg.str());
   };
   // The disks: |lambda| <= r0 about 0, then along each half of the imaginary axis
-  // disks about 2 a j of radius a (covering [a, 3 a] of the axis), a doubling from
-  // r0 / 2 until the band R is covered. Ritz values near a disk's edge are the least
-  // accurate (seen 1.5 % off on the flywheel split 100 times), so only those within
-  // 0.8 of its radius must refine onto their own mode; those outside refine onto
-  // some mode, or are left to the neighbouring disk. Those inner disks overlap:
-  // the region covered holds every lambda with |lambda| <= 0.8 r0 and every lambda
-  // within ~0.2 |Im lambda| of the axis up to R, i.e. every mode of the band that is
-  // growing or damped less than that.
+  // (and along the positive real axis: divergence) disks about 2 a j (2 a) of
+  // radius a, covering [a, 3 a] of the axis, a doubling from r0 / 2 until the band
+  // R is covered. Ritz values near a disk's edge are the least accurate (seen 1.5 %
+  // off on the flywheel split 100 times), so only those within 0.8 of its radius
+  // must refine onto their own mode; those outside refine onto some mode, or are
+  // left to the neighbouring disk. Those inner disks overlap: the region covered
+  // holds every lambda with |lambda| <= 0.8 r0 and every lambda within 0.24
+  // |Im lambda| of the imaginary axis (0.24 lambda of the positive real axis) up to
+  // R. Not covered: a mode beyond 0.8 r0 that grows faster than that, off both
+  // axes; in a descent a mode reaches it only by crossing the axis within the band,
+  // where it is seen, unless one step carries it across the whole strip.
   const double r0 = std::min(R, std::max(floor, R / 64.0));
   std::vector<std::pair<Complex, double>> disks{{Complex(0.0), r0}};
-  for (const double side : {1.0, -1.0})
-    for (double a = 0.5 * r0; a < R; a *= 2.0)
-      disks.emplace_back(Complex(0.0, side * 2.0 * a), a);
+  for (const Complex ray : {Complex(0.0, 1.0), Complex(0.0, -1.0), Complex(1.0, 0.0)})
+    for (double a = 0.5 * r0; a < R; a *= 2.0) disks.emplace_back(ray * (2.0 * a), a);
   std::vector<Complex> found;
   out.max_real = -std::numeric_limits<double>::infinity();
   for (const auto& [center, radius] : disks) {
@@ -710,10 +721,13 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
     if (!w.ok)
       throw fail("shift-invert Arnoldi did not converge, or the rotor is nearly free",
                  center, radius);
+    // (the gap of each Ritz value to the others, those beyond the disk included)
+    VectorXcd ritz(w.values.size() + w.beyond.size());
+    ritz << w.values, w.beyond;
     for (Index k = 0; k < w.values.size(); ++k) {
       Complex lam = w.values(k);
       VectorXcd u = w.vectors.col(k);
-      if (!refine_ritz_pair(rotor, omega, g, w.values, k, lam, u)) {
+      if (!refine_ritz_pair(rotor, omega, g, ritz, k, lam, u)) {
         if (std::abs(w.values(k) - center) > 0.8 * radius) continue;
         throw fail("a mode's Ritz pair did not refine", center, radius);
       }
@@ -726,6 +740,7 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
       out.max_real = std::max(out.max_real, lam.real());
     }
   }
+  if (found.empty()) throw fail("no mode in the band (raise floor)", Complex(0.0), R);
   out.values =
       Eigen::Map<const VectorXcd>(found.data(), static_cast<Index>(found.size()));
   return out;

@@ -46,16 +46,19 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
 // unrefined Ritz values (ordered by |lambda - center|) with their vectors, by the
 // same operator at the shift `center` (complex: a point of the imaginary axis).
 // Accepted when the Ritz values up to two beyond the radius have converged (or the
-// whole spectrum); `ok` is false when that does not happen within the Krylov space
-// allowed, when there is no operator (see above), or when a value falls within the
-// slow-mode radius of 0 (a nearly free rotor: slow_modes.hpp, not resolved here).
-// stability_margin() (modal.hpp) covers the imaginary axis with such disks.
+// whole spectrum; those beyond in `beyond`); `ok` is false (max_real NaN) when that
+// does not happen within kMaxWithin Krylov vectors, when there is no operator (see
+// above), or when a value falls within the slow-mode radius of 0 (a nearly free
+// rotor: slow_modes.hpp, not resolved here). stability_margin() (modal.hpp) covers
+// the imaginary axis with such disks.
+constexpr Index kMaxWithin = 512;
 struct ModesWithin {
   VectorXcd values;
   MatrixXcd vectors;  // u, not normalized
+  VectorXcd beyond;   // the converged Ritz values outside the radius (>= 2)
   Complex center = 0.0;
   double radius = 0.0;
-  double max_real = 0.0;  // the largest Re lambda of values (-inf: none)
+  double max_real = 0.0;  // the largest Re lambda of values (-inf: none; NaN: not ok)
   bool ok = false;
 };
 ModesWithin modes_within(const Rotor& rotor, double omega,

@@ -211,9 +211,8 @@ def test_a_controlled_descent_beyond_the_dense_limit(flywheel):
     evaluation's stability check was the dense closed loop, refused beyond 1000
     DOF. As on the mesh split 4 times (solved densely), the kd steps end in the
     filters' spillover instability of a ~4.3 kHz mode at the same step, the margin
-    found alike. (The gains agree to ~5e-4 only: the gradient of J loses digits on
-    fine meshes, 3e-3 at x25 against 3e-5 at x12 -- see
-    test_the_gradient_on_fine_meshes.)"""
+    found alike; the gains to 1e-6 (before the sensitivities were refined in long
+    double, 5e-4: test_the_gradient_on_fine_meshes)."""
     m = model(flywheel, "built", ETA)
     fine = m.refined(25).assemble()
     for ki in (NO_KI, KI):
@@ -222,27 +221,27 @@ def test_a_controlled_descent_beyond_the_dense_limit(flywheel):
         assert fine_r.iterations == coarse_r.iterations
         for r in (fine_r, coarse_r):
             assert "left the stable region (the full model is unstable" in r.reason
-        assert pytest.approx(coarse_r.J, rel=1e-4) == fine_r.J
-        np.testing.assert_allclose(fine_r.gains, coarse_r.gains, rtol=1e-3)
-        assert fine_r.max_real_full == pytest.approx(coarse_r.max_real_full, rel=1e-2)
+        assert pytest.approx(coarse_r.J, rel=1e-7) == fine_r.J
+        np.testing.assert_allclose(fine_r.gains, coarse_r.gains, rtol=1e-6)
+        assert fine_r.max_real_full == pytest.approx(coarse_r.max_real_full, rel=1e-4)
         assert fine_r.max_real_full < 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation (issue 15): dJ/dg loses digits as the mesh is refined "
-    "(J does not: 1e-9); dJ/dkp1 is 3e-3 off at x25 and 7 % at x50 against x4",
-)
 def test_the_gradient_on_fine_meshes(flywheel):
-    """The PD flywheel (no controllers: the pre-existing path): the gradient on the
-    mesh split 50 times against the mesh split 4 times, both converged in J."""
+    """The PD flywheel: the gradient on the mesh split 50 times against the mesh
+    split 4 times. Bug fixed: the eigenpair sensitivities were solved in double
+    only, accurate to eps cond(B), and cond(B) grows as l_e^-4 (7e9 at x4, 2e14 at
+    x50): dJ/dkp1 was 3e-3 off at x25 and 7 % at x50 (the rigid modes' du mix
+    strongly and dJ is a small remainder of cancelling terms). Now refined with
+    long-double residuals (refine.hpp refine_bordered): 1.5e-6 at x50. (J itself
+    jitters by ~2e-8 on such meshes: the eigenvalues' own conditioning.)"""
     coarse, fine = flywheel.refined(4).assemble(), flywheel.refined(50).assemble()
     evs = [
         PerformanceIndex(s, SPEED, kp=KP, kd=KD).evaluate(s.gains(KP, KD))
         for s in (coarse, fine)
     ]
-    assert pytest.approx(evs[0].J, rel=1e-8) == evs[1].J
-    np.testing.assert_allclose(evs[1].gradient, evs[0].gradient, rtol=1e-4)
+    assert pytest.approx(evs[0].J, rel=5e-8) == evs[1].J
+    np.testing.assert_allclose(evs[1].gradient, evs[0].gradient, rtol=1e-5)
 
 
 def test_an_unstable_full_model_beyond_the_dense_limit_is_refused(flywheel):

@@ -274,6 +274,55 @@ ComplexBand pencil(const Rotor& rotor, double omega,
   return P;
 }
 
+void refine_bordered(const Rotor& rotor, double omega,
+                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                     bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
+                     const BorderedSolver& solver, const MatrixXcd& F, MatrixXcd& X,
+                     int max_steps) {
+  const Index n = rotor.n_dof(), p = X.cols();
+  if (p == 0 || !X.allFinite()) return;
+  // Only where the solve in double is short of ~1e-9: cond(B) grows as
+  // ||K|| / (|lambda|^2 ||M||) (both as l_e^-4), which is ~7e5 for the flywheel's
+  // lowest mode (its dlambda then good to ~3e-10) and 4e7 with its mesh split 4
+  // times (7e-8); the refinement costs about as much as the solve.
+  const auto& nrm = rotor.norms();
+  if (nrm.K < kRefineConditioning * std::norm(lambda) * nrm.M) return;
+  const Pieces pc = pieces(rotor, omega, gains);
+  VectorXcd r, w;
+  Complex half;
+  ResidualWork work;
+  MatrixXcd R(n + 1, p);
+  double last = std::numeric_limits<double>::infinity();
+  for (int step = 0; step < max_steps; ++step) {
+    for (Index k = 0; k < p; ++k) {
+      residual(rotor, pc, lambda, X.col(k).head(n), true, r, w, half, transposed,
+               &work);
+      R.col(k).head(n) = r + b * X(n, k) - F.col(k).head(n);
+      R(n, k) = (c.transpose() * X.col(k).head(n))(0) + d * X(n, k) - F(n, k);
+    }
+    try {
+      solver.solve(R, false);
+    } catch (const NumericalError&) {
+      return;
+    }
+    double change = 0.0;  // the largest correction relative to its column
+    for (Index k = 0; k < p; ++k) {
+      const double size = max_mag(X.col(k));
+      if (size > 0.0) change = std::max(change, max_mag(R.col(k)) / size);
+    }
+    if (!std::isfinite(change) || change > 0.5 * last) return;  // (keeps X)
+    X -= R;
+    // The error left is about this correction times the contraction (eps cond:
+    // the ratio of successive corrections, at first estimated by the correction
+    // itself, which is about eps cond too).
+    const double rate = step == 0 ? 10.0 * change : change / last;
+    if (change * rate <= 1e-14 ||
+        change <= 4.0 * std::numeric_limits<double>::epsilon())
+      return;
+    last = change;
+  }
+}
+
 bool null_vector(const Rotor& rotor, double omega,
                  const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                  VectorXcd& u) {

@@ -281,10 +281,12 @@ void refine_bordered(const Rotor& rotor, double omega,
                      int max_steps) {
   const Index n = rotor.n_dof(), p = X.cols();
   if (p == 0 || !X.allFinite()) return;
-  // Only where the solve in double is short of ~1e-9: cond(B) grows as
+  // Only where the solve in double falls short: cond(B) grows as
   // ||K|| / (|lambda|^2 ||M||) (both as l_e^-4), which is ~7e5 for the flywheel's
   // lowest mode (its dlambda then good to ~3e-10) and 4e7 with its mesh split 4
-  // times (7e-8); the refinement costs about as much as the solve.
+  // times (7e-8); below the gate (1e7) dlambda keeps errors up to ~2e-8 and du up
+  // to ~1e-6, which the gradient of J does not feel (the same at x50 without the
+  // gate); the refinement costs about as much as the solve.
   const auto& nrm = rotor.norms();
   if (nrm.K < kRefineConditioning * std::norm(lambda) * nrm.M) return;
   const Pieces pc = pieces(rotor, omega, gains);
@@ -292,7 +294,9 @@ void refine_bordered(const Rotor& rotor, double omega,
   Complex half;
   ResidualWork work;
   MatrixXcd R(n + 1, p);
-  double last = std::numeric_limits<double>::infinity();
+  // (a first correction above half its column: the solve is no better than that,
+  // refinement would not contract; X is kept)
+  double last = 1.0;
   for (int step = 0; step < max_steps; ++step) {
     for (Index k = 0; k < p; ++k) {
       residual(rotor, pc, lambda, X.col(k).head(n), true, r, w, half, transposed,

@@ -93,9 +93,10 @@ void recycle(NewtonPair& np);
 // accurate to ~eps cond(B) only, and cond(B) grows as the element length^-4 (the
 // shaft stiffness EI / l^3 against lambda^2 M of the low modes: 1e10 at x4, 2e14
 // at x50), which the eigenpair sensitivities of fine meshes cannot afford.
-// Stops when the error left is estimated below 1e-14 of its column (or the
-// corrections stop shrinking). Skipped (X as it is) where ||K|| < kRefineConditioning
-// |lambda|^2 ||M||: the solve in double suffices there.
+// Stops when the corrections stop shrinking, or are estimated negligible, after at
+// most max_steps (the long-double residual has its own floor: ~1e-11 relative on
+// the flywheel split 4 times, ~1e-7 for the rigid modes split 50 times). Skipped (X
+// as it is) where ||K|| < kRefineConditioning |lambda|^2 ||M|| (refine.cpp).
 constexpr double kRefineConditioning = 1e7;
 void refine_bordered(const Rotor& rotor, double omega,
                      const Eigen::Ref<const VectorXd>& gains, Complex lambda,

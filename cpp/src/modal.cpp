@@ -699,20 +699,22 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
     return NumericalError(msg.str());
   };
   // The disks: |lambda| <= r0 about 0, then along each half of the imaginary axis
-  // (and along the positive real axis: divergence) disks about 2 a j (2 a) of
-  // radius a, covering [a, 3 a] of the axis, a doubling from r0 / 2 until the band
-  // R is covered. Ritz values near a disk's edge are the least accurate (seen 1.5 %
-  // off on the flywheel split 100 times), so only those within 0.8 of its radius
-  // must refine onto their own mode; those outside refine onto some mode, or are
-  // left to the neighbouring disk. Those inner disks overlap: the region covered
-  // holds every lambda with |lambda| <= 0.8 r0 and every lambda within 0.24
-  // |Im lambda| of the imaginary axis (0.24 lambda of the positive real axis) up to
-  // R. Not covered: a mode beyond 0.8 r0 that grows faster than that, off both
-  // axes; in a descent a mode reaches it only by crossing the axis within the band,
-  // where it is seen, unless one step carries it across the whole strip.
+  // disks about 2 a j of radius a, covering [a, 3 a] of the axis, a doubling from
+  // r0 / 2 until the band R is covered. Ritz values near a disk's edge are the least
+  // accurate (seen 1.5 % off on the flywheel split 100 times), so only those within
+  // 0.8 of its radius must refine onto their own mode; those outside refine onto
+  // some mode, or are left to the neighbouring disk. Those inner disks overlap: the
+  // region covered holds every lambda with |lambda| <= 0.8 r0 and every lambda
+  // within 0.24 |Im lambda| of the imaginary axis up to R. Not covered: a mode
+  // beyond 0.8 r0 that grows faster than that (a divergence, a real root, is one of
+  // the rigid modes on a negative net stiffness, well inside r0 = twice the
+  // retained modes in a descent; disks about points of the positive real axis cost
+  // 6x more: all modes there are nearly equidistant); in a descent a mode reaches
+  // that region only by crossing the axis within the band, where it is seen, unless
+  // one step carries it across the whole strip.
   const double r0 = std::min(R, std::max(floor, R / 64.0));
   std::vector<std::pair<Complex, double>> disks{{Complex(0.0), r0}};
-  for (const Complex ray : {Complex(0.0, 1.0), Complex(0.0, -1.0), Complex(1.0, 0.0)})
+  for (const Complex ray : {Complex(0.0, 1.0), Complex(0.0, -1.0)})
     for (double a = 0.5 * r0; a < R; a *= 2.0) disks.emplace_back(ray * (2.0 * a), a);
   std::vector<Complex> found;
   out.max_real = -std::numeric_limits<double>::infinity();

@@ -136,12 +136,11 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
 // The full model's stability margin at omega [rad/s] and gains: the largest
 // Re lambda [1/s] of all its modes by the dense solve (rotor_modes) within the dense
 // limit. Beyond it (or with `krylov`), that of the modes found by modes_within()
-// (arnoldi.hpp) in disks covering 0 (radius r0 = max(floor, R / 64)), the
-// imaginary axis and the positive real axis up to R = stability_radius(floor)
-// [rad/s], each refined by Newton: every mode with |lambda| <= 0.8 r0, or within
-// 0.24 |Im lambda| of the imaginary axis (growing or lightly damped) up to R, or
-// near the positive real axis (modal.cpp). Computed, not proven: modes beyond R,
-// and modes beyond 0.8 r0 growing faster than that off both axes, are not looked
+// (arnoldi.hpp) in disks covering 0 (radius r0 = max(floor, R / 64)) and the
+// imaginary axis up to R = stability_radius(floor) [rad/s], each refined by
+// Newton: every mode with |lambda| <= 0.8 r0, or within 0.24 |Im lambda| of the
+// axis (growing or lightly damped) up to R (modal.cpp). Computed, not proven:
+// modes beyond R, and modes beyond 0.8 r0 growing faster than that, are not looked
 // at. Throws NumericalError when a disk's set cannot be certified, a pair near its
 // centre does not refine or the band holds no mode; InvalidArgument for a model
 // without the operator (pedestals, a factor's pole at 0) or R = 0 (floor).

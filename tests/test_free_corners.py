@@ -663,13 +663,16 @@ def test_freeing_corners_leaves_j_and_the_gain_gradient_unchanged(
     # (seen: bit-identical in the release build; the sanitizer build's rounding
     # differs)
     assert pytest.approx(ev_fixed.J, rel=1e-12) == ev_free.J
-    # rtol 1e-11: the same sums by two paths (1.2e-12 apart in the sanitizer build)
-    np.testing.assert_allclose(ev_free.gradient[:6], ev_fixed.gradient, rtol=1e-11)
+    # rtol 1e-9: the same sums by two paths (1.5e-10 apart in the sanitizer build
+    # for dJ/dki1: the integrators' slow modes' sensitivities are refined in long
+    # double, refine_bordered, whose stopping decisions follow the rounding)
+    np.testing.assert_allclose(ev_free.gradient[:6], ev_fixed.gradient, rtol=1e-9)
     # the paper's 10 retained modes, too
     a = PerformanceIndex(fixed_system, SPEED, ki=KI).evaluate(G6)
     b = PerformanceIndex(free_system, SPEED, ki=KI).evaluate(g_free)
     assert pytest.approx(a.J, rel=1e-12) == b.J
-    np.testing.assert_allclose(b.gradient[:6], a.gradient, rtol=1e-11)  # 2.3e-12 seen
+    # (1.6e-10 seen in the sanitizer build: the refined sensitivities, as above)
+    np.testing.assert_allclose(b.gradient[:6], a.gradient, rtol=1e-9)
     # and the eigenvalues
     omega = SPEED * RPM
     lam_a = np.array(_core.rotor_modes(fixed_system._core, omega, G6, False, -1).values)

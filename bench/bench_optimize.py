@@ -177,3 +177,73 @@ def test_numpy_scipy_one_evaluation(benchmark, system, reference):
     plain = NumpyPaperMethod(system, SPEED)
     J, _grad = benchmark(plain.J_and_gradient, START)
     assert pytest.approx(reference.J_start, rel=1e-9) == J
+
+
+# The same optimization on the flywheel's mesh split 10 and 100 times (210 and 2100
+# elements, the bearings and disks at the matching nodes): linear in the number of
+# elements is a time per element within 1.3x of the 21-element model's (issue 15).
+# Each size also reports the peak memory of a fresh process running it once
+# (extra_info "peak_rss_MB", resident set size: the core's allocations included).
+GROWTH = "Section-4 optimization per element: mesh x1, x10, x100 (21-2100 elements)"
+PEAK_SCRIPT = """
+import resource
+import ambopt
+from ambopt.optimize import optimize
+def status(key):  # [MB] from /proc/self/status (Linux), else the peak so far
+    try:
+        with open("/proc/self/status") as f:
+            line = next(x for x in f if x.startswith(key + ":"))
+        return float(line.split()[1]) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+system = ambopt.load_model("flywheel").refined({factor}).assemble()
+optimize(ambopt.load_model("flywheel").assemble(), {speed}, method="paper")
+try:  # the peak from here on (VmHWM reset to the current size)
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+except OSError:
+    pass
+before = status("VmRSS")
+optimize(system, {speed}, method="paper")
+print(before, status("VmHWM"))
+"""
+
+
+def peak_rss(factor: int) -> tuple[float, float]:
+    """Resident memory [MB] of a fresh process after assembly, and its peak after
+    the optimization (the difference is the optimization's own)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", PEAK_SCRIPT.format(factor=factor, speed=SPEED)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+@pytest.mark.parametrize("factor", [1, 10, 100])
+@pytest.mark.benchmark(group=GROWTH)
+def test_ambopt_paper_optimization_per_element(benchmark, factor, reference):
+    system = ambopt.load_model("flywheel").refined(factor).assemble()
+    elements = 21 * factor
+    result = benchmark.pedantic(
+        optimize,
+        (system, SPEED),
+        {"method": "paper"},
+        rounds=3 if factor == 100 else 10,
+    )
+    # mesh-converged: the x1 model's J and gains (the discretization moves them by
+    # ~3e-7 and ~5e-6; the descent's stopping rule is eps_R = 1e-3 on J)
+    assert result.converged and result.iterations == reference.iterations
+    assert pytest.approx(reference.J, rel=1e-5) == result.J
+    np.testing.assert_allclose(result.gains, reference.gains, rtol=1e-4)
+    before, after = peak_rss(factor)
+    benchmark.extra_info.update(
+        elements=elements,
+        dof=system.n_dof,
+        peak_rss_MB=round(after, 1),
+        optimization_rss_MB=round(after - before, 1),
+    )

@@ -665,7 +665,7 @@ def test_freeing_corners_leaves_j_and_the_gain_gradient_unchanged(
     assert pytest.approx(ev_fixed.J, rel=1e-12) == ev_free.J
     # rtol 1e-9: the same sums by two paths (1.5e-10 apart in the sanitizer build
     # for dJ/dki1: the integrators' slow modes' sensitivities are refined in long
-    # double, refine_bordered, whose stopping decisions follow the rounding)
+    # double, solve_refined, whose stopping decisions follow the rounding)
     np.testing.assert_allclose(ev_free.gradient[:6], ev_fixed.gradient, rtol=1e-9)
     # the paper's 10 retained modes, too
     a = PerformanceIndex(fixed_system, SPEED, ki=KI).evaluate(G6)

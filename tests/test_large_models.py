@@ -16,6 +16,7 @@ import pytest
 import reference_models as rm
 from ambopt import RotorModel, _core, load_model
 from ambopt.cli import main
+from ambopt.objective import PerformanceIndex
 from ambopt.optimize import optimize
 from ambopt.sweep import sweep
 
@@ -73,6 +74,40 @@ def test_krylov_refines_the_rigid_modes_of_a_fine_mesh():
     # refinements from different Ritz vectors agree to cond x residual
     for lam, u in zip(np.asarray(s20.values), np.asarray(s20.vectors).T):
         assert _core.refine_mode(big._core, omega, g, lam, u)[4] < 1e-12
+
+
+def test_sensitivities_and_gradient_on_the_mesh_split_100_times():
+    """The bordered solves of eq. 2-23 where cond(B) ~ 3e15 (2100 elements): a
+    solve in double alone is no better than ~0.2 there, and a descent on this mesh
+    left the stable region at its second step. Refined (refine.hpp solve_refined:
+    GMRES preconditioned by the band LU, products in long double). Checked against
+    what the bordered solve does not use: d lambda against its closed form
+    -u^T T_,m u (eq. 2-21 with u^T T' u = 1, from the refined eigenvector alone),
+    and d u at the bearings and the gradient of J against the mesh split 4 times
+    (mesh-converged: seen 5e-7, 4e-7, 1e-6 and 6e-6..5e-5; the rigid modes'
+    eigenpairs themselves are good to ~2e-7 on this mesh)."""
+    kp, kd = (0.4, 0.4), (0.001, 0.001)
+    coarse, big = split(4).assemble(), split(100).assemble()
+    es = {m: m.sensitivities(5000.0, kp, kd) for m in (coarse, big)}
+    e = es[big]
+    u, lam = e.modes.vectors, e.modes.eigenvalues
+    closed = np.empty_like(e.dlambda)
+    for m, (which, dof, kappa) in enumerate(big.gain_derivatives()):
+        closed[:, m] = -(1.0 if which == "K" else lam) * kappa * u[dof] ** 2
+    scale = np.abs(closed).max(axis=0)
+    assert np.abs(e.dlambda - closed).max(axis=0) / scale == pytest.approx(0, abs=5e-6)
+    c = es[coarse]
+    np.testing.assert_allclose(e.modes.eigenvalues, c.modes.eigenvalues, rtol=1e-6)
+    assert np.abs(e.dlambda - c.dlambda).max(axis=0) / scale == pytest.approx(
+        0, abs=5e-6
+    )
+    du, du_coarse = e.dvectors[big.bearing_dofs], c.dvectors[coarse.bearing_dofs]
+    assert np.abs(du - du_coarse).max() / np.abs(du_coarse).max() < 1e-5
+    evs = [
+        PerformanceIndex(s, 5000.0, kp=kp, kd=kd).evaluate(s.gains(kp, kd))
+        for s in (coarse, big)
+    ]
+    np.testing.assert_allclose(evs[1].gradient, evs[0].gradient, rtol=3e-4)
 
 
 def test_cli_subset_commands_on_a_model_beyond_the_dense_limit(capsys, fine_file):

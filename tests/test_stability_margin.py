@@ -233,7 +233,7 @@ def test_the_gradient_on_fine_meshes(flywheel):
     only, accurate to eps cond(B), and cond(B) grows as l_e^-4 (7e9 at x4, 2e14 at
     x50): dJ/dkp1 was 3e-3 off at x25 and 7 % at x50 (the rigid modes' du mix
     strongly and dJ is a small remainder of cancelling terms). Now refined with
-    long-double residuals (refine.hpp refine_bordered): 1.5e-6 at x50. (J itself
+    long-double residuals (refine.hpp solve_refined): 1.5e-6 at x50. (J itself
     jitters by ~2e-8 on such meshes: the eigenvalues' own conditioning.)"""
     coarse, fine = flywheel.refined(4).assemble(), flywheel.refined(50).assemble()
     evs = [

@@ -13,23 +13,6 @@ namespace {
 using LComplex = std::complex<long double>;
 using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 
-// y += S u, accumulated in long double (real entries times complex: no complex
-// multiplications in the inner loop).
-void band_apply(const SymBand& S, const Eigen::Ref<const VectorXcd>& u, LVector& y) {
-  const MatrixXd& B = S.data();
-  const Index n = S.size(), bw = S.bandwidth();
-  for (Index j = 0; j < n; ++j) {
-    const LComplex uj(u(j).real(), u(j).imag());
-    for (Index d = 0; d <= bw && j + d < n; ++d) {
-      const long double v = B(d, j);
-      if (v == 0.0L) continue;
-      const Index i = j + d;
-      y(i) += v * uj;
-      if (d > 0) y(j) += v * LComplex(u(i).real(), u(i).imag());
-    }
-  }
-}
-
 // max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,
 // without the hypot calls.
 double max_mag(const Eigen::Ref<const VectorXcd>& z) {
@@ -78,6 +61,61 @@ struct ResidualWork {
   LVector rl;
 };
 
+// M u, D u = (Cc + Cb - j Omega G) u and Kc u (in long double into Kl when
+// Extended, else into Kd) in one pass over the bands, row by row (each row's sums
+// in registers).
+template <bool Extended>
+void band_products(const Rotor& rotor, double omega,
+                   const Eigen::Ref<const VectorXcd>& u, VectorXcd& Mu, VectorXcd& Du,
+                   VectorXcd& Kd, LVector& Kl) {
+  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth(), ld = bw + 1;
+  Mu.resize(n);
+  Du.resize(n);
+  if (Extended) {
+    Kl.resize(n);
+  } else {
+    Kd.resize(n);
+  }
+  const double* M = rotor.mass().data().data();
+  const double* C = rotor.structural_damping().data().data();
+  const double* G = rotor.gyroscopic().data().data();
+  const double* K = rotor.structural_stiffness().data().data();
+  const double* U = reinterpret_cast<const double*>(u.data());
+  for (Index i = 0; i < n; ++i) {
+    double mr = 0.0, mi = 0.0, cr = 0.0, ci = 0.0, gr = 0.0, gi = 0.0;
+    long double kr = 0.0L, ki = 0.0L;
+    double kdr = 0.0, kdi = 0.0;
+    const auto add = [&](Index e, Index j) {  // entry e of the storage, times u_j
+      const double ur = U[2 * j], ui = U[2 * j + 1];
+      mr += M[e] * ur;
+      mi += M[e] * ui;
+      cr += C[e] * ur;
+      ci += C[e] * ui;
+      gr += G[e] * ur;
+      gi += G[e] * ui;
+      if constexpr (Extended) {
+        kr += static_cast<long double>(K[e]) * ur;
+        ki += static_cast<long double>(K[e]) * ui;
+      } else {
+        kdr += K[e] * ur;
+        kdi += K[e] * ui;
+      }
+    };
+    // (i, j) = (j, i) for j < i, stored at (i - j, j); (i + d, i) at (d, i)
+    for (Index j = std::max<Index>(0, i - bw); j < i; ++j) add((i - j) + j * ld, j);
+    const Index top = std::min(bw, n - 1 - i);
+    for (Index d = 0; d <= top; ++d) add(d + i * ld, i + d);
+    Mu(i) = Complex(mr, mi);
+    // (C - j Omega G) u: -j Omega (gr + j gi) = Omega gi - j Omega gr
+    Du(i) = Complex(cr + omega * gi, ci - omega * gr);
+    if constexpr (Extended) {
+      Kl(i) = LComplex(kr, ki);
+    } else {
+      Kd(i) = Complex(kdr, kdi);
+    }
+  }
+}
+
 // r = P(lambda) u, w = (2 lambda M + D) u and uMu = u^T M u. The residual of a
 // converged pair is a small difference of large terms; the largest by far are those
 // of Kc u (entries ~EI / l^3, 1e10 and more, against bearing stiffnesses ~1e5 N/m
@@ -88,32 +126,14 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
               VectorXcd& w, Complex& uMu, bool transposed = false,
               ResidualWork* work = nullptr) {
-  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
-  const MatrixXd& Mb = rotor.mass().data();
-  const MatrixXd& Cb = rotor.structural_damping().data();
-  const MatrixXd& Gb = rotor.gyroscopic().data();
-  const MatrixXd& Kb = rotor.structural_stiffness().data();
+  const Index n = rotor.n_dof();
   ResidualWork local;
   ResidualWork& ws = work ? *work : local;
-  // M u, D u = (Cc + Cb - j Omega G) u (and Kc u) in one pass over the bands.
   VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku;
-  Mu.setZero(n);
-  Du.setZero(n);
-  Ku.setZero(n);
-  for (Index j = 0; j < n; ++j) {
-    for (Index d = 0; d <= bw && j + d < n; ++d) {
-      const Index i = j + d;
-      const double m = Mb(d, j), k = extended ? 0.0 : Kb(d, j);
-      const Complex c(Cb(d, j), -pc.omega * Gb(d, j));
-      Mu(i) += m * u(j);
-      Du(i) += c * u(j);
-      Ku(i) += k * u(j);
-      if (d > 0) {
-        Mu(j) += m * u(i);
-        Du(j) += c * u(i);
-        Ku(j) += k * u(i);
-      }
-    }
+  if (extended) {
+    band_products<true>(rotor, pc.omega, u, Mu, Du, Ku, ws.rl);
+  } else {
+    band_products<false>(rotor, pc.omega, u, Mu, Du, Ku, ws.rl);
   }
   const NodeTerms& t = pc.terms;
   for (std::size_t b = 0; b < t.dof.size(); ++b) Du(t.dof[b]) += t.c(b) * u(t.dof[b]);
@@ -136,9 +156,7 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
   }
   if (extended) {
-    LVector& rl = ws.rl;
-    rl.setZero(n);
-    band_apply(rotor.structural_stiffness(), u, rl);
+    LVector& rl = ws.rl;  // (Kc u, above)
     for (std::size_t b = 0; b < t.dof.size(); ++b) {
       const Index i = t.dof[b];
       rl(i) +=
@@ -166,6 +184,13 @@ Pieces pieces(const Rotor& rotor, double omega,
               const Eigen::Ref<const VectorXd>& gains) {
   return Pieces{rotor.node_terms(gains), omega,
                 rotor.rational() ? VectorXd(gains) : VectorXd()};
+}
+
+// Where a solve in double falls short (refine.hpp solve_refined): ||K|| >=
+// kRefineConditioning |lambda|^2 ||M||.
+bool ill_conditioned(const Rotor& rotor, Complex lambda) {
+  const auto& nrm = rotor.norms();
+  return nrm.K >= kRefineConditioning * std::norm(lambda) * nrm.M;
 }
 
 }  // namespace
@@ -274,56 +299,147 @@ ComplexBand pencil(const Rotor& rotor, double omega,
   return P;
 }
 
-void refine_bordered(const Rotor& rotor, double omega,
-                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                     bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
-                     const BorderedSolver& solver, const MatrixXcd& F, MatrixXcd& X,
-                     int max_steps) {
+void solve_refined(const Rotor& rotor, double omega,
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                   bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
+                   const BorderedSolver& solver, MatrixXcd& X, double tol,
+                   int max_steps) {
   const Index n = rotor.n_dof(), p = X.cols();
-  if (p == 0 || !X.allFinite()) return;
   // Only where the solve in double falls short: cond(B) grows as
   // ||K|| / (|lambda|^2 ||M||) (both as l_e^-4), which is ~7e5 for the flywheel's
   // lowest mode (its dlambda then good to ~3e-10) and 4e7 with its mesh split 4
   // times (7e-8); below the gate (1e7) dlambda keeps errors up to ~2e-8 and du up
   // to ~1e-6, which the gradient of J does not feel (the same at x50 without the
-  // gate); the refinement costs about as much as the solve.
-  const auto& nrm = rotor.norms();
-  if (nrm.K < kRefineConditioning * std::norm(lambda) * nrm.M) return;
+  // gate).
+  const auto plain = [&] { solver.solve(X, tol >= 0.0, std::max(tol, 0.0)); };
+  if (p == 0 || !X.allFinite() || !ill_conditioned(rotor, lambda)) {
+    plain();
+    return;
+  }
+  const MatrixXcd F = X;
   const Pieces pc = pieces(rotor, omega, gains);
   VectorXcd r, w;
   Complex half;
   ResidualWork work;
-  MatrixXcd R(n + 1, p);
-  // (a first correction above half its column: the solve is no better than that,
-  // refinement would not contract; X is kept)
-  double last = 1.0;
-  for (int step = 0; step < max_steps; ++step) {
-    for (Index k = 0; k < p; ++k) {
-      residual(rotor, pc, lambda, X.col(k).head(n), true, r, w, half, transposed,
+  // B Z for the columns of Z, Kc z accumulated in long double (residual()).
+  const auto apply = [&](const MatrixXcd& Z, MatrixXcd& out) {
+    out.resize(n + 1, Z.cols());
+    for (Index k = 0; k < Z.cols(); ++k) {
+      residual(rotor, pc, lambda, Z.col(k).head(n), true, r, w, half, transposed,
                &work);
-      R.col(k).head(n) = r + b * X(n, k) - F.col(k).head(n);
-      R(n, k) = (c.transpose() * X.col(k).head(n))(0) + d * X(n, k) - F(n, k);
+      out.col(k).head(n) = r + b * Z(n, k);
+      out(n, k) = (c.transpose() * Z.col(k).head(n))(0) + d * Z(n, k);
     }
+  };
+  // GMRES from 0 on the left-preconditioned system Q^-1 B x = Q^-1 F, Q^-1 the
+  // solve in double (`solver`, accurate to eps cond): its first basis vector is
+  // that solve. Q^-1 B = I + E with ||E|| ~ eps cond; plain iterative refinement
+  // contracts by ||E|| per step (~0.2 for the rigid modes of the flywheel split
+  // 100 times: 8 steps), GMRES removes E's few large directions (the modes next
+  // to lambda) in about as many steps as there are, 1 or 2 (each step one
+  // long-double product and one solve, the cost of a refinement step). The
+  // residual it minimizes, Q^-1 (F - B x), is about the error of x. Stops at
+  // 1e-10 of the column (below the floor of the long-double residual, ~1e-7 for
+  // those rigid modes) or after max_steps.
+  MatrixXcd Z = F;
+  try {
+    solver.solve(Z, false);
+  } catch (const NumericalError&) {
+    X = F;
+    plain();  // (throws as the plain solve would)
+    return;
+  }
+  struct Column {
+    MatrixXcd V, H;  // Krylov basis, Hessenberg (Givens-rotated in place)
+    VectorXcd g, cs, sn;
+    Index dim = 0;  // the basis vectors used
+    double beta = 0.0;
+  };
+  const Index m = std::max(1, max_steps);
+  const double stop = 1e-10;
+  std::vector<Column> cols(static_cast<std::size_t>(p));
+  std::vector<Index> active;
+  X = Z;  // (the columns that need no step: the solve itself)
+  for (Index k = 0; k < p; ++k) {
+    Column& cl = cols[static_cast<std::size_t>(k)];
+    cl.beta = Z.col(k).norm();
+    if (!(cl.beta > 0.0) || !std::isfinite(cl.beta)) continue;
+    cl.V.resize(n + 1, m + 1);
+    cl.H = MatrixXcd::Zero(m + 1, m);
+    cl.g = VectorXcd::Zero(m + 1);
+    cl.cs.resize(m);
+    cl.sn.resize(m);
+    cl.V.col(0) = Z.col(k) / cl.beta;
+    cl.g(0) = cl.beta;
+    active.push_back(k);
+  }
+  MatrixXcd Y, W;
+  for (Index j = 0; j < m && !active.empty(); ++j) {
+    Y.resize(n + 1, static_cast<Index>(active.size()));
+    for (std::size_t a = 0; a < active.size(); ++a)
+      Y.col(static_cast<Index>(a)) = cols[static_cast<std::size_t>(active[a])].V.col(j);
+    apply(Y, W);
     try {
-      solver.solve(R, false);
+      solver.solve(W, false);
     } catch (const NumericalError&) {
-      return;
+      break;
     }
-    double change = 0.0;  // the largest correction relative to its column
-    for (Index k = 0; k < p; ++k) {
-      const double size = max_mag(X.col(k));
-      if (size > 0.0) change = std::max(change, max_mag(R.col(k)) / size);
+    std::vector<Index> still;
+    for (std::size_t a = 0; a < active.size(); ++a) {
+      Column& cl = cols[static_cast<std::size_t>(active[a])];
+      VectorXcd v = W.col(static_cast<Index>(a));
+      if (!v.allFinite()) continue;     // (the basis so far is kept)
+      for (Index i = 0; i <= j; ++i) {  // modified Gram-Schmidt
+        cl.H(i, j) = cl.V.col(i).dot(v);
+        v -= cl.H(i, j) * cl.V.col(i);
+      }
+      const double h = v.norm();
+      for (Index i = 0; i < j; ++i) {  // the earlier rotations on column j
+        const Complex t = cl.cs(i) * cl.H(i, j) + cl.sn(i) * cl.H(i + 1, j);
+        cl.H(i + 1, j) = -std::conj(cl.sn(i)) * cl.H(i, j) + cl.cs(i) * cl.H(i + 1, j);
+        cl.H(i, j) = t;
+      }
+      // the rotation [c s; -conj(s) c], c real, taking (H(j, j), h) to (rho, 0)
+      const Complex hjj = cl.H(j, j);
+      const double ajj = std::abs(hjj), rho = std::hypot(ajj, h);
+      if (!(rho > 0.0)) continue;
+      const Complex phase = ajj > 0.0 ? hjj / ajj : Complex(1.0);
+      cl.cs(j) = ajj / rho;
+      cl.sn(j) = phase * h / rho;
+      cl.H(j, j) = phase * rho;
+      cl.g(j + 1) = -std::conj(cl.sn(j)) * cl.g(j);
+      cl.g(j) = cl.cs(j) * cl.g(j);
+      cl.dim = j + 1;
+      if (h > 0.0 && std::abs(cl.g(j + 1)) > stop * cl.beta && j + 1 < m) {
+        cl.V.col(j + 1) = v / h;
+        still.push_back(active[a]);
+      }
     }
-    if (!std::isfinite(change) || change > 0.5 * last) return;  // (keeps X)
-    X -= R;
-    // The error left is about this correction times the contraction (eps cond:
-    // the ratio of successive corrections, at first estimated by the correction
-    // itself, which is about eps cond too).
-    const double rate = step == 0 ? 10.0 * change : change / last;
-    if (change * rate <= 1e-14 ||
-        change <= 4.0 * std::numeric_limits<double>::epsilon())
-      return;
-    last = change;
+    active.swap(still);
+  }
+  bool fallback = false;
+  for (Index k = 0; k < p; ++k) {
+    Column& cl = cols[static_cast<std::size_t>(k)];
+    if (cl.dim == 0) continue;
+    const Index q = cl.dim;
+    // (no contraction: the solve is no better than its own size, refinement
+    // cannot help; the checked solve decides)
+    if (!(std::abs(cl.g(q)) <= 0.5 * cl.beta)) {
+      fallback = true;
+      break;
+    }
+    const VectorXcd y =
+        cl.H.topLeftCorner(q, q).triangularView<Eigen::Upper>().solve(cl.g.head(q));
+    const VectorXcd x = cl.V.leftCols(q) * y;
+    if (!x.allFinite()) {
+      fallback = true;
+      break;
+    }
+    X.col(k) = x;
+  }
+  if (fallback) {
+    X = F;
+    plain();
   }
 }
 

@@ -159,17 +159,13 @@ bool two_sided_sensitivities(const Rotor& rotor, double omega, const VectorXd& g
     // (then refined with long double residuals: a solve in double is accurate to
     // eps cond only, and cond grows as l_e^-4 on fine meshes)
     const BorderedSolver right(pencil(rotor, omega, gains, st.lambda), Tu, Tw_, d);
-    const MatrixXcd F = R;
-    right.solve(R, true, 1e-16);
-    refine_bordered(rotor, omega, gains, st.lambda, false, Tu, Tw_, d, right, F, R);
+    solve_refined(rotor, omega, gains, st.lambda, false, Tu, Tw_, d, right, R, 1e-16);
     if (!symmetric) {
       L = sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, w, with_speed, true);
       for (const Index c : unbounded) L.col(c).setZero();
       const BorderedSolver left(pencil(rotor, omega, gains, st.lambda, true), Tw_, Tu,
                                 d);
-      const MatrixXcd FL = L;
-      left.solve(L, true, 1e-16);
-      refine_bordered(rotor, omega, gains, st.lambda, true, Tw_, Tu, d, left, FL, L);
+      solve_refined(rotor, omega, gains, st.lambda, true, Tw_, Tu, d, left, L, 1e-16);
     }
   } catch (const NumericalError&) {
     return false;
@@ -266,15 +262,13 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   if (!np.status.converged) return rigid_fallback();
   // The system at the converged pair (the Jacobian, of the iterate before the last
   // step, solves it approximately), refined with long double residuals.
-  const MatrixXcd F = sensitivity_rhs(rotor, gains, st.lambda, st.u, with_speed, 2.0);
-  MatrixXcd rhs = F;
+  MatrixXcd rhs = sensitivity_rhs(rotor, gains, st.lambda, st.u, with_speed, 2.0);
   try {
-    np.jacobian->solve(rhs);
     VectorXcd w;
     Complex uMu;
     derivative_products(rotor, omega, gains, st.lambda, st.u, w, uMu);
-    refine_bordered(rotor, omega, gains, st.lambda, false, w, 2.0 * w, 2.0 * uMu,
-                    *np.jacobian, F, rhs);
+    solve_refined(rotor, omega, gains, st.lambda, false, w, 2.0 * w, 2.0 * uMu,
+                  *np.jacobian, rhs);
   } catch (const NumericalError&) {
     recycle(np);
     return false;
@@ -517,9 +511,7 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   derivative_products(rotor, omega, gains, lambda, u, w, uMu);
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, lambda, u, with_speed, 1.0);
   const BorderedSolver solver(pencil(rotor, omega, gains, lambda), w, w, uMu);
-  const MatrixXcd F = rhs;
-  solver.solve(rhs);
-  refine_bordered(rotor, omega, gains, lambda, false, w, w, uMu, solver, F, rhs);
+  solve_refined(rotor, omega, gains, lambda, false, w, w, uMu, solver, rhs);
   EigenpairSensitivity out;
   out.du = rhs.topRows(n);
   out.dlambda = rhs.row(n).transpose();

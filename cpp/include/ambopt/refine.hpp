@@ -85,24 +85,25 @@ NewtonPair newton_pair(const Rotor& rotor, double omega,
 // runs thousands of Newton iterations of one size); `np.jacobian` is empty after.
 void recycle(NewtonPair& np);
 
-// Mixed-precision iterative refinement of the solution X of a bordered system
-// [T(lambda), b; c^T, d] X = F (T(lambda)^T with `transposed`) at an eigenvalue:
-// `solver` factors that matrix or one near it (a Newton Jacobian at the previous
-// iterate); each step forms the residual with T X accumulated in long double (as
-// Newton's residual) and corrects X by one solve. A solve in double alone is
-// accurate to ~eps cond(B) only, and cond(B) grows as the element length^-4 (the
-// shaft stiffness EI / l^3 against lambda^2 M of the low modes: 1e10 at x4, 2e14
-// at x50), which the eigenpair sensitivities of fine meshes cannot afford.
-// Stops when the corrections stop shrinking, or are estimated negligible, after at
-// most max_steps (the long-double residual has its own floor: ~1e-11 relative on
-// the flywheel split 4 times, ~1e-7 for the rigid modes split 50 times). Skipped (X
-// as it is) where ||K|| < kRefineConditioning |lambda|^2 ||M|| (refine.cpp).
+// Solves the bordered system [T(lambda), b; c^T, d] X = F (T(lambda)^T with
+// `transposed`) at an eigenvalue, X holding F on entry: `solver` factors that
+// matrix or one near it (a Newton Jacobian at the previous iterate). A solve in
+// double alone is accurate to ~eps cond(B) only, and cond(B) grows as the element
+// length^-4 (the shaft stiffness EI / l^3 against lambda^2 M of the low modes: 1e10
+// at x4, 2e14 at x50), which the eigenpair sensitivities of fine meshes cannot
+// afford. Where ||K|| >= kRefineConditioning |lambda|^2 ||M|| the solve is refined
+// in mixed precision: GMRES preconditioned by `solver`, each step's product with B
+// accumulated in long double (as Newton's residual), 1 or 2 steps on the flywheel
+// split 100 times, at most max_steps (the long-double product has its own floor:
+// ~1e-11 relative on the flywheel split 4 times, ~1e-7 for the rigid modes split
+// 50 to 100 times). Elsewhere, and where the refinement does not contract, it is
+// solver.solve(X, true, tol).
 constexpr double kRefineConditioning = 1e7;
-void refine_bordered(const Rotor& rotor, double omega,
-                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
-                     bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
-                     const BorderedSolver& solver, const MatrixXcd& F, MatrixXcd& X,
-                     int max_steps = 10);
+void solve_refined(const Rotor& rotor, double omega,
+                   const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                   bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
+                   const BorderedSolver& solver, MatrixXcd& X, double tol = 1e-11,
+                   int max_steps = 10);
 
 // Relative backward error ||P(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| +
 // ||K||) ||u||), residual in long double, infinity norms.

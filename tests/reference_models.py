@@ -1039,3 +1039,128 @@ def orbit_radius(Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
     Y, Z = np.asarray(Y), np.asarray(Z)
     a = np.abs(Y) ** 2 + np.abs(Z) ** 2
     return np.sqrt(0.5 * (a + np.abs(Y * Y + Z * Z)))
+
+
+# --- the bordered sensitivity solve (eq. 2-23) to ~1e-16 on ill-conditioned
+# meshes: scipy's sparse LU with iterative refinement whose residual is computed
+# in double-double (error-free products and sums, Dekker/Knuth), independent of
+# ambopt's band LU and long-double products (from an independent review's check)
+
+
+def _two_prod(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def split(x):
+        c = 134217729.0 * x
+        hi = c - (c - x)
+        return hi, x - hi
+
+    p = a * b
+    ah, al = split(a)
+    bh, bl = split(b)
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+def _dd_add(h, l, p, q):
+    s = h + p
+    bb = s - h
+    t = ((h - (s - bb)) + (p - bb)) + l + q
+    h2 = s + t
+    return h2, t - (h2 - s)
+
+
+def _band_times(B: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Symmetric band (B[d, j] = A[j + d, j]) times x, in x's precision."""
+    n, bw = B.shape[1], B.shape[0] - 1
+    y = B[0] * x
+    for d in range(1, bw + 1):
+        y[d:] += B[d, : n - d] * x[: n - d]
+        y[: n - d] += B[d, : n - d] * x[d:]
+    return y
+
+
+def _band_times_dd(B: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(hi, lo) of the real band B times the real x, in double-double."""
+    n, bw = B.shape[1], B.shape[0] - 1
+    h, lo = _two_prod(B[0], x)
+    for d in range(1, bw + 1):
+        p, q = _two_prod(B[d, : n - d], x[: n - d])
+        h[d:], lo[d:] = _dd_add(h[d:], lo[d:], p, q)
+        p, q = _two_prod(B[d, : n - d], x[d:])
+        h[: n - d], lo[: n - d] = _dd_add(h[: n - d], lo[: n - d], p, q)
+    return h, lo
+
+
+def bordered_solve_dd(
+    bands: dict, omega: float, k_b, c_b, dofs, lam: complex, u: np.ndarray,
+    F: np.ndarray, iterations: int = 60,
+) -> np.ndarray:  # fmt: skip
+    """X of [T(lambda), w; w^T, u^T M u] X = F with T = lambda^2 M + lambda (Cc -
+    j Omega G + C_b) + Kc + K_b (bands: 'M', 'Cc', 'G', 'Kc' from core.band; the
+    bearings' k_b, c_b at `dofs`), w = (2 lambda M + D) u: the symmetric
+    sensitivity system of eq. 2-23. Solved by scipy's sparse LU, refined with Kc X
+    in double-double and the rest in long double, to ~1e-16 of each column."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    M, C, G, K = (np.asarray(bands[k]) for k in ("M", "Cc", "G", "Kc"))
+    n, bw = M.shape[1], M.shape[0] - 1
+    dofs = np.asarray(dofs)
+    k_b, c_b = np.asarray(k_b), np.asarray(c_b)
+    Du = _band_times(C, u) - 1j * omega * _band_times(G, u)
+    Du[dofs] += c_b * u[dofs]
+    Mu = _band_times(M, u)
+    w, uMu = 2 * lam * Mu + Du, u @ Mu
+    rows, cols, vals = [], [], []
+    for d in range(bw + 1):
+        j = np.arange(n - d)
+        v = lam * lam * M[d, : n - d] + lam * (
+            C[d, : n - d] - 1j * omega * G[d, : n - d]
+        )
+        v = v + K[d, : n - d]
+        rows.append(j + d)
+        cols.append(j)
+        vals.append(v)
+        if d:
+            rows.append(j)
+            cols.append(j + d)
+            vals.append(v)
+    rows += [dofs, np.arange(n), np.full(n, n), [n]]
+    cols += [dofs, np.full(n, n), np.arange(n), [n]]
+    vals += [k_b + lam * c_b, w, w, [uMu]]
+    B = sp.csc_matrix(
+        (
+            np.concatenate(vals).astype(complex),
+            (np.concatenate(rows), np.concatenate(cols)),
+        ),
+        shape=(n + 1, n + 1),
+    )
+    lu = spla.splu(B)
+    L = np.clongdouble
+
+    def residual(x, f):  # f - B x
+        xu = x[:n].astype(L)
+        rest = (L(lam) * L(lam)) * _band_times(M, xu) + L(lam) * (
+            _band_times(C, xu) - 1j * L(omega) * _band_times(G, xu)
+        )
+        rest[dofs] += (L(lam) * c_b + k_b) * xu[dofs]
+        rest += w.astype(L) * L(x[n]) - f[:n].astype(L)
+        out = np.empty(n + 1, complex)
+        for part, xp, rp in ((0, x[:n].real, rest.real), (1, x[:n].imag, rest.imag)):
+            h, lo = _band_times_dd(K, np.ascontiguousarray(xp))
+            a = rp.astype(float)
+            h, lo = _dd_add(h, lo, a, (rp - a).astype(float))
+            r = -(h + lo)
+            if part == 0:
+                out[:n] = r
+            else:
+                out[:n] += 1j * r
+        out[n] = complex(f[n] - (np.sum(w.astype(L) * xu) + L(uMu) * L(x[n])))
+        return out
+
+    X = lu.solve(F.astype(complex))
+    for c in range(F.shape[1]):
+        for _ in range(iterations):
+            dx = lu.solve(residual(X[:, c], F[:, c]))
+            X[:, c] += dx
+            if np.abs(dx).max() <= 1e-16 * np.abs(X[:, c]).max():
+                break
+    return X

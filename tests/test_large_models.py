@@ -110,6 +110,43 @@ def test_sensitivities_and_gradient_on_the_mesh_split_100_times():
     np.testing.assert_allclose(evs[1].gradient, evs[0].gradient, rtol=3e-4)
 
 
+def test_refined_sensitivities_against_a_double_double_solve():
+    """The mesh split 100 times: ambopt's du and d lambda (band LU in double,
+    GMRES-IR with long-double products) against scipy's sparse LU refined with
+    residuals in double-double (reference_models.bordered_solve_dd, ~1e-16), for a
+    rigid mode and a flexible one. Seen: du 4e-8..8e-7 and d lambda 5e-8..6e-7
+    for the rigid (the floor of products of a vector stored in double); du
+    2e-10..5e-10 and d lambda 4e-10..2.4e-9 for the flexible; GMRES trusting its
+    own residual estimate (an earlier version) left du at 4e-9..1.2e-8 there."""
+    big = split(100).assemble()
+    kp, kd = (0.4, 0.4), (0.001, 0.001)
+    e = big.sensitivities(5000.0, kp, kd, n_modes=6)
+    core, g, n = big._core, big.gains(kp, kd), big.n_dof
+    bands = {k: np.asarray(core.band(k)) for k in ("M", "Cc", "G", "Kc")}
+    k_b, c_b = core.bearing_stiffness(g), core.bearing_damping(g)
+    # 1B (rigid), the first flexible mode: (k, du, d lambda) tolerances
+    for k, tol_du, tol_dlam in ((0, 3e-6, 3e-6), (4, 3e-9, 1e-8)):
+        lam, u = e.modes.eigenvalues[k], e.modes.vectors[:, k]
+        F = np.zeros((n + 1, 4), complex)
+        for m, (which, dof, kappa) in enumerate(big.gain_derivatives()):
+            if which == "K":
+                F[dof, m] = -kappa * u[dof]
+            else:  # (kd also changes T' and with it the normalization's row)
+                F[dof, m] = -lam * kappa * u[dof]
+                F[n, m] = -0.5 * kappa * u[dof] ** 2
+        X = rm.bordered_solve_dd(
+            bands, 5000.0 * RPM, k_b, c_b, big.bearing_dofs, lam, u, F
+        )
+        du = e.dvectors[:, k, :]
+        err_du = np.abs(du - X[:n]).max(axis=0) / np.abs(X[:n]).max(axis=0)
+        err_dlam = np.abs(e.dlambda[k] - X[n]) / np.abs(X[n])
+        assert err_du.max() < tol_du and err_dlam.max() < tol_dlam, (
+            k,
+            err_du,
+            err_dlam,
+        )
+
+
 def test_cli_subset_commands_on_a_model_beyond_the_dense_limit(capsys, fine_file):
     coarse = load_model("flywheel").assemble().modes(5000.0, n_modes=4)
     assert main(["modes", fine_file, "--speed", "5000", "--modes", "4", "--json"]) == 0

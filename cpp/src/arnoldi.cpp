@@ -276,62 +276,90 @@ class ShiftInvert {
 
 struct Ritz {
   Complex lambda;
-  VectorXcd z;
+  VectorXcd y;  // its Ritz vector z = V y (ritz_vector)
   bool converged;
 };
 
-// m steps of Arnoldi with full (twice repeated) Gram-Schmidt; the Ritz pairs.
-std::vector<Ritz> arnoldi(ShiftInvert& op, Index N, Index m) {
-  MatrixXcd V = MatrixXcd::Zero(N, m + 1);
-  MatrixXcd H = MatrixXcd::Zero(m + 1, m);
-  // A fixed start vector (results do not depend on a random seed).
-  for (Index i = 0; i < N; ++i)
-    V(i, 0) = Complex(1.0 + 0.3 * std::sin(1.7 * i), 0.1 * std::cos(0.9 * i));
-  V.col(0).normalize();
-  VectorXcd w(N);
-  Index steps = m;
-  for (Index j = 0; j < m; ++j) {
-    op.apply(V.col(j), w);
-    const double size = w.norm();
-    for (int pass = 0; pass < 2; ++pass) {
-      const VectorXcd h = V.leftCols(j + 1).adjoint() * w;
-      w -= V.leftCols(j + 1) * h;
-      H.col(j).head(j + 1) += h;
-    }
-    const double beta = w.norm();
-    H(j + 1, j) = beta;
-    if (!(beta > 1e-14 * size)) {  // an invariant subspace: the Ritz pairs are exact
-      steps = j + 1;
-      break;
-    }
-    V.col(j + 1) = w / beta;
+// An Arnoldi factorization op V_m = V_{m+1} H_m with full (twice repeated)
+// Gram-Schmidt, extended step by step: a caller that needs a larger space
+// continues it (the same V and H as a new run to that size, without redoing the
+// steps already taken).
+class Krylov {
+ public:
+  Krylov(ShiftInvert& op, Index N) : m_op(op), m_V(N, 1), m_w(N) {
+    // A fixed start vector (results do not depend on a random seed).
+    for (Index i = 0; i < N; ++i)
+      m_V(i, 0) = Complex(1.0 + 0.3 * std::sin(1.7 * i), 0.1 * std::cos(0.9 * i));
+    m_V.col(0).normalize();
   }
-  const MatrixXcd Hm = H.topLeftCorner(steps, steps);
-  Eigen::ComplexEigenSolver<MatrixXcd> es(Hm, true);
-  std::vector<Ritz> out;
-  if (es.info() != Eigen::Success) return out;
-  const double tail = std::abs(H(steps, steps - 1));
-  for (Index i = 0; i < steps; ++i) {
-    const Complex theta = es.eigenvalues()(i);
-    if (!(std::abs(theta) > 0.0)) continue;
-    VectorXcd y = es.eigenvectors().col(i);
-    y.normalize();
-    // ||op z - theta z|| = |h_{m+1,m}| |y_m| for the Ritz vector z = V y
-    const double residual = tail * std::abs(y(steps - 1));
-    out.push_back({op.sigma() + 1.0 / theta, V.leftCols(steps) * y,
-                   steps < m || residual <= 1e-8 * std::abs(theta)});
+  Index steps() const { return m_steps; }
+  const MatrixXcd& basis() const { return m_V; }
+  // Up to m steps in all (fewer when an invariant subspace is found).
+  void extend(Index m) {
+    if (m <= m_steps || m_invariant) return;
+    const Index N = m_V.rows(), old = m_V.cols();
+    m_V.conservativeResize(N, m + 1);
+    m_V.rightCols(m + 1 - old).setZero();
+    MatrixXcd H = MatrixXcd::Zero(m + 1, m);
+    H.topLeftCorner(m_H.rows(), m_H.cols()) = m_H;
+    m_H.swap(H);
+    for (Index j = m_steps; j < m; ++j) {
+      m_op.apply(m_V.col(j), m_w);
+      const double size = m_w.norm();
+      for (int pass = 0; pass < 2; ++pass) {
+        const VectorXcd h = m_V.leftCols(j + 1).adjoint() * m_w;
+        m_w -= m_V.leftCols(j + 1) * h;
+        m_H.col(j).head(j + 1) += h;
+      }
+      const double beta = m_w.norm();
+      m_H(j + 1, j) = beta;
+      m_steps = j + 1;
+      if (!(beta > 1e-14 * size)) {  // an invariant subspace: the Ritz pairs are exact
+        m_invariant = true;
+        return;
+      }
+      m_V.col(j + 1) = m_w / beta;
+    }
   }
-  std::sort(out.begin(), out.end(), [](const Ritz& a, const Ritz& b) {
-    return std::abs(a.lambda) < std::abs(b.lambda);
-  });
-  return out;
-}
+  // The Ritz pairs of the factorization so far, by |lambda|.
+  std::vector<Ritz> ritz() const {
+    std::vector<Ritz> out;
+    const Index steps = m_steps;
+    if (steps == 0) return out;
+    const MatrixXcd Hm = m_H.topLeftCorner(steps, steps);
+    Eigen::ComplexEigenSolver<MatrixXcd> es(Hm, true);
+    if (es.info() != Eigen::Success) return out;
+    const double tail = std::abs(m_H(steps, steps - 1));
+    for (Index i = 0; i < steps; ++i) {
+      const Complex theta = es.eigenvalues()(i);
+      if (!(std::abs(theta) > 0.0)) continue;
+      VectorXcd y = es.eigenvectors().col(i);
+      y.normalize();
+      // ||op z - theta z|| = |h_{m+1,m}| |y_m| for the Ritz vector z = V y
+      const double residual = tail * std::abs(y(steps - 1));
+      out.push_back({m_op.sigma() + 1.0 / theta, std::move(y),
+                     m_invariant || residual <= 1e-8 * std::abs(theta)});
+    }
+    std::sort(out.begin(), out.end(), [](const Ritz& a, const Ritz& b) {
+      return std::abs(a.lambda) < std::abs(b.lambda);
+    });
+    return out;
+  }
+  // u of a Ritz pair, from the better conditioned half of z = [u; lambda u]
+  VectorXcd ritz_vector(const Ritz& p, Index n) const {
+    const VectorXcd z = m_V.leftCols(p.y.size()) * p.y;
+    return std::abs(p.lambda) <= 1.0 ? VectorXcd(z.head(n))
+                                     : VectorXcd(z.segment(n, n) / p.lambda);
+  }
+  bool invariant() const { return m_invariant; }
 
-// u from the better conditioned half of z = [u; lambda u]
-VectorXcd ritz_vector(const Ritz& p, Index n) {
-  return std::abs(p.lambda) <= 1.0 ? VectorXcd(p.z.head(n))
-                                   : VectorXcd(p.z.segment(n, n) / p.lambda);
-}
+ private:
+  ShiftInvert& m_op;
+  MatrixXcd m_V, m_H{MatrixXcd::Zero(1, 0)};
+  VectorXcd m_w;
+  Index m_steps = 0;
+  bool m_invariant = false;
+};
 
 }  // namespace
 
@@ -353,9 +381,11 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
   ShiftInvert op(rotor, omega, gains, shift);
   if (!op.ok()) return out;
   const Index N = op.size();
+  Krylov krylov(op, N);
   for (Index m = std::min(N, std::max<Index>(2 * n_modes + 8, 24));;
        m = std::min(N, 2 * m)) {
-    const std::vector<Ritz> ritz = arnoldi(op, N, m);
+    krylov.extend(m);
+    const std::vector<Ritz> ritz = krylov.ritz();
     // The converged Ritz values from |lambda| = 0 up to the first unconverged one.
     Index prefix = 0;
     while (prefix < static_cast<Index>(ritz.size()) && ritz[prefix].converged) ++prefix;
@@ -368,7 +398,7 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
       out.vectors.resize(n, n_modes);
       for (Index r = 0; r < n_modes; ++r) {
         out.values(r) = ritz[r].lambda;
-        out.vectors.col(r) = ritz_vector(ritz[r], n);
+        out.vectors.col(r) = krylov.ritz_vector(ritz[r], n);
       }
       out.ok = true;
       return out;
@@ -394,8 +424,10 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
   const Index N = op.size(), n = rotor.n_dof();
   // (at most kMaxWithin Krylov vectors: a disk holds a few modes, not thousands)
   const Index most = std::min(N, kMaxWithin);
+  Krylov krylov(op, N);
   for (Index m = std::min<Index>(most, 32);; m = std::min(most, 2 * m)) {
-    std::vector<Ritz> ritz = arnoldi(op, N, m);
+    krylov.extend(m);
+    std::vector<Ritz> ritz = krylov.ritz();
     std::sort(ritz.begin(), ritz.end(), [center](const Ritz& a, const Ritz& b) {
       return std::abs(a.lambda - center) < std::abs(b.lambda - center);
     });
@@ -420,7 +452,7 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
           continue;
         }
         out.values(k) = lam;
-        out.vectors.col(k) = ritz_vector(ritz[k], n);
+        out.vectors.col(k) = krylov.ritz_vector(ritz[k], n);
         out.max_real = std::max(out.max_real, lam.real());
       }
       out.ok = true;

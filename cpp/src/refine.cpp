@@ -311,7 +311,7 @@ void solve_refined(const Rotor& rotor, double omega,
   // times (7e-8); below the gate (1e7) dlambda keeps errors up to ~2e-8 and du up
   // to ~1e-6, which the gradient of J does not feel (the same at x50 without the
   // gate).
-  const auto plain = [&] { solver.solve(X, tol >= 0.0, std::max(tol, 0.0)); };
+  const auto plain = [&] { solver.solve(X, true, tol); };
   if (p == 0 || !X.allFinite() || !ill_conditioned(rotor, lambda)) {
     plain();
     return;
@@ -331,115 +331,166 @@ void solve_refined(const Rotor& rotor, double omega,
       out(n, k) = (c.transpose() * Z.col(k).head(n))(0) + d * Z(n, k);
     }
   };
-  // GMRES from 0 on the left-preconditioned system Q^-1 B x = Q^-1 F, Q^-1 the
-  // solve in double (`solver`, accurate to eps cond): its first basis vector is
-  // that solve. Q^-1 B = I + E with ||E|| ~ eps cond; plain iterative refinement
-  // contracts by ||E|| per step (~0.2 for the rigid modes of the flywheel split
-  // 100 times: 8 steps), GMRES removes E's few large directions (the modes next
-  // to lambda) in about as many steps as there are, 1 or 2 (each step one
-  // long-double product and one solve, the cost of a refinement step). The
-  // residual it minimizes, Q^-1 (F - B x), is about the error of x. Stops at
-  // 1e-10 of the column (below the floor of the long-double residual, ~1e-7 for
-  // those rigid modes) or after max_steps.
-  MatrixXcd Z = F;
+  // GMRES-IR: an outer iterative refinement on the true preconditioned residual
+  // S = Q^-1 (F - B X) (Q^-1 the solve in double, `solver`, good to eps cond;
+  // B X with Kc X in long double), each correction Q^-1 B dX = S by a few steps
+  // of GMRES whose first basis vector is S itself. Q^-1 B = I + E with ||E|| ~
+  // eps cond, its few large directions those of the modes next to lambda: plain
+  // refinement removes E by ~0.2 per step for the rigid modes of the flywheel split
+  // 100 times (8 steps), GMRES in 1 or 2. GMRES's own residual estimate is not
+  // trusted (Q^-1 rounds differently for each right-hand side, so it is not a
+  // fixed operator: the estimate was seen 1e4 below the true residual): the outer
+  // loop measures S and stops where it is below 1e-9 of the column (the accuracy
+  // of the solve in double below the gate, kRefineConditioning) or shrinks by less
+  // than 10x a step (the long-double product's floor: ~1e-11 relative on the
+  // flywheel split 4 times, ~1e-7 for the rigid modes split 100 times), after at
+  // most max_steps products in all. Against a double-double reference on that
+  // mesh (an independent review's; test_large_models.py): du to 4e-8..8e-7 for
+  // the rigid modes, 2e-10..5e-10 for the flexible ones, as plain refinement's 10
+  // steps; GMRES alone, trusting its estimate, left 4e-9..1.2e-8 on the flexible
+  // ones, and one refinement step after 2 GMRES steps 1e-5 on the rigid ones.
+  MatrixXcd S = F;
   try {
-    solver.solve(Z, false);
+    solver.solve(S, false);
   } catch (const NumericalError&) {
     X = F;
     plain();  // (throws as the plain solve would)
     return;
   }
-  struct Column {
-    MatrixXcd V, H;  // Krylov basis, Hessenberg (Givens-rotated in place)
-    VectorXcd g, cs, sn;
-    Index dim = 0;  // the basis vectors used
-    double beta = 0.0;
-  };
-  const Index m = std::max(1, max_steps);
-  const double stop = 1e-10;
-  std::vector<Column> cols(static_cast<std::size_t>(p));
+  const double stop = 1e-9;
+  constexpr Index kInner = 2;  // GMRES steps per correction
+  X.setZero();
+  std::vector<double> last(static_cast<std::size_t>(p),
+                           std::numeric_limits<double>::infinity());
   std::vector<Index> active;
-  X = Z;  // (the columns that need no step: the solve itself)
-  for (Index k = 0; k < p; ++k) {
-    Column& cl = cols[static_cast<std::size_t>(k)];
-    cl.beta = Z.col(k).norm();
-    if (!(cl.beta > 0.0) || !std::isfinite(cl.beta)) continue;
-    cl.V.resize(n + 1, m + 1);
-    cl.H = MatrixXcd::Zero(m + 1, m);
-    cl.g = VectorXcd::Zero(m + 1);
-    cl.cs.resize(m);
-    cl.sn.resize(m);
-    cl.V.col(0) = Z.col(k) / cl.beta;
-    cl.g(0) = cl.beta;
-    active.push_back(k);
-  }
+  for (Index k = 0; k < p; ++k) active.push_back(k);
+  int products = 0;
+  bool first = true;
   MatrixXcd Y, W;
-  for (Index j = 0; j < m && !active.empty(); ++j) {
-    Y.resize(n + 1, static_cast<Index>(active.size()));
-    for (std::size_t a = 0; a < active.size(); ++a)
-      Y.col(static_cast<Index>(a)) = cols[static_cast<std::size_t>(active[a])].V.col(j);
+  while (!active.empty()) {
+    // corrections dX of the active columns by GMRES on Q^-1 B dX = S
+    const Index q = static_cast<Index>(active.size());
+    std::vector<MatrixXcd> V(static_cast<std::size_t>(q));
+    std::vector<MatrixXcd> H(static_cast<std::size_t>(q));
+    std::vector<VectorXcd> g(static_cast<std::size_t>(q)), cs(g), sn(g);
+    std::vector<Index> dim(static_cast<std::size_t>(q), 0);
+    std::vector<Index> running;
+    for (Index a = 0; a < q; ++a) {
+      const std::size_t i = static_cast<std::size_t>(a);
+      const double beta = S.col(active[i]).norm();
+      if (!(beta > 0.0)) continue;
+      V[i].resize(n + 1, kInner + 1);
+      H[i] = MatrixXcd::Zero(kInner + 1, kInner);
+      g[i] = VectorXcd::Zero(kInner + 1);
+      cs[i].resize(kInner);
+      sn[i].resize(kInner);
+      V[i].col(0) = S.col(active[i]) / beta;
+      g[i](0) = beta;
+      running.push_back(a);
+    }
+    for (Index j = 0; j < kInner && !running.empty(); ++j) {
+      Y.resize(n + 1, static_cast<Index>(running.size()));
+      for (std::size_t r2 = 0; r2 < running.size(); ++r2)
+        Y.col(static_cast<Index>(r2)) = V[static_cast<std::size_t>(running[r2])].col(j);
+      apply(Y, W);
+      products += static_cast<int>(running.size() > 0);
+      try {
+        solver.solve(W, false);
+      } catch (const NumericalError&) {
+        X = F;
+        plain();
+        return;
+      }
+      std::vector<Index> still;
+      for (std::size_t r2 = 0; r2 < running.size(); ++r2) {
+        const std::size_t i = static_cast<std::size_t>(running[r2]);
+        VectorXcd v = W.col(static_cast<Index>(r2));
+        if (!v.allFinite()) {
+          X = F;
+          plain();
+          return;
+        }
+        MatrixXcd& Hi = H[i];
+        for (Index l = 0; l <= j; ++l) {  // modified Gram-Schmidt
+          Hi(l, j) = V[i].col(l).dot(v);  // (dot: the first argument conjugated)
+          v -= Hi(l, j) * V[i].col(l);
+        }
+        const double h = v.norm();
+        for (Index l = 0; l < j; ++l) {  // the earlier rotations on column j
+          const Complex t = cs[i](l) * Hi(l, j) + sn[i](l) * Hi(l + 1, j);
+          Hi(l + 1, j) = -std::conj(sn[i](l)) * Hi(l, j) + cs[i](l) * Hi(l + 1, j);
+          Hi(l, j) = t;
+        }
+        // the rotation [c s; -conj(s) c], c real, taking (H(j, j), h) to (rho, 0)
+        const Complex hjj = Hi(j, j);
+        const double ajj = std::abs(hjj), rho = std::hypot(ajj, h);
+        if (!(rho > 0.0)) continue;
+        const Complex phase = ajj > 0.0 ? hjj / ajj : Complex(1.0);
+        cs[i](j) = ajj / rho;
+        sn[i](j) = phase * h / rho;
+        Hi(j, j) = phase * rho;
+        g[i](j + 1) = -std::conj(sn[i](j)) * g[i](j);
+        g[i](j) = cs[i](j) * g[i](j);
+        dim[i] = j + 1;
+        if (h > 0.0 && j + 1 < kInner) {
+          V[i].col(j + 1) = v / h;
+          still.push_back(running[r2]);
+        }
+      }
+      running.swap(still);
+    }
+    for (Index a = 0; a < q; ++a) {
+      const std::size_t i = static_cast<std::size_t>(a);
+      const Index m = dim[i];
+      if (m == 0) {  // (S = 0, or no step: S is the correction, plain refinement)
+        X.col(active[i]) += S.col(active[i]);
+        continue;
+      }
+      const VectorXcd y =
+          H[i].topLeftCorner(m, m).triangularView<Eigen::Upper>().solve(g[i].head(m));
+      X.col(active[i]) += V[i].leftCols(m) * y;
+    }
+    if (!X.allFinite()) {
+      X = F;
+      plain();
+      return;
+    }
+    // the true preconditioned residual of the active columns
+    Y.resize(n + 1, q);
+    for (Index a = 0; a < q; ++a) Y.col(a) = X.col(active[static_cast<std::size_t>(a)]);
     apply(Y, W);
+    ++products;
+    for (Index a = 0; a < q; ++a)
+      W.col(a) = F.col(active[static_cast<std::size_t>(a)]) - W.col(a);
     try {
       solver.solve(W, false);
     } catch (const NumericalError&) {
-      break;
+      X = F;
+      plain();
+      return;
     }
     std::vector<Index> still;
-    for (std::size_t a = 0; a < active.size(); ++a) {
-      Column& cl = cols[static_cast<std::size_t>(active[a])];
-      VectorXcd v = W.col(static_cast<Index>(a));
-      if (!v.allFinite()) continue;     // (the basis so far is kept)
-      for (Index i = 0; i <= j; ++i) {  // modified Gram-Schmidt
-        cl.H(i, j) = cl.V.col(i).dot(v);
-        v -= cl.H(i, j) * cl.V.col(i);
+    for (Index a = 0; a < q; ++a) {
+      const Index k = active[static_cast<std::size_t>(a)];
+      const double size = X.col(k).norm(), res = W.col(a).norm();
+      // (after the first correction the error is still above half the column: the
+      // solve is no better than that, refinement cannot help; the checked solve)
+      if (first && !(res <= 0.5 * size)) {
+        X = F;
+        plain();
+        return;
       }
-      const double h = v.norm();
-      for (Index i = 0; i < j; ++i) {  // the earlier rotations on column j
-        const Complex t = cl.cs(i) * cl.H(i, j) + cl.sn(i) * cl.H(i + 1, j);
-        cl.H(i + 1, j) = -std::conj(cl.sn(i)) * cl.H(i, j) + cl.cs(i) * cl.H(i + 1, j);
-        cl.H(i, j) = t;
+      double& prev = last[static_cast<std::size_t>(k)];
+      if (res <= stop * size || !(res < 0.1 * prev) || products >= max_steps) {
+        if (res < prev) X.col(k) += W.col(a);  // (the last correction, if smaller)
+        continue;
       }
-      // the rotation [c s; -conj(s) c], c real, taking (H(j, j), h) to (rho, 0)
-      const Complex hjj = cl.H(j, j);
-      const double ajj = std::abs(hjj), rho = std::hypot(ajj, h);
-      if (!(rho > 0.0)) continue;
-      const Complex phase = ajj > 0.0 ? hjj / ajj : Complex(1.0);
-      cl.cs(j) = ajj / rho;
-      cl.sn(j) = phase * h / rho;
-      cl.H(j, j) = phase * rho;
-      cl.g(j + 1) = -std::conj(cl.sn(j)) * cl.g(j);
-      cl.g(j) = cl.cs(j) * cl.g(j);
-      cl.dim = j + 1;
-      if (h > 0.0 && std::abs(cl.g(j + 1)) > stop * cl.beta && j + 1 < m) {
-        cl.V.col(j + 1) = v / h;
-        still.push_back(active[a]);
-      }
+      prev = res;
+      S.col(k) = W.col(a);
+      still.push_back(k);
     }
     active.swap(still);
-  }
-  bool fallback = false;
-  for (Index k = 0; k < p; ++k) {
-    Column& cl = cols[static_cast<std::size_t>(k)];
-    if (cl.dim == 0) continue;
-    const Index q = cl.dim;
-    // (no contraction: the solve is no better than its own size, refinement
-    // cannot help; the checked solve decides)
-    if (!(std::abs(cl.g(q)) <= 0.5 * cl.beta)) {
-      fallback = true;
-      break;
-    }
-    const VectorXcd y =
-        cl.H.topLeftCorner(q, q).triangularView<Eigen::Upper>().solve(cl.g.head(q));
-    const VectorXcd x = cl.V.leftCols(q) * y;
-    if (!x.allFinite()) {
-      fallback = true;
-      break;
-    }
-    X.col(k) = x;
-  }
-  if (fallback) {
-    X = F;
-    plain();
+    first = false;
   }
 }
 

@@ -92,12 +92,13 @@ void recycle(NewtonPair& np);
 // length^-4 (the shaft stiffness EI / l^3 against lambda^2 M of the low modes: 1e10
 // at x4, 2e14 at x50), which the eigenpair sensitivities of fine meshes cannot
 // afford. Where ||K|| >= kRefineConditioning |lambda|^2 ||M|| the solve is refined
-// in mixed precision: GMRES preconditioned by `solver`, each step's product with B
-// accumulated in long double (as Newton's residual), 1 or 2 steps on the flywheel
-// split 100 times, at most max_steps (the long-double product has its own floor:
-// ~1e-11 relative on the flywheel split 4 times, ~1e-7 for the rigid modes split
-// 50 to 100 times). Elsewhere, and where the refinement does not contract, it is
-// solver.solve(X, true, tol).
+// in mixed precision (GMRES-IR): an outer refinement on the true residual, each
+// product with B accumulated in long double (as Newton's residual), its
+// corrections by 2 steps of GMRES preconditioned by `solver`; to 1e-9 of the
+// column, or the long-double product's floor (~1e-11 relative on the flywheel split
+// 4 times, ~1e-7 for the rigid modes split 50 to 100 times), in at most max_steps
+// products. Elsewhere, and where the refinement does not contract, it is
+// solver.solve(X, true, tol) (tol: its accepted residual, BorderedSolver).
 constexpr double kRefineConditioning = 1e7;
 void solve_refined(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,

@@ -349,14 +349,22 @@ void solve_refined(const Rotor& rotor, double omega,
   // the rigid modes, 2e-10..5e-10 for the flexible ones, as plain refinement's 10
   // steps; GMRES alone, trusting its estimate, left 4e-9..1.2e-8 on the flexible
   // ones, and one refinement step after 2 GMRES steps 1e-5 on the rigid ones.
-  MatrixXcd S = F;
-  try {
-    solver.solve(S, false);
-  } catch (const NumericalError&) {
+  // Q^-1 Z in place, false if the solve fails or is not finite; the fallback is
+  // the checked plain solve (which throws as it would have)
+  const auto precondition = [&](MatrixXcd& Z) {
+    try {
+      solver.solve(Z, false);
+    } catch (const NumericalError&) {
+      return false;
+    }
+    return Z.allFinite();
+  };
+  const auto fall_back = [&] {
     X = F;
-    plain();  // (throws as the plain solve would)
-    return;
-  }
+    plain();
+  };
+  MatrixXcd S = F;
+  if (!precondition(S)) return fall_back();
   const double stop = 1e-9;
   constexpr Index kInner = 2;  // GMRES steps per correction
   X.setZero();
@@ -393,23 +401,12 @@ void solve_refined(const Rotor& rotor, double omega,
       for (std::size_t r2 = 0; r2 < running.size(); ++r2)
         Y.col(static_cast<Index>(r2)) = V[static_cast<std::size_t>(running[r2])].col(j);
       apply(Y, W);
-      products += static_cast<int>(running.size() > 0);
-      try {
-        solver.solve(W, false);
-      } catch (const NumericalError&) {
-        X = F;
-        plain();
-        return;
-      }
+      ++products;
+      if (!precondition(W)) return fall_back();
       std::vector<Index> still;
       for (std::size_t r2 = 0; r2 < running.size(); ++r2) {
         const std::size_t i = static_cast<std::size_t>(running[r2]);
         VectorXcd v = W.col(static_cast<Index>(r2));
-        if (!v.allFinite()) {
-          X = F;
-          plain();
-          return;
-        }
         MatrixXcd& Hi = H[i];
         for (Index l = 0; l <= j; ++l) {  // modified Gram-Schmidt
           Hi(l, j) = V[i].col(l).dot(v);  // (dot: the first argument conjugated)
@@ -450,11 +447,7 @@ void solve_refined(const Rotor& rotor, double omega,
           H[i].topLeftCorner(m, m).triangularView<Eigen::Upper>().solve(g[i].head(m));
       X.col(active[i]) += V[i].leftCols(m) * y;
     }
-    if (!X.allFinite()) {
-      X = F;
-      plain();
-      return;
-    }
+    if (!X.allFinite()) return fall_back();
     // the true preconditioned residual of the active columns
     Y.resize(n + 1, q);
     for (Index a = 0; a < q; ++a) Y.col(a) = X.col(active[static_cast<std::size_t>(a)]);
@@ -462,24 +455,14 @@ void solve_refined(const Rotor& rotor, double omega,
     ++products;
     for (Index a = 0; a < q; ++a)
       W.col(a) = F.col(active[static_cast<std::size_t>(a)]) - W.col(a);
-    try {
-      solver.solve(W, false);
-    } catch (const NumericalError&) {
-      X = F;
-      plain();
-      return;
-    }
+    if (!precondition(W)) return fall_back();
     std::vector<Index> still;
     for (Index a = 0; a < q; ++a) {
       const Index k = active[static_cast<std::size_t>(a)];
       const double size = X.col(k).norm(), res = W.col(a).norm();
       // (after the first correction the error is still above half the column: the
       // solve is no better than that, refinement cannot help; the checked solve)
-      if (first && !(res <= 0.5 * size)) {
-        X = F;
-        plain();
-        return;
-      }
+      if (first && !(res <= 0.5 * size)) return fall_back();
       double& prev = last[static_cast<std::size_t>(k)];
       if (res <= stop * size || !(res < 0.1 * prev) || products >= max_steps) {
         if (res < prev) X.col(k) += W.col(a);  // (the last correction, if smaller)

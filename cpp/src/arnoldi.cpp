@@ -292,8 +292,6 @@ class Krylov {
       m_V(i, 0) = Complex(1.0 + 0.3 * std::sin(1.7 * i), 0.1 * std::cos(0.9 * i));
     m_V.col(0).normalize();
   }
-  Index steps() const { return m_steps; }
-  const MatrixXcd& basis() const { return m_V; }
   // Up to m steps in all (fewer when an invariant subspace is found).
   void extend(Index m) {
     if (m <= m_steps || m_invariant) return;
@@ -351,7 +349,6 @@ class Krylov {
     return std::abs(p.lambda) <= 1.0 ? VectorXcd(z.head(n))
                                      : VectorXcd(z.segment(n, n) / p.lambda);
   }
-  bool invariant() const { return m_invariant; }
 
  private:
   ShiftInvert& m_op;

@@ -21,7 +21,6 @@ import pytest
 import reference_controllers as rc
 from ambopt import _core
 from ambopt.controllers import Controller
-from ambopt.model import Pedestal
 from ambopt.objective import tracked_are_lowest
 from test_controllers import BUILT, ETA, EXTENDED, KD, KI, KP, with_controllers
 
@@ -108,25 +107,16 @@ def residual(system, M, D, K, lam, u, ki=NO_KI):
 POLE_AT_ZERO = Controller(transfer={"num": [1.0, 100.0], "den": [1.0, 0.0]})
 
 
-def test_no_operator_at_a_factors_pole_at_zero_nor_with_pedestals(flywheel):
+def test_no_operator_at_a_factors_pole_at_zero(flywheel):
     """A user's factor with a pole at 0 (not the integrator, whose state is a
-    border): no shift there; pedestals: their states are not in the operator.
-    ``ok`` is false (the callers then solve densely)."""
+    border): no shift there, ``ok`` is false (the callers then solve densely).
+    (Pedestals, refused here before, are in the operator: test_krylov_pedestals.)"""
     system = with_controllers(flywheel, POLE_AT_ZERO).assemble()
     for ki in (NO_KI, KI):
         _, _, ok = _core.arnoldi_modes(
             system._core, 0.0, system.gains(KP, KD, ki=ki), 10
         )
         assert not ok
-    system = variants(flywheel)["built"].assemble()
-    bearings = [
-        dataclasses.replace(b, pedestal=Pedestal(20.0, 1e7, 1e3))
-        for b in system.model.bearings
-    ]
-    on_pedestals = dataclasses.replace(system.model, bearings=bearings).assemble()
-    g = on_pedestals.gains(KP, KD, ki=NO_KI)
-    _, _, ok = _core.arnoldi_modes(on_pedestals._core, 0.0, g, 10)
-    assert not ok
 
 
 def test_the_retained_set_check_of_a_controlled_rotor_holds_at_its_own_modes(flywheel):

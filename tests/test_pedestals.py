@@ -552,12 +552,12 @@ def test_time_responses_carry_passive_supports_on_pedestals(flywheel):
 
 
 def test_beyond_the_dense_limit_the_message_says_why(pd_model):
-    """A model with pedestals is solved densely at any n_modes (its closed loop):
-    the message must not suggest n_modes."""
+    """All modes of a model with pedestals beyond the dense limit: the message
+    says to ask for the lowest (a Krylov solve with the pedestals' states, which
+    test_krylov_pedestals checks; before, such models were refused at any
+    n_modes)."""
     fine = pd_model.refined(25).assemble()
     assert fine.n_dof > ambopt._core.MAX_DENSE_DOF
-    with pytest.raises(
-        ValueError,
-        match=r"a model with pedestals is solved densely",
-    ):
-        fine.modes(0.0, KP, KD, n_modes=6)
+    with pytest.raises(ValueError, match=r"ask for the lowest modes only \(n_modes=N"):
+        fine.modes(0.0, KP, KD)
+    assert fine.modes(0.0, KP, KD, n_modes=6).eigenvalues.size == 6

@@ -149,8 +149,9 @@ def test_beyond_the_dense_limit_the_margin_is_the_half_meshs(flywheel, eta, ki):
         assert np.min(np.abs(found - lam)) <= 1e-4 * abs(lam)
 
 
-def test_the_dense_path_within_the_limit(flywheel):
+def test_the_dense_path_for_small_models(flywheel):
     system = model(flywheel, "built", ETA).assemble()
+    assert system.n_dof <= _core.MAX_DENSE_CHECK_DOF
     g = system.gains(KP, KD, ki=KI)
     margin = _core.stability_margin(system._core, SPEED * RPM, g)
     assert margin.radius == math.inf and len(margin.values) == 0
@@ -253,3 +254,36 @@ def test_an_unstable_full_model_beyond_the_dense_limit_is_refused(flywheel):
     assert not ev.stable
     assert "the full model is unstable" in ev.reason
     assert ev.max_real == pytest.approx(20.94, rel=1e-3)
+
+
+def test_mid_size_models_take_the_krylov_check(flywheel):
+    """Beyond MAX_DENSE_CHECK_DOF (the flywheel split 4 times, 170 DOF) the check
+    of every evaluation is the Krylov one (the dense closed loop cost 8.4 s at 506
+    DOF against 50 ms; 23 evaluations of a descent on the x12 mesh on pedestals
+    took 190 s), with the dense modes' margin in its band; the dense solve stands
+    in where that check has no band (floor 0 without controller poles) or no
+    operator (a factor's pole at 0)."""
+    system = model(flywheel, "built", ETA).refined(4).assemble()
+    assert _core.MAX_DENSE_CHECK_DOF < system.n_dof <= _core.MAX_DENSE_DOF
+    g = system.gains(KP, KD, ki=KI)
+    margin = _core.stability_margin(system._core, SPEED * RPM, g, FLOOR)
+    assert math.isfinite(margin.radius)
+    dense = np.asarray(
+        _core.rotor_modes(system._core, SPEED * RPM, g, False, -1).values
+    )
+    inside = dense[np.abs(dense) <= margin.radius]
+    assert margin.max_real == pytest.approx(inside.real.max(), rel=1e-7)
+    ideal = model(flywheel, "ideal PID", ETA).refined(4).assemble()
+    g = ideal.gains(KP, KD, ki=NO_KI)
+    margin = _core.stability_margin(ideal._core, SPEED * RPM, g, 0.0)
+    assert margin.radius == math.inf
+    full = _core.rotor_modes(ideal._core, SPEED * RPM, g, False, 0).max_real
+    assert margin.max_real == full
+    pole = Controller(transfer={"num": [1.0, 100.0], "den": [1.0, 0.0]})
+    at_zero = with_controllers(flywheel, pole, structural_damping=ETA).refined(4)
+    system = at_zero.assemble()
+    g = system.gains(KP, KD, ki=NO_KI)
+    margin = _core.stability_margin(system._core, SPEED * RPM, g, FLOOR)
+    assert margin.radius == math.inf
+    full = _core.rotor_modes(system._core, SPEED * RPM, g, False, 0).max_real
+    assert margin.max_real == full

@@ -9,6 +9,7 @@ using namespace ambopt;
 
 void bind_modal(py::module_& m) {
   m.attr("MAX_DENSE_DOF") = kMaxDenseDof;  // the full (dense) eigen-solve's limit
+  m.attr("MAX_DENSE_CHECK_DOF") = kMaxDenseCheckDof;  // stability_margin's dense path
   py::class_<ModalSolution>(m, "ModalSolution",
                             "Modes of the rotor at one speed and gains, in label order "
                             "(rotor_modes)")

@@ -98,6 +98,16 @@ void move_state_last(Realization& r, Index i) {
 // (one per integrator) go by their Schur complement sigma I - Phi P_E^-1 U over
 // the band LU (U's columns kappa c_I e_a solved once). sigma may be complex (a
 // shift on the imaginary axis: modes_within()).
+//
+// Pedestals (Pedestal): each adds a DOF q after the rotor's (the second-order
+// part is [p; q], as in solve_closed_loop()), its mass m, damping c and stiffness
+// k to ground, and the bearing (or support) between p_b and q: its actuator and
+// sensor act on p_b - q, e_a -> e_p - e_q. In the solve P_ext(sigma) y = r the
+// q rows, -B y_p + (P + B) y_q = r_q with P = m sigma^2 + c sigma + k and B the
+// bearing's impedance through its states E (k_y + kappa C_E(sigma)) or the
+// support's k + c sigma, are eliminated:
+//   (P_E(sigma)) y_p = r_p + e_p B r_q / (P + B),   y_q = (r_q + B y_p,b) / (P + B),
+// P_E the rotor's pencil with Z = B P / (B + P) at p_b, as pencil() forms it.
 class ShiftInvert {
  public:
   ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, Complex sigma)
@@ -107,10 +117,12 @@ class ShiftInvert {
         m_terms(rotor.node_terms(gains)),
         m_lu(pencil(rotor, omega, without_integrators(rotor, gains), sigma),
              VectorXcd::Zero(rotor.n_dof()), VectorXcd::Zero(rotor.n_dof()), 1.0),
+        m_ne(rotor.n_dof() + rotor.n_pedestals()),
         m_rhs(rotor.n_dof() + 1, 1),
-        m_t(rotor.n_dof()) {
+        m_t(rotor.n_dof()),
+        m_r(m_ne) {
     if (!rotor.rational()) return;
-    m_ok = rotor.n_pedestals() == 0;  // (pedestal states: not in this operator)
+    add_pedestals(without_integrators(rotor, gains));
     for (Index b = 0; b < rotor.n_bearings() && m_ok; ++b) {
       Loop loop;
       Realization r = rotor.controller_realization(b, gains);
@@ -118,6 +130,7 @@ class ShiftInvert {
       if (r.integrator >= 0) move_state_last(r, r.integrator);
       loop.actuator = rotor.bearing_dof(b);
       loop.sensor = rotor.sensor_dof(b);
+      loop.ground = m_bearing_pedestal[static_cast<std::size_t>(b)];
       loop.kappa = rotor.spec().bearings[b].kappa;
       loop.d1 = r.d1;
       loop.first = m_states;
@@ -143,7 +156,7 @@ class ShiftInvert {
         }
         Integrator in;
         in.loop = static_cast<Index>(m_loops.size());
-        in.state = 2 * rotor.n_dof() + m_states + kE;
+        in.state = 2 * m_ne + m_states + kE;
         in.kappa_c = loop.kappa * r.c(k - 1);
         VectorXcd q = VectorXcd::Zero(kE);
         if (kE > 0)
@@ -162,65 +175,79 @@ class ShiftInvert {
 
   bool ok() const { return m_ok && m_lu.ok(); }
   Complex sigma() const { return m_sigma; }
-  Index size() const { return 2 * m_rotor.n_dof() + m_states; }
+  Index size() const { return 2 * m_ne + m_states; }
+  // The second-order part's size: the rotor's DOFs, then the pedestals'.
+  Index second_order_size() const { return m_ne; }
 
   void apply(const Eigen::Ref<const VectorXcd>& z, Eigen::Ref<VectorXcd> w) {
-    const Index n = m_rotor.n_dof();
-    const auto z1 = z.head(n), z2 = z.segment(n, n);
-    auto r = m_rhs.col(0).head(n);
+    const Index n = m_rotor.n_dof(), ne = m_ne;
+    const auto z1 = z.head(ne), z2 = z.segment(ne, ne);
+    // r = M z2 + (D + sigma M) z1 + sum_b kappa e_a (d1 z1_s - h^T z3E), extended
+    auto rp = m_r.head(n);
     if (m_sigma != 0.0) {
-      band_multiply(m_rotor.mass(), z2 + m_sigma * z1, r);  // M (z2 + sigma z1)
+      band_multiply(m_rotor.mass(), z2.head(n) + m_sigma * z1.head(n), rp);
     } else {
-      band_multiply(m_rotor.mass(), z2, r);  // M z2
+      band_multiply(m_rotor.mass(), z2.head(n), rp);  // M z2
     }
-    band_multiply(m_rotor.structural_damping(), z1, m_t);
-    r += m_t;  // + Cc z1
-    band_multiply(m_rotor.gyroscopic(), z1, m_t);
-    r += Complex(0.0, -m_omega) * m_t;  // - j Omega G z1
+    band_multiply(m_rotor.structural_damping(), z1.head(n), m_t);
+    rp += m_t;  // + Cc z1
+    band_multiply(m_rotor.gyroscopic(), z1.head(n), m_t);
+    rp += Complex(0.0, -m_omega) * m_t;  // - j Omega G z1
     for (std::size_t b = 0; b < m_terms.dof.size(); ++b) {
       const Index i = m_terms.dof[b];
-      r(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
+      rp(i) += m_terms.c(b) * z1(i);  // + Cb z1 (bearings and supports)
+    }
+    for (const Pedestal& pd : m_pedestals) {
+      m_r(pd.q) = pd.mass * (z2(pd.q) + m_sigma * z1(pd.q)) + pd.damping * z1(pd.q);
+      if (pd.support_damping != 0.0)  // (a support's c between p_b and q)
+        act(pd.dof, pd.q, pd.support_damping * (z1(pd.dof) - z1(pd.q)), m_r);
     }
     for (const Loop& lp : m_loops) {  // + the controllers' terms of r
-      Complex v = lp.d1 * z1(lp.sensor);
-      if (lp.kE) v -= lp.h.cwiseProduct(z.segment(2 * n + lp.first, lp.kE)).sum();
-      r(lp.actuator) += lp.kappa * v;
+      Complex v = lp.d1 * sensed(lp, z1);
+      if (lp.kE) v -= lp.h.cwiseProduct(z.segment(2 * ne + lp.first, lp.kE)).sum();
+      act(lp.actuator, lp.ground, lp.kappa * v, m_r);
     }
-    m_rhs(n, 0) = 0.0;
-    m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
-    w.head(n) = -m_rhs.col(0).head(n);
+    solve_extended(m_r, w.head(ne));
+    w.head(ne) = -w.head(ne);
     if (!m_integrators.empty()) {  // the borders: wI, then w1 -= P_E^-1 U wI
       const Index m = static_cast<Index>(m_integrators.size());
       for (Index i = 0; i < m; ++i) {
         const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
         const Loop& lp = m_loops[static_cast<std::size_t>(in.loop)];
-        Complex g = -z(in.state) - in.phi * w(lp.sensor);
-        if (lp.kE) g += in.q.cwiseProduct(z.segment(2 * n + lp.first, lp.kE)).sum();
+        Complex g = -z(in.state) - in.phi * sensed(lp, w.head(ne));
+        if (lp.kE) g += in.q.cwiseProduct(z.segment(2 * ne + lp.first, lp.kE)).sum();
         m_wI(i) = g;
       }
       m_wI = m_schur.solve(m_wI);
-      w.head(n) -= m_Y * m_wI;
+      w.head(ne) -= m_Y * m_wI;
       for (Index i = 0; i < m; ++i)
         w(m_integrators[static_cast<std::size_t>(i)].state) = m_wI(i);
     }
-    w.segment(n, n) = z1 + m_sigma * w.head(n);
+    w.segment(ne, ne) = z1 + m_sigma * w.head(ne);
     for (const Loop& lp : m_loops) {
       const Index k = lp.kE;
       if (k == 0) continue;
-      const VectorXcd f =
-          lp.b.cast<Complex>() * w(lp.sensor) - z.segment(2 * n + lp.first, k);
-      w.segment(2 * n + lp.first, k) = lp.lu.solve(f);
+      const VectorXcd f = lp.b.cast<Complex>() * sensed(lp, w.head(ne)) -
+                          z.segment(2 * ne + lp.first, k);
+      w.segment(2 * ne + lp.first, k) = lp.lu.solve(f);
     }
   }
 
  private:
   struct Loop {  // one bearing's controller in the operator
     Index actuator = 0, sensor = 0, first = 0;  // DOFs; its first state
-    Index kE = 0;                               // its states E (eliminated)
+    Index ground = -1;  // its pedestal's DOF q (it acts on, and senses, p - q)
+    Index kE = 0;       // its states E (eliminated)
     double kappa = 1.0, d1 = 0.0;
     VectorXd b;                         // b_E
     VectorXcd h;                        // S_EE^-T c_E
     Eigen::PartialPivLU<MatrixXcd> lu;  // S_EE = sigma - A_EE
+  };
+  struct Pedestal {        // a pedestal's DOF q in the operator, at the shift
+    Index dof = 0, q = 0;  // the rotor's DOF p_b above it; its own index
+    double mass = 0.0, damping = 0.0;
+    Complex support_damping = 0.0;  // a support's c between p_b and q (bearing: 0)
+    Complex B = 0.0, inv = 0.0;     // B(sigma), 1 / (P(sigma) + B(sigma))
   };
   struct Integrator {           // a border: one bearing's integrator state
     Index loop = 0, state = 0;  // its bearing's loop; its index in z
@@ -237,21 +264,85 @@ class ShiftInvert {
     return g;
   }
 
+  // The pedestals' DOFs q (the bearings' in order, then the supports', as
+  // solve_closed_loop() and controller_terms() number them) at the shift; the
+  // operator is not formed (ok() false) where P + B vanishes there.
+  void add_pedestals(const VectorXd& gains_E) {
+    const Index n = m_rotor.n_dof(), nb = m_rotor.n_bearings();
+    m_bearing_pedestal.assign(static_cast<std::size_t>(nb), -1);
+    const auto add = [&](Index dof, const ambopt::Pedestal& spec, Complex B,
+                         Complex support_damping) {
+      Pedestal pd;
+      pd.dof = dof;
+      pd.q = n + static_cast<Index>(m_pedestals.size());
+      pd.mass = spec.mass;
+      pd.damping = spec.damping;
+      pd.support_damping = support_damping;
+      pd.B = B;
+      const Complex sum =
+          spec.mass * m_sigma * m_sigma + spec.damping * m_sigma + spec.stiffness + B;
+      if (!(std::abs(sum) > 1e-12 * (std::abs(B) + spec.stiffness)) ||
+          !std::isfinite(std::abs(B)))
+        m_ok = false;
+      pd.inv = 1.0 / sum;
+      m_pedestals.push_back(pd);
+      return pd.q;
+    };
+    for (Index b = 0; b < nb; ++b) {
+      if (!m_rotor.on_pedestal(b)) continue;
+      const Complex B = m_rotor.bearing_impedance(b, m_sigma, gains_E).value;
+      m_bearing_pedestal[static_cast<std::size_t>(b)] =
+          add(m_rotor.bearing_dof(b), m_rotor.spec().bearings[b].pedestal, B, 0.0);
+    }
+    for (Index i = nb; i < m_rotor.n_terms(); ++i) {
+      const Support& sp = m_rotor.term_support(i);
+      add(2 * sp.node, sp.pedestal,
+          sp.complex_stiffness() + sp.complex_damping() * m_sigma,
+          sp.complex_damping());
+    }
+  }
+
+  // The signal p_s (- q) a loop's controller measures, of the second-order part v.
+  static Complex sensed(const Loop& lp, const Eigen::Ref<const VectorXcd>& v) {
+    return lp.ground >= 0 ? v(lp.sensor) - v(lp.ground) : v(lp.sensor);
+  }
+  // r += f (e_p - e_q) (q < 0: no pedestal, f e_p).
+  static void act(Index p, Index q, Complex f, Eigen::Ref<VectorXcd> r) {
+    r(p) += f;
+    if (q >= 0) r(q) -= f;
+  }
+
+  // y = P_ext(sigma)^-1 r over the rotor's and pedestals' DOFs (the header above):
+  // one band solve.
+  void solve_extended(const Eigen::Ref<const VectorXcd>& r, Eigen::Ref<VectorXcd> y) {
+    const Index n = m_rotor.n_dof();
+    m_rhs.col(0).head(n) = r.head(n);
+    for (const Pedestal& pd : m_pedestals) m_rhs(pd.dof, 0) += pd.B * pd.inv * r(pd.q);
+    m_rhs(n, 0) = 0.0;
+    m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
+    y.head(n) = m_rhs.col(0).head(n);
+    for (const Pedestal& pd : m_pedestals)
+      y(pd.q) = pd.inv * (r(pd.q) + pd.B * y(pd.dof));
+  }
+
   // Y = P_E^-1 U (one band solve per integrator) and the Schur complement
   // sigma I - Phi Y of the borders, factored.
   void border_schur() {
-    const Index n = m_rotor.n_dof(), m = static_cast<Index>(m_integrators.size());
-    MatrixXcd rhs = MatrixXcd::Zero(n + 1, m);
+    const Index m = static_cast<Index>(m_integrators.size());
+    m_Y.resize(m_ne, m);
+    VectorXcd u(m_ne);
     for (Index i = 0; i < m; ++i) {
       const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
-      rhs(m_loops[static_cast<std::size_t>(in.loop)].actuator, i) = in.kappa_c;
+      const Loop& lp = m_loops[static_cast<std::size_t>(in.loop)];
+      u.setZero();
+      act(lp.actuator, lp.ground, in.kappa_c, u);  // kappa c_I (e_a - e_q)
+      solve_extended(u, m_Y.col(i));
     }
-    m_lu.solve(rhs);
-    m_Y = rhs.topRows(n);
     MatrixXcd S = m_sigma * MatrixXcd::Identity(m, m);
     for (Index i = 0; i < m; ++i) {
       const Integrator& in = m_integrators[static_cast<std::size_t>(i)];
-      S.row(i) -= in.phi * m_Y.row(m_loops[static_cast<std::size_t>(in.loop)].sensor);
+      const Loop& lp = m_loops[static_cast<std::size_t>(in.loop)];
+      for (Index j = 0; j < m; ++j) S(i, j) -= in.phi * sensed(lp, m_Y.col(j));
     }
     m_schur.compute(S);
     if (!m_Y.allFinite() || !(m_schur.rcond() > 1e-12)) m_ok = false;
@@ -263,8 +354,11 @@ class ShiftInvert {
   Complex m_sigma;
   NodeTerms m_terms;
   BorderedBandLU m_lu;  // P_E(sigma) with a trivial border: its band LU
+  Index m_ne;           // the rotor's DOFs and the pedestals'
   MatrixXcd m_rhs;
-  VectorXcd m_t;
+  VectorXcd m_t, m_r;
+  std::vector<Pedestal> m_pedestals;
+  std::vector<Index> m_bearing_pedestal;  // bearing b's pedestal DOF q, or -1
   std::vector<Loop> m_loops;
   std::vector<Integrator> m_integrators;
   MatrixXcd m_Y;                           // P_E^-1 U
@@ -344,10 +438,12 @@ class Krylov {
     return out;
   }
   // u of a Ritz pair, from the better conditioned half of z = [u; lambda u]
+  // (the rotor's n DOFs of each half; the pedestals' follow them in u)
   VectorXcd ritz_vector(const Ritz& p, Index n) const {
     const VectorXcd z = m_V.leftCols(p.y.size()) * p.y;
+    const Index ne = m_op.second_order_size();
     return std::abs(p.lambda) <= 1.0 ? VectorXcd(z.head(n))
-                                     : VectorXcd(z.segment(n, n) / p.lambda);
+                                     : VectorXcd(z.segment(ne, n) / p.lambda);
   }
 
  private:

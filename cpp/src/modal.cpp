@@ -470,12 +470,9 @@ void require_dense_size(const Rotor& rotor) {
     msg << "the full eigen-solve is dense (O(n^3) in the " << rotor.n_dof()
         << " DOF of this model) and limited to " << kMaxDenseDof << " DOF ("
         << kMaxDenseDof / 2 - 1 << " elements): ";
-    if (rotor.n_pedestals() > 0) {
-      msg << "a model with pedestals is solved densely (its closed loop's states), "
-             "at any n_modes: use fewer elements";
-    } else if (rotor.rational()) {
+    if (rotor.rational()) {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N: a Krylov "
-             "solve with the controller states, of any size)";
+             "solve with the controller and pedestal states, of any size)";
     } else {
       msg << "ask for the lowest modes only (n_modes=N, CLI --modes N, a Krylov "
              "solve of any size)";
@@ -666,29 +663,21 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   return true;
 }
 
-}  // namespace
-
-StabilityMargin stability_margin(const Rotor& rotor, double omega,
-                                 const Eigen::Ref<const VectorXd>& gains, double floor,
-                                 bool krylov) {
+// Every mode by the dense solve (stability_margin()'s dense path).
+StabilityMargin dense_margin(const Rotor& rotor, double omega,
+                             const Eigen::Ref<const VectorXd>& gains) {
   StabilityMargin out;
-  if (!krylov && rotor.n_dof() <= kMaxDenseDof) {
-    out.max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
-    out.radius = std::numeric_limits<double>::infinity();
-    return out;
-  }
+  out.max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
+  out.radius = std::numeric_limits<double>::infinity();
+  return out;
+}
+
+// The modes within the band R (header), by shift-invert Arnoldi in disks.
+StabilityMargin krylov_margin(const Rotor& rotor, double omega,
+                              const Eigen::Ref<const VectorXd>& gains, double floor,
+                              double R) {
+  StabilityMargin out;
   const VectorXd g = gains;
-  const double R = stability_radius(rotor, gains, floor);
-  if (!(R > 0.0))
-    throw InvalidArgument(
-        "floor must be > 0 [rad/s] for a model whose controllers have no pole away "
-        "from 0 (it sets the band of the check: e.g. twice the highest mode of "
-        "interest)");
-  if (rotor.n_pedestals() > 0 || pole_at_zero(rotor, gains))
-    throw InvalidArgument(
-        "the stability check beyond the dense limit has no Krylov operator for a "
-        "model with pedestals or a controller factor with a pole at 0: use fewer "
-        "elements");
   out.radius = R;
   const auto fail = [&](const char* why, Complex center, double radius) {
     std::ostringstream msg;
@@ -748,6 +737,38 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
   return out;
 }
 
+}  // namespace
+
+StabilityMargin stability_margin(const Rotor& rotor, double omega,
+                                 const Eigen::Ref<const VectorXd>& gains, double floor,
+                                 bool krylov) {
+  const bool dense_ok = rotor.n_dof() <= kMaxDenseDof;
+  if (!krylov && rotor.n_dof() <= kMaxDenseCheckDof)
+    return dense_margin(rotor, omega, gains);
+  const double R = stability_radius(rotor, gains, floor);
+  // (up to the dense limit, where the Krylov check has no band or no operator, or
+  // cannot decide: the dense solve, as below kMaxDenseCheckDof)
+  const bool no_operator = pole_at_zero(rotor, gains);
+  if (!krylov && dense_ok && (!(R > 0.0) || no_operator))
+    return dense_margin(rotor, omega, gains);
+  if (!(R > 0.0))
+    throw InvalidArgument(
+        "floor must be > 0 [rad/s] for a model whose controllers have no pole away "
+        "from 0 (it sets the band of the check: e.g. twice the highest mode of "
+        "interest)");
+  if (no_operator)
+    throw InvalidArgument(
+        "the stability check beyond the dense limit has no Krylov operator for a "
+        "controller factor with a pole at 0: use fewer elements, or move that pole "
+        "off 0");
+  if (krylov || !dense_ok) return krylov_margin(rotor, omega, gains, floor, R);
+  try {
+    return krylov_margin(rotor, omega, gains, floor, R);
+  } catch (const NumericalError&) {
+    return dense_margin(rotor, omega, gains);
+  }
+}
+
 ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           const Eigen::Ref<const VectorXd>& gains, bool vectors,
                           Index max_modes) {
@@ -756,14 +777,13 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   // limit); the dense solve if it cannot certify its selection.
   // A controlled rotor (its Krylov space has the controller states, arnoldi.hpp)
   // only beyond the dense limit: below it the dense closed loop labels its
-  // controller modes from all of them; not with pedestals (their states are not in
-  // the operator). Sensors beside the actuators: two-sided refinement.
+  // controller modes from all of them; with pedestals too (their DOFs are in the
+  // operator). Sensors beside the actuators: two-sided refinement.
   const bool ctl = rotor.rational();
   const bool big = rotor.n_dof() > kMaxDenseDof;
-  const bool krylov =
-      !ctl || (big && rotor.n_pedestals() == 0 && !pole_at_zero(rotor, gains));
+  const bool krylov = !ctl || (big && !pole_at_zero(rotor, gains));
   if (ctl) all = rotor.n_modes(gains);
-  if (ctl && big && !krylov && rotor.n_pedestals() == 0) {
+  if (ctl && big && !krylov) {
     std::ostringstream msg;
     msg << "the " << rotor.n_dof() << " DOF of this model are beyond the dense "
         << "eigen-solve's limit of " << kMaxDenseDof << " DOF, and a controller "

@@ -7,6 +7,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 MAX_DENSE_DOF: int
+MAX_DENSE_CHECK_DOF: int
 MAX_PEDESTAL_RATIO: float
 
 class NumericalError(RuntimeError): ...

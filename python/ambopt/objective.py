@@ -246,9 +246,9 @@ class PerformanceIndex:
         return self._record(g, row.modes, cost, gs)
 
     def _evaluate_carefully(self, g: np.ndarray, tracked: Any = None) -> Evaluation:
-        """The full model's stability first (a dense solve where the energy
-        certificate does not apply; beyond the dense limit the modes of the band
-        of ``_core.stability_margin``), then the continuation with a fresh-solve
+        """The full model's stability first (where the energy certificate does
+        not apply: ``_core.stability_margin``, a dense solve of small models, else
+        the modes of its band), then the continuation with a fresh-solve
         fallback for the modes that fail, then J. ``tracked``: the continuation
         to g already made (by the batch)."""
         unstable_full, max_real_full = self._full_model_unstable(g)
@@ -324,9 +324,10 @@ class PerformanceIndex:
         and the largest Re lambda of all its modes.
 
         The energy certificate (K positive definite, C positive semi-definite) is
-        O(n); only where it does not apply are all eigenvalues computed (beyond
-        the dense limit: those of the band that ``_core.stability_margin`` covers,
-        computed, not proven beyond it; see ``_margin``). This also
+        O(n); only where it does not apply are eigenvalues computed: all of them
+        up to ``_core.MAX_DENSE_CHECK_DOF``, beyond it those of the band that
+        ``_core.stability_margin`` covers (computed, not proven beyond it; see
+        ``_margin``). This also
         catches instabilities of modes that are not retained, or that the
         continuation of the retained ones could miss (a pair of real eigenvalues
         splitting off a rigid-body mode)."""
@@ -345,10 +346,10 @@ class PerformanceIndex:
         return why, float(max_real)
 
     def _margin(self, g: np.ndarray) -> Any:
-        """``_core.stability_margin`` at g: all modes (dense) within the dense
-        limit; beyond it, by shift-invert Arnoldi, every mode near the imaginary
-        axis up to twice the controllers' largest pole and twice the start's
-        highest retained mode (``floor``), refined by Newton."""
+        """``_core.stability_margin`` at g: all modes (dense) up to
+        ``_core.MAX_DENSE_CHECK_DOF``; beyond, by shift-invert Arnoldi, every mode
+        near the imaginary axis up to twice the controllers' largest pole and twice
+        the start's highest retained mode (``floor``), refined by Newton."""
         floor = 2.0 * float(np.abs(np.asarray(self._start.values)).max(initial=0.0))
         return _core.stability_margin(self.system._core, self._omega, g, floor)
 

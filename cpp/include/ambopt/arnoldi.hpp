@@ -30,9 +30,11 @@ namespace ambopt {
 // closed loop of solve_closed_loop(). They are eliminated in each solve, so it is
 // still one band solve with P(sigma) = T(sigma) (arnoldi.cpp), except the
 // integrators' states (ki != 0), whose pole is at the shift 0: each is a border of
-// the band system, solved by a small Schur complement. Not at a shift that is a
-// pole of the other states (a user's factor with a pole at 0), and not with
-// pedestals (their states are not in the operator): `ok` is false then.
+// the band system, solved by a small Schur complement. Pedestals add their DOFs
+// q (and velocities) to z, eliminated in the same band solve (Z = B P / (B + P)
+// at the bearing, arnoldi.cpp). Not at a shift that is a pole of the other states
+// (a user's factor with a pole at 0), nor where a pedestal's P + B vanishes:
+// `ok` is false then.
 struct LowModes {
   VectorXcd values;   // lambda, approximate
   MatrixXcd vectors;  // u, not normalized

@@ -134,21 +134,28 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
                           Index max_modes = -1);
 
 // The full model's stability margin at omega [rad/s] and gains: the largest
-// Re lambda [1/s] of all its modes by the dense solve (rotor_modes) within the dense
-// limit. Beyond it (or with `krylov`), that of the modes found by modes_within()
-// (arnoldi.hpp) in disks covering 0 (radius r0 = max(floor, R / 64)) and the
-// imaginary axis up to R = stability_radius(floor) [rad/s], each refined by
+// Re lambda [1/s] of all its modes by the dense solve (rotor_modes) up to
+// kMaxDenseCheckDof DOF. Beyond (or with `krylov`), that of the modes found by
+// modes_within() (arnoldi.hpp) in disks covering 0 (radius r0 = max(floor, R / 64))
+// and the imaginary axis up to R = stability_radius(floor) [rad/s], each refined by
 // Newton: every mode with |lambda| <= 0.8 r0, or within 0.24 |Im lambda| of the
-// axis (growing or lightly damped) up to R (modal.cpp). Computed, not proven:
-// modes beyond R, and modes beyond 0.8 r0 growing faster than that, are not looked
-// at. Throws NumericalError when a disk's set cannot be certified, a pair near its
-// centre does not refine or the band holds no mode; InvalidArgument for a model
-// without the operator (pedestals, a factor's pole at 0) or R = 0 (floor).
+// axis (growing or lightly damped) up to R (modal.cpp). Computed, not proven: modes
+// beyond R, and modes beyond 0.8 r0 growing faster than that, are not looked at.
+// Within the dense limit (kMaxDenseDof) the dense solve stands in where the Krylov
+// check has no band (R = 0), no operator (a factor's pole at 0) or cannot decide;
+// beyond it, and with `krylov`, those throw: NumericalError when a disk's set cannot
+// be certified, a pair near its centre does not refine or the band holds no mode;
+// InvalidArgument without the operator or for R = 0 (floor).
 struct StabilityMargin {
   double max_real = 0.0;
   double radius = 0.0;  // infinite: all modes (dense)
   VectorXcd values;     // beyond the dense limit: the refined modes within radius
 };
+// The dense path's size: its O(n^3) closed loop costs 4x the Krylov check at 128
+// DOF (60 vs 15 ms, the flywheel split 3 times with built controllers on
+// pedestals) and 170x at 506 (8.4 s vs 50 ms): a descent evaluates it at every
+// step where the energy certificate does not apply.
+constexpr Index kMaxDenseCheckDof = 128;
 StabilityMargin stability_margin(const Rotor& rotor, double omega,
                                  const Eigen::Ref<const VectorXd>& gains, double floor,
                                  bool krylov = false);

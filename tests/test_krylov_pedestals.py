@@ -19,7 +19,9 @@ import numpy as np
 import pytest
 import reference_controllers as rc
 from ambopt import Pedestal, _core
+from ambopt.margins import peaks
 from ambopt.optimize import optimize
+from ambopt.unbalance import Unbalance, unbalance_response
 from test_pedestals import BUILT, ETA, KD, KP, PEDESTALS, on_pedestals, real_state_space
 
 RPM = math.pi / 30.0
@@ -212,3 +214,38 @@ def test_a_descent_on_pedestals_beyond_the_dense_limit(flywheel, big_and_half):
     assert fine.converged and coarse.converged and fine.stable_full
     np.testing.assert_allclose(fine.gains, coarse.gains, rtol=1e-7, atol=1e-12)
     assert abs(fine.J - coarse.J) <= 1e-7 * coarse.J
+
+
+@pytest.mark.parametrize("pedestals", [True, False], ids=["on pedestals", "grounded"])
+def test_margins_and_unbalance_of_a_controlled_model_beyond_the_dense_limit(
+    flywheel, big_and_half, pedestals
+):
+    """ISO 14839-3 peaks and the unbalance response of the built controllers, with
+    and without pedestals, at 1052 DOF: both stopped at their stability check
+    (dense: "the full eigen-solve is dense ... limited to 1000 DOF"); now the
+    Krylov check of the descents. Against the x4 mesh (170 DOF), to the mesh."""
+    if pedestals:
+        model, big = cases(flywheel)["built"][0], big_and_half["built"][0]
+    else:
+        model = dataclasses.replace(
+            flywheel,
+            bearings=[
+                dataclasses.replace(b, controller=BUILT) for b in flywheel.bearings
+            ],
+            structural_damping=ETA,
+        )
+        big = model.refined(25).assemble()
+    small = model.refined(4).assemble()
+    speeds = np.array([3000.0, 8000.0])
+    found = {}
+    for system, factor in ((big, 25), (small, 4)):
+        g = np.tile(system.gains(KP, KD, ki=NO_KI), (speeds.size, 1))
+        p = peaks(system, speeds, g)
+        u = unbalance_response(
+            system, np.linspace(1000.0, 10000.0, 5), Unbalance(10 * factor, 1e-4),
+            KP, KD, ki=NO_KI,
+        )  # fmt: skip
+        found[factor] = np.asarray(p.peak), np.asarray(p.frequency), u.amplitude
+    # (a peak's frequency, where |S| is flat, follows the mesh more than its value)
+    for a, b, tol in zip(found[25], found[4], (2e-6, 1e-4, 2e-6)):
+        np.testing.assert_allclose(a, b, rtol=tol)

@@ -321,21 +321,29 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   }
   // The poles in the band: the lowest n_poles modes, twice as many while the
   // highest of them is still below the band's top.
+  // (a small model with controllers or pedestals: all poles of its dense closed
+  // loop, as the stability check takes them; else by Krylov, its operator having
+  // the controllers' and pedestals' states, and the dense closed loop within the
+  // dense limit where that operator does not exist: a factor's pole at 0)
   LowModes poles;
-  if (rotor.rational() && n_poles > 0) {
-    // the closed loop with its controller states, dense: all poles (the Krylov
-    // path with controller states has no shift at an integrator's pole, nor
-    // pedestal states; arnoldi.hpp)
+  const auto dense_poles = [&] {
     poles.values = solve_closed_loop(rotor, omega, gains, false).values;
     poles.ok = true;
+  };
+  const bool dense = rotor.rational() && rotor.n_dof() <= kMaxDenseCheckDof;
+  if (dense && n_poles > 0) {
+    dense_poles();
     n_poles = 0;
   }
-  for (Index count = std::min(n_poles, rotor.n_dof() * 2); count > 0;) {
+  const Index all = rotor.n_modes(gains);
+  for (Index count = std::min(n_poles, all); count > 0;) {
     poles = lowest_modes_arnoldi(rotor, omega, gains, count);
-    if (!poles.ok || poles.values.cwiseAbs().maxCoeff() >= hi ||
-        count == rotor.n_dof() * 2)
+    if (!poles.ok && rotor.rational() && rotor.n_dof() <= kMaxDenseDof) {
+      dense_poles();
       break;
-    count = std::min(2 * count, rotor.n_dof() * 2);
+    }
+    if (!poles.ok || poles.values.cwiseAbs().maxCoeff() >= hi || count == all) break;
+    count = std::min(2 * count, all);
   }
   if (poles.ok) {
     const double spacing = grid > 1 ? (l1 - l0) / (grid - 1) : 1.0;  // in log w
@@ -423,11 +431,21 @@ void check_common(const Rotor& rotor, double omega, const VectorXd& gains) {
 }
 
 // Sensitivity functions and steady-state responses exist only for a stable closed
-// loop: the energy certificate (O(n)), or else the largest Re lambda of all modes
-// (the dense solve). Throws UnstableError otherwise.
-void require_stable(const Rotor& rotor, double omega, const VectorXd& gains) {
+// loop: the energy certificate (O(n)), or else stability_margin() (modal.hpp: all
+// modes of a small model; beyond, those of its band, with twice the tenth lowest
+// mode as its floor, as a descent's check: objective.py; twice `top` [rad/s], the
+// highest frequency asked for, if those modes are not found). Throws
+// UnstableError otherwise.
+void require_stable(const Rotor& rotor, double omega, const VectorXd& gains,
+                    double top) {
   if (rotor.energy_stable(gains)) return;
-  const double max_real = rotor_modes(rotor, omega, gains, false, 0).max_real;
+  double floor = 2.0 * top;
+  if (rotor.n_dof() > kMaxDenseCheckDof) {
+    const LowModes low = lowest_modes_arnoldi(
+        rotor, omega, gains, std::min<Index>(10, rotor.n_modes(gains)));
+    if (low.ok && low.values.size() > 0) floor = 2.0 * low.values.cwiseAbs().maxCoeff();
+  }
+  const double max_real = stability_margin(rotor, omega, gains, floor).max_real;
   if (!(max_real < 0.0)) {
     std::ostringstream msg;
     msg << "the closed loop is unstable at " << omega
@@ -459,7 +477,8 @@ MatrixXcd axis_sensitivity(const Rotor& rotor, double omega,
   const VectorXd g = gains;
   check_common(rotor, omega, g);
   require_finite("frequencies", frequencies.data(), frequencies.size());
-  require_stable(rotor, omega, g);
+  require_stable(rotor, omega, g,
+                 frequencies.size() ? frequencies.cwiseAbs().maxCoeff() : 0.0);
   const AxisResponse response(rotor, omega, g);
   MatrixXcd out(frequencies.size(), rotor.n_bearings());
   for (Index i = 0; i < frequencies.size(); ++i) {
@@ -493,7 +512,7 @@ SensitivityPeaks sensitivity_peaks(const Rotor& rotor,
   parallel_for(ns, threads, [&](Index i) {
     try {
       const VectorXd g = gains.row(i).transpose();
-      require_stable(rotor, omegas(i), g);
+      require_stable(rotor, omegas(i), g, w_high);
       const AxisResponse response(rotor, omegas(i), g);
       const std::vector<double> w =
           scan_grid(rotor, omegas(i), g, w_low, w_high, grid, n_poles);
@@ -577,7 +596,7 @@ MatrixXcd unbalance_response(const Rotor& rotor,
   parallel_for(ns, threads, [&](Index i) {
     try {
       const double W = omegas(i);
-      require_stable(rotor, W, g);
+      require_stable(rotor, W, g, std::abs(W));
       MatrixXcd f = MatrixXcd::Zero(rotor.n_dof(), 1);
       for (Index k = 0; k < nodes.size(); ++k)
         f(2 * nodes(k), 0) += W * W * unbalances(k);

@@ -287,3 +287,25 @@ def test_mid_size_models_take_the_krylov_check(flywheel):
     assert margin.radius == math.inf
     full = _core.rotor_modes(system._core, SPEED * RPM, g, False, 0).max_real
     assert margin.max_real == full
+
+
+def test_a_sensor_beside_its_actuator_keeps_the_dense_check(flywheel):
+    """Within the dense limit a non-collocated loop (or circulatory cross-coupling)
+    keeps the all-modes check: an ideal PID whose sensor is 2 nodes beside its
+    actuator destabilizes an undamped mode at |lambda| = 5.9e5 rad/s (Re lambda =
+    +17 1/s), far beyond the band (1.3e4 rad/s) of the Krylov check, which missed
+    it at 170 DOF (found by an independent review)."""
+    base = flywheel.refined(4)
+    sensor = Controller(sensor_node=base.bearings[0].node + 2)
+    m = with_controllers(base, [sensor, Controller()], structural_damping=0.0)
+    system = m.assemble()
+    assert _core.MAX_DENSE_CHECK_DOF < system.n_dof <= _core.MAX_DENSE_DOF
+    g = system.gains(KP, KD, ki=NO_KI)
+    lam = system.eigenvalues(8000.0, KP, KD, ki=NO_KI).eigenvalues
+    assert lam.real.max() > 10.0 and abs(lam[np.argmax(lam.real)]) > 1e5
+    margin = _core.stability_margin(system._core, 8000.0 * RPM, g, 12656.0)
+    assert margin.radius == math.inf
+    assert margin.max_real == pytest.approx(lam.real.max(), rel=1e-9)
+    # (the Krylov check, forced, sees only its band)
+    forced = _core.stability_margin(system._core, 8000.0 * RPM, g, 12656.0, True)
+    assert forced.max_real < 0

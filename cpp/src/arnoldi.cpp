@@ -281,7 +281,10 @@ class ShiftInvert {
       pd.B = B;
       const Complex sum =
           spec.mass * m_sigma * m_sigma + spec.damping * m_sigma + spec.stiffness + B;
-      if (!(std::abs(sum) > 1e-12 * (std::abs(B) + spec.stiffness)) ||
+      // (the solve loses digits as |B| / |P + B|: beyond 1e8 no operator, the
+      // caller solves densely or fails; an independent review saw Ritz values
+      // 7e-3 off at 1e11 with the former 1e12)
+      if (!(std::abs(sum) > 1e-8 * (std::abs(B) + spec.stiffness)) ||
           !std::isfinite(std::abs(B)))
         m_ok = false;
       pd.inv = 1.0 / sum;
@@ -467,10 +470,9 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
     out.ok = true;
     return out;
   }
-  // (P(shift) singular, K of a free rotor, or the shift a controller's pole: the
-  // caller shifts; pedestals: the caller solves densely)
-  // (a shift at a controller's pole, e.g. an integrator's at 0, has no operator:
-  // the caller solves densely; see the header)
+  // (P(shift) singular, K of a free rotor, or the shift a controller's pole, e.g.
+  // a user's factor's at 0, or where a pedestal's P + B vanishes: no operator, the
+  // caller shifts or solves densely; see the header)
   ShiftInvert op(rotor, omega, gains, shift);
   if (!op.ok()) return out;
   const Index N = op.size();

@@ -743,7 +743,13 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
                                  const Eigen::Ref<const VectorXd>& gains, double floor,
                                  bool krylov) {
   const bool dense_ok = rotor.n_dof() <= kMaxDenseDof;
-  if (!krylov && rotor.n_dof() <= kMaxDenseCheckDof)
+  // (within the dense limit also where modes beyond the band may grow: a sensor
+  // beside its actuator, or circulatory cross-coupling; an independent review saw
+  // an ideal PID with the sensor beside miss a mode at Re lambda = +17 1/s,
+  // |lambda| = 5.9e5, far beyond its band of 1.3e4 rad/s. Collocated controllers
+  // and passive parts cannot destabilize modes above their controllers' poles.)
+  const bool band_suffices = rotor.symmetric() && !rotor.cross_coupled();
+  if (!krylov && (rotor.n_dof() <= kMaxDenseCheckDof || (dense_ok && !band_suffices)))
     return dense_margin(rotor, omega, gains);
   const double R = stability_radius(rotor, gains, floor);
   // (up to the dense limit, where the Krylov check has no band or no operator, or

@@ -141,8 +141,10 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
 // Newton: every mode with |lambda| <= 0.8 r0, or within 0.24 |Im lambda| of the
 // axis (growing or lightly damped) up to R (modal.cpp). Computed, not proven: modes
 // beyond R, and modes beyond 0.8 r0 growing faster than that, are not looked at.
-// Within the dense limit (kMaxDenseDof) the dense solve stands in where the Krylov
-// check has no band (R = 0), no operator (a factor's pole at 0) or cannot decide;
+// Within the dense limit (kMaxDenseDof) the dense solve stands in where modes
+// beyond the band may grow (a sensor beside its actuator, cross-coupling), and
+// where the Krylov check has no band (R = 0), no operator (a factor's pole at 0)
+// or cannot decide;
 // beyond it, and with `krylov`, those throw: NumericalError when a disk's set cannot
 // be certified, a pair near its centre does not refine or the band holds no mode;
 // InvalidArgument without the operator or for R = 0 (floor).

@@ -217,3 +217,26 @@ def test_a_sensor_beside_its_actuator_beyond_the_dense_limit(flywheel, ki):
         assert np.linalg.norm(T @ u) / (scale * np.linalg.norm(u)) < 1e-11
         assert np.linalg.norm(T.T @ w) / (scale * np.linalg.norm(w)) < 1e-11
         assert w @ Td @ u == pytest.approx(1.0, abs=1e-6)
+
+
+def test_an_integrators_slow_mode_inside_the_slow_radius(flywheel):
+    """A stiff passive support beside PID bearings slows the integrators' modes:
+    one at |lambda| = 0.70 1/s, inside the slow-mode radius of the mesh split 25
+    times, where Ritz values were taken for rigid-body zeros that the reduction
+    (which does not take integrators) must resolve, and the modes failed ("could
+    not be computed", found by an independent review). Now Newton refines them:
+    against the x12 mesh solved densely and by the residual with the reference
+    C(s)."""
+    model = dataclasses.replace(
+        variants(flywheel)["built"],
+        passive_bearings=(ambopt.PassiveBearing(10, 2e6, 400.0),),
+    )
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    modes = big.modes(9000.0, KP, KD, ki=KI, n_modes=8)
+    dense = half.modes(9000.0, KP, KD, ki=KI, n_modes=8)
+    assert list(modes.labels) == list(dense.labels)
+    assert np.abs(modes.eigenvalues).min() < 1.0  # (the slower integrator mode)
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=1e-7)
+    M, D, K = big.matrices(9000.0, KP, KD, ki=KI)
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        assert residual(big, M, D, K, lam, u, KI) < 1e-11

@@ -589,6 +589,10 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
       }
     }
     if (any) {
+      bool integrators = false;
+      if (rotor.controlled())
+        for (Index b = 0; b < rotor.n_bearings(); ++b)
+          integrators = integrators || gains(2 * rotor.n_bearings() + b) != 0.0;
       std::vector<SlowMode> found =
           slow_modes(rotor, omega, gains, std::min(zero, 0.1 * gap));
       std::vector<bool> used(found.size(), false);
@@ -597,9 +601,13 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
         const Index best =
             nearest_slow_mode(found, values(k), U.col(k), 1e-12 * zero, &used);
         // (none within 1e-7 of the frequency scale: the reduction could not resolve
-        // it, the next try; beyond that, in the shift's wider rigid block, Newton)
+        // it, the next try; beyond that, in the shift's wider rigid block, Newton;
+        // and Newton for an integrator's slow mode, which the reduction does not
+        // take (slow_modes.hpp) and the operator resolves (its state is a border,
+        // arnoldi.hpp): a stiff support beside PID bearings put 2C at |lambda| =
+        // 0.70, within the radius of the flywheel split 25 times)
         if (best < 0) {
-          if (std::abs(values(k)) <= radius) return false;
+          if (std::abs(values(k)) <= radius && !integrators) return false;
           continue;
         }
         SlowMode& sm = found[static_cast<std::size_t>(best)];

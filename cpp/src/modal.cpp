@@ -789,13 +789,15 @@ ModalSolution rotor_modes(const Rotor& rotor, double omega,
   Index all = 2 * rotor.n_dof();
   // A few of many modes: Krylov (and the only way for models beyond the dense
   // limit); the dense solve if it cannot certify its selection.
-  // A controlled rotor (its Krylov space has the controller states, arnoldi.hpp)
-  // only beyond the dense limit: below it the dense closed loop labels its
-  // controller modes from all of them; with pedestals too (their DOFs are in the
-  // operator). Sensors beside the actuators: two-sided refinement.
+  // A controlled rotor, or one on pedestals (its Krylov space has the controller
+  // states and the pedestals' DOFs, arnoldi.hpp), beyond kMaxDenseCheckDof: below
+  // it the dense closed loop labels its modes from all of them (its O(n^3) cost
+  // was 7.8 s at 506 DOF, the start of every descent). Sensors beside the
+  // actuators: two-sided refinement.
   const bool ctl = rotor.rational();
   const bool big = rotor.n_dof() > kMaxDenseDof;
-  const bool krylov = !ctl || (big && !pole_at_zero(rotor, gains));
+  const bool krylov =
+      !ctl || (rotor.n_dof() > kMaxDenseCheckDof && !pole_at_zero(rotor, gains));
   if (ctl) all = rotor.n_modes(gains);
   if (ctl && big && !krylov) {
     std::ostringstream msg;

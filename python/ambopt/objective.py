@@ -429,10 +429,12 @@ class PerformanceIndex:
 
     def full_max_real(self, x: Sequence[float] | np.ndarray) -> float:
         """Largest Re lambda of all modes of the full FE model at gains x [1/s]
-        (beyond the dense limit: of the modes ``_margin`` looks at)."""
+        (beyond ``_core.MAX_DENSE_CHECK_DOF``: of the modes ``_margin`` looks at,
+        as every evaluation's check; its dense solve cost 7.6 s at 506 DOF with
+        controllers on pedestals, the whole descent's time)."""
         g = self.check_gains(x)
         self.n_full_solves += 1
-        if self.system._core.n_dof > _core.MAX_DENSE_DOF:
+        if self.system._core.n_dof > _core.MAX_DENSE_CHECK_DOF:
             return float(self._margin(g).max_real)
         values, _, _ = _core.sweep_speeds(self.system._core, np.array([self._omega]), g)
         return float(np.asarray(values).real.max())

@@ -309,3 +309,20 @@ def test_a_sensor_beside_its_actuator_keeps_the_dense_check(flywheel):
     # (the Krylov check, forced, sees only its band)
     forced = _core.stability_margin(system._core, 8000.0 * RPM, g, 12656.0, True)
     assert forced.max_real < 0
+
+
+def test_a_negative_kd_keeps_the_dense_check(flywheel):
+    """A negative kd (negative damping at the bearing) can destabilize modes far
+    above any band (up to 1e6 rad/s at 44 DOF, an independent review): within the
+    dense limit the check stays dense for it, collocated or not."""
+    system = model(flywheel, "ideal PID", ETA).refined(4).assemble()
+    kd = np.array([-2e-4, KD[1]])
+    g = system.gains(KP, kd, ki=NO_KI)
+    margin = _core.stability_margin(system._core, SPEED * RPM, g, FLOOR)
+    assert margin.radius == math.inf
+    full = _core.rotor_modes(system._core, SPEED * RPM, g, False, 0).max_real
+    assert margin.max_real == full > 0
+    g = system.gains(KP, KD, ki=NO_KI)  # (kd >= 0: the band)
+    assert math.isfinite(
+        _core.stability_margin(system._core, SPEED * RPM, g, FLOOR).radius
+    )

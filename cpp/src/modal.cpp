@@ -754,9 +754,12 @@ StabilityMargin stability_margin(const Rotor& rotor, double omega,
   // (within the dense limit also where modes beyond the band may grow: a sensor
   // beside its actuator, or circulatory cross-coupling; an independent review saw
   // an ideal PID with the sensor beside miss a mode at Re lambda = +17 1/s,
-  // |lambda| = 5.9e5, far beyond its band of 1.3e4 rad/s. Collocated controllers
-  // and passive parts cannot destabilize modes above their controllers' poles.)
-  const bool band_suffices = rotor.symmetric() && !rotor.cross_coupled();
+  // |lambda| = 5.9e5, far beyond its band of 1.3e4 rad/s; and a negative kd, whose
+  // damping destabilizes modes up to 1e6 rad/s. Collocated controllers with kd >=
+  // 0 and passive parts cannot destabilize modes above their controllers' poles.)
+  bool band_suffices = rotor.symmetric() && !rotor.cross_coupled();
+  for (Index b = 0; b < rotor.n_bearings(); ++b)
+    band_suffices = band_suffices && gains(rotor.n_bearings() + b) >= 0.0;
   if (!krylov && (rotor.n_dof() <= kMaxDenseCheckDof || (dense_ok && !band_suffices)))
     return dense_margin(rotor, omega, gains);
   const double R = stability_radius(rotor, gains, floor);

@@ -376,7 +376,11 @@ class RotorSystem:
 
         Eigenvectors are normalized by u^T (2 lambda M + D) u = 1 (eq. 2-13). With
         ``n_modes`` only the lowest ``n_modes`` in label order are computed to full
-        accuracy and returned (faster; the same as ``modes().retained(n_modes)``).
+        accuracy and returned (faster; the same as ``modes().retained(n_modes)``,
+        except that the labels are numbered within those modes: a heavily damped mode
+        beyond them whose |Im lambda| is below some of theirs is not counted, e.g. an
+        overdamped forward mode at |lambda| = 3440 makes the all-modes label of a
+        mode at -374+2054j 2F, where ``n_modes=6`` calls it 1F).
 
         Raises
         ------

@@ -270,38 +270,31 @@ class ShiftInvert {
   void add_pedestals(const VectorXd& gains_E) {
     const Index n = m_rotor.n_dof(), nb = m_rotor.n_bearings();
     m_bearing_pedestal.assign(static_cast<std::size_t>(nb), -1);
-    const auto add = [&](Index dof, const ambopt::Pedestal& spec, Complex B,
-                         Complex support_damping) {
+    // (over the rational terms: the bearings, then the supports on pedestals)
+    for (Index i = 0; i < m_rotor.n_terms(); ++i) {
+      if (i < nb && !m_rotor.on_pedestal(i)) continue;
+      const bool bearing = i < nb;
+      const ambopt::Pedestal& spec = bearing ? m_rotor.spec().bearings[i].pedestal
+                                             : m_rotor.term_support(i).pedestal;
+      const Rotor::PedestalImpedances z =
+          m_rotor.pedestal_impedances(i, m_sigma, gains_E);
       Pedestal pd;
-      pd.dof = dof;
+      pd.dof = m_rotor.term_dof(i);
       pd.q = n + static_cast<Index>(m_pedestals.size());
       pd.mass = spec.mass;
       pd.damping = spec.damping;
-      pd.support_damping = support_damping;
-      pd.B = B;
-      const Complex sum =
-          spec.mass * m_sigma * m_sigma + spec.damping * m_sigma + spec.stiffness + B;
+      pd.support_damping = bearing ? Complex(0.0) : z.B.d1;  // (k + c s: d1 = c)
+      pd.B = z.B.value;
+      const Complex sum = z.P.value + z.B.value;
       // (the solve loses digits as |B| / |P + B|: beyond 1e8 no operator, the
       // caller solves densely or fails; an independent review saw Ritz values
       // 7e-3 off at 1e11 with the former 1e12)
-      if (!(std::abs(sum) > 1e-8 * (std::abs(B) + spec.stiffness)) ||
-          !std::isfinite(std::abs(B)))
+      if (!(std::abs(sum) > 1e-8 * (std::abs(pd.B) + spec.stiffness)) ||
+          !std::isfinite(std::abs(pd.B)))
         m_ok = false;
       pd.inv = 1.0 / sum;
       m_pedestals.push_back(pd);
-      return pd.q;
-    };
-    for (Index b = 0; b < nb; ++b) {
-      if (!m_rotor.on_pedestal(b)) continue;
-      const Complex B = m_rotor.bearing_impedance(b, m_sigma, gains_E).value;
-      m_bearing_pedestal[static_cast<std::size_t>(b)] =
-          add(m_rotor.bearing_dof(b), m_rotor.spec().bearings[b].pedestal, B, 0.0);
-    }
-    for (Index i = nb; i < m_rotor.n_terms(); ++i) {
-      const Support& sp = m_rotor.term_support(i);
-      add(2 * sp.node, sp.pedestal,
-          sp.complex_stiffness() + sp.complex_damping() * m_sigma,
-          sp.complex_damping());
+      if (bearing) m_bearing_pedestal[static_cast<std::size_t>(i)] = pd.q;
     }
   }
 

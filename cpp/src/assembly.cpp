@@ -333,16 +333,19 @@ void Rotor::controller_terms(const Eigen::Ref<const VectorXd>& gains, Complex s,
   }
 }
 
+Rotor::PedestalImpedances Rotor::pedestal_impedances(
+    Index i, Complex s, const Eigen::Ref<const VectorXd>& gains) const {
+  if (i < n_bearings())
+    return {bearing_impedance(i, s, gains), pedestal_impedance(i, s)};
+  const Support& sp = term_support(i);
+  return {support_jet(sp, s), pedestal_jet(sp.pedestal, s)};
+}
+
 Jet Rotor::pedestal_factor(Index i, Complex s,
                            const Eigen::Ref<const VectorXd>& gains) const {
-  if (i < n_bearings()) {
-    if (!on_pedestal(i)) return Jet{1.0, 0.0, 0.0};
-    const Jet B = bearing_impedance(i, s, gains), P = pedestal_impedance(i, s);
-    return P / (B + P);
-  }
-  const Support& sp = term_support(i);
-  const Jet P = pedestal_jet(sp.pedestal, s);
-  return P / (support_jet(sp, s) + P);
+  if (i < n_bearings() && !on_pedestal(i)) return Jet{1.0, 0.0, 0.0};
+  const PedestalImpedances z = pedestal_impedances(i, s, gains);
+  return z.P / (z.B + z.P);
 }
 
 Jet Rotor::controller_force(Index b, Complex s,

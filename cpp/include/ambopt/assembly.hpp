@@ -247,6 +247,15 @@ class Rotor {
   Jet bearing_impedance(Index b, Complex s,
                         const Eigen::Ref<const VectorXd>& gains) const;
   Jet pedestal_impedance(Index b, Complex s) const;
+  // B(s) and P(s) of rational term i on a pedestal (a bearing b < n_bearings() on
+  // one, then the supports on pedestals): the bearing's impedance (or the support's
+  // k + c s, complex with its cross-coupling) between its node and the pedestal,
+  // and the pedestal's m s^2 + c s + k.
+  struct PedestalImpedances {
+    Jet B, P;
+  };
+  PedestalImpedances pedestal_impedances(Index i, Complex s,
+                                         const Eigen::Ref<const VectorXd>& gains) const;
   // rho_i(s) = P / (B + P) of rational term i (a bearing b < n_bearings(), then the
   // supports on pedestals): the relative displacement p - q per unit p at its node;
   // 1 for a bearing without a pedestal.

@@ -240,3 +240,66 @@ def test_an_integrators_slow_mode_inside_the_slow_radius(flywheel):
     M, D, K = big.matrices(9000.0, KP, KD, ki=KI)
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
         assert residual(big, M, D, K, lam, u, KI) < 1e-11
+
+
+AMPLIFIER = Controller(amplifier_hz=2000.0)
+
+
+def test_ritz_values_of_a_controller_with_states_on_a_fine_mesh(flywheel):
+    """The band solve's error (eps cond(P_E), along the lowest modes) spread through
+    the controller states into every mode: unrefined Ritz values of the flywheel
+    x12 with a 2 kHz amplifier, or the built controllers, were up to 4e-4 .. 5e-4
+    off at |lambda| ~ 2e5 (the rotor without controllers: 3e-6). With one step of
+    refinement in the operator: 1e-5 at most (seen), against the dense solve."""
+    for controller in (AMPLIFIER, BUILT):
+        system = with_controllers(flywheel, controller, structural_damping=ETA)
+        system = system.refined(12).assemble()
+        g = system.gains(KP, KD, ki=NO_KI)
+        values, _, ok = _core.arnoldi_modes(system._core, 0.0, g, 44)
+        assert ok
+        dense = _core.rotor_modes(system._core, 0.0, g, False, 60).values
+        nearest = [int(np.argmin(np.abs(dense - lam))) for lam in values]
+        assert len(set(nearest)) == 44
+        np.testing.assert_allclose(values, dense[nearest], rtol=5e-5)
+
+
+@pytest.mark.parametrize("speed", [0.0, 5000.0])
+@pytest.mark.parametrize("ki", [NO_KI, KI], ids=["PD", "PID"])
+def test_forty_modes_of_a_controller_with_states_beyond_the_dense_limit(
+    flywheel, speed, ki
+):
+    """40 modes (up to |lambda| ~ 2.3e5) of the flywheel x25 with a 2 kHz amplifier:
+    they failed ("could not be computed"; Ritz values 1e-2 off, Newton took one
+    onto its neighbour), and at rest the Krylov space doubled to its full size (50
+    s) behind a pair of spurious Ritz values. Against the x12 mesh solved densely
+    (the mesh's own difference: 6e-7) and by the residual with the reference C(s)."""
+    model = with_controllers(flywheel, AMPLIFIER, structural_damping=ETA)
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    modes = big.modes(speed, KP, KD, ki=ki, n_modes=40)
+    dense = half.modes(speed, KP, KD, ki=ki, n_modes=40)
+    assert list(modes.labels) == list(dense.labels)
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=2e-6)
+    M, D, K = big.matrices(speed, KP, KD, ki=ki)
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        assert residual(big, M, D, K, lam, u, ki) < 1e-11
+
+
+@pytest.mark.parametrize("speed", [0.0, 5000.0])
+def test_a_cluster_of_controller_modes_beyond_the_dense_limit(flywheel, speed):
+    """60 modes of the flywheel x25 with the built controllers and integrators: two
+    controller modes, one per bearing, lie 0.29 rad/s apart at |lambda| = 2.3e5,
+    their Ritz values 4 rad/s off; each refined value had to lie within 0.3 of the
+    gap to the other Ritz value, and the modes failed ("could not be computed").
+    Now a cluster refines as a group (no two onto one eigenvalue). Against the x12
+    mesh solved densely and by the residual with the reference C(s)."""
+    model = with_controllers(flywheel, BUILT, structural_damping=ETA)
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    modes = big.modes(speed, KP, KD, ki=KI, n_modes=60)
+    dense = half.modes(speed, KP, KD, ki=KI, n_modes=60)
+    assert list(modes.labels) == list(dense.labels)
+    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=2e-6)
+    cluster = np.abs(modes.eigenvalues + 2.32217e5) < 1.0
+    assert cluster.sum() == 2  # (both modes of the cluster, distinct)
+    M, D, K = big.matrices(speed, KP, KD, ki=KI)
+    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
+        assert residual(big, M, D, K, lam, u, KI) < 1e-11

@@ -110,19 +110,22 @@ void move_state_last(Realization& r, Index i) {
 // P_E the rotor's pencil with Z = B P / (B + P) at p_b, as pencil() forms it.
 class ShiftInvert {
  public:
-  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, Complex sigma)
+  ShiftInvert(const Rotor& rotor, double omega, const VectorXd& gains, Complex sigma,
+              bool refine)
       : m_rotor(rotor),
+        m_refine(refine && rotor.rational()),
         m_omega(omega),
         m_sigma(sigma),
         m_terms(rotor.node_terms(gains)),
-        m_lu(pencil(rotor, omega, without_integrators(rotor, gains), sigma),
-             VectorXcd::Zero(rotor.n_dof()), VectorXcd::Zero(rotor.n_dof()), 1.0),
+        m_gains_E(without_integrators(rotor, gains)),
+        m_lu(pencil(rotor, omega, m_gains_E, sigma), VectorXcd::Zero(rotor.n_dof()),
+             VectorXcd::Zero(rotor.n_dof()), 1.0),
         m_ne(rotor.n_dof() + rotor.n_pedestals()),
         m_rhs(rotor.n_dof() + 1, 1),
         m_t(rotor.n_dof()),
         m_r(m_ne) {
     if (!rotor.rational()) return;
-    add_pedestals(without_integrators(rotor, gains));
+    add_pedestals(m_gains_E);
     for (Index b = 0; b < rotor.n_bearings() && m_ok; ++b) {
       Loop loop;
       Realization r = rotor.controller_realization(b, gains);
@@ -309,13 +312,34 @@ class ShiftInvert {
   }
 
   // y = P_ext(sigma)^-1 r over the rotor's and pedestals' DOFs (the header above):
-  // one band solve.
+  // one band solve, refined once for a rational rotor.
+  //
+  // The solve's error, ~eps cond(P_E) |y| (cond growing as the element length^-4),
+  // lies along the lowest modes' u. Without other states that is benign:
+  // [dy; 0] is a combination of the lowest pairs' [u; lambda u]. The states
+  // computed from it (a controller's, a pedestal's) are consistent with those modes
+  // only to ~(|lambda| / |pole|)^2, and the rest spreads over every mode, by
+  // 1 / theta the more the higher it is: Ritz values of the flywheel x25 with a
+  // 2 kHz amplifier came out 1e-2 off at |lambda| ~ 2e5 (positive real parts;
+  // Newton then took some onto their neighbours), 5e-4 off at x12. One step of
+  // refinement on the residual with Kc's products in long double (pencil_product)
+  // brings them to 1e-6 .. 1e-5 at x12 (the rotor without controllers: 3e-6), for a
+  // second band solve per product.
   void solve_extended(const Eigen::Ref<const VectorXcd>& r, Eigen::Ref<VectorXcd> y) {
     const Index n = m_rotor.n_dof();
     m_rhs.col(0).head(n) = r.head(n);
     for (const Pedestal& pd : m_pedestals) m_rhs(pd.dof, 0) += pd.B * pd.inv * r(pd.q);
     m_rhs(n, 0) = 0.0;
+    if (m_refine) m_f = m_rhs.col(0).head(n);
     m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
+    if (m_refine) {
+      m_x = m_rhs.col(0).head(n);
+      pencil_product(m_rotor, m_omega, m_gains_E, m_sigma, m_x, m_t);
+      m_rhs.col(0).head(n) = m_f - m_t;
+      m_rhs(n, 0) = 0.0;
+      m_lu.solve(m_rhs);
+      m_rhs.col(0).head(n) += m_x;
+    }
     y.head(n) = m_rhs.col(0).head(n);
     for (const Pedestal& pd : m_pedestals)
       y(pd.q) = pd.inv * (r(pd.q) + pd.B * y(pd.dof));
@@ -346,13 +370,16 @@ class ShiftInvert {
   }
 
   const Rotor& m_rotor;
+  bool m_refine;  // solve_extended's refinement
   double m_omega;
   Complex m_sigma;
   NodeTerms m_terms;
+  VectorXd m_gains_E;   // the gains with every ki = 0 (P_E's)
   BorderedBandLU m_lu;  // P_E(sigma) with a trivial border: its band LU
   Index m_ne;           // the rotor's DOFs and the pedestals'
   MatrixXcd m_rhs;
   VectorXcd m_t, m_r;
+  VectorXcd m_f, m_x;  // the refinement's right-hand side and first solution
   std::vector<Pedestal> m_pedestals;
   std::vector<Index> m_bearing_pedestal;  // bearing b's pedestal DOF q, or -1
   std::vector<Loop> m_loops;
@@ -363,6 +390,10 @@ class ShiftInvert {
   Index m_states = 0;
   bool m_ok = true;
 };
+
+// Unconverged Ritz values tested for being spurious per Krylov space, at most
+// (each test is a band factorization and a short Arnoldi run at its shift).
+constexpr Index kMaxSpuriousTests = 4;
 
 struct Ritz {
   Complex lambda;
@@ -450,6 +481,26 @@ class Krylov {
   bool m_invariant = false;
 };
 
+// An unconverged Ritz value (ritz[k]) among converged ones, shown to be
+// spurious: no eigenvalue lies within half its distance to the nearest converged
+// value, by the operator at a shift there (modes_within: the eigenvalues nearest
+// the shift converge first). Such values stayed unconverged while the Krylov space
+// doubled to its full size on controlled rotors at rest (the flywheel x25 with a
+// 2 kHz amplifier, 0 rpm, 40 modes: 50 s, a pair with real parts +6e3 and
+// +1.9e4 between the modes at |lambda| 6e4 and 7e4, wandering outwards as the
+// space grew); they were no approximation of an eigenvalue. A true eigenvalue
+// there, or a disk that cannot be decided, keeps the value (the space grows).
+bool spurious_ritz_value(const Rotor& rotor, double omega, const VectorXd& gains,
+                         const std::vector<Ritz>& ritz, Index k) {
+  const Complex g = ritz[static_cast<std::size_t>(k)].lambda;
+  double gap = std::numeric_limits<double>::infinity();
+  for (const Ritz& p : ritz)
+    if (p.converged) gap = std::min(gap, std::abs(p.lambda - g));
+  if (!std::isfinite(gap) || !(gap > 0.0)) return false;
+  const ModesWithin w = modes_within(rotor, omega, gains, g, 0.5 * gap);
+  return w.ok && w.values.size() == 0;
+}
+
 }  // namespace
 
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
@@ -466,7 +517,7 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
   // (P(shift) singular, K of a free rotor, or the shift a controller's pole, e.g.
   // a user's factor's at 0, or where a pedestal's P + B vanishes: no operator, the
   // caller shifts or solves densely; see the header)
-  ShiftInvert op(rotor, omega, gains, shift);
+  ShiftInvert op(rotor, omega, gains, shift, true);
   if (!op.ok()) return out;
   const Index N = op.size();
   Krylov krylov(op, N);
@@ -474,19 +525,33 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
        m = std::min(N, 2 * m)) {
     krylov.extend(m);
     const std::vector<Ritz> ritz = krylov.ritz();
-    // The converged Ritz values from |lambda| = 0 up to the first unconverged one.
-    Index prefix = 0;
-    while (prefix < static_cast<Index>(ritz.size()) && ritz[prefix].converged) ++prefix;
-    const bool complete = prefix == static_cast<Index>(ritz.size()) &&
-                          static_cast<Index>(ritz.size()) == N;
+    // The converged Ritz values from |lambda| = 0 up to the first unconverged one
+    // that is not shown to be spurious (spurious_ritz_value).
+    std::vector<Index> kept;
+    Index k = 0, tested = 0;
+    for (;
+         k < static_cast<Index>(ritz.size()) && kept.size() < std::size_t(n_modes + 2);
+         ++k) {
+      if (ritz[k].converged) {
+        kept.push_back(k);
+      } else if (tested++ >= kMaxSpuriousTests ||
+                 !spurious_ritz_value(rotor, omega, gains, ritz, k)) {
+        break;
+      }
+    }
+    const bool complete =
+        k == static_cast<Index>(ritz.size()) && static_cast<Index>(ritz.size()) == N;
     // The n_modes of smallest |lambda|, with two more converged beyond them (or
     // the whole spectrum) as a margin.
-    if (prefix >= n_modes + 2 || (complete && prefix >= n_modes)) {
+    const Index found = static_cast<Index>(kept.size());
+    if (found >= n_modes + 2 || (complete && found >= n_modes)) {
       out.values.resize(n_modes);
       out.vectors.resize(n, n_modes);
       for (Index r = 0; r < n_modes; ++r) {
-        out.values(r) = ritz[r].lambda;
-        out.vectors.col(r) = krylov.ritz_vector(ritz[r], n);
+        const Ritz& p =
+            ritz[static_cast<std::size_t>(kept[static_cast<std::size_t>(r)])];
+        out.values(r) = p.lambda;
+        out.vectors.col(r) = krylov.ritz_vector(p, n);
       }
       out.ok = true;
       return out;
@@ -506,7 +571,11 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
   out.radius = radius;
   out.center = center;
   out.max_real = std::numeric_limits<double>::quiet_NaN();
-  ShiftInvert op(rotor, omega, gains, center);
+  // (no refinement of the band solves: the modes wanted are the nearest the shift,
+  // where the solve's error lies. Ritz values within 0.8 of a disk's radius on the
+  // flywheel x25, disks up to 9.6e4 rad/s: with a 2 kHz amplifier 3e-6 .. 6e-6
+  // with or without it; with the built controllers 2e-5 without it)
+  ShiftInvert op(rotor, omega, gains, center, false);
   if (!op.ok()) return out;
   const double slow = slow_mode_radius(rotor, gains);
   const Index N = op.size(), n = rotor.n_dof();

@@ -483,12 +483,19 @@ void require_dense_size(const Rotor& rotor) {
 
 namespace {
 
+constexpr double kRitzCluster = 1e-4;  // relative (refine_ritz_pair)
+
 // Ritz pair k of `ritz` (its value lambda, vector u) normalized (eq. 2-13) and
 // refined by Newton. Ritz values of ill-conditioned modes (the rigid-body ones on
 // fine meshes) are off by up to ~1e-3: Newton needs up to ~10 steps from there
 // (more than the default 8, seen on the flywheel split 100 times); a refined value
 // is accepted near its own Ritz value (1e-2 relative) and clearly nearer to it than
-// to any other (0.3 of the gap). False otherwise (lambda, u then undefined). A
+// to any other (0.3 of the gap) outside its cluster: the Ritz values within
+// kRitzCluster of it. Those are one group of modes that Ritz values cannot tell
+// apart (two controller modes of identical controllers, one per bearing, 0.29
+// rad/s apart at |lambda| = 2.3e5 on the flywheel x25 with the built controllers,
+// their Ritz values 4 rad/s off); the caller's check that no two refine onto one
+// eigenvalue makes them a bijection. False otherwise (lambda, u then undefined). A
 // rotor that is not symmetric (a sensor beside its actuator) by the two-sided
 // Newton (refine_pair), its left vector w (w^T T' u = 1) in `left`.
 bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
@@ -509,7 +516,8 @@ bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   }
   double gap = std::abs(ritz(k));
   for (Index l = 0; l < ritz.size(); ++l) {
-    if (l != k) gap = std::min(gap, std::abs(ritz(l) - ritz(k)));
+    const double d = std::abs(ritz(l) - ritz(k));
+    if (l != k && d > kRitzCluster * std::abs(ritz(k))) gap = std::min(gap, d);
   }
   if (!st.converged || std::abs(lam - ritz(k)) > 0.3 * gap ||
       std::abs(lam - ritz(k)) > 1e-2 * std::abs(ritz(k)))

@@ -195,6 +195,14 @@ bool ill_conditioned(const Rotor& rotor, Complex lambda) {
 
 }  // namespace
 
+void pencil_product(const Rotor& rotor, double omega,
+                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                    const Eigen::Ref<const VectorXcd>& u, VectorXcd& r) {
+  VectorXcd w;
+  Complex half;
+  residual(rotor, pieces(rotor, omega, gains), lambda, u, true, r, w, half);
+}
+
 void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,

@@ -12,9 +12,13 @@ namespace ambopt {
 
 // Approximate eigenpairs (to be refined by Newton, refine.hpp) of the `n_modes`
 // modes of smallest |lambda| (modal.hpp: lowest_modes), in that order. They are
-// accepted when every Ritz value up to two beyond them has converged; `ok` is false
-// when that does not happen within the Krylov space allowed (then the caller uses
-// the dense solve).
+// accepted when every Ritz value up to two beyond them has converged, or is shown
+// to be spurious (no eigenvalue within half its distance to the nearest converged
+// one, by modes_within() about it); `ok` is false when that does not happen within
+// the Krylov space allowed (then the caller uses the dense solve). For a rational
+// rotor (controller states, pedestals) each band solve is refined once, with Kc's
+// products in long double (arnoldi.cpp: the solve's error otherwise reaches the
+// higher modes through those states).
 //
 // With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D];
 // Arnoldi runs on (A - sigma I)^-1, whose action is

@@ -27,6 +27,13 @@ void derivative_products(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXcd>& u, VectorXcd& w,
                          Complex& uMu, bool transposed = false);
 
+// r = T(lambda) u (P(lambda) u for a rotor without controllers), the products of
+// the shaft stiffness Kc accumulated in long double as in Newton's residual: the
+// residual of an iterative refinement of solves with pencil() (the shift-invert
+// operator, arnoldi.cpp).
+void pencil_product(const Rotor& rotor, double omega,
+                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                    const Eigen::Ref<const VectorXcd>& u, VectorXcd& r);
 // w^T T''(lambda) u / 2 (T'' = 2 M + kappa C''(lambda) at (actuator, sensor)).
 Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,
                             Complex lambda, const Eigen::Ref<const VectorXcd>& w,

@@ -303,3 +303,22 @@ def test_a_cluster_of_controller_modes_beyond_the_dense_limit(flywheel, speed):
     M, D, K = big.matrices(speed, KP, KD, ki=KI)
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
         assert residual(big, M, D, K, lam, u, KI) < 1e-11
+
+
+@pytest.mark.parametrize("n_modes", [57, 58, 59])
+def test_the_lowest_modes_across_a_cluster_at_the_cut(flywheel, n_modes):
+    """The cut at n_modes falls inside a cluster (the Pade pairs of the two bearings'
+    identical controllers, -183890.27 +- 175438.02j and -183890.35 +- 175438.03j,
+    2.5e-7 apart in |lambda|; found by an independent review): the Ritz values
+    below the cut refined onto the members beyond it and were taken for the lowest
+    (n_modes = 58 on cbf2f93). The modes returned are the n_modes of smallest
+    |lambda| of the x12 mesh solved densely (these controller modes are the same
+    on both meshes to far better than their gap)."""
+    model = with_controllers(flywheel, BUILT, structural_damping=ETA)
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    g = half.gains(KP, KD, ki=KI)
+    dense = _core.rotor_modes(half._core, 5000.0 * RPM, g, False, -1).values
+    dense = dense[np.argsort(np.abs(dense))]
+    modes = big.modes(5000.0, KP, KD, ki=KI, n_modes=n_modes)
+    taken = sorted(int(np.argmin(np.abs(dense - lam))) for lam in modes.eigenvalues)
+    assert taken == list(range(n_modes))

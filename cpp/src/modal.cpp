@@ -562,11 +562,23 @@ bool krylov_modes(const Rotor& rotor, double omega, const VectorXd& gains,
 bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
                        Index max_modes, Index extra, double shift, bool vectors,
                        ModalSolution& out) {
-  const LowModes low =
-      lowest_modes_arnoldi(rotor, omega, gains, max_modes + extra, shift);
+  // (two Ritz values more than selected: those whose |lambda| is within
+  // kRitzCluster of the cut's, which Ritz values cannot order, are refined too, and
+  // the max_modes of smallest refined |lambda| kept; an independent review found
+  // the Ritz values of a Pade pair of the two bearings' identical controllers
+  // refined onto the pair's other members beyond the cut, 2.5e-7 larger, taken
+  // for the 58 lowest modes)
+  const Index asked = std::min(rotor.n_modes(gains), max_modes + extra + 2);
+  const LowModes low = lowest_modes_arnoldi(rotor, omega, gains, asked, shift);
   if (!low.ok) return false;
-  VectorXcd values = low.values.head(max_modes);
-  MatrixXcd U = low.vectors.leftCols(max_modes);
+  Index count = max_modes;  // the cut, after the values across it
+  const double cut =
+      max_modes > 0 ? (1.0 + kRitzCluster) * std::abs(low.values(max_modes - 1)) : 0.0;
+  while (count < low.values.size() && std::abs(low.values(count)) <= cut) ++count;
+  if (count > max_modes && count == low.values.size() && asked < rotor.n_modes(gains))
+    return false;  // (more may lie across the cut: more of Arnoldi's modes)
+  VectorXcd values = low.values.head(count);
+  MatrixXcd U = low.vectors.leftCols(count);
   // Ritz values within 1e-7 of the frequency scale of 0: rigid-body zeros or
   // slow modes of a nearly free rotor, from the reduction (slow_modes.hpp) as in
   // rotor_modes(); Newton cannot resolve them.
@@ -575,7 +587,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   // K there): all of the rigid block's roots (up to 4: the slow pair and the
   // damped pair) come from the reduction, up to a clear gap below the flexible
   // modes (a factor of 10 in |lambda|).
-  std::vector<bool> slow(static_cast<std::size_t>(max_modes), false);
+  std::vector<bool> slow(static_cast<std::size_t>(count), false);
   {
     const double radius = slow_mode_radius(rotor, gains);
     double zero = radius;
@@ -593,7 +605,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
       if (std::abs(low.values(k)) > zero) {
         gap = std::min(gap, std::abs(low.values(k)));
       } else {
-        any = any || k < max_modes;
+        any = any || k < count;
       }
     }
     if (any) {
@@ -604,7 +616,7 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
       std::vector<SlowMode> found =
           slow_modes(rotor, omega, gains, std::min(zero, 0.1 * gap));
       std::vector<bool> used(found.size(), false);
-      for (Index k = 0; k < max_modes; ++k) {
+      for (Index k = 0; k < count; ++k) {
         if (std::abs(values(k)) > zero) continue;
         const Index best =
             nearest_slow_mode(found, values(k), U.col(k), 1e-12 * zero, &used);
@@ -644,8 +656,8 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   const bool two_sided = !rotor.symmetric();
   if (two_sided && std::any_of(slow.begin(), slow.end(), [](bool b) { return b; }))
     return false;
-  MatrixXcd Wl = two_sided ? MatrixXcd::Zero(U.rows(), max_modes) : MatrixXcd();
-  for (Index k = 0; k < max_modes; ++k) {
+  MatrixXcd Wl = two_sided ? MatrixXcd::Zero(U.rows(), count) : MatrixXcd();
+  for (Index k = 0; k < count; ++k) {
     if (slow[k]) continue;
     VectorXcd u = U.col(k), w;
     Complex lam = values(k);
@@ -654,12 +666,59 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
     U.col(k) = u;
     if (two_sided) Wl.col(k) = w;
   }
-  for (Index k = 0; k < max_modes; ++k) {
-    for (Index l = k + 1; l < max_modes; ++l) {
+  // Two Ritz values refined onto one eigenvalue: within a cluster (Newton from
+  // each took the same member, seen for the two controllers' modes above), the
+  // second again from its Ritz vector deflated of the first's mode (u_k^T T' u_k =
+  // 1: u - (u_k^T T' u) u_k); otherwise, or if that fails too, no solution.
+  Index deflated = 0;
+  for (Index k = 0; k < count; ++k) {
+    for (Index l = k + 1; l < count; ++l) {
       if (slow[k] && slow[l]) continue;  // (two exact zeros are two modes)
-      if (std::abs(values(k) - values(l)) < 1e-10 * std::max(std::abs(values(k)), 1.0))
-        return false;  // two Ritz values refined onto one eigenvalue
+      const auto same = [&] {
+        return std::abs(values(k) - values(l)) <
+               1e-10 * std::max(std::abs(values(k)), 1.0);
+      };
+      if (!same()) continue;
+      if (two_sided || slow[k] || slow[l] || ++deflated > count ||
+          std::abs(low.values(l) - low.values(k)) >
+              kRitzCluster * std::abs(low.values(k)))
+        return false;
+      VectorXcd wk;
+      Complex uMu;
+      derivative_products(rotor, omega, gains, values(k), U.col(k), wk, uMu);
+      VectorXcd u = low.vectors.col(l);
+      u -= (wk.transpose() * u)(0) * U.col(k);
+      Complex lam = low.values(l);
+      if (!refine_ritz_pair(rotor, omega, gains, low.values, l, lam, u)) return false;
+      values(l) = lam;
+      U.col(l) = u;
+      if (same()) return false;
+      k = -1;  // (again from the start: the new value may meet another)
+      break;
     }
+  }
+  if (count > max_modes) {  // the max_modes of smallest |lambda| after refinement
+    std::vector<Index> order(static_cast<std::size_t>(count));
+    std::iota(order.begin(), order.end(), Index(0));
+    std::stable_sort(order.begin(), order.end(), [&](Index a, Index b) {
+      return std::abs(values(a)) < std::abs(values(b));
+    });
+    order.resize(static_cast<std::size_t>(max_modes));
+    std::sort(order.begin(), order.end());
+    VectorXcd v(max_modes);
+    MatrixXcd Uk(U.rows(), max_modes), Wk(Wl.rows(), two_sided ? max_modes : 0);
+    std::vector<bool> sk(static_cast<std::size_t>(max_modes));
+    for (Index r = 0; r < max_modes; ++r) {
+      const Index k = order[static_cast<std::size_t>(r)];
+      v(r) = values(k);
+      Uk.col(r) = U.col(k);
+      if (two_sided) Wk.col(r) = Wl.col(k);
+      sk[static_cast<std::size_t>(r)] = slow[static_cast<std::size_t>(k)];
+    }
+    values.swap(v);
+    U.swap(Uk);
+    Wl.swap(Wk);
+    slow.swap(sk);
   }
   // Controller modes (controlled rotors): by their share of u^T T' u (as the dense
   // path labels them)

@@ -274,14 +274,22 @@ def test_forty_modes_of_a_controller_with_states_beyond_the_dense_limit(
     s) behind a pair of spurious Ritz values. Against the x12 mesh solved densely
     (the mesh's own difference: 6e-7) and by the residual with the reference C(s)."""
     model = with_controllers(flywheel, AMPLIFIER, structural_damping=ETA)
+    like_the_half_mesh(model, speed, ki, 40)
+
+
+def like_the_half_mesh(model, speed, ki, n_modes):
+    """The n_modes of ``model`` split 25 times (Krylov) against the x12 mesh solved
+    densely (labels; the meshes' own difference: 6e-7) and by the residual with the
+    reference C(s); the modes."""
     big, half = model.refined(25).assemble(), model.refined(12).assemble()
-    modes = big.modes(speed, KP, KD, ki=ki, n_modes=40)
-    dense = half.modes(speed, KP, KD, ki=ki, n_modes=40)
+    modes = big.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
+    dense = half.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
     assert list(modes.labels) == list(dense.labels)
     np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=2e-6)
     M, D, K = big.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
         assert residual(big, M, D, K, lam, u, ki) < 1e-11
+    return modes
 
 
 @pytest.mark.parametrize("speed", [0.0, 5000.0])
@@ -293,16 +301,9 @@ def test_a_cluster_of_controller_modes_beyond_the_dense_limit(flywheel, speed):
     Now a cluster refines as a group (no two onto one eigenvalue). Against the x12
     mesh solved densely and by the residual with the reference C(s)."""
     model = with_controllers(flywheel, BUILT, structural_damping=ETA)
-    big, half = model.refined(25).assemble(), model.refined(12).assemble()
-    modes = big.modes(speed, KP, KD, ki=KI, n_modes=60)
-    dense = half.modes(speed, KP, KD, ki=KI, n_modes=60)
-    assert list(modes.labels) == list(dense.labels)
-    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=2e-6)
+    modes = like_the_half_mesh(model, speed, KI, 60)
     cluster = np.abs(modes.eigenvalues + 2.32217e5) < 1.0
     assert cluster.sum() == 2  # (both modes of the cluster, distinct)
-    M, D, K = big.matrices(speed, KP, KD, ki=KI)
-    for lam, u in zip(modes.eigenvalues, modes.vectors.T):
-        assert residual(big, M, D, K, lam, u, KI) < 1e-11
 
 
 @pytest.mark.parametrize("n_modes", [57, 58, 59])

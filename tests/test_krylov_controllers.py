@@ -285,7 +285,12 @@ def like_the_half_mesh(model, speed, ki, n_modes):
     modes = big.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
     dense = half.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
     assert list(modes.labels) == list(dense.labels)
-    np.testing.assert_allclose(modes.eigenvalues, dense.eigenvalues, rtol=2e-6)
+    # (each its own: at rest a conjugate pair of controller modes is a tie, in
+    # either order within its labels, seen in the sanitizer build)
+    dense_values = dense.eigenvalues
+    nearest = [int(np.argmin(np.abs(dense_values - lam))) for lam in modes.eigenvalues]
+    assert sorted(nearest) == list(range(n_modes))
+    np.testing.assert_allclose(modes.eigenvalues, dense_values[nearest], rtol=2e-6)
     M, D, K = big.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
         assert residual(big, M, D, K, lam, u, ki) < 1e-11

@@ -14,14 +14,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import ambopt
 import numpy as np
 import pytest
 import reference_controllers as rc
 from ambopt import _core
-from ambopt.controllers import Controller
+from ambopt.controllers import Controller, Notch
 from ambopt.objective import tracked_are_lowest
+from scipy.optimize import linear_sum_assignment
 from test_controllers import BUILT, ETA, EXTENDED, KD, KI, KP, with_controllers
 
 RPM = math.pi / 30.0
@@ -84,15 +86,15 @@ def test_arnoldi_modes_are_the_closed_loop_ones(flywheel, name, speed, ki):
             )
 
 
-def residual(system, M, D, K, lam, u, ki=NO_KI):
+def residual(system, M, D, K, lam, u, ki=NO_KI, kp=KP, kd=KD):
     """||T(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| + ||K|| + |kappa C|)
-    ||u||), with C(s) from reference_controllers (gains KP, KD, ki)."""
+    ||u||), with C(s) from reference_controllers (gains kp, kd, ki)."""
     norms = [np.abs(X).sum(axis=0).max() for X in (M, D, K)]
     r = lam**2 * (M @ u) + lam * (D @ u) + K @ u
     scale = abs(lam) ** 2 * norms[0] + abs(lam) * norms[1] + norms[2]
     for b, brg in enumerate(system.model.bearings):
         ctl = brg.controller.to_dict() if brg.controller is not None else {}
-        c = brg.kappa * rc.controller_tf(ctl, KP[b], KD[b], ki[b], lam)
+        c = brg.kappa * rc.controller_tf(ctl, kp[b], kd[b], ki[b], lam)
         sensor = system.model.bearings[b].controller
         node = (
             brg.node
@@ -250,7 +252,8 @@ def test_ritz_values_of_a_controller_with_states_on_a_fine_mesh(flywheel):
     the controller states into every mode: unrefined Ritz values of the flywheel
     x12 with a 2 kHz amplifier, or the built controllers, were up to 4e-4 .. 5e-4
     off at |lambda| ~ 2e5 (the rotor without controllers: 3e-6). With one step of
-    refinement in the operator: 1e-5 at most (seen), against the dense solve."""
+    refinement in the operator: 1e-5 at most; with the velocities scaled as well
+    (z = [u; lambda u / gamma]): 1.1e-8 at most (seen), against the dense solve."""
     for controller in (AMPLIFIER, BUILT):
         system = with_controllers(flywheel, controller, structural_damping=ETA)
         system = system.refined(12).assemble()
@@ -260,7 +263,54 @@ def test_ritz_values_of_a_controller_with_states_on_a_fine_mesh(flywheel):
         dense = _core.rotor_modes(system._core, 0.0, g, False, 60).values
         nearest = [int(np.argmin(np.abs(dense - lam))) for lam in values]
         assert len(set(nearest)) == 44
-        np.testing.assert_allclose(values, dense[nearest], rtol=5e-5)
+        np.testing.assert_allclose(values, dense[nearest], rtol=1e-7)
+
+
+NOTCH = Controller(amplifier_hz=3000.0, notch=(Notch(2500.0, 50.0, 0.3),), delay_s=1e-5)
+
+
+@pytest.mark.parametrize("controller", [None, NOTCH], ids=["rotor", "notch"])
+def test_ritz_values_at_the_top_of_the_selection(flywheel, controller):
+    """With z = [u; lambda u] unscaled, the Ritz values of modes far above the lowest
+    were off by ~eps cond |lambda| (z nearly all velocity): 1e-5 at |lambda| ~ 4e5
+    on the flywheel itself (44 DOF), 4e-4 on a 4 times finer mesh, more than the
+    modes' spacing (Newton took neighbours, and a mode beyond the 56th was taken
+    for one below it). The velocities scaled by the geometric mean of the |lambda|
+    wanted: 3e-9 at most (seen). Against the dense solve, 56 modes at rest."""
+    model = (
+        flywheel
+        if controller is None
+        else with_controllers(flywheel, controller, structural_damping=ETA)
+    )
+    system = model.assemble()
+    g = system.gains(KP, KD) if controller is None else system.gains(KP, KD, ki=NO_KI)
+    values, _, ok = _core.arnoldi_modes(system._core, 0.0, g, 56)
+    assert ok
+    dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
+    nearest = [int(np.argmin(np.abs(dense - lam))) for lam in values]
+    assert len(set(nearest)) == 56
+    assert np.max(np.abs(values)) > 3.5e5  # (the top of the selection is that high)
+    np.testing.assert_allclose(values, dense[nearest], rtol=3e-8)
+
+
+def test_modes_within_a_disk_on_a_fine_mesh(flywheel):
+    """The disks of the stability check (modes_within), their shift on the
+    imaginary axis: with the velocities scaled by |center| the Ritz values of the
+    flywheel x12 with the built controllers are 2e-8 right at most (seen; unscaled
+    1e-6), and each disk holds exactly the dense solve's eigenvalues."""
+    system = with_controllers(flywheel, BUILT, structural_damping=ETA).refined(12)
+    system = system.assemble()
+    g = system.gains(KP, KD, ki=NO_KI)
+    dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
+    for w0 in (2e3, 1e4, 3e4, 9.6e4, 2e5):
+        center, radius = 1j * w0, 0.5 * w0
+        w = _core.modes_within(system._core, 0.0, g, center, radius)
+        assert w.ok
+        inside = dense[np.abs(dense - center) <= radius]
+        assert len(w.values) == len(inside)
+        for lam in w.values:
+            if abs(lam - center) < 0.8 * radius:
+                assert np.min(np.abs(inside - lam)) <= 1e-7 * abs(lam)
 
 
 @pytest.mark.parametrize("speed", [0.0, 5000.0])
@@ -285,12 +335,15 @@ def like_the_half_mesh(model, speed, ki, n_modes):
     modes = big.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
     dense = half.modes(speed, KP, KD, ki=ki, n_modes=n_modes)
     assert list(modes.labels) == list(dense.labels)
-    # (each its own: at rest a conjugate pair of controller modes is a tie, in
-    # either order within its labels, seen in the sanitizer build)
+    # (each its own, one to one: at rest a conjugate pair of controller modes is a
+    # tie, in either order within its labels, seen in the sanitizer build; and a
+    # double eigenvalue is two modes)
     dense_values = dense.eigenvalues
-    nearest = [int(np.argmin(np.abs(dense_values - lam))) for lam in modes.eigenvalues]
-    assert sorted(nearest) == list(range(n_modes))
-    np.testing.assert_allclose(modes.eigenvalues, dense_values[nearest], rtol=2e-6)
+    distance = np.abs(modes.eigenvalues[:, None] - dense_values[None, :])
+    rows, cols = linear_sum_assignment(distance)
+    np.testing.assert_allclose(
+        modes.eigenvalues[rows], dense_values[cols], rtol=2e-6, atol=0.0
+    )
     M, D, K = big.matrices(speed, KP, KD, ki=ki)
     for lam, u in zip(modes.eigenvalues, modes.vectors.T):
         assert residual(big, M, D, K, lam, u, ki) < 1e-11
@@ -328,3 +381,64 @@ def test_the_lowest_modes_across_a_cluster_at_the_cut(flywheel, n_modes):
     modes = big.modes(5000.0, KP, KD, ki=KI, n_modes=n_modes)
     taken = sorted(int(np.argmin(np.abs(dense - lam))) for lam in modes.eigenvalues)
     assert taken == list(range(n_modes))
+
+
+SYMMETRIC = Path(__file__).resolve().parent / "data" / "symmetric_rotor.toml"
+
+
+def test_the_symmetric_rotor_with_identical_controllers():
+    """A rotor symmetric about its middle with the built controllers, the same at
+    both bearings, split 4 times (170 DOF): the two bearings' controller modes lie
+    close (Pade pairs 3e-7 apart; with integrators a pair 2e-12 apart). 59 modes
+    at rest fell back to the dense solve (the Krylov solve failed: Ritz values 4e-4
+    off at the top, and Newton from two Ritz values of a pair found one); beyond
+    1000 DOF that is an error. Against the dense solve, one to one, 1e-8; the
+    values are not the dense ones (no fallback)."""
+    model = with_controllers(
+        ambopt.load_model(SYMMETRIC), BUILT, structural_damping=ETA
+    )
+    system = model.refined(4).assemble()
+    modes = system.modes(0.0, KP, KD, ki=NO_KI, n_modes=59)
+    g = system.gains(KP, KD, ki=NO_KI)
+    dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
+    dense = dense[np.argsort(np.abs(dense), kind="stable")][:59]
+    distance = np.abs(modes.eigenvalues[:, None] - dense[None, :])
+    rows, cols = linear_sum_assignment(distance)
+    np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=1e-8, atol=0)
+    assert np.any(modes.eigenvalues[rows] != dense[cols])  # (Krylov, not the fallback)
+
+
+EQUAL_KP, EQUAL_KD, EQUAL_KI = np.full(2, 0.4), np.full(2, 0.001), np.full(2, 1.5)
+
+
+@pytest.mark.parametrize("ki", [NO_KI, EQUAL_KI], ids=["PD", "PID"])
+def test_a_double_eigenvalue_beyond_the_dense_limit(ki):
+    """The symmetric rotor with the built controllers and equal gains at both
+    bearings, split 25 times (1052 DOF): modes of the two controllers are double
+    (one value to 1e-14). Newton from both Ritz values of such a pair found the one
+    value and the 60 lowest modes could not be computed. The second is now the
+    eigenspace's other vector (the Ritz vector deflated of the first, backward
+    error <= 1e-12). Against the x12 mesh solved densely, one to one (the meshes'
+    own difference: 6e-7), each vector a mode, the two of a pair independent."""
+    model = with_controllers(
+        ambopt.load_model(SYMMETRIC), BUILT, structural_damping=ETA
+    )
+    big, half = model.refined(25).assemble(), model.refined(12).assemble()
+    modes = big.modes(0.0, EQUAL_KP, EQUAL_KD, ki=ki, n_modes=60)
+    dense = half.modes(0.0, EQUAL_KP, EQUAL_KD, ki=ki, n_modes=60).eigenvalues
+    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - dense))
+    np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=2e-6, atol=0)
+    values, vectors = modes.eigenvalues, modes.vectors
+    M, D, K = big.matrices(0.0, EQUAL_KP, EQUAL_KD, ki=ki)
+    for lam, u in zip(values, vectors.T):
+        assert residual(big, M, D, K, lam, u, ki, EQUAL_KP, EQUAL_KD) < 1e-11
+    double = [
+        (i, j)
+        for i in range(len(values))
+        for j in range(i + 1, len(values))
+        if abs(values[i] - values[j]) < 1e-10 * abs(values[i])
+    ]
+    assert double  # (the case)
+    for i, j in double:
+        u, v = vectors[:, i], vectors[:, j]
+        assert abs(np.vdot(u, v)) < 0.99 * np.linalg.norm(u) * np.linalg.norm(v)

@@ -178,12 +178,19 @@ class ShiftInvert {
 
   bool ok() const { return m_ok && m_lu.ok(); }
   Complex sigma() const { return m_sigma; }
+  // The velocities' scale gamma [rad/s] of z = [u; lambda u / gamma; x] (header).
+  double scale() const { return m_scale; }
+  void set_scale(double gamma) { m_scale = gamma; }
   Index size() const { return 2 * m_ne + m_states; }
   // The second-order part's size: the rotor's DOFs, then the pedestals'.
   Index second_order_size() const { return m_ne; }
 
-  void apply(const Eigen::Ref<const VectorXcd>& z, Eigen::Ref<VectorXcd> w) {
+  // w = op z in the scaled coordinates: z2 = lambda u / gamma on both sides.
+  void apply(const Eigen::Ref<const VectorXcd>& scaled, Eigen::Ref<VectorXcd> w) {
     const Index n = m_rotor.n_dof(), ne = m_ne;
+    m_z = scaled;
+    m_z.segment(ne, ne) *= m_scale;
+    const VectorXcd& z = m_z;
     const auto z1 = z.head(ne), z2 = z.segment(ne, ne);
     // r = M z2 + (D + sigma M) z1 + sum_b kappa e_a (d1 z1_s - h^T z3E), extended
     auto rp = m_r.head(n);
@@ -226,7 +233,7 @@ class ShiftInvert {
       for (Index i = 0; i < m; ++i)
         w(m_integrators[static_cast<std::size_t>(i)].state) = m_wI(i);
     }
-    w.segment(ne, ne) = z1 + m_sigma * w.head(ne);
+    w.segment(ne, ne) = (z1 + m_sigma * w.head(ne)) / m_scale;
     for (const Loop& lp : m_loops) {
       const Index k = lp.kE;
       if (k == 0) continue;
@@ -370,7 +377,9 @@ class ShiftInvert {
   }
 
   const Rotor& m_rotor;
-  bool m_refine;  // solve_extended's refinement
+  bool m_refine;         // solve_extended's refinement
+  double m_scale = 1.0;  // gamma
+  VectorXcd m_z;         // apply's z, unscaled
   double m_omega;
   Complex m_sigma;
   NodeTerms m_terms;
@@ -464,13 +473,15 @@ class Krylov {
     });
     return out;
   }
-  // u of a Ritz pair, from the better conditioned half of z = [u; lambda u]
-  // (the rotor's n DOFs of each half; the pedestals' follow them in u)
+  // u of a Ritz pair, from the larger half of z = [u; lambda u / gamma] (the
+  // rotor's n DOFs of each half; the pedestals' follow them in u)
   VectorXcd ritz_vector(const Ritz& p, Index n) const {
     const VectorXcd z = m_V.leftCols(p.y.size()) * p.y;
     const Index ne = m_op.second_order_size();
-    return std::abs(p.lambda) <= 1.0 ? VectorXcd(z.head(n))
-                                     : VectorXcd(z.segment(ne, n) / p.lambda);
+    const double gamma = m_op.scale();
+    return std::abs(p.lambda) <= gamma
+               ? VectorXcd(z.head(n))
+               : VectorXcd(z.segment(ne, n) * (gamma / p.lambda));
   }
 
  private:
@@ -501,6 +512,34 @@ bool spurious_ritz_value(const Rotor& rotor, double omega, const VectorXd& gains
   return w.ok && w.values.size() == 0;
 }
 
+// The velocities' scale gamma for the n_modes lowest modes: the geometric mean of
+// the |lambda| they span, from the Ritz values of a first, shorter Krylov space
+// of m vectors at gamma = 1 (the choice needs no accuracy: a factor of 100 either
+// way cost a factor of 10 at most in the Ritz values' error on the flywheel; the
+// space of n_modes + 8 vectors put gamma within 2 of that of 2 n_modes + 8). A Ritz
+// value of a mode with |lambda| far from gamma is off by ~eps cond max(|lambda| /
+// gamma, gamma / |lambda|): z = [u; lambda u / gamma] is dominated by one half, the
+// other's digits lost in the orthogonalization (the linearization's scaling, Fan, Lin &
+// Van Dooren 2004). With gamma = 1 the modes at |lambda| ~ 4e5 of 44-DOF rotors with a
+// notch and an amplifier were 2e-5 .. 5e-5 off, and 4e-4 off on a 4 times finer mesh
+// (more than their spacing: Newton took neighbours); with the mean, 1e-9 .. 3e-9.
+// (Not below 1e-3 of the highest: an integrator's or a nearly free rotor's slow mode
+// would pull the mean down for the others.)
+double probe_scale(ShiftInvert& op, Index n_modes, Index m) {
+  op.set_scale(1.0);
+  Krylov probe(op, op.size());
+  probe.extend(m);
+  const std::vector<Ritz> ritz = probe.ritz();
+  if (ritz.empty()) return 1.0;
+  const std::size_t top = std::min(ritz.size() - 1, static_cast<std::size_t>(n_modes));
+  const double high = std::abs(ritz[top].lambda);
+  double low = high;
+  for (const Ritz& p : ritz) low = std::min(low, std::abs(p.lambda));
+  low = std::max(low, 1e-3 * high);
+  const double gamma = std::sqrt(low * high);
+  return std::isfinite(gamma) && gamma > 0.0 ? gamma : 1.0;
+}
+
 }  // namespace
 
 LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
@@ -520,9 +559,10 @@ LowModes lowest_modes_arnoldi(const Rotor& rotor, double omega,
   ShiftInvert op(rotor, omega, gains, shift, true);
   if (!op.ok()) return out;
   const Index N = op.size();
+  const Index first = std::min(N, std::max<Index>(2 * n_modes + 8, 24));
+  op.set_scale(probe_scale(op, n_modes, std::min(N, n_modes + 8)));
   Krylov krylov(op, N);
-  for (Index m = std::min(N, std::max<Index>(2 * n_modes + 8, 24));;
-       m = std::min(N, 2 * m)) {
+  for (Index m = first;; m = std::min(N, 2 * m)) {
     krylov.extend(m);
     const std::vector<Ritz> ritz = krylov.ritz();
     // The converged Ritz values from |lambda| = 0 up to the first unconverged one
@@ -573,10 +613,14 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
   out.max_real = std::numeric_limits<double>::quiet_NaN();
   // (no refinement of the band solves: the modes wanted are the nearest the shift,
   // where the solve's error lies. Ritz values within 0.8 of a disk's radius on the
-  // flywheel x25, disks up to 9.6e4 rad/s: with a 2 kHz amplifier 3e-6 .. 6e-6
-  // with or without it; with the built controllers 2e-5 without it)
+  // flywheel x25, disks up to 9.6e4 rad/s, unscaled: with a 2 kHz amplifier 3e-6 ..
+  // 6e-6 with or without it; with the built controllers 2e-5 without it. Scaled by
+  // gamma = |center| (probe_scale): 2e-8 at x12 with the built controllers, 1e-6
+  // unscaled)
   ShiftInvert op(rotor, omega, gains, center, false);
   if (!op.ok()) return out;
+  op.set_scale(
+      std::max(std::abs(center), radius));  // (the modes wanted: |lambda| ~ that)
   const double slow = slow_mode_radius(rotor, gains);
   const Index N = op.size(), n = rotor.n_dof();
   // (at most kMaxWithin Krylov vectors: a disk holds a few modes, not thousands)

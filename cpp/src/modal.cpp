@@ -8,6 +8,7 @@
 #include <limits>
 #include <numeric>
 #include <sstream>
+#include <utility>
 #include <vector>
 
 #include "ambopt/arnoldi.hpp"
@@ -485,6 +486,11 @@ namespace {
 
 constexpr double kRitzCluster = 1e-4;  // relative (refine_ritz_pair)
 
+// Two refined eigenvalues that are one (1e-10 relative, or of 1 near 0).
+bool same_eigenvalue(Complex a, Complex b) {
+  return std::abs(a - b) < 1e-10 * std::max(std::abs(a), 1.0);
+}
+
 // Ritz pair k of `ritz` (its value lambda, vector u) normalized (eq. 2-13) and
 // refined by Newton. Ritz values of ill-conditioned modes (the rigid-body ones on
 // fine meshes) are off by up to ~1e-3: Newton needs up to ~10 steps from there
@@ -527,6 +533,40 @@ bool refine_ritz_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   } else {
     fix_sign(u);
   }
+  return true;
+}
+
+// Ritz pair l of `ritz` (its vector v) refined again, from v deflated of the mode
+// (lam_k, u_k) that another Ritz value of its cluster refined onto (u_k^T T' u_k =
+// 1: v - (u_k^T T' v) u_k). If it refines onto lam_k again, lam_k is a double
+// eigenvalue when the deflated vector is a second eigenvector (backward error
+// 1e-12, normalizable): two identical controllers with equal gains, one per
+// bearing, of a rotor symmetric about its middle (tests/data/symmetric_rotor.toml
+// with the built controllers: modes of the two controllers one value to 1e-14;
+// Newton from both Ritz values found it, and 60 modes could not be computed).
+// Symmetric rotors only; false if l is not within kRitzCluster of k, or does not
+// refine.
+bool refine_deflated(const Rotor& rotor, double omega, const VectorXd& gains,
+                     const VectorXcd& ritz, Index k, Index l, const VectorXcd& v,
+                     Complex lam_k, const VectorXcd& u_k, Complex& lam, VectorXcd& u) {
+  if (!rotor.symmetric() ||
+      std::abs(ritz(l) - ritz(k)) > kRitzCluster * std::abs(ritz(k)))
+    return false;
+  VectorXcd wk;
+  Complex uMu;
+  derivative_products(rotor, omega, gains, lam_k, u_k, wk, uMu);
+  u = v - (wk.transpose() * v)(0) * u_k;
+  lam = ritz(l);
+  if (!refine_ritz_pair(rotor, omega, gains, ritz, l, lam, u)) return false;
+  if (!same_eigenvalue(lam, lam_k)) return true;
+  u -= (wk.transpose() * u)(0) * u_k;  // (the second vector of the eigenspace)
+  if (!(relative_residual(rotor, omega, gains, lam, u) <= 1e-12)) return false;
+  VectorXcd w;
+  derivative_products(rotor, omega, gains, lam, u, w, uMu);
+  const Complex q = u.transpose() * w;
+  if (!(std::abs(q) > 1e-8 * w.norm() * u.norm())) return false;
+  u /= std::sqrt(q);
+  fix_sign(u);
   return true;
 }
 
@@ -657,42 +697,69 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   if (two_sided && std::any_of(slow.begin(), slow.end(), [](bool b) { return b; }))
     return false;
   MatrixXcd Wl = two_sided ? MatrixXcd::Zero(U.rows(), count) : MatrixXcd();
-  for (Index k = 0; k < count; ++k) {
-    if (slow[k]) continue;
-    VectorXcd u = U.col(k), w;
-    Complex lam = values(k);
-    if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u, &w)) return false;
-    values(k) = lam;
-    U.col(k) = u;
-    if (two_sided) Wl.col(k) = w;
+  const auto refine_from = [&](Index from) {
+    for (Index k = from; k < count; ++k) {
+      if (slow[k]) continue;
+      VectorXcd u = U.col(k), w;
+      Complex lam = values(k);
+      if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u, &w))
+        return false;
+      values(k) = lam;
+      U.col(k) = u;
+      if (two_sided) Wl.col(k) = w;
+    }
+    return true;
+  };
+  if (!refine_from(0)) return false;
+  // The cut widened by the Ritz values' measured error delta (their change in
+  // refinement, over the upper half of the selection): a mode whose Ritz value lies
+  // beyond it by less than 2 delta may be below it. (Ritz values are 1e-8 right on
+  // the flywheel x12 with controllers; an independent review saw a symmetric rotor
+  // with a notch take a mode 6.4e-4 above the 56th when they were 4e-4 off.)
+  for (Index from = count;; from = count) {
+    double delta = 0.0;
+    const double top = max_modes > 0 ? std::abs(low.values(max_modes - 1)) : 0.0;
+    for (Index k = 0; k < count; ++k)
+      if (!slow[k] && std::abs(low.values(k)) >= 0.5 * top)
+        delta = std::max(delta,
+                         std::abs(values(k) - low.values(k)) / std::abs(low.values(k)));
+    const double wide = (1.0 + kRitzCluster + 2.0 * delta) * top;
+    while (count < low.values.size() && std::abs(low.values(count)) <= wide) ++count;
+    if (count == from) break;
+    if (count == low.values.size() && asked < rotor.n_modes(gains)) return false;
+    values.conservativeResize(count);
+    U.conservativeResize(Eigen::NoChange, count);
+    if (two_sided) Wl.conservativeResize(Eigen::NoChange, count);
+    for (Index k = from; k < count; ++k) {
+      values(k) = low.values(k);
+      U.col(k) = low.vectors.col(k);
+      if (two_sided) Wl.col(k).setZero();
+    }
+    slow.resize(static_cast<std::size_t>(count), false);
+    if (!refine_from(from)) return false;
   }
   // Two Ritz values refined onto one eigenvalue: within a cluster (Newton from
   // each took the same member, seen for the two controllers' modes above), the
   // second again from its Ritz vector deflated of the first's mode (u_k^T T' u_k =
   // 1: u - (u_k^T T' u) u_k); otherwise, or if that fails too, no solution.
   Index deflated = 0;
+  std::vector<std::pair<Index, Index>> doubles;  // (k, l): a double eigenvalue
   for (Index k = 0; k < count; ++k) {
     for (Index l = k + 1; l < count; ++l) {
       if (slow[k] && slow[l]) continue;  // (two exact zeros are two modes)
-      const auto same = [&] {
-        return std::abs(values(k) - values(l)) <
-               1e-10 * std::max(std::abs(values(k)), 1.0);
-      };
-      if (!same()) continue;
-      if (two_sided || slow[k] || slow[l] || ++deflated > count ||
-          std::abs(low.values(l) - low.values(k)) >
-              kRitzCluster * std::abs(low.values(k)))
+      if (!same_eigenvalue(values(k), values(l))) continue;
+      if (std::find(doubles.begin(), doubles.end(), std::make_pair(k, l)) !=
+          doubles.end())
+        continue;
+      if (slow[k] || slow[l] || ++deflated > count) return false;
+      Complex lam;
+      VectorXcd u;
+      if (!refine_deflated(rotor, omega, gains, low.values, k, l, low.vectors.col(l),
+                           values(k), U.col(k), lam, u))
         return false;
-      VectorXcd wk;
-      Complex uMu;
-      derivative_products(rotor, omega, gains, values(k), U.col(k), wk, uMu);
-      VectorXcd u = low.vectors.col(l);
-      u -= (wk.transpose() * u)(0) * U.col(k);
-      Complex lam = low.values(l);
-      if (!refine_ritz_pair(rotor, omega, gains, low.values, l, lam, u)) return false;
       values(l) = lam;
       U.col(l) = u;
-      if (same()) return false;
+      if (same_eigenvalue(values(k), lam)) doubles.emplace_back(k, l);
       k = -1;  // (again from the start: the new value may meet another)
       break;
     }
@@ -790,13 +857,33 @@ StabilityMargin krylov_margin(const Rotor& rotor, double omega,
     // (the gap of each Ritz value to the others, those beyond the disk included)
     VectorXcd ritz(w.values.size() + w.beyond.size());
     ritz << w.values, w.beyond;
+    // (this disk's refined modes by Ritz index: two Ritz values of one disk must not
+    // refine onto one mode, or the other's mode would be lost; within a cluster the
+    // second again from its deflated Ritz vector, as for the lowest modes)
+    std::vector<std::pair<Index, Complex>> mine;
+    std::vector<VectorXcd> mine_u;
     for (Index k = 0; k < w.values.size(); ++k) {
       Complex lam = w.values(k);
       VectorXcd u = w.vectors.col(k);
+      const bool inner = std::abs(w.values(k) - center) <= 0.8 * radius;
       if (!refine_ritz_pair(rotor, omega, g, ritz, k, lam, u)) {
-        if (std::abs(w.values(k) - center) > 0.8 * radius) continue;
+        if (!inner) continue;
         throw fail("a mode's Ritz pair did not refine", center, radius);
       }
+      bool lost = false;
+      for (std::size_t i = 0, tries = 0; i < mine.size() && !lost; ++i) {
+        if (!same_eigenvalue(lam, mine[i].second)) continue;
+        lost = ++tries > mine.size() ||
+               !refine_deflated(rotor, omega, g, ritz, mine[i].first, k,
+                                w.vectors.col(k), mine[i].second, mine_u[i], lam, u);
+        if (lost && inner)
+          throw fail("two Ritz values refined onto one mode", center, radius);
+        if (same_eigenvalue(lam, mine[i].second)) break;  // (a double eigenvalue)
+        i = static_cast<std::size_t>(-1);  // (again: the new value may meet another)
+      }
+      if (lost) continue;  // (beyond 0.8 of the radius: left to the neighbouring disk)
+      mine.emplace_back(k, lam);
+      mine_u.push_back(u);
       // (a mode of two overlapping disks: once)
       const bool seen = std::any_of(found.begin(), found.end(), [&](Complex f) {
         return std::abs(f - lam) <= 1e-8 * std::abs(lam);

@@ -20,7 +20,9 @@ namespace ambopt {
 // products in long double (arnoldi.cpp: the solve's error otherwise reaches the
 // higher modes through those states).
 //
-// With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D];
+// With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D]
+// (Arnoldi runs on z scaled as [u; lambda u / gamma], gamma [rad/s] the geometric
+// mean of the |lambda| wanted, or |center| for modes_within: arnoldi.cpp);
 // Arnoldi runs on (A - sigma I)^-1, whose action is
 //   w1 = -P(sigma)^-1 (M z2 + (D + sigma M) z1),  w2 = z1 + sigma w1,
 // with P(sigma) = sigma^2 M + sigma D + K factored once in band form, and

@@ -619,14 +619,17 @@ ModesWithin modes_within(const Rotor& rotor, double omega,
   // unscaled)
   ShiftInvert op(rotor, omega, gains, center, false);
   if (!op.ok()) return out;
-  op.set_scale(
-      std::max(std::abs(center), radius));  // (the modes wanted: |lambda| ~ that)
+  op.set_scale(std::max(std::abs(center), radius));  // (|lambda| ~ that: probe_scale)
   const double slow = slow_mode_radius(rotor, gains);
   const Index N = op.size(), n = rotor.n_dof();
   // (at most kMaxWithin Krylov vectors: a disk holds a few modes, not thousands)
   const Index most = std::min(N, kMaxWithin);
   Krylov krylov(op, N);
-  for (Index m = std::min<Index>(most, 32);; m = std::min(most, 2 * m)) {
+  // (grown by a quarter, not doubled: the balanced z of the scaled operator takes a
+  // few more vectors to converge than the unscaled, e.g. 33..50 where 32 sufficed,
+  // on the flywheel x4 on pedestals; doubling then cost 30 % of a descent)
+  for (Index m = std::min<Index>(most, 32);;
+       m = std::min(most, m + std::max<Index>(8, m / 4))) {
     krylov.extend(m);
     std::vector<Ritz> ritz = krylov.ritz();
     std::sort(ritz.begin(), ritz.end(), [center](const Ritz& a, const Ritz& b) {

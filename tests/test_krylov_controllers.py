@@ -442,3 +442,37 @@ def test_a_double_eigenvalue_beyond_the_dense_limit(ki):
     for i, j in double:
         u, v = vectors[:, i], vectors[:, j]
         assert abs(np.vdot(u, v)) < 0.99 * np.linalg.norm(u) * np.linalg.norm(v)
+
+
+def test_a_double_real_pole_of_two_notch_controllers():
+    """The symmetric rotor with the notch controller at both bearings, equal gains,
+    split 4 times (170 DOF): a real pole of the two controllers is double
+    (-464882.5 1/s). Newton's Jacobian is singular there (the other eigenvector is
+    its null vector): it did not converge from either Ritz value and the Krylov
+    solve fell back to the dense one (beyond 1000 DOF an error; at 1052 DOF the
+    checked Newton solves' dense LUs took 2.4 s first). The cluster is now refined
+    together (block inverse iteration and the projected problem). Against the
+    dense solve, one to one, 1e-8, not the fallback; both vectors modes and
+    independent."""
+    model = with_controllers(
+        ambopt.load_model(SYMMETRIC), NOTCH, structural_damping=ETA
+    )
+    system = model.refined(4).assemble()
+    modes = system.modes(0.0, EQUAL_KP, EQUAL_KD, ki=NO_KI, n_modes=64)
+    g = system.gains(EQUAL_KP, EQUAL_KD, ki=NO_KI)
+    dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
+    dense = dense[np.argsort(np.abs(dense), kind="stable")][:64]
+    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - dense))
+    np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=1e-8, atol=0)
+    assert np.any(modes.eigenvalues[rows] != dense[cols])  # (Krylov, not the fallback)
+    values, vectors = modes.eigenvalues, modes.vectors
+    pole = [k for k, lam in enumerate(values) if abs(lam + 464882.5) < 1.0]
+    assert len(pole) == 2 and np.all(np.abs(values[pole].imag) < 1e-6)
+    M, D, K = system.matrices(0.0, EQUAL_KP, EQUAL_KD, ki=NO_KI)
+    for k in pole:
+        u = vectors[:, k]
+        assert (
+            residual(system, M, D, K, values[k], u, NO_KI, EQUAL_KP, EQUAL_KD) < 1e-10
+        )
+    u, v = vectors[:, pole[0]], vectors[:, pole[1]]
+    assert abs(np.vdot(u, v)) < 0.99 * np.linalg.norm(u) * np.linalg.norm(v)

@@ -3,6 +3,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
+#include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -570,6 +571,79 @@ bool refine_deflated(const Rotor& rotor, double omega, const VectorXd& gains,
   return true;
 }
 
+// The Ritz pairs of a cluster (Ritz values within kRitzCluster of each other, their
+// vectors the columns of V) refined together, where Newton from one of them did not
+// converge: a double eigenvalue makes Newton's bordered Jacobian singular (the
+// other eigenvector is its null vector), e.g. a real pole of two identical
+// controllers, one per bearing, of a rotor symmetric about its middle. Each step:
+// one inverse iteration of the block at lambda0 (the cluster's mean), W = T(lambda0)^-1
+// T'(lambda0) V, then the cluster's values lambda0 + mu and vectors W y from the
+// linearized projection (W^T T(lambda0) W + mu W^T T'(lambda0) W) y = 0 (T complex
+// symmetric). Accepted when every pair's backward error is <= 1e-12; the vectors
+// normalized (u^T T' u = 1; those of one value made T'-orthogonal). Symmetric
+// rotors only.
+bool refine_cluster(const Rotor& rotor, double omega, const VectorXd& gains,
+                    MatrixXcd& V, VectorXcd& lam) {
+  const Index n = rotor.n_dof(), m = V.cols();
+  if (!rotor.symmetric() || m < 2) return false;
+  const auto derivative = [&](Complex at, const MatrixXcd& X) {
+    MatrixXcd Y(n, X.cols());
+    for (Index j = 0; j < X.cols(); ++j) {
+      VectorXcd w;
+      Complex uMu;
+      derivative_products(rotor, omega, gains, at, X.col(j), w, uMu);
+      Y.col(j) = w;
+    }
+    return Y;
+  };
+  for (int it = 0; it < 6; ++it) {
+    const Complex lam0 = lam.mean();
+    BorderedBandLU lu(pencil(rotor, omega, gains, lam0), VectorXcd::Zero(n),
+                      VectorXcd::Zero(n), 1.0);
+    if (!lu.ok()) return false;
+    MatrixXcd rhs = MatrixXcd::Zero(n + 1, m);
+    rhs.topRows(n) = derivative(lam0, V);
+    lu.solve(rhs);
+    if (!rhs.allFinite()) return false;
+    const MatrixXcd W = Eigen::HouseholderQR<MatrixXcd>(rhs.topRows(n)).householderQ() *
+                        MatrixXcd::Identity(n, m);
+    MatrixXcd TW(n, m);
+    for (Index j = 0; j < m; ++j) {
+      VectorXcd r;
+      pencil_product(rotor, omega, gains, lam0, W.col(j), r);
+      TW.col(j) = r;
+    }
+    const MatrixXcd A0 = W.transpose() * TW, A1 = W.transpose() * derivative(lam0, W);
+    const Eigen::FullPivLU<MatrixXcd> a1(A1);
+    if (!a1.isInvertible()) return false;
+    const Eigen::ComplexEigenSolver<MatrixXcd> es(-a1.solve(A0));
+    if (es.info() != Eigen::Success) return false;
+    lam = lam0 + es.eigenvalues().array();
+    V = W * es.eigenvectors();
+    bool done = true;
+    for (Index j = 0; j < m; ++j)
+      done = done && relative_residual(rotor, omega, gains, lam(j), V.col(j)) <= 1e-12;
+    if (!done) continue;
+    for (Index j = 0; j < m; ++j) {  // (normalized; one value's vectors T'-orthogonal)
+      VectorXcd u = V.col(j), w;
+      Complex uMu;
+      for (Index i = 0; i < j; ++i) {
+        if (!same_eigenvalue(lam(i), lam(j))) continue;
+        derivative_products(rotor, omega, gains, lam(i), V.col(i), w, uMu);
+        u -= (w.transpose() * u)(0) * V.col(i);
+      }
+      derivative_products(rotor, omega, gains, lam(j), u, w, uMu);
+      const Complex q = u.transpose() * w;
+      if (!(std::abs(q) > 1e-8 * w.norm() * u.norm())) return false;
+      u /= std::sqrt(q);
+      fix_sign(u);
+      V.col(j) = u;
+    }
+    return true;
+  }
+  return false;
+}
+
 // The lowest max_modes modes from shift-invert Arnoldi (arnoldi.hpp), each
 // normalized and refined by Newton. False if Arnoldi cannot certify its selection or
 // a refinement fails (the caller then solves densely).
@@ -697,9 +771,53 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   if (two_sided && std::any_of(slow.begin(), slow.end(), [](bool b) { return b; }))
     return false;
   MatrixXcd Wl = two_sided ? MatrixXcd::Zero(U.rows(), count) : MatrixXcd();
+  std::vector<bool> done;                        // (refined with its cluster)
+  std::vector<std::pair<Index, Index>> doubles;  // (k, l): a double eigenvalue
+  // A cluster (Ritz values within kRitzCluster of each other, up to 4) together
+  // (refine_cluster: Newton's Jacobian is singular at a double eigenvalue, and its
+  // checked solves then fell back to dense LUs of the whole system, 2.4 s for a
+  // double pole of two notch controllers at 1052 DOF); where that fails, and for the
+  // others, each by Newton.
+  const auto refine_group = [&](Index k) {
+    if (!rotor.symmetric()) return false;
+    std::vector<Index> members;
+    for (Index l = 0; l < low.values.size(); ++l)
+      if (std::abs(low.values(l) - low.values(k)) <=
+          kRitzCluster * std::abs(low.values(k)))
+        members.push_back(l);
+    const Index m = static_cast<Index>(members.size());
+    if (m < 2 || m > 4 || members.back() >= count) return false;
+    MatrixXcd V(U.rows(), m);
+    VectorXcd lams(m);
+    for (Index j = 0; j < m; ++j) {
+      const Index l = members[static_cast<std::size_t>(j)];
+      if (slow[l] || done[l]) return false;
+      V.col(j) = low.vectors.col(l);
+      lams(j) = low.values(l);
+    }
+    if (!refine_cluster(rotor, omega, gains, V, lams)) return false;
+    // (the members, in order of |lambda| as the Ritz values, onto the values so)
+    std::vector<Index> order(static_cast<std::size_t>(m));
+    std::iota(order.begin(), order.end(), Index(0));
+    std::sort(order.begin(), order.end(),
+              [&](Index a, Index b) { return std::abs(lams(a)) < std::abs(lams(b)); });
+    for (Index j = 0; j < m; ++j) {
+      const Index l = members[static_cast<std::size_t>(j)];
+      const Index o = order[static_cast<std::size_t>(j)];
+      values(l) = lams(o);
+      U.col(l) = V.col(o);
+      done[l] = true;
+    }
+    for (Index i = 0; i < m; ++i)
+      for (Index j = i + 1; j < m; ++j)
+        if (same_eigenvalue(values(members[i]), values(members[j])))
+          doubles.emplace_back(members[i], members[j]);
+    return true;
+  };
   const auto refine_from = [&](Index from) {
+    done.resize(static_cast<std::size_t>(count), false);
     for (Index k = from; k < count; ++k) {
-      if (slow[k]) continue;
+      if (slow[k] || done[k] || refine_group(k)) continue;
       VectorXcd u = U.col(k), w;
       Complex lam = values(k);
       if (!refine_ritz_pair(rotor, omega, gains, low.values, k, lam, u, &w))
@@ -743,7 +861,6 @@ bool krylov_modes_from(const Rotor& rotor, double omega, const VectorXd& gains,
   // second again from its Ritz vector deflated of the first's mode (u_k^T T' u_k =
   // 1: u - (u_k^T T' u) u_k); otherwise, or if that fails too, no solution.
   Index deflated = 0;
-  std::vector<std::pair<Index, Index>> doubles;  // (k, l): a double eigenvalue
   for (Index k = 0; k < count; ++k) {
     for (Index l = k + 1; l < count; ++l) {
       if (slow[k] && slow[l]) continue;  // (two exact zeros are two modes)

@@ -397,15 +397,20 @@ def test_the_symmetric_rotor_with_identical_controllers():
     model = with_controllers(
         ambopt.load_model(SYMMETRIC), BUILT, structural_damping=ETA
     )
-    system = model.refined(4).assemble()
-    modes = system.modes(0.0, KP, KD, ki=NO_KI, n_modes=59)
-    g = system.gains(KP, KD, ki=NO_KI)
+    like_the_dense_solve(model.refined(4).assemble(), KP, KD, 59)
+
+
+def like_the_dense_solve(system, kp, kd, n_modes):
+    """The n_modes at rest (Krylov) against the same system solved densely, one to
+    one, 1e-8, and not bit for bit the dense solve's (no fallback); the modes."""
+    modes = system.modes(0.0, kp, kd, ki=NO_KI, n_modes=n_modes)
+    g = system.gains(kp, kd, ki=NO_KI)
     dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
-    dense = dense[np.argsort(np.abs(dense), kind="stable")][:59]
-    distance = np.abs(modes.eigenvalues[:, None] - dense[None, :])
-    rows, cols = linear_sum_assignment(distance)
+    dense = dense[np.argsort(np.abs(dense), kind="stable")][:n_modes]
+    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - dense))
     np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=1e-8, atol=0)
     assert np.any(modes.eigenvalues[rows] != dense[cols])  # (Krylov, not the fallback)
+    return modes
 
 
 EQUAL_KP, EQUAL_KD, EQUAL_KI = np.full(2, 0.4), np.full(2, 0.001), np.full(2, 1.5)
@@ -458,13 +463,7 @@ def test_a_double_real_pole_of_two_notch_controllers():
         ambopt.load_model(SYMMETRIC), NOTCH, structural_damping=ETA
     )
     system = model.refined(4).assemble()
-    modes = system.modes(0.0, EQUAL_KP, EQUAL_KD, ki=NO_KI, n_modes=64)
-    g = system.gains(EQUAL_KP, EQUAL_KD, ki=NO_KI)
-    dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
-    dense = dense[np.argsort(np.abs(dense), kind="stable")][:64]
-    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - dense))
-    np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=1e-8, atol=0)
-    assert np.any(modes.eigenvalues[rows] != dense[cols])  # (Krylov, not the fallback)
+    modes = like_the_dense_solve(system, EQUAL_KP, EQUAL_KD, 64)
     values, vectors = modes.eigenvalues, modes.vectors
     pole = [k for k, lam in enumerate(values) if abs(lam + 464882.5) < 1.0]
     assert len(pole) == 2 and np.all(np.abs(values[pole].imag) < 1e-6)

@@ -572,10 +572,10 @@ bool refine_deflated(const Rotor& rotor, double omega, const VectorXd& gains,
 }
 
 // The Ritz pairs of a cluster (Ritz values within kRitzCluster of each other, their
-// vectors the columns of V) refined together, where Newton from one of them did not
-// converge: a double eigenvalue makes Newton's bordered Jacobian singular (the
-// other eigenvector is its null vector), e.g. a real pole of two identical
-// controllers, one per bearing, of a rotor symmetric about its middle. Each step:
+// vectors the columns of V) refined together (tried before Newton for each: a
+// double eigenvalue makes Newton's bordered Jacobian singular, the other
+// eigenvector its null vector; e.g. a real pole of two identical controllers, one
+// per bearing, of a rotor symmetric about its middle). Each step:
 // one inverse iteration of the block at lambda0 (the cluster's mean), W = T(lambda0)^-1
 // T'(lambda0) V, then the cluster's values lambda0 + mu and vectors W y from the
 // linearized projection (W^T T(lambda0) W + mu W^T T'(lambda0) W) y = 0 (T complex

@@ -402,14 +402,23 @@ def test_the_symmetric_rotor_with_identical_controllers():
 
 def like_the_dense_solve(system, kp, kd, n_modes):
     """The n_modes at rest (Krylov) against the same system solved densely, one to
-    one, 1e-8, and not bit for bit the dense solve's (no fallback); the modes."""
+    one, 1e-8, and not bit for bit the dense solve's (no fallback); the modes. (At
+    rest a conjugate pair at the cut is a tie: either member may be the n-th, seen
+    in the sanitizer build; those tied with the n-th are candidates too, and every
+    mode below it must be taken.)"""
     modes = system.modes(0.0, kp, kd, ki=NO_KI, n_modes=n_modes)
     g = system.gains(kp, kd, ki=NO_KI)
     dense = _core.rotor_modes(system._core, 0.0, g, False, -1).values
-    dense = dense[np.argsort(np.abs(dense), kind="stable")][:n_modes]
-    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - dense))
-    np.testing.assert_allclose(modes.eigenvalues[rows], dense[cols], rtol=1e-8, atol=0)
-    assert np.any(modes.eigenvalues[rows] != dense[cols])  # (Krylov, not the fallback)
+    dense = dense[np.argsort(np.abs(dense), kind="stable")]
+    cut = abs(dense[n_modes - 1])
+    candidates = dense[np.abs(dense) <= cut * (1 + 1e-9)]
+    rows, cols = linear_sum_assignment(np.abs(modes.eigenvalues[:, None] - candidates))
+    np.testing.assert_allclose(
+        modes.eigenvalues[rows], candidates[cols], rtol=1e-8, atol=0
+    )
+    left = np.delete(candidates, cols)
+    assert np.all(np.abs(left) >= cut * (1 - 1e-9))  # (none below the cut missed)
+    assert np.any(modes.eigenvalues[rows] != candidates[cols])  # (not the fallback)
     return modes
 
 

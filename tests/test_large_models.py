@@ -80,10 +80,10 @@ def test_sensitivities_and_gradient_on_the_mesh_split_100_times():
     """The bordered solves of eq. 2-23 where cond(B) ~ 3e15 (2100 elements): a
     solve in double alone is no better than ~0.2 there, and a descent on this mesh
     left the stable region at its second step. Refined (refine.hpp solve_refined:
-    GMRES preconditioned by the band LU, products in long double). Checked against
-    what the bordered solve does not use: d lambda against its closed form
-    -u^T T_,m u (eq. 2-21 with u^T T' u = 1, from the refined eigenvector alone),
-    and d u at the bearings and the gradient of J against the mesh split 4 times
+    GMRES preconditioned by the band LU, Kc's products in twice the precision).
+    Checked against what the bordered solve does not use: d lambda against its
+    closed form -u^T T_,m u (eq. 2-21 with u^T T' u = 1, from the refined
+    eigenvector alone), and d u at the bearings and the gradient of J against the mesh split 4 times
     (mesh-converged: seen 5e-7, 4e-7, 1e-6 and 6e-6..5e-5; the rigid modes'
     eigenpairs themselves are good to ~2e-7 on this mesh)."""
     kp, kd = (0.4, 0.4), (0.001, 0.001)
@@ -112,12 +112,14 @@ def test_sensitivities_and_gradient_on_the_mesh_split_100_times():
 
 def test_refined_sensitivities_against_a_double_double_solve():
     """The mesh split 100 times: ambopt's du and d lambda (band LU in double,
-    GMRES-IR with long-double products) against scipy's sparse LU refined with
-    residuals in double-double (reference_models.bordered_solve_dd, ~1e-16), for a
-    rigid mode and a flexible one. Seen: du 4e-8..8e-7 and d lambda 5e-8..6e-7
-    for the rigid (the floor of products of a vector stored in double); du
-    2e-10..5e-10 and d lambda 4e-10..2.4e-9 for the flexible; GMRES trusting its
-    own residual estimate (an earlier version) left du at 4e-9..1.2e-8 there."""
+    GMRES-IR with Kc's products in twice the precision) against scipy's sparse LU
+    refined with residuals in double-double (reference_models.bordered_solve_dd,
+    ~1e-16), for a rigid mode and a flexible one. Seen: du 4e-14..3.4e-10 and
+    d lambda 3e-14..7e-10 for the rigid, du 5e-14..6e-13 and d lambda 7e-14..2e-12
+    for the flexible; with the products in long double (before) du 4e-8..8e-7 and
+    d lambda 5e-8..6e-7 for the rigid, du 1.4e-10..5.9e-10 and d lambda
+    2.5e-10..3.7e-9 for the flexible; GMRES trusting its own residual estimate (an
+    earlier version) left du at 4e-9..1.2e-8 there."""
     big = split(100).assemble()
     kp, kd = (0.4, 0.4), (0.001, 0.001)
     e = big.sensitivities(5000.0, kp, kd, n_modes=6)
@@ -125,7 +127,7 @@ def test_refined_sensitivities_against_a_double_double_solve():
     bands = {k: np.asarray(core.band(k)) for k in ("M", "Cc", "G", "Kc")}
     k_b, c_b = core.bearing_stiffness(g), core.bearing_damping(g)
     # 1B (rigid), the first flexible mode: (k, du, d lambda) tolerances
-    for k, tol_du, tol_dlam in ((0, 3e-6, 3e-6), (4, 3e-9, 1e-8)):
+    for k, tol_du, tol_dlam in ((0, 3e-9, 5e-9), (4, 1e-11, 2e-11)):
         lam, u = e.modes.eigenvalues[k], e.modes.vectors[:, k]
         F = np.zeros((n + 1, 4), complex)
         for m, (which, dof, kappa) in enumerate(big.gain_derivatives()):
@@ -238,3 +240,75 @@ def test_level1_beyond_the_dense_limit(fine):
     modes = at_q0.assemble().modes(5000.0, n_modes=6)
     lam = modes.eigenvalues[modes.index("1F")]
     assert abs(lam.real) < 1e-7 * abs(lam)
+
+
+# Past ~3000 elements the solves in double fall short of the lowest modes
+# themselves: the shift-invert operator's first correction is 15 % of its solution
+# at x150 (the rigid modes' Ritz values 2-3 % off, and Newton failed from there;
+# x150..x1000 ended in "shift-invert Arnoldi did not converge"), Newton's Jacobian in
+# double converges linearly, and the refined sensitivity solves can stop on a
+# preconditioned residual that says 1e-12 while d lambda is 1e-3 off. Kc's products
+# are now in twice the precision (compensated, refine.cpp), the operator's solves
+# refined to convergence where the first correction says so (arnoldi.cpp), Newton
+# refined where it goes linear, and each sensitivity solve checked against the
+# first-order d lambda (sensitivity.cpp).
+
+
+def nearest(values: np.ndarray, x: complex) -> complex:
+    return values[np.argmin(np.abs(values - x))]
+
+
+def lowest_dense(model: RotorModel, speed: float, n: int) -> np.ndarray:
+    lam = model.assemble().eigenvalues(speed).eigenvalues
+    return lam[np.argsort(np.abs(lam))][:n]
+
+
+def test_the_lowest_modes_of_21000_elements():
+    """The flywheel split 1000 times (21000 elements, 42002 DOF) against the mesh
+    split 8 times solved densely by LAPACK (338 DOF): mesh-converged, each mode
+    its own (seen 9.4e-9; x4 against x8 differ by 2.9e-8)."""
+    dense = lowest_dense(split(8), 5000.0, 10)
+    lam = split(1000).assemble().modes(5000.0, n_modes=10).eigenvalues
+    assert len(set(np.argmin(np.abs(dense[None, :] - lam[:, None]), axis=1))) == 10
+    err = [np.min(np.abs(dense - x)) / abs(x) for x in lam]
+    assert max(err) < 3e-8, err
+
+
+def test_sensitivities_on_6300_elements():
+    """The mesh split 300 times, at a descent's first iterate: d lambda against
+    central differences of exact solves (kd1, the gain whose column went wrong) and,
+    for every gain, d lambda / d kd = lambda d lambda / d kp (T_,kd = lambda T_,kp
+    for PD), which the bordered solve does not know; d u at the bearings against
+    the mesh split 4 times. Seen before the check: the second rigid mode's
+    d lambda / d kd 1.6e-3 off (the identity 1.6e-3, du 6e-3); after: the identity
+    ~1e-11, the differences 1.2e-6 (their own error: the eigenvalues on this mesh
+    are good to ~5e-7), du 4e-6 (the mesh)."""
+    kp, kd = (0.41197793, 0.45988411), (0.0010796035, 0.0012876768)
+    big = split(300).assemble()
+    e = big.sensitivities(5000.0, kp, kd, n_modes=6)
+    lam = e.modes.eigenvalues
+    identity = lam[:, None] * e.dlambda[:, :2]
+    np.testing.assert_allclose(e.dlambda[:, 2:], identity, rtol=1e-9)
+    h = 1e-4 * kd[0]
+    up, down = (
+        big.modes(5000.0, kp, (kd[0] + s, kd[1]), n_modes=6).eigenvalues
+        for s in (h, -h)
+    )
+    fd = [(nearest(up, x) - nearest(down, x)) / (2 * h) for x in lam]
+    np.testing.assert_allclose(e.dlambda[:, 2], fd, rtol=1e-5)
+    coarse = split(4).assemble().sensitivities(5000.0, kp, kd, n_modes=6)
+    du = e.dvectors[big.bearing_dofs]
+    du_coarse = coarse.dvectors[split(4).assemble().bearing_dofs]
+    assert np.abs(du - du_coarse).max() / np.abs(du_coarse).max() < 3e-5
+
+
+def test_the_descent_on_4200_elements():
+    """The Section-4 optimization on the mesh split 200 times reaches the gains and
+    J of the mesh split 8 times (mesh-converged: x1 differs from x8 by 3e-6 in J);
+    before, its modes did not solve (and with the solves fixed but not the
+    sensitivity check, its gradient was 0.3 % off and the descent went elsewhere)."""
+    coarse = optimize(split(8).assemble(), 5000.0)
+    r = optimize(split(200).assemble(), 5000.0)
+    assert r.converged and r.iterations == coarse.iterations
+    assert pytest.approx(coarse.J, rel=1e-6) == r.J
+    np.testing.assert_allclose(r.gains, coarse.gains, rtol=1e-5)

@@ -319,33 +319,57 @@ class ShiftInvert {
   }
 
   // y = P_ext(sigma)^-1 r over the rotor's and pedestals' DOFs (the header above):
-  // one band solve, refined once for a rational rotor.
+  // one band solve, refined once for a rational rotor, and refined to convergence
+  // where the solve in double is found short (a fine mesh).
   //
   // The solve's error, ~eps cond(P_E) |y| (cond growing as the element length^-4),
-  // lies along the lowest modes' u. Without other states that is benign:
-  // [dy; 0] is a combination of the lowest pairs' [u; lambda u]. The states
+  // lies along the lowest modes' u. Without other states that is benign up to a
+  // point: [dy; 0] is a combination of the lowest pairs' [u; lambda u]. The states
   // computed from it (a controller's, a pedestal's) are consistent with those modes
   // only to ~(|lambda| / |pole|)^2, and the rest spreads over every mode, by
   // 1 / theta the more the higher it is: Ritz values of the flywheel x25 with a
   // 2 kHz amplifier came out 1e-2 off at |lambda| ~ 2e5 (positive real parts;
   // Newton then took some onto their neighbours), 5e-4 off at x12. One step of
-  // refinement on the residual with Kc's products in long double (pencil_product)
-  // brings them to 1e-6 .. 1e-5 at x12 (the rotor without controllers: 3e-6), for a
-  // second band solve per product.
+  // refinement on the residual with Kc's products in twice the precision
+  // (pencil_product) brings them to 1e-6 .. 1e-5 at x12 (the rotor without
+  // controllers: 3e-6), for a second band solve per product.
+  //
+  // Past ~3000 elements of the flywheel the error reaches the lowest modes
+  // themselves: the first correction is 15 % of y at x150 (the rigid modes' Ritz
+  // values 2-3 % off, and Newton from there fails), 19 % at x300. The first solve
+  // of every operator therefore measures its correction; above kFineCorrection the
+  // solves are refined until the correction stops shrinking or is below 1e-15
+  // (each step ~0.08-0.1 of the last at x150 .. x1000: 13-15 steps).
   void solve_extended(const Eigen::Ref<const VectorXcd>& r, Eigen::Ref<VectorXcd> y) {
     const Index n = m_rotor.n_dof();
     m_rhs.col(0).head(n) = r.head(n);
     for (const Pedestal& pd : m_pedestals) m_rhs(pd.dof, 0) += pd.B * pd.inv * r(pd.q);
     m_rhs(n, 0) = 0.0;
-    if (m_refine) m_f = m_rhs.col(0).head(n);
+    const bool refine = m_refine || m_fine || !m_probed;
+    if (refine) m_f = m_rhs.col(0).head(n);
     m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
-    if (m_refine) {
-      m_x = m_rhs.col(0).head(n);
-      pencil_product(m_rotor, m_omega, m_gains_E, m_sigma, m_x, m_t);
-      m_rhs.col(0).head(n) = m_f - m_t;
-      m_rhs(n, 0) = 0.0;
-      m_lu.solve(m_rhs);
-      m_rhs.col(0).head(n) += m_x;
+    if (refine) {
+      double last = std::numeric_limits<double>::infinity();
+      for (int k = 0; k < (m_fine ? kMaxFineSteps : 1); ++k) {
+        m_x = m_rhs.col(0).head(n);
+        pencil_product(m_rotor, m_omega, m_gains_E, m_sigma, m_x, m_t);
+        m_rhs.col(0).head(n) = m_f - m_t;
+        m_rhs(n, 0) = 0.0;
+        m_lu.solve(m_rhs);
+        const double size = m_x.norm();
+        const double dx = size > 0.0 ? m_rhs.col(0).head(n).norm() / size : 0.0;
+        if (!m_probed) {
+          m_probed = true;
+          m_fine = dx > kFineCorrection;
+        }
+        if (!(dx < 0.5 * last)) {  // (no longer shrinking: keep the last iterate)
+          m_rhs.col(0).head(n) = m_x;
+          break;
+        }
+        m_rhs.col(0).head(n) += m_x;
+        if (dx <= 1e-15) break;
+        last = dx;
+      }
     }
     y.head(n) = m_rhs.col(0).head(n);
     for (const Pedestal& pd : m_pedestals)
@@ -377,7 +401,12 @@ class ShiftInvert {
   }
 
   const Rotor& m_rotor;
-  bool m_refine;         // solve_extended's refinement
+  bool m_refine;  // solve_extended's one step of refinement
+  // solve_extended's measure of the first correction, and its verdict: the solves
+  // in double fall short (a fine mesh), refine each to convergence
+  static constexpr double kFineCorrection = 1e-10;
+  static constexpr int kMaxFineSteps = 40;
+  bool m_probed = false, m_fine = false;
   double m_scale = 1.0;  // gamma
   VectorXcd m_z;         // apply's z, unscaled
   double m_omega;

@@ -13,6 +13,52 @@ namespace {
 using LComplex = std::complex<long double>;
 using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 
+// Kc u in twice the working precision, into Kl (rounded to long double): every
+// row's sum of products as Dot2 of Ogita, Rump & Oishi (2005) forms it, each
+// product split exactly by fma into p + e, p added by Knuth's TwoSum, the
+// rounding errors gathered in `lo`; the error is <= eps |sum| + ~(n eps)^2 sum
+// |terms|, where a long double accumulator leaves ~n 1e-19 sum |terms| (the
+// cancellation that matters: Kc's entries ~EI / l^3 reach 1e19 at 21000 elements
+// of the flywheel, the rows' sums ~1e5). The diagonals of Kc one after the other
+// (Rotor::stiffness_diagonals(), contiguous, vectorized) over the interleaved
+// real and imaginary parts of u. (Needs -ffp-contract=off, GCC's default under
+// -std=c++17: a contracted TwoSum is wrong.)
+void compensated_stiffness_product(const Rotor& rotor,
+                                   const Eigen::Ref<const VectorXcd>& u, VectorXd& hi,
+                                   VectorXd& lo, LVector& Kl) {
+  const MatrixXd& K = rotor.stiffness_diagonals();
+  const Index m = K.rows(), bw = K.cols() - 1;  // m = 2 n
+  hi.setZero(m);
+  lo.setZero(m);
+  double* __restrict h = hi.data();
+  double* __restrict l = lo.data();
+  const double* __restrict U = reinterpret_cast<const double*>(u.data());
+  const auto add = [&](const double* __restrict k, const double* __restrict x,
+                       Index offset, Index count) {  // rows offset + i, i < count
+    double* __restrict ho = h + offset;
+    double* __restrict lw = l + offset;
+    for (Index i = 0; i < count; ++i) {
+      const double p = k[i] * x[i];
+      const double e = std::fma(k[i], x[i], -p);  // k x = p + e exactly
+      const double s = ho[i] + p;
+      const double v = s - ho[i];
+      lw[i] += ((ho[i] - (s - v)) + (p - v)) + e;  // ho + p = s + (that) exactly
+      ho[i] = s;
+    }
+  };
+  for (Index d = 0; d <= bw; ++d) {
+    const double* k = K.col(d).data();
+    const Index count = m - 2 * d;
+    add(k, U, 2 * d, count);                 // Kc(j + d, j) u_j into row j + d
+    if (d > 0) add(k, U + 2 * d, 0, count);  // Kc(j, j + d) u_{j+d} into row j
+  }
+  const Index n = m / 2;
+  Kl.resize(n);
+  for (Index i = 0; i < n; ++i)
+    Kl(i) = LComplex(static_cast<long double>(h[2 * i]) + l[2 * i],
+                     static_cast<long double>(h[2 * i + 1]) + l[2 * i + 1]);
+}
+
 // max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,
 // without the hypot calls.
 double max_mag(const Eigen::Ref<const VectorXcd>& z) {
@@ -59,23 +105,20 @@ bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_l
 struct ResidualWork {
   VectorXcd Mu, Du, Ku;
   LVector rl;
+  VectorXd hi, lo;  // compensated_stiffness_product()'s sums
 };
 
-// M u, D u = (Cc + Cb - j Omega G) u and Kc u (in long double into Kl when
-// Extended, else into Kd) in one pass over the bands, row by row (each row's sums
-// in registers).
+// M u, D u = (Cc + Cb - j Omega G) u and, unless Extended, Kc u into Kd, in one
+// pass over the bands, row by row (each row's sums in registers); with Extended
+// the caller forms Kc u by compensated_stiffness_product().
 template <bool Extended>
 void band_products(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXcd>& u, VectorXcd& Mu, VectorXcd& Du,
-                   VectorXcd& Kd, LVector& Kl) {
+                   VectorXcd& Kd) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth(), ld = bw + 1;
   Mu.resize(n);
   Du.resize(n);
-  if (Extended) {
-    Kl.resize(n);
-  } else {
-    Kd.resize(n);
-  }
+  if (!Extended) Kd.resize(n);
   const double* M = rotor.mass().data().data();
   const double* C = rotor.structural_damping().data().data();
   const double* G = rotor.gyroscopic().data().data();
@@ -83,7 +126,6 @@ void band_products(const Rotor& rotor, double omega,
   const double* U = reinterpret_cast<const double*>(u.data());
   for (Index i = 0; i < n; ++i) {
     double mr = 0.0, mi = 0.0, cr = 0.0, ci = 0.0, gr = 0.0, gi = 0.0;
-    long double kr = 0.0L, ki = 0.0L;
     double kdr = 0.0, kdi = 0.0;
     const auto add = [&](Index e, Index j) {  // entry e of the storage, times u_j
       const double ur = U[2 * j], ui = U[2 * j + 1];
@@ -93,10 +135,7 @@ void band_products(const Rotor& rotor, double omega,
       ci += C[e] * ui;
       gr += G[e] * ur;
       gi += G[e] * ui;
-      if constexpr (Extended) {
-        kr += static_cast<long double>(K[e]) * ur;
-        ki += static_cast<long double>(K[e]) * ui;
-      } else {
+      if constexpr (!Extended) {
         kdr += K[e] * ur;
         kdi += K[e] * ui;
       }
@@ -108,11 +147,7 @@ void band_products(const Rotor& rotor, double omega,
     Mu(i) = Complex(mr, mi);
     // (C - j Omega G) u: -j Omega (gr + j gi) = Omega gi - j Omega gr
     Du(i) = Complex(cr + omega * gi, ci - omega * gr);
-    if constexpr (Extended) {
-      Kl(i) = LComplex(kr, ki);
-    } else {
-      Kd(i) = Complex(kdr, kdi);
-    }
+    if constexpr (!Extended) Kd(i) = Complex(kdr, kdi);
   }
 }
 
@@ -131,9 +166,10 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   ResidualWork& ws = work ? *work : local;
   VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku;
   if (extended) {
-    band_products<true>(rotor, pc.omega, u, Mu, Du, Ku, ws.rl);
+    band_products<true>(rotor, pc.omega, u, Mu, Du, Ku);
+    compensated_stiffness_product(rotor, u, ws.hi, ws.lo, ws.rl);
   } else {
-    band_products<false>(rotor, pc.omega, u, Mu, Du, Ku, ws.rl);
+    band_products<false>(rotor, pc.omega, u, Mu, Du, Ku);
   }
   const NodeTerms& t = pc.terms;
   for (std::size_t b = 0; b < t.dof.size(); ++b) Du(t.dof[b]) += t.c(b) * u(t.dof[b]);
@@ -194,6 +230,10 @@ bool ill_conditioned(const Rotor& rotor, Complex lambda) {
 }
 
 }  // namespace
+
+bool refine_needed(const Rotor& rotor, Complex lambda) {
+  return ill_conditioned(rotor, lambda);
+}
 
 void pencil_product(const Rotor& rotor, double omega,
                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
@@ -311,7 +351,7 @@ void solve_refined(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
                    const BorderedSolver& solver, MatrixXcd& X, double tol,
-                   int max_steps) {
+                   int max_steps, int inner) {
   const Index n = rotor.n_dof(), p = X.cols();
   // Only where the solve in double falls short: cond(B) grows as
   // ||K|| / (|lambda|^2 ||M||) (both as l_e^-4), which is ~7e5 for the flywheel's
@@ -329,7 +369,7 @@ void solve_refined(const Rotor& rotor, double omega,
   VectorXcd r, w;
   Complex half;
   ResidualWork work;
-  // B Z for the columns of Z, Kc z accumulated in long double (residual()).
+  // B Z for the columns of Z, Kc z in twice the precision (residual()).
   const auto apply = [&](const MatrixXcd& Z, MatrixXcd& out) {
     out.resize(n + 1, Z.cols());
     for (Index k = 0; k < Z.cols(); ++k) {
@@ -341,8 +381,8 @@ void solve_refined(const Rotor& rotor, double omega,
   };
   // GMRES-IR: an outer iterative refinement on the true preconditioned residual
   // S = Q^-1 (F - B X) (Q^-1 the solve in double, `solver`, good to eps cond;
-  // B X with Kc X in long double), each correction Q^-1 B dX = S by a few steps
-  // of GMRES whose first basis vector is S itself. Q^-1 B = I + E with ||E|| ~
+  // B X with Kc X in twice the precision), each correction Q^-1 B dX = S by
+  // `inner` steps of GMRES whose first basis vector is S itself. Q^-1 B = I + E with ||E|| ~
   // eps cond, its few large directions those of the modes next to lambda: plain
   // refinement removes E by ~0.2 per step for the rigid modes of the flywheel split
   // 100 times (8 steps), GMRES in 1 or 2. GMRES's own residual estimate is not
@@ -374,7 +414,7 @@ void solve_refined(const Rotor& rotor, double omega,
   MatrixXcd S = F;
   if (!precondition(S)) return fall_back();
   const double stop = 1e-9;
-  constexpr Index kInner = 2;  // GMRES steps per correction
+  const Index depth = inner;  // GMRES steps per correction
   X.setZero();
   std::vector<double> last(static_cast<std::size_t>(p),
                            std::numeric_limits<double>::infinity());
@@ -395,16 +435,16 @@ void solve_refined(const Rotor& rotor, double omega,
       const std::size_t i = static_cast<std::size_t>(a);
       const double beta = S.col(active[i]).norm();
       if (!(beta > 0.0)) continue;
-      V[i].resize(n + 1, kInner + 1);
-      H[i] = MatrixXcd::Zero(kInner + 1, kInner);
-      g[i] = VectorXcd::Zero(kInner + 1);
-      cs[i].resize(kInner);
-      sn[i].resize(kInner);
+      V[i].resize(n + 1, depth + 1);
+      H[i] = MatrixXcd::Zero(depth + 1, depth);
+      g[i] = VectorXcd::Zero(depth + 1);
+      cs[i].resize(depth);
+      sn[i].resize(depth);
       V[i].col(0) = S.col(active[i]) / beta;
       g[i](0) = beta;
       running.push_back(a);
     }
-    for (Index j = 0; j < kInner && !running.empty(); ++j) {
+    for (Index j = 0; j < depth && !running.empty(); ++j) {
       Y.resize(n + 1, static_cast<Index>(running.size()));
       for (std::size_t r2 = 0; r2 < running.size(); ++r2)
         Y.col(static_cast<Index>(r2)) = V[static_cast<std::size_t>(running[r2])].col(j);
@@ -437,7 +477,7 @@ void solve_refined(const Rotor& rotor, double omega,
         g[i](j + 1) = -std::conj(sn[i](j)) * g[i](j);
         g[i](j) = cs[i](j) * g[i](j);
         dim[i] = j + 1;
-        if (h > 0.0 && j + 1 < kInner) {
+        if (h > 0.0 && j + 1 < depth) {
           V[i].col(j + 1) = v / h;
           still.push_back(running[r2]);
         }
@@ -524,6 +564,13 @@ double relative_residual(const Rotor& rotor, double omega,
 
 namespace {
 
+// Newton turns to refined corrections (solve_refined, at most
+// kRefinedNewtonProducts products each) where a step is more than kLinearNewton
+// of the last: the flywheel's rigid modes at x100 went 0.1 per step (8 steps
+// did not reach the tolerance), refined 2-3 steps in all.
+constexpr double kLinearNewton = 0.02;
+constexpr int kRefinedNewtonProducts = 2;
+
 // Each thread's storage for the Newton iterations (no allocation once it has the
 // model's size): the pencil of a step, the residual's work vectors, and a
 // Jacobian handed back by recycle() for the next newton_pair() to factor in.
@@ -531,6 +578,7 @@ struct NewtonWork {
   ComplexBand P{0, 0, 0};
   ResidualWork residual;
   VectorXcd r, w, w2, F;
+  MatrixXcd X;  // a refined correction
   std::optional<BorderedSolver> spare;
 };
 
@@ -560,6 +608,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   const Index kb = rotor.pencil_bandwidth();
   if (ws.spare && ws.spare->same_shape(n, kb, kb)) out.jacobian = std::move(ws.spare);
   ws.spare.reset();
+  bool refined = false;  // Newton's corrections by solve_refined()
   for (int it = 1; it <= max_iter; ++it) {
     // Always in extended precision: with a double residual the rigid-body modes
     // stall near 1e-9 and take more iterations.
@@ -581,7 +630,14 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
       // rule only accepts tiny steps. A band factorization that cannot be trusted
       // shows up as a Newton failure; newton_pair() then runs again with checked
       // solves.
-      out.jacobian->solve(F, checked);
+      if (refined) {
+        ws.X = F;
+        solve_refined(rotor, omega, gains, lam, false, w, ws.w2, 2.0 * uMu,
+                      *out.jacobian, ws.X, 1e-11, kRefinedNewtonProducts);
+        F = ws.X.col(0);
+      } else {
+        out.jacobian->solve(F, checked);
+      }
     } catch (const NumericalError&) {
       recycle(out);
       return out;
@@ -589,10 +645,18 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
     out.lambda_j = lam;
     out.u_j = x;
     status.iterations = it;
+    const double previous = last_step;
     if (newton_update(F, it, floor, tol_lambda, tol_vector, x, lam, last_step)) {
       status.converged = true;
       break;
     }
+    // Linear convergence: the Jacobian in double is off by more than Newton
+    // tolerates (a fine mesh: Kc's entries ~EI / l^3 rounded in T(lambda), by the
+    // same amount at every node of a uniform shaft, ~10 % of the rigid modes'
+    // stiffness at x100, more than all of it at x300). The remaining steps refined.
+    if (!refined && it >= 2 && last_step > kLinearNewton * previous &&
+        ill_conditioned(rotor, lam))
+      refined = true;
   }
   if (!status.converged) {
     recycle(out);

@@ -123,6 +123,66 @@ MatrixXcd sensitivity_rhs_two_sided(const Rotor& rotor,
   return rhs;
 }
 
+// The check of a sensitivity solve: the bordered solution's d lambda (its last
+// row) against the first-order formula d lambda_m = y^T F_m / (y^T z), y the left
+// vector, z = T' u and F_m = -T_,m u the right-hand side's first n rows (from
+// T_,m u + T' u dlambda + T du = 0 times y^T), which needs no solve; relative to
+// the sum of the formula's |terms|. They agree to ~1e-10 where the refined solve
+// holds; on the flywheel split 300 times (6300 elements) 2 GMRES steps per
+// correction left a rigid mode's d lambda / d kd 1.6e-3 off (and du 6e-3) while
+// the preconditioned residual said 1e-12; 4 steps gave 4e-13. (The formula is the
+// weaker of the two at slow or nearly defective pairs, y^T z ~ 0: there both
+// solves agree and the formula does not.)
+constexpr double kFirstOrderAgreement = 1e-6;
+constexpr int kDeepInner = 8, kDeepProducts = 45;
+double first_order_mismatch(const VectorXcd& y, const VectorXcd& z, const MatrixXcd& F,
+                            const MatrixXcd& X) {
+  const Index n = y.size();
+  const Complex norm = (y.transpose() * z)(0);
+  double worst = 0.0;
+  for (Index c = 0; c < F.cols(); ++c) {
+    const Complex first = (y.transpose() * F.col(c).head(n))(0) / norm;
+    const double terms =
+        (y.cwiseAbs().cwiseProduct(F.col(c).head(n).cwiseAbs())).sum() / std::abs(norm);
+    if (!(terms > 0.0)) continue;  // (no T_,m u: nothing to compare)
+    const double e = std::abs(X(n, c) - first) / terms;
+    worst =
+        std::isfinite(e) ? std::max(worst, e) : std::numeric_limits<double>::infinity();
+  }
+  return worst;
+}
+
+// solve_refined() of a sensitivity system [T, b; c^T, d] X = F (X holding F),
+// checked by first_order_mismatch() with the vectors y (the left vector; u for
+// the transposed system) and z = T' u (T'^T w). Where they disagree, solved again
+// with a deeper GMRES per correction (kDeepInner steps), which is kept if it
+// agrees with the formula or with the first solve (the formula's own failing,
+// above). False if it agrees with neither.
+bool solve_sensitivities(const Rotor& rotor, double omega, const VectorXd& gains,
+                         Complex lambda, bool transposed, const VectorXcd& b,
+                         const VectorXcd& c, Complex d, const BorderedSolver& solver,
+                         const VectorXcd& y, const VectorXcd& z, MatrixXcd& X,
+                         double tol) {
+  const MatrixXcd F = X;
+  solve_refined(rotor, omega, gains, lambda, transposed, b, c, d, solver, X, tol);
+  // (not for slow modes, |lambda| <= slow_mode_radius(): y^T z ~ 0 there, the
+  // formula off by up to 5 in the tests of near-free rotors, the solves right)
+  if (!(std::abs(lambda) > slow_mode_radius(rotor, gains))) return true;
+  if (first_order_mismatch(y, z, F, X) <= kFirstOrderAgreement) return true;
+  const MatrixXcd first = X;
+  X = F;
+  solve_refined(rotor, omega, gains, lambda, transposed, b, c, d, solver, X, tol,
+                kDeepProducts, kDeepInner);
+  if (first_order_mismatch(y, z, F, X) <= kFirstOrderAgreement) return true;
+  const Index n = y.size();
+  for (Index k = 0; k < X.cols(); ++k) {  // d lambda of both solves
+    const double scale = std::max(std::abs(X(n, k)), std::abs(first(n, k)));
+    if (!(std::abs(X(n, k) - first(n, k)) <= kFirstOrderAgreement * scale))
+      return false;
+  }
+  return true;
+}
+
 // The sensitivities of a converged pair from both bordered systems of
 // sensitivity_rhs_two_sided() (two band factorizations); with st.w empty (a
 // symmetric rotor) from the first alone, with w = u. False if a solve fails.
@@ -156,16 +216,20 @@ bool two_sided_sensitivities(const Rotor& rotor, double omega, const VectorXd& g
   try {
     // (refined past the usual normwise 1e-11: the right-hand sides are small
     // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
-    // (then refined with long double residuals: a solve in double is accurate to
-    // eps cond only, and cond grows as l_e^-4 on fine meshes)
+    // (then refined with residuals in twice the precision: a solve in double is
+    // accurate to eps cond only, and cond grows as l_e^-4 on fine meshes)
     const BorderedSolver right(pencil(rotor, omega, gains, st.lambda), Tu, Tw_, d);
-    solve_refined(rotor, omega, gains, st.lambda, false, Tu, Tw_, d, right, R, 1e-16);
+    if (!solve_sensitivities(rotor, omega, gains, st.lambda, false, Tu, Tw_, d, right,
+                             w, Tu, R, 1e-16))
+      return false;
     if (!symmetric) {
       L = sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, w, with_speed, true);
       for (const Index c : unbounded) L.col(c).setZero();
       const BorderedSolver left(pencil(rotor, omega, gains, st.lambda, true), Tw_, Tu,
                                 d);
-      solve_refined(rotor, omega, gains, st.lambda, true, Tw_, Tu, d, left, L, 1e-16);
+      if (!solve_sensitivities(rotor, omega, gains, st.lambda, true, Tw_, Tu, d, left,
+                               st.u, Tw_, L, 1e-16))
+        return false;
     }
   } catch (const NumericalError&) {
     return false;
@@ -261,14 +325,17 @@ bool correct_pair(const Rotor& rotor, double omega, const VectorXd& gains,
   iterations += np.status.iterations;
   if (!np.status.converged) return rigid_fallback();
   // The system at the converged pair (the Jacobian, of the iterate before the last
-  // step, solves it approximately), refined with long double residuals.
+  // step, solves it approximately), refined with residuals in twice the precision.
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, st.lambda, st.u, with_speed, 2.0);
   try {
     VectorXcd w;
     Complex uMu;
     derivative_products(rotor, omega, gains, st.lambda, st.u, w, uMu);
-    solve_refined(rotor, omega, gains, st.lambda, false, w, 2.0 * w, 2.0 * uMu,
-                  *np.jacobian, rhs);
+    if (!solve_sensitivities(rotor, omega, gains, st.lambda, false, w, 2.0 * w,
+                             2.0 * uMu, *np.jacobian, st.u, w, rhs, 1e-11)) {
+      recycle(np);
+      return false;
+    }
   } catch (const NumericalError&) {
     recycle(np);
     return false;
@@ -511,7 +578,11 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   derivative_products(rotor, omega, gains, lambda, u, w, uMu);
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, lambda, u, with_speed, 1.0);
   const BorderedSolver solver(pencil(rotor, omega, gains, lambda), w, w, uMu);
-  solve_refined(rotor, omega, gains, lambda, false, w, w, uMu, solver, rhs);
+  if (!solve_sensitivities(rotor, omega, gains, lambda, false, w, w, uMu, solver, u, w,
+                           rhs, 1e-11))
+    throw NumericalError(
+        "eigenpair sensitivities: the bordered solve did not reach the first-order "
+        "d lambda (the model is too finely meshed for the refined solves)");
   EigenpairSensitivity out;
   out.du = rhs.topRows(n);
   out.dlambda = rhs.row(n).transpose();

@@ -178,6 +178,10 @@ class Rotor {
   const SymBand& structural_damping() const { return m_C; }
   const SymBand& gyroscopic() const { return m_G; }
   const SymBand& structural_stiffness() const { return m_K; }
+  // Kc by diagonals, each entry twice (for a complex vector's real and imaginary
+  // parts): stiffness_diagonals()(2 j + c, d) = Kc(j + d, j), c = 0, 1. The
+  // compensated product Kc u (refine.cpp) runs along these, vectorized.
+  const MatrixXd& stiffness_diagonals() const { return m_K_diagonals; }
   // Infinity norms of Mc, Cc, G, Kc (computed once).
   struct BandNorms {
     double M, C, G, K;
@@ -311,6 +315,7 @@ class Rotor {
   RotorSpec m_spec;
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
+  MatrixXd m_K_diagonals;                 // stiffness_diagonals()
   std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
   struct Corner {
     Index bearing, local;  // Controller::free[local] of the bearing

@@ -28,7 +28,7 @@ void derivative_products(const Rotor& rotor, double omega,
                          Complex& uMu, bool transposed = false);
 
 // r = T(lambda) u (P(lambda) u for a rotor without controllers), the products of
-// the shaft stiffness Kc accumulated in long double as in Newton's residual: the
+// the shaft stiffness Kc in twice the precision as in Newton's residual: the
 // residual of an iterative refinement of solves with pencil() (the shift-invert
 // operator, arnoldi.cpp).
 void pencil_product(const Rotor& rotor, double omega,
@@ -100,21 +100,27 @@ void recycle(NewtonPair& np);
 // at x4, 2e14 at x50), which the eigenpair sensitivities of fine meshes cannot
 // afford. Where ||K|| >= kRefineConditioning |lambda|^2 ||M|| the solve is refined
 // in mixed precision (GMRES-IR): an outer refinement on the true residual, each
-// product with B accumulated in long double (as Newton's residual), its
-// corrections by 2 steps of GMRES preconditioned by `solver`; to 1e-9 of the
-// column, or the long-double product's floor (~1e-11 relative on the flywheel split
-// 4 times, ~1e-7 for the rigid modes split 50 to 100 times), in at most max_steps
-// products. Elsewhere, and where the refinement does not contract, it is
+// product with B's Kc in twice the precision (as Newton's residual), its
+// corrections by `inner` steps of GMRES preconditioned by `solver`; to 1e-9 of
+// the column, or until a step shrinks the residual by less than 10x, in at most
+// max_steps products. Elsewhere, and where the refinement does not contract, it is
 // solver.solve(X, true, tol) (tol: its accepted residual, BorderedSolver).
+// The preconditioned residual it measures is no proof of accuracy where the solve
+// in double is poor (past ~3000 elements of the flywheel: 1e-12 measured, the
+// solution 1e-3 off with inner = 2): callers that can, check the result
+// (sensitivity.cpp).
 constexpr double kRefineConditioning = 1e7;
+// Whether solve_refined() refines at lambda: ||K|| >= kRefineConditioning
+// |lambda|^2 ||M||.
+bool refine_needed(const Rotor& rotor, Complex lambda);
 void solve_refined(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,
                    const BorderedSolver& solver, MatrixXcd& X, double tol = 1e-11,
-                   int max_steps = 10);
+                   int max_steps = 10, int inner = 2);
 
 // Relative backward error ||P(lambda) u|| / ((|lambda|^2 ||M|| + |lambda| ||D|| +
-// ||K||) ||u||), residual in long double, infinity norms.
+// ||K||) ||u||), residual as Newton's (Kc u in twice the precision), infinity norms.
 double relative_residual(const Rotor& rotor, double omega,
                          const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                          const Eigen::Ref<const VectorXcd>& u);

@@ -231,10 +231,6 @@ bool ill_conditioned(const Rotor& rotor, Complex lambda) {
 
 }  // namespace
 
-bool refine_needed(const Rotor& rotor, Complex lambda) {
-  return ill_conditioned(rotor, lambda);
-}
-
 void pencil_product(const Rotor& rotor, double omega,
                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                     const Eigen::Ref<const VectorXcd>& u, VectorXcd& r) {

@@ -110,9 +110,6 @@ void recycle(NewtonPair& np);
 // solution 1e-3 off with inner = 2): callers that can, check the result
 // (sensitivity.cpp).
 constexpr double kRefineConditioning = 1e7;
-// Whether solve_refined() refines at lambda: ||K|| >= kRefineConditioning
-// |lambda|^2 ||M||.
-bool refine_needed(const Rotor& rotor, Complex lambda);
 void solve_refined(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed, const VectorXcd& b, const VectorXcd& c, Complex d,

@@ -378,21 +378,21 @@ void solve_refined(const Rotor& rotor, double omega,
   // GMRES-IR: an outer iterative refinement on the true preconditioned residual
   // S = Q^-1 (F - B X) (Q^-1 the solve in double, `solver`, good to eps cond;
   // B X with Kc X in twice the precision), each correction Q^-1 B dX = S by
-  // `inner` steps of GMRES whose first basis vector is S itself. Q^-1 B = I + E with ||E|| ~
-  // eps cond, its few large directions those of the modes next to lambda: plain
-  // refinement removes E by ~0.2 per step for the rigid modes of the flywheel split
-  // 100 times (8 steps), GMRES in 1 or 2. GMRES's own residual estimate is not
-  // trusted (Q^-1 rounds differently for each right-hand side, so it is not a
-  // fixed operator: the estimate was seen 1e4 below the true residual): the outer
-  // loop measures S and stops where it is below 1e-9 of the column (the accuracy
-  // of the solve in double below the gate, kRefineConditioning) or shrinks by less
-  // than 10x a step (the long-double product's floor: ~1e-11 relative on the
-  // flywheel split 4 times, ~1e-7 for the rigid modes split 100 times), after at
-  // most max_steps products in all. Against a double-double reference on that
-  // mesh (an independent review's; test_large_models.py): du to 4e-8..8e-7 for
-  // the rigid modes, 2e-10..5e-10 for the flexible ones, as plain refinement's 10
-  // steps; GMRES alone, trusting its estimate, left 4e-9..1.2e-8 on the flexible
-  // ones, and one refinement step after 2 GMRES steps 1e-5 on the rigid ones.
+  // `inner` steps of GMRES whose first basis vector is S itself. Q^-1 B = I + E
+  // with ||E|| ~ eps cond, its few large directions those of the modes next to
+  // lambda: plain refinement removes E by ~0.2 per step for the rigid modes of the
+  // flywheel split 100 times (8 steps), GMRES in 1 or 2. GMRES's own residual
+  // estimate is not trusted (Q^-1 rounds differently for each right-hand side, so
+  // it is not a fixed operator: the estimate was seen 1e4 below the true
+  // residual): the outer loop measures S and stops where it is below 1e-9 of the
+  // column (the accuracy of the solve in double below the gate,
+  // kRefineConditioning) or shrinks by less than 10x a step, after at most
+  // max_steps products in all. Against a double-double reference on that mesh
+  // (test_large_models.py): du to 4e-14..3e-10 for the rigid modes, 5e-14..6e-13
+  // for the flexible ones (with Kc X in long double: 4e-8..8e-7 and 2e-10..5e-10);
+  // GMRES alone, trusting its estimate, left 4e-9..1.2e-8 on the flexible ones,
+  // and one refinement step after 2 GMRES steps 1e-5 on the rigid ones. Where Q
+  // is poorer (x300) the small S is no proof (refine.hpp): sensitivity.cpp checks.
   // Q^-1 Z in place, false if the solve fails or is not finite; the fallback is
   // the checked plain solve (which throws as it would have)
   const auto precondition = [&](MatrixXcd& Z) {

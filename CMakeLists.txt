@@ -79,6 +79,10 @@ pybind11_add_module(_core
 target_link_libraries(_core PRIVATE ambopt_core)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(_core PRIVATE -Wall -Wextra)
+  # refine.cpp's compensated sums (TwoSum) are exact only if no a * b + c is fused
+  # behind their back: GCC's default is -ffp-contract=fast
+  set_source_files_properties(cpp/src/refine.cpp PROPERTIES COMPILE_OPTIONS
+                                                            -ffp-contract=off)
 endif()
 
 if(AMBOPT_NATIVE)

@@ -1089,6 +1089,32 @@ def _band_times_dd(B: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return h, lo
 
 
+def eigenvalue_correction_dd(
+    bands: dict, omega: float, k_b, c_b, dofs, lam: complex, u: np.ndarray
+) -> complex:
+    """The first-order correction -u^T r / (u^T T'(lambda) u) of an eigenvalue
+    of the symmetric T(lambda) = lambda^2 M + lambda (Cc - j Omega G + C_b) + Kc +
+    K_b (bands as bordered_solve_dd's), r = T(lambda) u with Kc u in double-double
+    and the rest in long double: how far lambda is from the assembled model's
+    eigenvalue, whatever the mesh (Kc's entries ~1e19 cancel to ~1e5 in r)."""
+    M, C, G, K = (np.asarray(bands[k]) for k in ("M", "Cc", "G", "Kc"))
+    dofs = np.asarray(dofs)
+    L = np.clongdouble
+    parts = [_band_times_dd(K, part) for part in (u.real.copy(), u.imag.copy())]
+    Ku = (parts[0][0].astype(np.longdouble) + parts[0][1]) + 1j * (
+        parts[1][0].astype(np.longdouble) + parts[1][1]
+    )
+    ul = u.astype(L)
+    Mu = _band_times(M, ul)
+    Du = _band_times(C, ul) - 1j * L(omega) * _band_times(G, ul)
+    Du[dofs] += np.asarray(c_b) * ul[dofs]
+    Ku[dofs] += np.asarray(k_b) * ul[dofs]
+    ll = L(lam)
+    r = ll * ll * Mu + ll * Du + Ku
+    w = 2 * ll * Mu + Du
+    return complex(-(ul @ r) / (ul @ w))
+
+
 def bordered_solve_dd(
     bands: dict, omega: float, k_b, c_b, dofs, lam: complex, u: np.ndarray,
     F: np.ndarray, iterations: int = 60,

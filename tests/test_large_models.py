@@ -83,9 +83,9 @@ def test_sensitivities_and_gradient_on_the_mesh_split_100_times():
     GMRES preconditioned by the band LU, Kc's products in twice the precision).
     Checked against what the bordered solve does not use: d lambda against its
     closed form -u^T T_,m u (eq. 2-21 with u^T T' u = 1, from the refined
-    eigenvector alone), and d u at the bearings and the gradient of J against the mesh split 4 times
-    (mesh-converged: seen 5e-7, 4e-7, 1e-6 and 6e-6..5e-5; the rigid modes'
-    eigenpairs themselves are good to ~2e-7 on this mesh)."""
+    eigenvector alone), and d u at the bearings and the gradient of J against the
+    mesh split 4 times (mesh-converged: seen 5e-7, 4e-7, 1e-6 and 6e-6..5e-5; the
+    rigid modes' eigenpairs themselves are good to ~2e-7 on this mesh)."""
     kp, kd = (0.4, 0.4), (0.001, 0.001)
     coarse, big = split(4).assemble(), split(100).assemble()
     es = {m: m.sensitivities(5000.0, kp, kd) for m in (coarse, big)}
@@ -264,14 +264,47 @@ def lowest_dense(model: RotorModel, speed: float, n: int) -> np.ndarray:
 
 
 def test_the_lowest_modes_of_21000_elements():
-    """The flywheel split 1000 times (21000 elements, 42002 DOF) against the mesh
-    split 8 times solved densely by LAPACK (338 DOF): mesh-converged, each mode
-    its own (seen 9.4e-9; x4 against x8 differ by 2.9e-8)."""
+    """The flywheel split 1000 times (21000 elements, 42002 DOF). Each eigenvalue
+    against the assembled model's own, by a first-order correction from a residual
+    summed in double-double (reference_models.eigenvalue_correction_dd; seen
+    1e-13..1e-11), and against the mesh split 8 times solved densely by LAPACK
+    (338 DOF), each mode its own (seen 9.4e-9; x4 against x8 differ by 2.9e-8).
+    The second bound is the assembled model's, not the solver's: Kc rounded to
+    double gives the rigid rotation a spurious stiffness, 4e-6 of the bearings'
+    at x600 (an independent review's count), 1.5e-8 on this mesh."""
     dense = lowest_dense(split(8), 5000.0, 10)
-    lam = split(1000).assemble().modes(5000.0, n_modes=10).eigenvalues
+    big = split(1000).assemble()
+    modes = big.modes(5000.0, n_modes=10)
+    lam = modes.eigenvalues
     assert len(set(np.argmin(np.abs(dense[None, :] - lam[:, None]), axis=1))) == 10
     err = [np.min(np.abs(dense - x)) / abs(x) for x in lam]
-    assert max(err) < 3e-8, err
+    assert max(err) < 1e-7, err
+    core, g = big._core, big.gains()
+    bands = {k: np.asarray(core.band(k)) for k in ("M", "Cc", "G", "Kc")}
+    k_b, c_b = core.bearing_stiffness(g), core.bearing_damping(g)
+    for x, u in zip(lam, modes.vectors.T):
+        d = rm.eigenvalue_correction_dd(
+            bands, 5000.0 * RPM, k_b, c_b, big.bearing_dofs, x, u
+        )
+        assert abs(d) < 1e-10 * abs(x), (x, d)
+
+
+def test_the_lowest_modes_of_2100_elements_to_the_assembled_models():
+    """The mesh split 100 times, 0 and 12000 rpm: each of the lowest 10 eigenvalues
+    within 1e-10 of the assembled model's, by the double-double correction above
+    (seen <= 1.5e-11; with Kc's products in long double the rigid modes were
+    5e-8..7e-8 off)."""
+    big = split(100).assemble()
+    core, g = big._core, big.gains()
+    bands = {k: np.asarray(core.band(k)) for k in ("M", "Cc", "G", "Kc")}
+    k_b, c_b = core.bearing_stiffness(g), core.bearing_damping(g)
+    for speed in (0.0, 12000.0):
+        modes = big.modes(speed, n_modes=10)
+        for x, u in zip(modes.eigenvalues, modes.vectors.T):
+            d = rm.eigenvalue_correction_dd(
+                bands, speed * RPM, k_b, c_b, big.bearing_dofs, x, u
+            )
+            assert abs(d) < 1e-10 * abs(x), (speed, x, d)
 
 
 def test_sensitivities_on_6300_elements():

@@ -334,12 +334,15 @@ class ShiftInvert {
   // (pencil_product) brings them to 1e-6 .. 1e-5 at x12 (the rotor without
   // controllers: 3e-6), for a second band solve per product.
   //
-  // Past ~3000 elements of the flywheel the error reaches the lowest modes
-  // themselves: the first correction is 15 % of y at x150 (the rigid modes' Ritz
-  // values 2-3 % off, and Newton from there fails), 19 % at x300. The first solve
-  // of every operator therefore measures its correction; above kFineCorrection the
-  // solves are refined until the correction stops shrinking or is below 1e-15
-  // (each step ~0.08-0.1 of the last at x150 .. x1000: 13-15 steps).
+  // On fine meshes the error reaches the lowest modes themselves. The first
+  // correction (relative, at sigma = 0) is 6e-9 on the flywheel split 4 times,
+  // 3e-7 at x12, 2e-6 at x25, 2e-4 at x50, 8e-3 at x100 (the rigid modes' Ritz
+  // values 3e-3 off, Newton 9 steps from there), 3e-2 .. 0.15 at x150 (2-3 % off,
+  // Newton fails). The first solve of every operator therefore measures its
+  // correction; above kFineCorrection the solves are refined until the correction
+  // stops shrinking or is below 1e-15 (each step ~0.08-0.1 of the last at x150 ..
+  // x1000: 13-15 steps). Not below: at x25 that cost 40 % of a modes() call, at
+  // x100 3x, where a single solve serves (as the tests of those meshes show).
   void solve_extended(const Eigen::Ref<const VectorXcd>& r, Eigen::Ref<VectorXcd> y) {
     const Index n = m_rotor.n_dof();
     m_rhs.col(0).head(n) = r.head(n);
@@ -404,7 +407,7 @@ class ShiftInvert {
   bool m_refine;  // solve_extended's one step of refinement
   // solve_extended's measure of the first correction, and its verdict: the solves
   // in double fall short (a fine mesh), refine each to convergence
-  static constexpr double kFineCorrection = 1e-10;
+  static constexpr double kFineCorrection = 1e-2;
   static constexpr int kMaxFineSteps = 40;
   bool m_probed = false, m_fine = false;
   double m_scale = 1.0;  // gamma

@@ -21,8 +21,8 @@ using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 // cancellation that matters: Kc's entries ~EI / l^3 reach 1e19 at 21000 elements
 // of the flywheel, the rows' sums ~1e5). The diagonals of Kc one after the other
 // (Rotor::stiffness_diagonals(), contiguous, vectorized) over the interleaved
-// real and imaginary parts of u. (Needs -ffp-contract=off, GCC's default under
-// -std=c++17: a contracted TwoSum is wrong.)
+// real and imaginary parts of u. (A contracted TwoSum is wrong: CMakeLists.txt
+// compiles this file with -ffp-contract=off, GCC's default being fast.)
 void compensated_stiffness_product(const Rotor& rotor,
                                    const Eigen::Ref<const VectorXcd>& u, VectorXd& hi,
                                    VectorXd& lo, LVector& Kl) {

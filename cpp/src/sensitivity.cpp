@@ -165,10 +165,10 @@ bool solve_sensitivities(const Rotor& rotor, double omega, const VectorXd& gains
                          double tol) {
   const MatrixXcd F = X;
   solve_refined(rotor, omega, gains, lambda, transposed, b, c, d, solver, X, tol);
+  if (first_order_mismatch(y, z, F, X) <= kFirstOrderAgreement) return true;
   // (not for slow modes, |lambda| <= slow_mode_radius(): y^T z ~ 0 there, the
   // formula off by up to 5 in the tests of near-free rotors, the solves right)
   if (!(std::abs(lambda) > slow_mode_radius(rotor, gains))) return true;
-  if (first_order_mismatch(y, z, F, X) <= kFirstOrderAgreement) return true;
   const MatrixXcd first = X;
   X = F;
   solve_refined(rotor, omega, gains, lambda, transposed, b, c, d, solver, X, tol,

@@ -485,7 +485,11 @@ void require_dense_size(const Rotor& rotor) {
 
 namespace {
 
-constexpr double kRitzCluster = 1e-4;  // relative (refine_ritz_pair)
+// Ritz values within this (relative) of one another are one cluster: a single
+// group of modes that Ritz values cannot tell apart (refine_ritz_pair's gap rule,
+// refine_deflated's second vector, refine_group / refine_cluster, the widened cut
+// of krylov_modes_from).
+constexpr double kRitzCluster = 1e-4;
 
 // Two refined eigenvalues that are one (1e-10 relative, or of 1 near 0).
 bool same_eigenvalue(Complex a, Complex b) {

@@ -496,6 +496,31 @@ bool same_eigenvalue(Complex a, Complex b) {
   return std::abs(a - b) < 1e-10 * std::max(std::abs(a), 1.0);
 }
 
+// u made T'-orthogonal to a normalized vector v of the eigenvalue mu (v^T T'(mu) v =
+// 1): u -= (v^T T'(mu) u) v, T' symmetric. (A multiple eigenvalue's vectors.)
+void deflate(const Rotor& rotor, double omega, const VectorXd& gains, Complex mu,
+             const Eigen::Ref<const VectorXcd>& v, VectorXcd& u) {
+  VectorXcd w;
+  Complex uMu;
+  derivative_products(rotor, omega, gains, mu, v, w, uMu);
+  u -= (w.transpose() * u)(0) * v;
+}
+
+// normalize_mode() for a further vector of a multiple eigenvalue, after deflate():
+// refused where u^T T' u is below 1e-8 ||T' u|| ||u|| (u nearly in the span of the
+// vectors it was deflated of; normalize_mode's floor is 1e-11 of the max moduli).
+bool normalize_in_eigenspace(const Rotor& rotor, double omega, const VectorXd& gains,
+                             Complex lambda, VectorXcd& u) {
+  VectorXcd w;
+  Complex uMu;
+  derivative_products(rotor, omega, gains, lambda, u, w, uMu);
+  const Complex q = u.transpose() * w;
+  if (!(std::abs(q) > 1e-8 * w.norm() * u.norm())) return false;
+  u /= std::sqrt(q);
+  fix_sign(u);
+  return true;
+}
+
 // Ritz pair k of `ritz` (its value lambda, vector u) normalized (eq. 2-13) and
 // refined by Newton. Ritz values of ill-conditioned modes (the rigid-body ones on
 // fine meshes) are off by up to ~1e-3: Newton needs up to ~10 steps from there
@@ -557,22 +582,14 @@ bool refine_deflated(const Rotor& rotor, double omega, const VectorXd& gains,
   if (!rotor.symmetric() ||
       std::abs(ritz(l) - ritz(k)) > kRitzCluster * std::abs(ritz(k)))
     return false;
-  VectorXcd wk;
-  Complex uMu;
-  derivative_products(rotor, omega, gains, lam_k, u_k, wk, uMu);
-  u = v - (wk.transpose() * v)(0) * u_k;
+  u = v;
+  deflate(rotor, omega, gains, lam_k, u_k, u);
   lam = ritz(l);
   if (!refine_ritz_pair(rotor, omega, gains, ritz, l, lam, u)) return false;
   if (!same_eigenvalue(lam, lam_k)) return true;
-  u -= (wk.transpose() * u)(0) * u_k;  // (the second vector of the eigenspace)
+  deflate(rotor, omega, gains, lam_k, u_k, u);  // (the second vector of the eigenspace)
   if (!(relative_residual(rotor, omega, gains, lam, u) <= 1e-12)) return false;
-  VectorXcd w;
-  derivative_products(rotor, omega, gains, lam, u, w, uMu);
-  const Complex q = u.transpose() * w;
-  if (!(std::abs(q) > 1e-8 * w.norm() * u.norm())) return false;
-  u /= std::sqrt(q);
-  fix_sign(u);
-  return true;
+  return normalize_in_eigenspace(rotor, omega, gains, lam, u);
 }
 
 // The Ritz pairs of a cluster (Ritz values within kRitzCluster of each other, their
@@ -629,18 +646,11 @@ bool refine_cluster(const Rotor& rotor, double omega, const VectorXd& gains,
       done = done && relative_residual(rotor, omega, gains, lam(j), V.col(j)) <= 1e-12;
     if (!done) continue;
     for (Index j = 0; j < m; ++j) {  // (normalized; one value's vectors T'-orthogonal)
-      VectorXcd u = V.col(j), w;
-      Complex uMu;
-      for (Index i = 0; i < j; ++i) {
-        if (!same_eigenvalue(lam(i), lam(j))) continue;
-        derivative_products(rotor, omega, gains, lam(i), V.col(i), w, uMu);
-        u -= (w.transpose() * u)(0) * V.col(i);
-      }
-      derivative_products(rotor, omega, gains, lam(j), u, w, uMu);
-      const Complex q = u.transpose() * w;
-      if (!(std::abs(q) > 1e-8 * w.norm() * u.norm())) return false;
-      u /= std::sqrt(q);
-      fix_sign(u);
+      VectorXcd u = V.col(j);
+      for (Index i = 0; i < j; ++i)
+        if (same_eigenvalue(lam(i), lam(j)))
+          deflate(rotor, omega, gains, lam(i), V.col(i), u);
+      if (!normalize_in_eigenspace(rotor, omega, gains, lam(j), u)) return false;
       V.col(j) = u;
     }
     return true;

@@ -46,6 +46,7 @@ add_library(ambopt_core STATIC
   cpp/src/controller.cpp
   cpp/src/assembly.cpp
   cpp/src/bordered.cpp
+  cpp/src/extended_bordered.cpp
   cpp/src/modal.cpp
   cpp/src/slow_modes.cpp
   cpp/src/arnoldi.cpp
@@ -79,10 +80,11 @@ pybind11_add_module(_core
 target_link_libraries(_core PRIVATE ambopt_core)
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(_core PRIVATE -Wall -Wextra)
-  # refine.cpp's compensated sums (TwoSum) are exact only if no a * b + c is fused
-  # behind their back: GCC's default is -ffp-contract=fast
-  set_source_files_properties(cpp/src/refine.cpp PROPERTIES COMPILE_OPTIONS
-                                                            -ffp-contract=off)
+  # refine.cpp's compensated sums (TwoSum) and extended_bordered.cpp's double-double
+  # arithmetic are exact only if no a * b + c is fused behind their back: GCC's
+  # default is -ffp-contract=fast
+  set_source_files_properties(cpp/src/refine.cpp cpp/src/extended_bordered.cpp
+                              PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 endif()
 
 if(AMBOPT_NATIVE)

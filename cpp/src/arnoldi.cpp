@@ -348,9 +348,11 @@ class ShiftInvert {
     m_rhs.col(0).head(n) = r.head(n);
     for (const Pedestal& pd : m_pedestals) m_rhs(pd.dof, 0) += pd.B * pd.inv * r(pd.q);
     m_rhs(n, 0) = 0.0;
-    const bool refine = m_refine || m_fine || !m_probed;
+    // (an extended solve is accurate to ~1e-32 cond, the pencil's own entries
+    // to eps: no refinement can improve it)
+    const bool refine = !m_extended && (m_refine || m_fine || !m_probed);
     if (refine) m_f = m_rhs.col(0).head(n);
-    m_lu.solve(m_rhs);  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
+    lu_solve();  // [P_E(sigma) 0; 0 1] [x; 0] = [r; 0]
     if (refine) {
       double last = std::numeric_limits<double>::infinity();
       for (int k = 0; k < (m_fine ? kMaxFineSteps : 1); ++k) {
@@ -358,12 +360,18 @@ class ShiftInvert {
         pencil_product(m_rotor, m_omega, m_gains_E, m_sigma, m_x, m_t);
         m_rhs.col(0).head(n) = m_f - m_t;
         m_rhs(n, 0) = 0.0;
-        m_lu.solve(m_rhs);
+        lu_solve();
         const double size = m_x.norm();
         const double dx = size > 0.0 ? m_rhs.col(0).head(n).norm() / size : 0.0;
         if (!m_probed) {
           m_probed = true;
           m_fine = dx > kFineCorrection;
+          if (m_fine && factor_extended()) {  // (this solve again, extended)
+            m_rhs.col(0).head(n) = m_f;
+            m_rhs(n, 0) = 0.0;
+            lu_solve();
+            break;
+          }
         }
         if (!(dx < 0.5 * last)) {  // (no longer shrinking: keep the last iterate)
           m_rhs.col(0).head(n) = m_x;
@@ -377,6 +385,30 @@ class ShiftInvert {
     y.head(n) = m_rhs.col(0).head(n);
     for (const Pedestal& pd : m_pedestals)
       y(pd.q) = pd.inv * (r(pd.q) + pd.B * y(pd.dof));
+  }
+
+  // The solve with P_E(sigma), m_rhs in place: in double-double once
+  // factor_extended() has succeeded, else in double.
+  void lu_solve() {
+    if (m_extended) {
+      m_xlu.solve(m_rhs);
+    } else {
+      m_lu.solve(m_rhs);
+    }
+  }
+
+  // P_E(sigma) factored in double-double (refine.hpp extended_pencil(): its entries
+  // as exact sums), for the solves of a fine mesh: each then converges in one or
+  // two refinement steps, where the factors in double took 13-15 at x150 .. x1000.
+  // False (the solves stay in double) if the factorization fails.
+  bool factor_extended() {
+    const Index n = m_rotor.n_dof();
+    ComplexBand hi(0, 0, 0), lo(0, 0, 0);
+    extended_pencil(m_rotor, m_omega, m_gains_E, m_sigma, false, hi, lo);
+    const VectorXcd none = VectorXcd::Zero(n);
+    m_xlu.factor(hi, lo, VectorXd::Ones(n), none, none, 1.0);
+    m_extended = m_xlu.ok();
+    return m_extended;
   }
 
   // Y = P_E^-1 U (one band solve per integrator) and the Schur complement
@@ -415,9 +447,11 @@ class ShiftInvert {
   double m_omega;
   Complex m_sigma;
   NodeTerms m_terms;
-  VectorXd m_gains_E;   // the gains with every ki = 0 (P_E's)
-  BorderedBandLU m_lu;  // P_E(sigma) with a trivial border: its band LU
-  Index m_ne;           // the rotor's DOFs and the pedestals'
+  VectorXd m_gains_E;        // the gains with every ki = 0 (P_E's)
+  BorderedBandLU m_lu;       // P_E(sigma) with a trivial border: its band LU
+  ExtendedBorderedLU m_xlu;  // the same in double-double (factor_extended())
+  bool m_extended = false;
+  Index m_ne;  // the rotor's DOFs and the pedestals'
   MatrixXcd m_rhs;
   VectorXcd m_t, m_r;
   VectorXcd m_f, m_x;  // the refinement's right-hand side and first solution

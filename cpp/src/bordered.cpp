@@ -4,7 +4,13 @@
 #include <algorithm>
 #include <cmath>
 
+#include "band_kernel.hpp"
+
 namespace ambopt {
+
+using band_kernel::factor_band;
+using band_kernel::mag1;
+using band_kernel::solve_band;
 
 ComplexBand::ComplexBand(Index n, Index kl, Index ku)
     : m_n(n), m_kl(kl), m_ku(ku), m_ab(MatrixXcd::Zero(2 * kl + ku + 1, n)) {}
@@ -32,108 +38,6 @@ MatrixXcd ComplexBand::dense() const {
   return A;
 }
 
-namespace {
-
-double mag1(const Complex& z) { return std::abs(z.real()) + std::abs(z.imag()); }
-
-// The band kernels, with the bandwidths as template parameters: KL = KU = 3 is every
-// rotor model (Hermite beam elements couple neighbouring nodes only) and lets the
-// compiler unroll the inner loops; KL = KU = 0 reads them at run time. Entry (i, j)
-// of the band is a[kv + i - j + j * ld] (LAPACK layout, kv = kl + ku).
-template <int KL, int KU>
-struct BandKernel {
-  // LU with partial pivoting of columns 0 .. n-2 (see the header), the border row
-  // eliminated alongside. Returns false if a pivot vanishes.
-  static bool factor(Index n, Index kl_rt, Index ku_rt, Complex* a, Index ld,
-                     int* pivot, Complex* inv_diag, Complex* col, Complex* row,
-                     Complex& corner, double tiny) {
-    const Index kl = KL > 0 ? KL : kl_rt;
-    const Index kv = KL > 0 ? KL + KU : kl_rt + ku_rt;
-    for (Index j = 0; j + 1 < n; ++j) {
-      Complex* aj =
-          a + kv + j * ld;  // aj[i - j] = A(i, j); A(j, k) = a[kv + j - k + k ld]
-      const Index rows = std::min(n - 1 - j, kl);  // below the diagonal
-      Index p = 0;
-      double best = mag1(aj[0]);
-      for (Index i = 1; i <= rows; ++i) {
-        const double v = mag1(aj[i]);
-        if (v > best) best = v, p = i;
-      }
-      pivot[j] = static_cast<int>(j + p);
-      if (!(best > tiny)) return false;
-      const Index cols = std::min(n - 1 - j, kv);  // right of the diagonal
-      if (p != 0) {
-        for (Index k = 0; k <= cols; ++k) {
-          Complex* ck = a + kv - k + (j + k) * ld;  // ck[i] = A(j + i, j + k)
-          std::swap(ck[p], ck[0]);
-        }
-        std::swap(col[j + p], col[j]);
-      }
-      const Complex inv_pivot = 1.0 / aj[0];
-      inv_diag[j] = inv_pivot;
-      for (Index i = 1; i <= rows; ++i) aj[i] *= inv_pivot;  // multipliers
-      const Complex r = row[j] * inv_pivot;
-      row[j] = r;
-      for (Index k = 1; k <= cols; ++k) {
-        Complex* ck = a + kv - k + (j + k) * ld;  // ck[i] = A(j + i, j + k)
-        const Complex ujk = ck[0];
-        for (Index i = 1; i <= rows; ++i) ck[i] -= aj[i] * ujk;
-        row[j + k] -= r * ujk;
-      }
-      const Complex cj = col[j];
-      for (Index i = 1; i <= rows; ++i) col[j + i] -= aj[i] * cj;
-      corner -= r * cj;
-    }
-    return true;
-  }
-
-  // Solves for the columns of F ((n + 1) x m, leading dimension ldf) in place; the
-  // columns are interleaved in the inner loops for instruction-level parallelism.
-  template <int M>
-  static void solve(Index n, Index kl_rt, Index ku_rt, const Complex* a, Index ld,
-                    const int* pivot, const Complex* inv_diag, const Complex* col,
-                    const Complex* row, const Eigen::Matrix2cd& last, bool swap_last,
-                    Complex* F, Index ldf) {
-    const Index kl = KL > 0 ? KL : kl_rt;
-    const Index kv = KL > 0 ? KL + KU : kl_rt + ku_rt;
-    // Forward: row swaps, L, and the border row's multipliers.
-    for (Index j = 0; j + 1 < n; ++j) {
-      const Index p = pivot[j];
-      const Complex* aj = a + kv + j * ld;
-      const Index rows = std::min(n - 1 - j, kl);
-      for (int c = 0; c < M; ++c) {
-        Complex* f = F + c * ldf;
-        if (p != j) std::swap(f[p], f[j]);
-        const Complex fj = f[j];
-        for (Index i = 1; i <= rows; ++i) f[j + i] -= aj[i] * fj;
-        f[n] -= row[j] * fj;
-      }
-    }
-    // The 2x2 block on {n-1, border}.
-    for (int c = 0; c < M; ++c) {
-      Complex* f = F + c * ldf;
-      Complex t0 = f[n - 1], t1 = f[n];
-      if (swap_last) std::swap(t0, t1);
-      t1 -= last(1, 0) * t0;
-      const Complex y = t1 / last(1, 1);
-      f[n] = y;
-      f[n - 1] = (t0 - last(0, 1) * y) / last(0, 0);
-    }
-    // Back substitution with U (bandwidth kl + ku) and the border column.
-    for (Index j = n - 2; j >= 0; --j) {
-      const Index cols = std::min(n - 1 - j, kv);
-      for (int c = 0; c < M; ++c) {
-        Complex* f = F + c * ldf;
-        Complex s = f[j] - col[j] * f[n];
-        for (Index k = 1; k <= cols; ++k) s -= a[kv - k + (j + k) * ld] * f[j + k];
-        f[j] = s * inv_diag[j];
-      }
-    }
-  }
-};
-
-}  // namespace
-
 BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
                                const Eigen::Ref<const VectorXcd>& c, Complex d)
     : m_P(std::move(P)), m_col(b), m_row(c) {
@@ -160,9 +64,7 @@ void BorderedBandLU::refactor(const ComplexBand& P,
 }
 
 void BorderedBandLU::factor(Complex d) {
-  const Index n = m_P.size(), kl = m_P.kl(), ku = m_P.ku(), kv = kl + ku;
-  m_ok = true;
-  m_swap_last = false;
+  const Index n = m_P.size();
   auto& ab = m_P.m_ab;
   // Pivot threshold: relative to the largest entry of P.
   // Magnitudes compared as |re| + |im| (no hypot in the inner loops).
@@ -170,85 +72,20 @@ void BorderedBandLU::factor(Complex d) {
   for (Index j = 0; j < n; ++j) {
     for (Index r = 0; r < ab.rows(); ++r) scale = std::max(scale, mag1(ab(r, j)));
   }
-  // Only a vanishing pivot stops the factorization: small pivots are legitimate
-  // here (a fine FE mesh's stiffness spans 1e10 and more between its entries and
-  // the bearing stiffness); solve_bordered() judges the result by its residual.
-  const double tiny = 1e-300 * (scale > 0 ? scale : 1.0);
-  Complex corner = d;
-  const bool factored =
-      (kl == 3 && ku == 3)
-          ? BandKernel<3, 3>::factor(n, kl, ku, ab.data(), ab.rows(), m_pivot.data(),
-                                     m_inv_diag.data(), m_col.data(), m_row.data(),
-                                     corner, tiny)
-          : BandKernel<0, 0>::factor(n, kl, ku, ab.data(), ab.rows(), m_pivot.data(),
-                                     m_inv_diag.data(), m_col.data(), m_row.data(),
-                                     corner, tiny);
-  if (!factored) {
-    m_ok = false;
-    return;
-  }
-  // Final 2x2 block on rows/columns {n-1, border}, with row pivoting.
-  m_last << ab(kv, n - 1), m_col(n - 1), m_row(n - 1), corner;
-  if (mag1(m_last(1, 0)) > mag1(m_last(0, 0))) {
-    m_last.row(0).swap(m_last.row(1));
-    m_swap_last = true;
-  }
-  if (!(mag1(m_last(0, 0)) > 0.0)) {
-    m_ok = false;
-    return;
-  }
-  m_last(1, 0) /= m_last(0, 0);
-  m_last(1, 1) -= m_last(1, 0) * m_last(0, 1);
-  const double block =
-      std::max({mag1(m_last(0, 0)), mag1(m_last(0, 1)), mag1(d), tiny});
-  if (!(mag1(m_last(1, 1)) > 1e-15 * block)) m_ok = false;
+  m_ok = factor_band(n, m_P.kl(), m_P.ku(), ab.data(), ab.rows(), m_pivot.data(),
+                     m_inv_diag.data(), m_col.data(), m_row.data(), d, scale, m_last);
 }
-
-namespace {
-
-// Dispatch on the bandwidth (3 is compiled with fixed loop bounds) and on the
-// number of columns solved together (groups of 4, then 2, then 1).
-template <int KL, int KU>
-void solve_columns(const BandKernel<KL, KU>&, Index n, Index kl, Index ku,
-                   const Complex* a, Index ld, const int* pivot,
-                   const Complex* inv_diag, const Complex* col, const Complex* row,
-                   const Eigen::Matrix2cd& last, bool swap_last,
-                   Eigen::Ref<MatrixXcd> rhs) {
-  using K = BandKernel<KL, KU>;
-  const Index ldf = rhs.outerStride();
-  Index c = 0;
-  for (; c + 4 <= rhs.cols(); c += 4) {
-    K::template solve<4>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, swap_last,
-                         rhs.col(c).data(), ldf);
-  }
-  for (; c + 2 <= rhs.cols(); c += 2) {
-    K::template solve<2>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, swap_last,
-                         rhs.col(c).data(), ldf);
-  }
-  for (; c < rhs.cols(); ++c) {
-    K::template solve<1>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, swap_last,
-                         rhs.col(c).data(), ldf);
-  }
-}
-
-}  // namespace
 
 void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
-  const Index n = m_P.size(), kl = m_P.kl(), ku = m_P.ku();
+  const Index n = m_P.size();
   if (!m_ok) throw NumericalError("bordered matrix factorization failed");
   if (rhs.rows() != n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
   const auto& ab = m_P.m_ab;
-  if (kl == 3 && ku == 3) {
-    solve_columns(BandKernel<3, 3>{}, n, kl, ku, ab.data(), ab.rows(), m_pivot.data(),
-                  m_inv_diag.data(), m_col.data(), m_row.data(), m_last, m_swap_last,
-                  rhs);
-  } else {
-    solve_columns(BandKernel<0, 0>{}, n, kl, ku, ab.data(), ab.rows(), m_pivot.data(),
-                  m_inv_diag.data(), m_col.data(), m_row.data(), m_last, m_swap_last,
-                  rhs);
-  }
+  solve_band(n, m_P.kl(), m_P.ku(), ab.data(), ab.rows(), m_pivot.data(),
+             m_inv_diag.data(), m_col.data(), m_row.data(), m_last, rhs.data(),
+             rhs.outerStride(), rhs.cols());
 }
 
 namespace {
@@ -318,8 +155,15 @@ BorderedSolver::BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>&
       m_b(m_S.cast<Complex>().cwiseProduct(b)),
       m_c(m_S.cast<Complex>().cwiseProduct(c)),
       m_d(d),
-      m_lu(m_P, m_b, m_c, d) {
+      m_lu(std::in_place, m_P, m_b, m_c, d) {
   prepare(d);
+}
+
+BorderedSolver::BorderedSolver(ComplexBand P, const ComplexBand& lo,
+                               const Eigen::Ref<const VectorXcd>& b,
+                               const Eigen::Ref<const VectorXcd>& c, Complex d)
+    : m_P(std::move(P)) {
+  refactor(m_P, lo, b, c, d);  // (reads m_P before it scales it in place)
 }
 
 void BorderedSolver::refactor(const ComplexBand& P,
@@ -336,7 +180,31 @@ void BorderedSolver::refactor(const ComplexBand& P,
   m_c = m_S.cast<Complex>().cwiseProduct(c);
   m_d = d;
   m_norm = scale_band(P, m_S, m_b, m_c, d, m_P);  // (copied and scaled in one pass)
-  m_lu.refactor(m_P, m_b, m_c, d);
+  m_extended = false;
+  if (m_lu) {
+    m_lu->refactor(m_P, m_b, m_c, d);
+  } else {
+    m_lu.emplace(m_P, m_b, m_c, d);
+  }
+}
+
+void BorderedSolver::refactor(const ComplexBand& P, const ComplexBand& lo,
+                              const Eigen::Ref<const VectorXcd>& b,
+                              const Eigen::Ref<const VectorXcd>& c, Complex d) {
+  if (!P.same_shape(m_P.size(), m_P.kl(), m_P.ku()) || b.size() != m_P.size() ||
+      c.size() != m_P.size()) {
+    throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
+  }
+  diagonal_scaling(P, m_S);
+  for (Index i = 0; i < m_S.size(); ++i) {  // (to powers of two: exact products)
+    m_S(i) = std::ldexp(1.0, std::ilogb(m_S(i)));
+  }
+  m_xlu.factor(P, lo, m_S, b, c, d);  // (before m_P, which may be P, is scaled)
+  m_b = m_S.cast<Complex>().cwiseProduct(b);
+  m_c = m_S.cast<Complex>().cwiseProduct(c);
+  m_d = d;
+  m_norm = scale_band(P, m_S, m_b, m_c, d, m_P);
+  m_extended = true;
 }
 
 void BorderedSolver::prepare(Complex d) {
@@ -383,9 +251,19 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
   if (rhs.rows() != n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
-  if (!checked && m_lu.ok()) {
+  if (m_extended) {
     rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
-    m_lu.solve(rhs);
+    m_xlu.solve(rhs);
+    rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
+    if (!rhs.allFinite()) {
+      throw NumericalError("bordered system is singular (non-finite solution)");
+    }
+    return;
+  }
+  const BorderedBandLU& lu = *m_lu;
+  if (!checked && lu.ok()) {
+    rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
+    lu.solve(rhs);
     rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
     if (!rhs.allFinite()) {
       throw NumericalError("bordered system is singular (non-finite solution)");
@@ -396,9 +274,9 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
   f.topRows(n) = m_S.cast<Complex>().asDiagonal() * f.topRows(n);
   const double size_f = max_mag(f);
   bool solved = false;
-  if (m_lu.ok()) {
+  if (lu.ok()) {
     MatrixXcd x = f;
-    m_lu.solve(x);
+    lu.solve(x);
     // Accept a residual of tol (||B|| ||x|| + ||f||); else up to two steps of
     // iterative refinement, after which 1e-11 suffices.
     for (int step = 0; step <= 2 && x.allFinite(); ++step) {
@@ -410,7 +288,7 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
         break;
       }
       if (step == 2) break;
-      m_lu.solve(r);
+      lu.solve(r);
       x -= r;
     }
   }

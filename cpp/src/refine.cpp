@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "ambopt/modal.hpp"
+#include "double_double_arithmetic.hpp"
 
 namespace ambopt {
 namespace {
@@ -274,17 +275,34 @@ Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>
 namespace {
 
 // P = T(lambda) (pencil()) in the storage of P (no allocation when P already has
-// the pencil's shape: a Newton iteration's Jacobians), from the pieces pc.
+// the pencil's shape: a Newton iteration's Jacobians), from the pieces pc. With
+// `lo`, each entry's rounding error there too, so that P + lo is T(lambda) with
+// every sum exact (the terms themselves rounded, Kc's as stored): the entries of
+// an extended solver (bordered.hpp). Kc's entries are added last, by TwoSum, to
+// the sum of the others.
 void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool transposed,
-                 bool shaft_stiffness, ComplexBand& P) {
+                 bool shaft_stiffness, ComplexBand& P, ComplexBand* lo = nullptr) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
   const double with_kc = shaft_stiffness ? 1.0 : 0.0;
   const Index kb = rotor.pencil_bandwidth();
-  if (P.same_shape(n, kb, kb)) {
-    P.set_zero_outside(bw);  // (the diagonals |i - j| <= bw are all written below)
-  } else {
-    P = ComplexBand(n, kb, kb);
+  for (ComplexBand* B : {&P, lo}) {
+    if (!B) continue;
+    if (B->same_shape(n, kb, kb)) {
+      B->set_zero_outside(bw);  // (the diagonals |i - j| <= bw are all written below)
+    } else {
+      *B = ComplexBand(n, kb, kb);
+    }
   }
+  // v + k into (i, j): with `lo`, re(v) + k by TwoSum (k: Kc's entry)
+  const auto put = [&](Index i, Index j, Complex v, double k) {
+    if (lo) {
+      const DoubleDouble s = dd::two_sum(v.real(), k);
+      P(i, j) = Complex(s.hi, v.imag());
+      (*lo)(i, j) = Complex(s.lo, 0.0);
+    } else {
+      P(i, j) = v + k;
+    }
+  };
   const Complex lam2 = lambda * lambda, jw(0.0, -pc.omega);
   const SymBand &Ms = rotor.mass(), &Cs = rotor.structural_damping(),
                 &Gs = rotor.gyroscopic(), &Ks = rotor.structural_stiffness();
@@ -296,26 +314,35 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
     for (Index j = 0; j < n; ++j) {
       for (Index d = 0; d <= bw && j + d < n; ++d) {
         const Index e = d + j * ld;  // (j + d, j)
-        const Complex v =
-            lam2 * Mb[e] + lambda * (Cb[e] + jw * Gb[e]) + with_kc * Kb[e];
-        P(j + d, j) = v;
-        if (d > 0) P(j, j + d) = v;
+        const Complex v = lam2 * Mb[e] + lambda * (Cb[e] + jw * Gb[e]);
+        put(j + d, j, v, with_kc * Kb[e]);
+        if (d > 0) put(j, j + d, v, with_kc * Kb[e]);
       }
     }
   } else {
     for (Index j = 0; j < n; ++j) {
       for (Index d = 0; d <= bw && j + d < n; ++d) {
         const Index i = j + d;
-        const Complex v =
-            lam2 * Ms(i, j) + lambda * (Cs(i, j) + jw * Gs(i, j)) + with_kc * Ks(i, j);
-        P(i, j) = v;
-        P(j, i) = v;
+        const Complex v = lam2 * Ms(i, j) + lambda * (Cs(i, j) + jw * Gs(i, j));
+        put(i, j, v, with_kc * Ks(i, j));
+        put(j, i, v, with_kc * Ks(i, j));
       }
     }
   }
+  // z added to (i, j), its rounding error into lo
+  const auto add = [&](Index i, Index j, Complex z) {
+    if (lo) {
+      const DoubleDouble re = dd::two_sum(P(i, j).real(), z.real());
+      const DoubleDouble im = dd::two_sum(P(i, j).imag(), z.imag());
+      P(i, j) = Complex(re.hi, im.hi);
+      (*lo)(i, j) += Complex(re.lo, im.lo);
+    } else {
+      P(i, j) += z;
+    }
+  };
   const NodeTerms& t = pc.terms;
   for (std::size_t b = 0; b < t.dof.size(); ++b)
-    P(t.dof[b], t.dof[b]) += lambda * t.c(b) + t.k(b);
+    add(t.dof[b], t.dof[b], lambda * t.c(b) + t.k(b));
   if (rotor.rational()) {  // kappa C(lambda) (or Z) at the bearings
     std::vector<Jet> z;
     rotor.controller_terms(pc.gains, lambda, z);
@@ -323,15 +350,44 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
       const Index a = rotor.term_dof(static_cast<Index>(b));
       const Index s = rotor.term_sensor_dof(static_cast<Index>(b));
       if (transposed) {
-        P(s, a) += z[b].value;
+        add(s, a, z[b].value);
       } else {
-        P(a, s) += z[b].value;
+        add(a, s, z[b].value);
       }
     }
   }
 }
 
 }  // namespace
+
+bool needs_extended(const Rotor& rotor, Complex lambda) {
+  const auto& nrm = rotor.norms();
+  const double n = static_cast<double>(rotor.n_dof());
+  return rotor.n_dof() > kMaxDenseBordered &&
+         n * std::numeric_limits<double>::epsilon() * nrm.K >=
+             kExtendedRounding * std::norm(lambda) * nrm.M;
+}
+
+BorderedSolver pencil_solver(const Rotor& rotor, double omega,
+                             const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                             bool transposed, const Eigen::Ref<const VectorXcd>& b,
+                             const Eigen::Ref<const VectorXcd>& c, Complex d) {
+  const Pieces pc = pieces(rotor, omega, gains);
+  ComplexBand P(0, 0, 0);
+  if (!needs_extended(rotor, lambda)) {
+    fill_pencil(rotor, pc, lambda, transposed, true, P);
+    return BorderedSolver(std::move(P), b, c, d);
+  }
+  ComplexBand lo(0, 0, 0);
+  extended_pencil(rotor, omega, gains, lambda, transposed, P, lo);
+  return BorderedSolver(std::move(P), lo, b, c, d);
+}
+
+void extended_pencil(const Rotor& rotor, double omega,
+                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                     bool transposed, ComplexBand& P, ComplexBand& lo) {
+  fill_pencil(rotor, pieces(rotor, omega, gains), lambda, transposed, true, P, &lo);
+}
 
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
@@ -572,6 +628,7 @@ constexpr int kRefinedNewtonProducts = 2;
 // Jacobian handed back by recycle() for the next newton_pair() to factor in.
 struct NewtonWork {
   ComplexBand P{0, 0, 0};
+  ComplexBand lo{0, 0, 0};  // P's rounding errors, for an extended Jacobian
   ResidualWork residual;
   VectorXcd r, w, w2, F;
   MatrixXcd X;  // a refined correction
@@ -614,12 +671,21 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
     F(n) = (x.transpose() * w)(0) - 1.0;
     // Jacobian: [P, (2 lambda M + D) u; 2 u^T (2 lambda M + D), 2 u^T M u]
     try {
-      fill_pencil(rotor, pc, lam, false, true, P);
       ws.w2 = 2.0 * w;
-      if (out.jacobian) {  // (factored in the storage of the last step's)
-        out.jacobian->refactor(P, w, ws.w2, 2.0 * uMu);
+      if (needs_extended(rotor, lam)) {  // (in double-double: see refine.hpp)
+        fill_pencil(rotor, pc, lam, false, true, P, &ws.lo);
+        if (out.jacobian) {
+          out.jacobian->refactor(P, ws.lo, w, ws.w2, 2.0 * uMu);
+        } else {
+          out.jacobian.emplace(P, ws.lo, w, ws.w2, 2.0 * uMu);
+        }
       } else {
-        out.jacobian.emplace(P, w, ws.w2, 2.0 * uMu);
+        fill_pencil(rotor, pc, lam, false, true, P);
+        if (out.jacobian) {  // (factored in the storage of the last step's)
+          out.jacobian->refactor(P, w, ws.w2, 2.0 * uMu);
+        } else {
+          out.jacobian.emplace(P, w, ws.w2, 2.0 * uMu);
+        }
       }
       // A Newton correction needs no residual check of its own: the next
       // residual (long double near the end) judges the iterate, and the stopping
@@ -702,8 +768,8 @@ bool left_vector(const Rotor& rotor, double omega,
   VectorXcd x = VectorXcd::Zero(n + 1);
   x(n) = 1.0;
   try {
-    const BorderedSolver solver(pencil(rotor, omega, gains, lambda, true),
-                                u.conjugate(), Tu, 0.0);
+    const BorderedSolver solver =
+        pencil_solver(rotor, omega, gains, lambda, true, u.conjugate(), Tu, 0.0);
     solver.solve(x);
     for (int step = 0; step < 2 && x.allFinite(); ++step) {
       VectorXcd F(n + 1);
@@ -745,8 +811,9 @@ RefineStatus refine_pair(const Rotor& rotor, double omega,
     F.head(n) = r;
     F(n) = (left.transpose() * Tu)(0) - 1.0;
     try {
-      const BorderedSolver J(pencil(rotor, omega, gains, lam), Tu, Tl,
-                             2.0 * half_second_product(rotor, gains, lam, left, x));
+      const BorderedSolver J =
+          pencil_solver(rotor, omega, gains, lam, false, Tu, Tl,
+                        2.0 * half_second_product(rotor, gains, lam, left, x));
       J.solve(F);
     } catch (const NumericalError&) {
       return status;

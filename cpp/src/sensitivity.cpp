@@ -218,15 +218,16 @@ bool two_sided_sensitivities(const Rotor& rotor, double omega, const VectorXd& g
     // against ||T|| ||du||, and dlambda must be as exact as -w^T T_,m u)
     // (then refined with residuals in twice the precision: a solve in double is
     // accurate to eps cond only, and cond grows as l_e^-4 on fine meshes)
-    const BorderedSolver right(pencil(rotor, omega, gains, st.lambda), Tu, Tw_, d);
+    const BorderedSolver right =
+        pencil_solver(rotor, omega, gains, st.lambda, false, Tu, Tw_, d);
     if (!solve_sensitivities(rotor, omega, gains, st.lambda, false, Tu, Tw_, d, right,
                              w, Tu, R, 1e-16))
       return false;
     if (!symmetric) {
       L = sensitivity_rhs_two_sided(rotor, gains, st.lambda, st.u, w, with_speed, true);
       for (const Index c : unbounded) L.col(c).setZero();
-      const BorderedSolver left(pencil(rotor, omega, gains, st.lambda, true), Tw_, Tu,
-                                d);
+      const BorderedSolver left =
+          pencil_solver(rotor, omega, gains, st.lambda, true, Tw_, Tu, d);
       if (!solve_sensitivities(rotor, omega, gains, st.lambda, true, Tw_, Tu, d, left,
                                st.u, Tw_, L, 1e-16))
         return false;
@@ -577,7 +578,8 @@ EigenpairSensitivity eigenpair_sensitivity(const Rotor& rotor, double omega,
   Complex uMu;
   derivative_products(rotor, omega, gains, lambda, u, w, uMu);
   MatrixXcd rhs = sensitivity_rhs(rotor, gains, lambda, u, with_speed, 1.0);
-  const BorderedSolver solver(pencil(rotor, omega, gains, lambda), w, w, uMu);
+  const BorderedSolver solver =
+      pencil_solver(rotor, omega, gains, lambda, false, w, w, uMu);
   if (!solve_sensitivities(rotor, omega, gains, lambda, false, w, w, uMu, solver, u, w,
                            rhs, 1e-11))
     throw NumericalError(

@@ -16,6 +16,10 @@
 // O(n (kl + ku)) per right-hand side: linear in the number of elements.
 #pragma once
 
+#include <optional>
+#include <vector>
+
+#include "ambopt/double_double.hpp"
 #include "ambopt/types.hpp"
 
 namespace ambopt {
@@ -55,6 +59,14 @@ class ComplexBand {
   MatrixXcd m_ab;
 };
 
+// The final 2x2 block of a bordered band LU (rows/columns {n-1, border}),
+// factored: a10 the multiplier, a11 the last pivot; `swapped`: its rows exchanged.
+template <class S>
+struct Block2 {
+  S a00{}, a01{}, a10{}, a11{};
+  bool swapped = false;
+};
+
 class BorderedBandLU {
  public:
   // Factors B; `P` is consumed (its storage holds the factors).
@@ -77,9 +89,38 @@ class BorderedBandLU {
   VectorXcd m_inv_diag;     // 1 / U(j, j), j < n - 1
   VectorXcd m_col;          // border column, transformed
   VectorXcd m_row;          // border row multipliers (first n-1 entries)
-  Eigen::Matrix2cd m_last;  // final 2x2 block
-  bool m_swap_last = false;
+  Block2<Complex> m_last;   // final 2x2 block
   bool m_ok = true;
+};
+
+// BorderedBandLU's factorization in complex double-double arithmetic
+// (double_double.hpp, ~4x the time), of a matrix given as the exact sum of two
+// bands, hi + lo: the pencil's entries formed without rounding (refine.hpp
+// extended_pencil()). On fine meshes the entries of T(lambda) near the diagonal
+// are the shaft's EI / l^3 (1e19 at 21000 elements of the flywheel) against a
+// bearing's 1e5 N/m: in double, the factors of T(lambda) lose the rigid modes'
+// stiffness altogether, in double-double they keep it to ~1e-32 cond.
+class ExtendedBorderedLU {
+ public:
+  // Factors [S (hi + lo) S, S b; (S c)^T, d], S = diag(scale); `scale` must hold
+  // powers of two (then S's products are exact). Reuses the storage of an earlier
+  // factor of the same size.
+  void factor(const ComplexBand& hi, const ComplexBand& lo,
+              const Eigen::Ref<const VectorXd>& scale,
+              const Eigen::Ref<const VectorXcd>& b,
+              const Eigen::Ref<const VectorXcd>& c, Complex d);
+  bool ok() const { return m_ok; }
+  // Solves the scaled system for each column of rhs ((n + 1) x k) in place, in
+  // double-double (the result rounded to double).
+  void solve(Eigen::Ref<MatrixXcd> rhs) const;
+
+ private:
+  Index m_n = 0, m_kl = 0, m_ku = 0;
+  std::vector<ComplexDD> m_ab;  // LAPACK band layout as ComplexBand's
+  std::vector<ComplexDD> m_inv_diag, m_col, m_row;
+  std::vector<int> m_pivot;
+  Block2<ComplexDD> m_last;
+  bool m_ok = false;
 };
 
 // B factored once for many solves: a symmetric diagonal scaling, then
@@ -88,9 +129,18 @@ class BorderedBandLU {
 // inaccurate (only for n <= kMaxDenseBordered; larger models get NumericalError).
 // solve() throws NumericalError if the result is not finite (B singular).
 constexpr Index kMaxDenseBordered = 2000;
+//
+// Extended: B = [P + lo, b; c^T, d] with P + lo the exact sum of two bands, factored
+// in double-double (ExtendedBorderedLU; the scaling rounded to powers of two).
+// Its solve() is that factorization's, rounded to double, with no residual check
+// in double (which could not see its accuracy): the callers refine it with the
+// residual in twice the precision (refine.hpp solve_refined).
 class BorderedSolver {
  public:
   BorderedSolver(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
+                 const Eigen::Ref<const VectorXcd>& c, Complex d);
+  BorderedSolver(ComplexBand P, const ComplexBand& lo,
+                 const Eigen::Ref<const VectorXcd>& b,
                  const Eigen::Ref<const VectorXcd>& c, Complex d);
   // Scales and factors another B with P of the same shape in this object's storage
   // (no allocation): a Newton iteration's Jacobians, one per step. Only P's band
@@ -98,6 +148,11 @@ class BorderedSolver {
   // for a band from pencil() or the ComplexBand constructor).
   void refactor(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
                 const Eigen::Ref<const VectorXcd>& c, Complex d);
+  // The same for an extended B (P + lo); either kind of solver takes either.
+  void refactor(const ComplexBand& P, const ComplexBand& lo,
+                const Eigen::Ref<const VectorXcd>& b,
+                const Eigen::Ref<const VectorXcd>& c, Complex d);
+  bool extended() const { return m_extended; }
   Index size() const { return m_P.size(); }  // n (B is n + 1 square)
   // Whether refactor() takes a P of this shape.
   bool same_shape(Index n, Index kl, Index ku) const {
@@ -117,8 +172,10 @@ class BorderedSolver {
   ComplexBand m_P;          // scaled, unfactored (residuals, dense fallback)
   VectorXcd m_b, m_c;
   Complex m_d;
-  double m_norm = 0.0;  // infinity norm of the scaled B (column sums)
-  BorderedBandLU m_lu;
+  double m_norm = 0.0;                 // infinity norm of the scaled B (column sums)
+  std::optional<BorderedBandLU> m_lu;  // (kept while extended: refactor reuses it)
+  ExtendedBorderedLU m_xlu;
+  bool m_extended = false;
 };
 
 // One-shot: BorderedSolver(P, b, c, d).solve(rhs).

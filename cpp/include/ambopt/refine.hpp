@@ -18,6 +18,35 @@ ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed = false, bool shaft_stiffness = true);
 
+// pencil() with each entry's rounding error in `lo`: P + lo = T(lambda) with every
+// sum of the terms exact (the entries of an extended solver, bordered.hpp).
+void extended_pencil(const Rotor& rotor, double omega,
+                     const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                     bool transposed, ComplexBand& P, ComplexBand& lo);
+
+// Where a bordered solve with T(lambda) in double is too poor to refine: the
+// rounding of Kc's entries in T(lambda) and in its factors, ~eps ||K|| at each of
+// the n DOFs along the shaft, against the modes' own |lambda|^2 ||M||:
+// n eps ||K|| >= kExtendedRounding |lambda|^2 ||M|| (infinity norms). For the
+// flywheel's rigid modes that is 1.8e-6 at x4, 0.18 at x100, 0.64 at x150 and 220
+// at x1000 (the measured first correction of a solve in double: 6e-9, 8e-3,
+// 3e-2 .. 0.15, and > 1 at x1000, arnoldi.cpp). There the solvers of T(lambda)
+// factor it in double-double (pencil_solver(), Newton's Jacobians:
+// ExtendedBorderedLU, bordered.hpp). Only past kMaxDenseBordered DOFs: smaller
+// models keep the checked solve in double with its dense fallback.
+constexpr double kExtendedRounding = 0.3;
+bool needs_extended(const Rotor& rotor, Complex lambda);
+
+// The solver of [T(lambda), b; c^T, d] (T(lambda)^T with `transposed`): extended
+// (T(lambda)'s entries as exact sums, factored in double-double) where
+// needs_extended(), else in double. An extended solver's solve() has no residual
+// check: refine its solutions with the residual in twice the precision
+// (solve_refined()).
+BorderedSolver pencil_solver(const Rotor& rotor, double omega,
+                             const Eigen::Ref<const VectorXd>& gains, Complex lambda,
+                             bool transposed, const Eigen::Ref<const VectorXcd>& b,
+                             const Eigen::Ref<const VectorXcd>& c, Complex d);
+
 // w = (2 lambda M + D) u = P'(lambda) u and u^T M u, from the band pieces. For a
 // controlled rotor (controller.hpp) everything here is of T(lambda): P(lambda) is
 // T(lambda), w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (of T^T with

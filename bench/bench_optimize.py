@@ -179,12 +179,15 @@ def test_numpy_scipy_one_evaluation(benchmark, system, reference):
     assert pytest.approx(reference.J_start, rel=1e-9) == J
 
 
-# The same optimization on the flywheel's mesh split 10 and 100 times (210 and 2100
-# elements, the bearings and disks at the matching nodes): linear in the number of
-# elements is a time per element within 1.3x of the 21-element model's (issue 15).
+# The same optimization on the flywheel's mesh split 10, 100 and 1000 times (210 to
+# 21000 elements, the bearings and disks at the matching nodes): linear in the
+# number of elements is a time per element within 1.3x of the 21-element model's
+# (issue 15), and 21000 elements within 2 minutes on the 2-core machine (past
+# ~3000 elements T(lambda) is factored in double-double: ~4x the factorization's
+# cost, so x1000 is not linear in time).
 # Each size also reports the peak memory of a fresh process running it once
 # (extra_info "peak_rss_MB", resident set size: the core's allocations included).
-GROWTH = "Section-4 optimization per element: mesh x1, x10, x100 (21-2100 elements)"
+GROWTH = "Section-4 optimization per element: mesh x1 .. x1000 (21-21000 elements)"
 PEAK_SCRIPT = """
 import resource
 import ambopt
@@ -224,7 +227,7 @@ def peak_rss(factor: int) -> tuple[float, float]:
     return float(out[0]), float(out[1])
 
 
-@pytest.mark.parametrize("factor", [1, 10, 100])
+@pytest.mark.parametrize("factor", [1, 10, 100, 1000])
 @pytest.mark.benchmark(group=GROWTH)
 def test_ambopt_paper_optimization_per_element(benchmark, factor, reference):
     system = ambopt.load_model("flywheel").refined(factor).assemble()
@@ -233,7 +236,7 @@ def test_ambopt_paper_optimization_per_element(benchmark, factor, reference):
         optimize,
         (system, SPEED),
         {"method": "paper"},
-        rounds=3 if factor == 100 else 10,
+        rounds={100: 3, 1000: 1}.get(factor, 10),
     )
     # mesh-converged: the x1 model's J and gains (the discretization moves them by
     # ~3e-7 and ~5e-6; the descent's stopping rule is eps_R = 1e-3 on J)

@@ -345,3 +345,37 @@ def test_the_descent_on_4200_elements():
     assert r.converged and r.iterations == coarse.iterations
     assert pytest.approx(coarse.J, rel=1e-6) == r.J
     np.testing.assert_allclose(r.gains, coarse.gains, rtol=1e-5)
+
+
+def test_sensitivities_on_21000_elements_at_12000_rpm():
+    """The flywheel split 1000 times at 12000 rpm, where the bordered solves in
+    double were refused (an independent review: both solves of the rigid modes
+    wrong, the check right to refuse them; NumericalError). T(lambda) factored in
+    double-double (ExtendedBorderedLU): d lambda / d kd = lambda d lambda / d kp
+    for every mode (which the solve does not know; seen <= 5e-12), and for the
+    four rigid modes d lambda / d kp1 and du at the bearings against central
+    differences of exact solves, h = 3e-5 kp1 (the vectors normalized by eq. 2-13
+    as the solve's). Seen: d lambda 1.3e-8..1e-7 and du 7e-9..3e-7, the
+    differences' own truncation error (it falls as h^2 from h = 1e-3 kp1; the
+    flexible modes' d lambda are too small for differences to resolve)."""
+    kp, kd = (0.4, 0.4), (0.001, 0.001)
+    big = split(1000).assemble()
+    e = big.sensitivities(12000.0, kp, kd, n_modes=6)
+    lam, dofs = e.modes.eigenvalues, big.bearing_dofs
+    identity = lam[:, None] * e.dlambda[:, :2]
+    np.testing.assert_allclose(e.dlambda[:, 2:], identity, rtol=1e-9)
+    h = 3e-5 * kp[0]
+    sides = [big.modes(12000.0, (kp[0] + s, kp[1]), kd, n_modes=6) for s in (h, -h)]
+    rigid = [k for k in range(6) if abs(lam[k]) < 500.0]
+    assert len(rigid) == 4
+    for k in rigid:
+        picks = [int(np.argmin(np.abs(m.eigenvalues - lam[k]))) for m in sides]
+        up, down = (m.eigenvalues[i] for m, i in zip(sides, picks))
+        dlam = e.dlambda[k, 0]
+        assert abs((up - down) / (2 * h) - dlam) < 5e-7 * abs(dlam), k
+        u = e.modes.vectors[:, k]
+        vu, vd = (m.vectors[:, i] for m, i in zip(sides, picks))
+        vu, vd = (v * np.sign((v @ u.conj()).real) for v in (vu, vd))
+        fd = (vu[dofs] - vd[dofs]) / (2 * h)
+        du = e.dvectors[dofs, k, 0]
+        assert np.abs(fd - du).max() < 1e-5 * np.abs(du).max(), (k, fd, du)

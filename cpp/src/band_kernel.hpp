@@ -5,7 +5,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <type_traits>
 #include <utility>
 
 #include "ambopt/bordered.hpp"
@@ -151,8 +150,7 @@ bool factor_band(Index n, Index kl, Index ku, S* a, Index ld, int* pivot, S* inv
 }
 
 // Dispatch on the bandwidth (3 is compiled with fixed loop bounds) and on the
-// number of columns solved together (groups of 4, then 2, then 1; ComplexDD one by
-// one, its arithmetic has the parallelism already).
+// number of columns solved together (groups of 4, then 2, then 1).
 // F: `cols` columns of n + 1 entries, leading dimension ldf.
 template <class S, int KL, int KU>
 void solve_columns(const BandKernel<S, KL, KU>&, Index n, Index kl, Index ku,
@@ -161,15 +159,13 @@ void solve_columns(const BandKernel<S, KL, KU>&, Index n, Index kl, Index ku,
                    Index cols) {
   using K = BandKernel<S, KL, KU>;
   Index c = 0;
-  if constexpr (std::is_same_v<S, Complex>) {
-    for (; c + 4 <= cols; c += 4) {
-      K::template solve<4>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last,
-                           F + c * ldf, ldf);
-    }
-    for (; c + 2 <= cols; c += 2) {
-      K::template solve<2>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last,
-                           F + c * ldf, ldf);
-    }
+  for (; c + 4 <= cols; c += 4) {
+    K::template solve<4>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, F + c * ldf,
+                         ldf);
+  }
+  for (; c + 2 <= cols; c += 2) {
+    K::template solve<2>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, F + c * ldf,
+                         ldf);
   }
   for (; c < cols; ++c) {
     K::template solve<1>(n, kl, ku, a, ld, pivot, inv_diag, col, row, last, F + c * ldf,

@@ -62,17 +62,17 @@ void ExtendedBorderedLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
   if (rhs.rows() != m_n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
-  const Index rows = m_n + 1;
-  std::vector<ComplexDD> f(static_cast<std::size_t>(rows));
-  for (Index k = 0; k < rhs.cols(); ++k) {
+  const Index rows = m_n + 1, cols = rhs.cols();
+  std::vector<ComplexDD> f(static_cast<std::size_t>(rows * cols));
+  for (Index k = 0; k < cols; ++k)
     for (Index i = 0; i < rows; ++i)
-      f[static_cast<std::size_t>(i)] = ComplexDD(rhs(i, k));
-    solve_band(m_n, m_kl, m_ku, m_ab.data(), 2 * m_kl + m_ku + 1, m_pivot.data(),
-               m_inv_diag.data(), m_col.data(), m_row.data(), m_last, f.data(), rows,
-               Index{1});
+      f[static_cast<std::size_t>(i + k * rows)] = ComplexDD(rhs(i, k));
+  solve_band(m_n, m_kl, m_ku, m_ab.data(), 2 * m_kl + m_ku + 1, m_pivot.data(),
+             m_inv_diag.data(), m_col.data(), m_row.data(), m_last, f.data(), rows,
+             cols);
+  for (Index k = 0; k < cols; ++k)
     for (Index i = 0; i < rows; ++i)
-      rhs(i, k) = f[static_cast<std::size_t>(i)].rounded();
-  }
+      rhs(i, k) = f[static_cast<std::size_t>(i + k * rows)].rounded();
 }
 
 }  // namespace ambopt

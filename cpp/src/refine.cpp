@@ -467,14 +467,38 @@ void solve_refined(const Rotor& rotor, double omega,
   if (!precondition(S)) return fall_back();
   const double stop = 1e-9;
   const Index depth = inner;  // GMRES steps per correction
-  X.setZero();
   std::vector<double> last(static_cast<std::size_t>(p),
                            std::numeric_limits<double>::infinity());
   std::vector<Index> active;
-  for (Index k = 0; k < p; ++k) active.push_back(k);
   int products = 0;
   bool first = true;
   MatrixXcd Y, W;
+  if (solver.extended()) {
+    // An extended solve (double-double) is as accurate as its factor is close to
+    // B: at a converged pair Newton's Jacobian is within its last step (~1e-13) of
+    // it. So Q^-1 F itself, checked by one true residual; the columns that it does
+    // not serve go on to GMRES-IR from there.
+    X = S;
+    apply(X, W);
+    ++products;
+    W = F - W;
+    if (!precondition(W)) return fall_back();
+    for (Index k = 0; k < p; ++k) {
+      const double size = X.col(k).norm(), res = W.col(k).norm();
+      if (!(res <= 0.5 * size)) return fall_back();
+      if (res <= stop * size) {
+        X.col(k) += W.col(k);  // (the correction: as the loop's last step below)
+        continue;
+      }
+      S.col(k) = W.col(k);
+      last[static_cast<std::size_t>(k)] = res;
+      active.push_back(k);
+    }
+    first = false;
+  } else {
+    X.setZero();
+    for (Index k = 0; k < p; ++k) active.push_back(k);
+  }
   while (!active.empty()) {
     // corrections dX of the active columns by GMRES on Q^-1 B dX = S
     const Index q = static_cast<Index>(active.size());

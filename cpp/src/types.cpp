@@ -1,11 +1,10 @@
 #include "ambopt/types.hpp"
 
+#include <cmath>
+#include <sstream>
 #include <string>
 
 #include "ambopt/parallel.hpp"
-
-#include <cmath>
-#include <sstream>
 
 namespace ambopt {
 

@@ -166,20 +166,32 @@ BorderedSolver::BorderedSolver(ComplexBand P, const ComplexBand& lo,
   refactor(m_P, lo, b, c, d);  // (reads m_P before it scales it in place)
 }
 
-void BorderedSolver::refactor(const ComplexBand& P,
-                              const Eigen::Ref<const VectorXcd>& b,
-                              const Eigen::Ref<const VectorXcd>& c, Complex d) {
+void BorderedSolver::check_shape(const ComplexBand& P,
+                                 const Eigen::Ref<const VectorXcd>& b,
+                                 const Eigen::Ref<const VectorXcd>& c) const {
   if (!P.same_shape(m_P.size(), m_P.kl(), m_P.ku()) || b.size() != m_P.size() ||
       c.size() != m_P.size()) {
     throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
   }
-  // (m_P's storage outside the band, the fill rows, is 0 from the first P: only
-  // m_lu's copy is ever factored)
-  diagonal_scaling(P, m_S);
+}
+
+void BorderedSolver::set_scaled(const ComplexBand& P,
+                                const Eigen::Ref<const VectorXcd>& b,
+                                const Eigen::Ref<const VectorXcd>& c, Complex d) {
   m_b = m_S.cast<Complex>().cwiseProduct(b);
   m_c = m_S.cast<Complex>().cwiseProduct(c);
   m_d = d;
   m_norm = scale_band(P, m_S, m_b, m_c, d, m_P);  // (copied and scaled in one pass)
+}
+
+void BorderedSolver::refactor(const ComplexBand& P,
+                              const Eigen::Ref<const VectorXcd>& b,
+                              const Eigen::Ref<const VectorXcd>& c, Complex d) {
+  check_shape(P, b, c);
+  // (m_P's storage outside the band, the fill rows, is 0 from the first P: only
+  // m_lu's copy is ever factored)
+  diagonal_scaling(P, m_S);
+  set_scaled(P, b, c, d);
   m_extended = false;
   if (m_lu) {
     m_lu->refactor(m_P, m_b, m_c, d);
@@ -191,19 +203,13 @@ void BorderedSolver::refactor(const ComplexBand& P,
 void BorderedSolver::refactor(const ComplexBand& P, const ComplexBand& lo,
                               const Eigen::Ref<const VectorXcd>& b,
                               const Eigen::Ref<const VectorXcd>& c, Complex d) {
-  if (!P.same_shape(m_P.size(), m_P.kl(), m_P.ku()) || b.size() != m_P.size() ||
-      c.size() != m_P.size()) {
-    throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
-  }
+  check_shape(P, b, c);
   diagonal_scaling(P, m_S);
   for (Index i = 0; i < m_S.size(); ++i) {  // (to powers of two: exact products)
     m_S(i) = std::ldexp(1.0, std::ilogb(m_S(i)));
   }
   m_xlu.factor(P, lo, m_S, b, c, d);  // (before m_P, which may be P, is scaled)
-  m_b = m_S.cast<Complex>().cwiseProduct(b);
-  m_c = m_S.cast<Complex>().cwiseProduct(c);
-  m_d = d;
-  m_norm = scale_band(P, m_S, m_b, m_c, d, m_P);
+  set_scaled(P, b, c, d);
   m_extended = true;
 }
 
@@ -251,9 +257,14 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
   if (rhs.rows() != n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
-  if (m_extended) {
+  // (an extended factorization is never checked: see the header)
+  if (m_extended || (!checked && m_lu->ok())) {
     rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
-    m_xlu.solve(rhs);
+    if (m_extended) {
+      m_xlu.solve(rhs);
+    } else {
+      m_lu->solve(rhs);
+    }
     rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
     if (!rhs.allFinite()) {
       throw NumericalError("bordered system is singular (non-finite solution)");
@@ -261,15 +272,6 @@ void BorderedSolver::solve(Eigen::Ref<MatrixXcd> rhs, bool checked, double tol) 
     return;
   }
   const BorderedBandLU& lu = *m_lu;
-  if (!checked && lu.ok()) {
-    rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
-    lu.solve(rhs);
-    rhs.topRows(n) = m_S.cast<Complex>().asDiagonal() * rhs.topRows(n);
-    if (!rhs.allFinite()) {
-      throw NumericalError("bordered system is singular (non-finite solution)");
-    }
-    return;
-  }
   MatrixXcd f = rhs;
   f.topRows(n) = m_S.cast<Complex>().asDiagonal() * f.topRows(n);
   const double size_f = max_mag(f);

@@ -167,6 +167,12 @@ class BorderedSolver {
 
  private:
   MatrixXcd residual(const MatrixXcd& x, const MatrixXcd& f) const;
+  // refactor()'s shape test (InvalidArgument), and its scaled copy of B into
+  // m_P, m_b, m_c, m_d with m_S as set
+  void check_shape(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
+                   const Eigen::Ref<const VectorXcd>& c) const;
+  void set_scaled(const ComplexBand& P, const Eigen::Ref<const VectorXcd>& b,
+                  const Eigen::Ref<const VectorXcd>& c, Complex d);
   void prepare(Complex d);  // scaling and norm of m_P, m_b, m_c as set
   VectorXd m_S;             // the scaling (declared first: m_P's initializer sets it)
   ComplexBand m_P;          // scaled, unfactored (residuals, dense fallback)

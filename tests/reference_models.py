@@ -1094,19 +1094,25 @@ def eigenvalue_correction_dd(
 ) -> complex:
     """The first-order correction -u^T r / (u^T T'(lambda) u) of an eigenvalue
     of the symmetric T(lambda) = lambda^2 M + lambda (Cc - j Omega G + C_b) + Kc +
-    K_b (bands as bordered_solve_dd's), r = T(lambda) u with Kc u in double-double
-    and the rest in long double: how far lambda is from the assembled model's
-    eigenvalue, whatever the mesh (Kc's entries ~1e19 cancel to ~1e5 in r)."""
+    K_b (bands as bordered_solve_dd's), r = T(lambda) u with Kc u and Cc u in
+    double-double and the rest in long double: how far lambda is from the assembled
+    model's eigenvalue, whatever the mesh (Kc's entries ~1e19 cancel to ~1e5 in r)."""
     M, C, G, K = (np.asarray(bands[k]) for k in ("M", "Cc", "G", "Kc"))
     dofs = np.asarray(dofs)
     L = np.clongdouble
-    parts = [_band_times_dd(K, part) for part in (u.real.copy(), u.imag.copy())]
-    Ku = (parts[0][0].astype(np.longdouble) + parts[0][1]) + 1j * (
-        parts[1][0].astype(np.longdouble) + parts[1][1]
-    )
+
+    def times_dd(B: np.ndarray) -> np.ndarray:  # B u, rounded to long double
+        parts = [_band_times_dd(B, part) for part in (u.real.copy(), u.imag.copy())]
+        return (parts[0][0].astype(np.longdouble) + parts[0][1]) + 1j * (
+            parts[1][0].astype(np.longdouble) + parts[1][1]
+        )
+
+    # (Cc = eta Kc cancels as Kc does: with Cc u in long double this correction's
+    # own error was 2.6e-9 at x600 with eta = 2e-7)
+    Ku = times_dd(K)
     ul = u.astype(L)
     Mu = _band_times(M, ul)
-    Du = _band_times(C, ul) - 1j * L(omega) * _band_times(G, ul)
+    Du = times_dd(C) - 1j * L(omega) * _band_times(G, ul)
     Du[dofs] += np.asarray(c_b) * ul[dofs]
     Ku[dofs] += np.asarray(k_b) * ul[dofs]
     ll = L(lam)
@@ -1189,4 +1195,8 @@ def bordered_solve_dd(
             X[:, c] += dx
             if np.abs(dx).max() <= 1e-16 * np.abs(X[:, c]).max():
                 break
+        else:  # (the LU in double no preconditioner: ~x150 of the flywheel and finer)
+            raise ArithmeticError(
+                f"bordered_solve_dd: column {c} did not converge in {iterations} steps"
+            )
     return X

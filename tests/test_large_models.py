@@ -9,6 +9,7 @@ convergence) and, where a dense solve is possible (x10), against LAPACK.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -379,3 +380,24 @@ def test_sensitivities_on_21000_elements_at_12000_rpm():
         fd = (vu[dofs] - vd[dofs]) / (2 * h)
         du = e.dvectors[dofs, k, 0]
         assert np.abs(fd - du).max() < 1e-5 * np.abs(du).max(), (k, fd, du)
+
+
+def test_the_lowest_modes_of_12600_elements_with_structural_damping():
+    """The flywheel split 600 times with stiffness-proportional structural damping
+    (Cc = eta Kc, eta = 2e-7 s as the controlled tests use): Cc u cancels along the
+    shaft as Kc u does, so its products are compensated too and lambda Cc enters the
+    double-double pencil exactly. Each eigenvalue against the assembled model's
+    (reference_models.eigenvalue_correction_dd, Cc u in double-double too; seen
+    3e-14..8e-14; an independent review's quad-precision Newton step agreed).
+    Before: NumericalError (modes() did not converge), and 1.1e-7..1.7e-7 off at
+    x300 with built controllers."""
+    big = dataclasses.replace(split(600), structural_damping=2e-7).assemble()
+    modes = big.modes(5000.0, n_modes=8)
+    core, g = big._core, big.gains()
+    bands = {k: np.asarray(core.band(k)) for k in ("M", "Cc", "G", "Kc")}
+    k_b, c_b = core.bearing_stiffness(g), core.bearing_damping(g)
+    for x, u in zip(modes.eigenvalues, modes.vectors.T):
+        d = rm.eigenvalue_correction_dd(
+            bands, 5000.0 * RPM, k_b, c_b, big.bearing_dofs, x, u
+        )
+        assert abs(d) < 1e-10 * abs(x), (x, d)

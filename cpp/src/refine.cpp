@@ -14,7 +14,9 @@ namespace {
 using LComplex = std::complex<long double>;
 using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 
-// Kc u in twice the working precision, into Kl (rounded to long double): every
+// A u in twice the working precision for a band A given by its diagonals
+// (Rotor::stiffness_diagonals(), damping_diagonals()), Kc u below, into Kl
+// (rounded to long double): every
 // row's sum of products as Dot2 of Ogita, Rump & Oishi (2005) forms it, each
 // product split exactly by fma into p + e, p added by Knuth's TwoSum, the
 // rounding errors gathered in `lo`; the error is <= eps |sum| + ~(n eps)^2 sum
@@ -24,10 +26,8 @@ using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
 // (Rotor::stiffness_diagonals(), contiguous, vectorized) over the interleaved
 // real and imaginary parts of u. (A contracted TwoSum is wrong: CMakeLists.txt
 // compiles this file with -ffp-contract=off, GCC's default being fast.)
-void compensated_stiffness_product(const Rotor& rotor,
-                                   const Eigen::Ref<const VectorXcd>& u, VectorXd& hi,
-                                   VectorXd& lo, LVector& Kl) {
-  const MatrixXd& K = rotor.stiffness_diagonals();
+void compensated_band_product(const MatrixXd& K, const Eigen::Ref<const VectorXcd>& u,
+                              VectorXd& hi, VectorXd& lo, LVector& Kl) {
   const Index m = K.rows(), bw = K.cols() - 1;  // m = 2 n
   hi.setZero(m);
   lo.setZero(m);
@@ -105,13 +105,13 @@ bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_l
 // call once sized).
 struct ResidualWork {
   VectorXcd Mu, Du, Ku;
-  LVector rl;
-  VectorXd hi, lo;  // compensated_stiffness_product()'s sums
+  LVector rl, cl;   // Kc u, Cc u (extended)
+  VectorXd hi, lo;  // compensated_band_product()'s sums
 };
 
 // M u, D u = (Cc + Cb - j Omega G) u and, unless Extended, Kc u into Kd, in one
 // pass over the bands, row by row (each row's sums in registers); with Extended
-// the caller forms Kc u by compensated_stiffness_product().
+// D u without Cc, and the caller forms Kc u and Cc u by compensated_band_product().
 template <bool Extended>
 void band_products(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXcd>& u, VectorXcd& Mu, VectorXcd& Du,
@@ -132,8 +132,10 @@ void band_products(const Rotor& rotor, double omega,
       const double ur = U[2 * j], ui = U[2 * j + 1];
       mr += M[e] * ur;
       mi += M[e] * ui;
-      cr += C[e] * ur;
-      ci += C[e] * ui;
+      if constexpr (!Extended) {
+        cr += C[e] * ur;
+        ci += C[e] * ui;
+      }
       gr += G[e] * ur;
       gi += G[e] * ui;
       if constexpr (!Extended) {
@@ -166,9 +168,14 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   ResidualWork local;
   ResidualWork& ws = work ? *work : local;
   VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku;
+  // (Cc u compensated only where there is structural damping: band_products()
+  // leaves Cc out with Extended, which for Cc = 0 is exact)
+  const bool damped = extended && rotor.norms().C > 0.0;
   if (extended) {
     band_products<true>(rotor, pc.omega, u, Mu, Du, Ku);
-    compensated_stiffness_product(rotor, u, ws.hi, ws.lo, ws.rl);
+    compensated_band_product(rotor.stiffness_diagonals(), u, ws.hi, ws.lo, ws.rl);
+    if (damped)
+      compensated_band_product(rotor.damping_diagonals(), u, ws.hi, ws.lo, ws.cl);
   } else {
     band_products<false>(rotor, pc.omega, u, Mu, Du, Ku);
   }
@@ -176,7 +183,9 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   for (std::size_t b = 0; b < t.dof.size(); ++b) Du(t.dof[b]) += t.c(b) * u(t.dof[b]);
   // A controlled rotor adds kappa_b C_b(lambda) at its bearings:
   // r = T(lambda) u, w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (controller.hpp).
+  // (extended: Du without Cc u, which r takes in long double below)
   w = (2.0 * lambda) * Mu + Du;
+  if (damped) w += ws.cl.cast<Complex>();
   uMu = (u.transpose() * Mu)(0);
   r = (lambda * lambda) * Mu + lambda * Du;
   if (rotor.rational()) {
@@ -193,7 +202,8 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
   }
   if (extended) {
-    LVector& rl = ws.rl;  // (Kc u, above)
+    LVector& rl = ws.rl;                                               // (Kc u, above)
+    if (damped) rl += LComplex(lambda.real(), lambda.imag()) * ws.cl;  // + lambda Cc u
     for (std::size_t b = 0; b < t.dof.size(); ++b) {
       const Index i = t.dof[b];
       rl(i) +=
@@ -293,17 +303,24 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
       *B = ComplexBand(n, kb, kb);
     }
   }
-  // v + k into (i, j): with `lo`, re(v) + k by TwoSum (k: Kc's entry)
-  const auto put = [&](Index i, Index j, Complex v, double k) {
-    if (lo) {
-      const DoubleDouble s = dd::two_sum(v.real(), k);
-      P(i, j) = Complex(s.hi, v.imag());
-      (*lo)(i, j) = Complex(s.lo, 0.0);
-    } else {
-      P(i, j) = v + k;
-    }
-  };
   const Complex lam2 = lambda * lambda, jw(0.0, -pc.omega);
+  // lambda^2 m + lambda (c + jw g) + k into (i, j) (m, c, g, k: the entries of Mc,
+  // Cc, G, Kc). With `lo`, k + lambda c exactly (TwoProd by fma, TwoSum): both
+  // cancel along the shaft (Cc = eta Kc for stiffness-proportional damping), the
+  // rest rounded once.
+  const auto put = [&](Index i, Index j, double m, double c, double g, double k) {
+    if (!lo) {
+      P(i, j) = lam2 * m + lambda * (c + jw * g) + k;
+      return;
+    }
+    const Complex rest = lam2 * m + lambda * (jw * g);
+    const double pr = lambda.real() * c, er = std::fma(lambda.real(), c, -pr);
+    const double pi = lambda.imag() * c, ei = std::fma(lambda.imag(), c, -pi);
+    const DoubleDouble s1 = dd::two_sum(k, pr), s2 = dd::two_sum(s1.hi, rest.real());
+    const DoubleDouble s3 = dd::two_sum(pi, rest.imag());
+    P(i, j) = Complex(s2.hi, s3.hi);
+    (*lo)(i, j) = Complex(s1.lo + s2.lo + er, s3.lo + ei);
+  };
   const SymBand &Ms = rotor.mass(), &Cs = rotor.structural_damping(),
                 &Gs = rotor.gyroscopic(), &Ks = rotor.structural_stiffness();
   if (Cs.bandwidth() == bw && Gs.bandwidth() == bw && Ks.bandwidth() == bw) {
@@ -314,18 +331,18 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
     for (Index j = 0; j < n; ++j) {
       for (Index d = 0; d <= bw && j + d < n; ++d) {
         const Index e = d + j * ld;  // (j + d, j)
-        const Complex v = lam2 * Mb[e] + lambda * (Cb[e] + jw * Gb[e]);
-        put(j + d, j, v, with_kc * Kb[e]);
-        if (d > 0) put(j, j + d, v, with_kc * Kb[e]);
+        put(j + d, j, Mb[e], Cb[e], Gb[e], with_kc * Kb[e]);
+        if (d > 0) P(j, j + d) = P(j + d, j);
+        if (d > 0 && lo) (*lo)(j, j + d) = (*lo)(j + d, j);
       }
     }
   } else {
     for (Index j = 0; j < n; ++j) {
       for (Index d = 0; d <= bw && j + d < n; ++d) {
         const Index i = j + d;
-        const Complex v = lam2 * Ms(i, j) + lambda * (Cs(i, j) + jw * Gs(i, j));
-        put(i, j, v, with_kc * Ks(i, j));
-        put(j, i, v, with_kc * Ks(i, j));
+        put(i, j, Ms(i, j), Cs(i, j), Gs(i, j), with_kc * Ks(i, j));
+        P(j, i) = P(i, j);
+        if (lo) (*lo)(j, i) = (*lo)(i, j);
       }
     }
   }

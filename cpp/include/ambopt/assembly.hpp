@@ -182,6 +182,9 @@ class Rotor {
   // parts): stiffness_diagonals()(2 j + c, d) = Kc(j + d, j), c = 0, 1. The
   // compensated product Kc u (refine.cpp) runs along these, vectorized.
   const MatrixXd& stiffness_diagonals() const { return m_K_diagonals; }
+  // Cc's the same way: structural damping proportional to stiffness (eta Kc)
+  // cancels in Cc u as Kc u does.
+  const MatrixXd& damping_diagonals() const { return m_C_diagonals; }
   // Infinity norms of Mc, Cc, G, Kc (computed once).
   struct BandNorms {
     double M, C, G, K;
@@ -315,7 +318,7 @@ class Rotor {
   RotorSpec m_spec;
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
-  MatrixXd m_K_diagonals;                 // stiffness_diagonals()
+  MatrixXd m_K_diagonals, m_C_diagonals;  // stiffness_ and damping_diagonals()
   std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
   struct Corner {
     Index bearing, local;  // Controller::free[local] of the bearing

@@ -157,9 +157,10 @@ void band_products(const Rotor& rotor, double omega,
 // r = P(lambda) u, w = (2 lambda M + D) u and uMu = u^T M u. The residual of a
 // converged pair is a small difference of large terms; the largest by far are those
 // of Kc u (entries ~EI / l^3, 1e10 and more, against bearing stiffnesses ~1e5 N/m
-// and lambda^2 M of the low modes), so with `extended` Kc u is accumulated in long
-// double (the smaller terms always in double). Without it (derivative_products(),
-// which needs only w and uMu) everything is double.
+// and lambda^2 M of the low modes), so with `extended` Kc u (and Cc u where there
+// is structural damping, Cc = eta Kc cancelling alike) is formed in twice the
+// precision and accumulated in long double (the smaller terms in double). Without it
+// (derivative_products(), which needs only w and uMu) everything is double.
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
               VectorXcd& w, Complex& uMu, bool transposed = false,
@@ -288,8 +289,8 @@ namespace {
 // the pencil's shape: a Newton iteration's Jacobians), from the pieces pc. With
 // `lo`, each entry's rounding error there too, so that P + lo is T(lambda) with
 // every sum exact (the terms themselves rounded, Kc's as stored): the entries of
-// an extended solver (bordered.hpp). Kc's entries are added last, by TwoSum, to
-// the sum of the others.
+// an extended solver (bordered.hpp): Kc + lambda Cc exact, added by TwoSum to the
+// rest, then the bearings' and controllers' terms by TwoSum.
 void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool transposed,
                  bool shaft_stiffness, ComplexBand& P, ComplexBand* lo = nullptr) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
@@ -396,7 +397,7 @@ BorderedSolver pencil_solver(const Rotor& rotor, double omega,
     return BorderedSolver(std::move(P), b, c, d);
   }
   ComplexBand lo(0, 0, 0);
-  extended_pencil(rotor, omega, gains, lambda, transposed, P, lo);
+  fill_pencil(rotor, pc, lambda, transposed, true, P, &lo);
   return BorderedSolver(std::move(P), lo, b, c, d);
 }
 

@@ -401,3 +401,30 @@ def test_the_lowest_modes_of_12600_elements_with_structural_damping():
             bands, 5000.0 * RPM, k_b, c_b, big.bearing_dofs, x, u
         )
         assert abs(d) < 1e-10 * abs(x), (x, d)
+
+
+def test_built_controllers_with_structural_damping_on_6300_elements():
+    """The mesh split 300 times with the controllers as built and Cc = eta Kc: the
+    rigid modes' d lambda / d kd1 against Richardson-extrapolated central
+    differences of exact solves (h = 1e-3 kd1 and 2h: truncation O(h^4)). The
+    border T'(lambda) u of the sensitivity system holds Cc u, which cancels as
+    Kc u does: formed in double it left 3.6e-8..1.4e-7 here (an independent
+    review's quad-precision formula saw 1.5e-7), compensated 3e-11..8e-11; before
+    Cc u was compensated anywhere, NumericalError."""
+    from test_controllers import BUILT, ETA, KD, KP, with_controllers
+
+    big = with_controllers(load_model("flywheel"), BUILT, structural_damping=ETA)
+    big = big.refined(300).assemble()
+    e = big.sensitivities(5000.0, KP, KD, n_modes=4)
+    lam = e.modes.eigenvalues
+
+    def central(h: float) -> np.ndarray:
+        up, down = (
+            big.modes(5000.0, KP, (KD[0] + s, KD[1]), n_modes=4).eigenvalues
+            for s in (h, -h)
+        )
+        return np.array([(nearest(up, x) - nearest(down, x)) / (2 * h) for x in lam])
+
+    h = 1e-3 * KD[0]
+    richardson = (4 * central(h) - central(2 * h)) / 3
+    np.testing.assert_allclose(e.dlambda[:, 2], richardson, rtol=1e-9)

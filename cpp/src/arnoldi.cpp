@@ -398,8 +398,8 @@ class ShiftInvert {
   }
 
   // P_E(sigma) factored in double-double (refine.hpp extended_pencil(): its entries
-  // as exact sums), for the solves of a fine mesh: each then converges in one or
-  // two refinement steps, where the factors in double took 13-15 at x150 .. x1000.
+  // as exact sums), for the solves of a fine mesh: each then needs no refinement,
+  // where the factors in double took 13-15 steps at x150 .. x1000.
   // False (the solves stay in double) if the factorization fails.
   bool factor_extended() {
     const Index n = m_rotor.n_dof();

@@ -257,7 +257,10 @@ void derivative_products(const Rotor& rotor, double omega,
                          Complex& uMu, bool transposed) {
   const Pieces pc = pieces(rotor, omega, gains);
   VectorXcd r;
-  residual(rotor, pc, lambda, u, false, r, w, uMu, transposed);
+  // (with structural damping the residual's compensated products, for Cc u in w:
+  // Cc = eta Kc cancels along the shaft; in double, d lambda / d kd of the rigid
+  // modes at x300 with built controllers was 1.4e-7 off)
+  residual(rotor, pc, lambda, u, rotor.norms().C > 0.0, r, w, uMu, transposed);
 }
 
 Complex half_second_product(const Rotor& rotor, const Eigen::Ref<const VectorXd>& gains,

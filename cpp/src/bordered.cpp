@@ -204,6 +204,9 @@ void BorderedSolver::refactor(const ComplexBand& P, const ComplexBand& lo,
                               const Eigen::Ref<const VectorXcd>& b,
                               const Eigen::Ref<const VectorXcd>& c, Complex d) {
   check_shape(P, b, c);
+  if (!lo.same_shape(P.size(), P.kl(), P.ku())) {  // (before anything is changed)
+    throw InvalidArgument("extended bordered matrix: the parts' shapes differ");
+  }
   diagonal_scaling(P, m_S);
   for (Index i = 0; i < m_S.size(); ++i) {  // (to powers of two: exact products)
     m_S(i) = std::ldexp(1.0, std::ilogb(m_S(i)));

@@ -142,8 +142,11 @@ double first_order_mismatch(const VectorXcd& y, const VectorXcd& z, const Matrix
   double worst = 0.0;
   for (Index c = 0; c < F.cols(); ++c) {
     const Complex first = (y.transpose() * F.col(c).head(n))(0) / norm;
-    const double terms =
-        (y.cwiseAbs().cwiseProduct(F.col(c).head(n).cwiseAbs())).sum() / std::abs(norm);
+    double terms = 0.0;  // (a gain's F_m has one entry: no |.| of the zeros)
+    for (Index i = 0; i < n; ++i) {
+      if (F(i, c) != 0.0) terms += std::abs(y(i)) * std::abs(F(i, c));
+    }
+    terms /= std::abs(norm);
     if (!(terms > 0.0)) continue;  // (no T_,m u: nothing to compare)
     const double e = std::abs(X(n, c) - first) / terms;
     worst =

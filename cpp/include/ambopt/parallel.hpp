@@ -20,7 +20,9 @@ void check_threads(int threads);
 template <class Work>
 void parallel_for(Index n, int threads, const Work& work) {
   check_threads(threads);
-  const int hardware =
+  // (hardware_concurrency() reads /sys on Linux, an open/read/close per call: 6 %
+  // of a descent's evaluation on the flywheel: asked once)
+  static const int hardware =
       static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   const int workers = static_cast<int>(
       std::min<Index>(threads == 0 ? hardware : threads, std::max<Index>(n, 1)));

@@ -233,6 +233,22 @@ def test_bad_weights(kwargs, match):
         Weights(**kwargs)
 
 
+def test_weights_are_frozen_and_the_paper_default_is_shared():
+    """Weights.paper() is one checked instance (the default of every descent): its
+    matrices cannot be changed in place, nor a user's through a Weights."""
+    w = Weights.paper()
+    assert Weights.paper() is w
+    np.testing.assert_array_equal(w.S1, np.diag([2e3, 1e4]))
+    np.testing.assert_array_equal(w.T, np.diag([0.2e-4, 1e-4]))
+    with pytest.raises(ValueError, match="read-only"):
+        w.S1[0, 0] = 1.0
+    mine = np.diag([1.0, 2.0])
+    v = Weights(mine, mine, mine)
+    mine[0, 0] = 5.0  # (a copy was taken)
+    assert v.S1[0, 0] == 1.0 and not v.T.flags.writeable
+    assert Weights.paper().scaled(t=2.0).T[1, 1] == 2e-4
+
+
 def test_weights_files(tmp_path):
     p = tmp_path / "w.toml"
     p.write_text("S1 = [2e3, 1e4]\nS2 = [10, 50]\nT = [[2e-5, 0], [0, 1e-4]]\n")

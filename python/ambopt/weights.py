@@ -34,8 +34,10 @@ def _weight_matrix(name: str, value: Any, nb: int | None) -> np.ndarray:
         )
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    if not np.allclose(a, a.T, rtol=1e-12, atol=0.0):
+    # (np.allclose(a, a.T, rtol=1e-12, atol=0), without its overhead)
+    if not (np.abs(a - a.T) <= 1e-12 * np.abs(a.T)).all():
         raise ValueError(f"{name} must be symmetric, got {a.tolist()}")
+    a.setflags(write=False)  # (a frozen Weights: its matrices too)
     return a
 
 
@@ -85,6 +87,8 @@ class Weights:
     def paper(cls) -> Weights:
         """The weights of the paper's Section 4: S1 = diag(2, 10) x 1e3,
         S2 = diag(10, 50), T = diag(0.2, 1) x 1e-4."""
+        if cls is Weights:  # (one checked instance: the default of every descent)
+            return _PAPER
         return cls(np.diag([2e3, 1e4]), np.diag([10.0, 50.0]), np.diag([0.2e-4, 1e-4]))
 
     @property
@@ -175,6 +179,9 @@ class Weights:
             return a.tolist()
 
         return {"S1": out(self.S1), "S2": out(self.S2), "T": out(self.T)}
+
+
+_PAPER = Weights(np.diag([2e3, 1e4]), np.diag([10.0, 50.0]), np.diag([0.2e-4, 1e-4]))
 
 
 def check_weights(weights: Any, n_bearings: int) -> Weights:

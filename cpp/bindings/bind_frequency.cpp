@@ -4,8 +4,8 @@
 using namespace ambopt;
 
 void bind_frequency(py::module_& m) {
-  py::class_<SensitivityPeaks>(m, "SensitivityPeaks",
-                               "Peaks of |S_b| per speed and bearing (sensitivity_peaks)")
+  py::class_<SensitivityPeaks>(
+      m, "SensitivityPeaks", "Peaks of |S_b| per speed and bearing (sensitivity_peaks)")
       .def_readonly("peak", &SensitivityPeaks::peak, "(speeds, bearings): max |S_b|")
       .def_readonly("frequency", &SensitivityPeaks::frequency,
                     "(speeds, bearings): where [rad/s]")

@@ -9,7 +9,9 @@ is checked against central differences of J from exact re-solves.
 
 from __future__ import annotations
 
+import copy as copy_module
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -242,11 +244,16 @@ def test_weights_are_frozen_and_the_paper_default_is_shared():
     np.testing.assert_array_equal(w.T, np.diag([0.2e-4, 1e-4]))
     with pytest.raises(ValueError, match="read-only"):
         w.S1[0, 0] = 1.0
+    with pytest.raises(ValueError, match="WRITEABLE"):  # (nor made writeable)
+        w.S1.setflags(write=True)
     mine = np.diag([1.0, 2.0])
     v = Weights(mine, mine, mine)
     mine[0, 0] = 5.0  # (a copy was taken)
     assert v.S1[0, 0] == 1.0 and not v.T.flags.writeable
     assert Weights.paper().scaled(t=2.0).T[1, 1] == 2e-4
+    for copy in (pickle.loads(pickle.dumps(w)), copy_module.deepcopy(v)):
+        assert not copy.S1.flags.writeable and not copy.T.flags.writeable
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(w)).S2, w.S2)
 
 
 def test_weights_files(tmp_path):

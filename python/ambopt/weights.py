@@ -37,8 +37,9 @@ def _weight_matrix(name: str, value: Any, nb: int | None) -> np.ndarray:
     # (np.allclose(a, a.T, rtol=1e-12, atol=0), without its overhead)
     if not (np.abs(a - a.T) <= 1e-12 * np.abs(a.T)).all():
         raise ValueError(f"{name} must be symmetric, got {a.tolist()}")
-    a.setflags(write=False)  # (a frozen Weights: its matrices too)
-    return a
+    # (a frozen Weights: its matrices too, on a read-only buffer, so that no
+    # setflags(write=True) can make them, or the shared paper() default, writeable)
+    return np.frombuffer(a.tobytes(), dtype=float).reshape(a.shape)
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,8 @@ class Weights:
     T : ndarray, (nb, nb)
         On the control u; symmetric positive definite.
 
-    Each can be given as its diagonal (a list) or as a full matrix.
+    Each can be given as its diagonal (a list) or as a full matrix; they are
+    stored as read-only float arrays (copies: a Weights is immutable).
     """
 
     S1: np.ndarray
@@ -86,10 +88,15 @@ class Weights:
     @classmethod
     def paper(cls) -> Weights:
         """The weights of the paper's Section 4: S1 = diag(2, 10) x 1e3,
-        S2 = diag(10, 50), T = diag(0.2, 1) x 1e-4."""
+        S2 = diag(10, 50), T = diag(0.2, 1) x 1e-4 (one shared, immutable
+        instance)."""
         if cls is Weights:  # (one checked instance: the default of every descent)
             return _PAPER
         return cls(np.diag([2e3, 1e4]), np.diag([10.0, 50.0]), np.diag([0.2e-4, 1e-4]))
+
+    def __reduce__(self) -> tuple[Any, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        # (a copy or an unpickled Weights is checked and frozen again)
+        return (type(self), (self.S1, self.S2, self.T))
 
     @property
     def n_bearings(self) -> int:

@@ -92,7 +92,7 @@ class Weights:
         instance)."""
         if cls is Weights:  # (one checked instance: the default of every descent)
             return _PAPER
-        return cls(np.diag([2e3, 1e4]), np.diag([10.0, 50.0]), np.diag([0.2e-4, 1e-4]))
+        return cls(_PAPER.S1, _PAPER.S2, _PAPER.T)
 
     def __reduce__(self) -> tuple[Any, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         # (a copy or an unpickled Weights is checked and frozen again)

@@ -232,13 +232,15 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
   m_norms = BandNorms{m_M.infinity_norm(), m_C.infinity_norm(), m_G.infinity_norm(),
                       m_K.infinity_norm()};
   const auto diagonals = [n](const SymBand& A) {
-    MatrixXd D = MatrixXd::Zero(2 * n, A.bandwidth() + 1);
+    MatrixXd D = MatrixXd::Zero(n, A.bandwidth() + 1);
     for (Index d = 0; d <= A.bandwidth(); ++d)
-      for (Index j = 0; j + d < n; ++j) D(2 * j, d) = D(2 * j + 1, d) = A.data()(d, j);
+      for (Index j = 0; j + d < n; ++j) D(j, d) = A.data()(d, j);
     return D;
   };
   m_K_diagonals = diagonals(m_K);
   m_C_diagonals = diagonals(m_C);
+  m_M_diagonals = diagonals(m_M);
+  m_G_diagonals = diagonals(m_G);
   const Index n_pid = 3 * n_bearings();
   for (std::size_t b = 0; b < m_spec.controllers.size(); ++b) {
     const Controller& c = m_spec.controllers[b];

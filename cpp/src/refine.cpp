@@ -11,53 +11,57 @@
 namespace ambopt {
 namespace {
 
-using LComplex = std::complex<long double>;
-using LVector = Eigen::Matrix<LComplex, Eigen::Dynamic, 1>;
-
 // A u in twice the working precision for a band A given by its diagonals
-// (Rotor::stiffness_diagonals(), damping_diagonals()), Kc u below, into Kl
-// (rounded to long double): every
+// (Rotor::stiffness_diagonals(), damping_diagonals()), Kc u below, as hi + lo
+// over the interleaved real and imaginary parts (2 n doubles each): every
 // row's sum of products as Dot2 of Ogita, Rump & Oishi (2005) forms it, each
 // product split exactly by fma into p + e, p added by Knuth's TwoSum, the
 // rounding errors gathered in `lo`; the error is <= eps |sum| + ~(n eps)^2 sum
-// |terms|, where a long double accumulator leaves ~n 1e-19 sum |terms| (the
-// cancellation that matters: Kc's entries ~EI / l^3 reach 1e19 at 21000 elements
-// of the flywheel, the rows' sums ~1e5). The diagonals of Kc one after the other
-// (Rotor::stiffness_diagonals(), contiguous, vectorized) over the interleaved
-// real and imaginary parts of u. (A contracted TwoSum is wrong: CMakeLists.txt
-// compiles this file with -ffp-contract=off, GCC's default being fast.)
+// |terms| (the cancellation that matters: Kc's entries ~EI / l^3 reach 1e19 at
+// 21000 elements of the flywheel, the rows' sums ~1e5). The diagonals of Kc one
+// after the other (contiguous, vectorized). (A contracted TwoSum is wrong:
+// CMakeLists.txt compiles this file with -ffp-contract=off, GCC's default being
+// fast.)
 void compensated_band_product(const MatrixXd& K, const Eigen::Ref<const VectorXcd>& u,
-                              VectorXd& hi, VectorXd& lo, LVector& Kl) {
-  const Index m = K.rows(), bw = K.cols() - 1;  // m = 2 n
-  hi.setZero(m);
-  lo.setZero(m);
+                              VectorXd& hi, VectorXd& lo) {
+  const Index n = K.rows(), bw = K.cols() - 1;
+  hi.setZero(2 * n);
+  lo.setZero(2 * n);
   double* __restrict h = hi.data();
   double* __restrict l = lo.data();
   const double* __restrict U = reinterpret_cast<const double*>(u.data());
+  // ho + p = s + (that) exactly, with k x = p + e exactly
+  const auto two_sum_into = [](double& ho, double& lw, double k, double x) {
+    const double p = k * x;
+    const double e = std::fma(k, x, -p);
+    const double s = ho + p;
+    const double v = s - ho;
+    lw += ((ho - (s - v)) + (p - v)) + e;
+    ho = s;
+  };
+  // rows offset + j, j < count: k[j] x_j (both parts)
   const auto add = [&](const double* __restrict k, const double* __restrict x,
-                       Index offset, Index count) {  // rows offset + i, i < count
-    double* __restrict ho = h + offset;
-    double* __restrict lw = l + offset;
-    for (Index i = 0; i < count; ++i) {
-      const double p = k[i] * x[i];
-      const double e = std::fma(k[i], x[i], -p);  // k x = p + e exactly
-      const double s = ho[i] + p;
-      const double v = s - ho[i];
-      lw[i] += ((ho[i] - (s - v)) + (p - v)) + e;  // ho + p = s + (that) exactly
-      ho[i] = s;
+                       Index offset, Index count) {
+    double* __restrict ho = h + 2 * offset;
+    double* __restrict lw = l + 2 * offset;
+    for (Index j = 0; j < count; ++j) {
+      two_sum_into(ho[2 * j], lw[2 * j], k[j], x[2 * j]);
+      two_sum_into(ho[2 * j + 1], lw[2 * j + 1], k[j], x[2 * j + 1]);
     }
   };
   for (Index d = 0; d <= bw; ++d) {
     const double* k = K.col(d).data();
-    const Index count = m - 2 * d;
-    add(k, U, 2 * d, count);                 // Kc(j + d, j) u_j into row j + d
-    if (d > 0) add(k, U + 2 * d, 0, count);  // Kc(j, j + d) u_{j+d} into row j
+    add(k, U, d, n - d);                     // Kc(j + d, j) u_j into row j + d
+    if (d > 0) add(k, U + 2 * d, 0, n - d);  // Kc(j, j + d) u_{j+d} into row j
   }
-  const Index n = m / 2;
-  Kl.resize(n);
-  for (Index i = 0; i < n; ++i)
-    Kl(i) = LComplex(static_cast<long double>(h[2 * i]) + l[2 * i],
-                     static_cast<long double>(h[2 * i + 1]) + l[2 * i + 1]);
+}
+
+// hi + lo += a b with the product exact (split by fma), hi by TwoSum.
+inline void add_product(double& hi, double& lo, double a, double b) {
+  const double p = a * b;
+  const DoubleDouble s = dd::two_sum(hi, p);
+  hi = s.hi;
+  lo += s.lo + std::fma(a, b, -p);
 }
 
 // max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,
@@ -104,53 +108,72 @@ bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_l
 // The products residual() forms, kept by a caller that loops (no allocation per
 // call once sized).
 struct ResidualWork {
-  VectorXcd Mu, Du, Ku;
-  LVector rl, cl;   // Kc u, Cc u (extended)
-  VectorXd hi, lo;  // compensated_band_product()'s sums
+  VectorXcd Mu, Du, Ku, Gu;
+  VectorXd hi, lo, chi, clo;  // Kc u and Cc u by compensated_band_product()
 };
 
-// M u, D u = (Cc + Cb - j Omega G) u and, unless Extended, Kc u into Kd, in one
-// pass over the bands, row by row (each row's sums in registers); with Extended
-// D u without Cc, and the caller forms Kc u and Cc u by compensated_band_product().
+// ya = A u and yb = B u for two symmetric bands of one bandwidth given by their
+// diagonals (Rotor::mass_diagonals() and the like), u and the products as their
+// interleaved real and imaginary parts (2 n doubles): in one pass, diagonal by
+// diagonal, contiguous, vectorized.
+void band_pair_product(const MatrixXd& A, const MatrixXd& B, const double* __restrict U,
+                       double* __restrict ya, double* __restrict yb) {
+  const Index n = A.rows(), bw = A.cols() - 1;
+  // (the parts 2 j and 2 j + 1 written out: an index j / 2 is not vectorized)
+  const double* __restrict a0 = A.col(0).data();
+  const double* __restrict b0 = B.col(0).data();
+  for (Index j = 0; j < n; ++j) {
+    ya[2 * j] = a0[j] * U[2 * j];
+    ya[2 * j + 1] = a0[j] * U[2 * j + 1];
+    yb[2 * j] = b0[j] * U[2 * j];
+    yb[2 * j + 1] = b0[j] * U[2 * j + 1];
+  }
+  for (Index d = 1; d <= bw; ++d) {
+    const double* __restrict a = A.col(d).data();
+    const double* __restrict b = B.col(d).data();
+    const Index count = n - d;
+    double* __restrict ya_below = ya + 2 * d;
+    double* __restrict yb_below = yb + 2 * d;
+    const double* __restrict right = U + 2 * d;
+    for (Index j = 0; j < count; ++j) {  // A(j + d, j) u_j
+      ya_below[2 * j] += a[j] * U[2 * j];
+      ya_below[2 * j + 1] += a[j] * U[2 * j + 1];
+      yb_below[2 * j] += b[j] * U[2 * j];
+      yb_below[2 * j + 1] += b[j] * U[2 * j + 1];
+    }
+    for (Index j = 0; j < count; ++j) {  // A(j, j + d) u_{j+d}
+      ya[2 * j] += a[j] * right[2 * j];
+      ya[2 * j + 1] += a[j] * right[2 * j + 1];
+      yb[2 * j] += b[j] * right[2 * j];
+      yb[2 * j + 1] += b[j] * right[2 * j + 1];
+    }
+  }
+}
+
+// M u, D u = (Cc + Cb - j Omega G) u and, unless Extended, Kc u into Kd, by
+// band_pair_product(); with Extended D u without Cc, and the caller forms Kc u
+// and Cc u by compensated_band_product(). (Cb's terms are the caller's too.)
 template <bool Extended>
 void band_products(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXcd>& u, VectorXcd& Mu, VectorXcd& Du,
-                   VectorXcd& Kd) {
-  const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth(), ld = bw + 1;
+                   VectorXcd& Kd, VectorXcd& Gu) {
+  const Index n = rotor.n_dof();
   Mu.resize(n);
   Du.resize(n);
-  if (!Extended) Kd.resize(n);
-  const double* M = rotor.mass().data().data();
-  const double* C = rotor.structural_damping().data().data();
-  const double* G = rotor.gyroscopic().data().data();
-  const double* K = rotor.structural_stiffness().data().data();
+  Gu.resize(n);
   const double* U = reinterpret_cast<const double*>(u.data());
-  for (Index i = 0; i < n; ++i) {
-    double mr = 0.0, mi = 0.0, cr = 0.0, ci = 0.0, gr = 0.0, gi = 0.0;
-    double kdr = 0.0, kdi = 0.0;
-    const auto add = [&](Index e, Index j) {  // entry e of the storage, times u_j
-      const double ur = U[2 * j], ui = U[2 * j + 1];
-      mr += M[e] * ur;
-      mi += M[e] * ui;
-      if constexpr (!Extended) {
-        cr += C[e] * ur;
-        ci += C[e] * ui;
-      }
-      gr += G[e] * ur;
-      gi += G[e] * ui;
-      if constexpr (!Extended) {
-        kdr += K[e] * ur;
-        kdi += K[e] * ui;
-      }
-    };
-    // (i, j) = (j, i) for j < i, stored at (i - j, j); (i + d, i) at (d, i)
-    for (Index j = std::max<Index>(0, i - bw); j < i; ++j) add((i - j) + j * ld, j);
-    const Index top = std::min(bw, n - 1 - i);
-    for (Index d = 0; d <= top; ++d) add(d + i * ld, i + d);
-    Mu(i) = Complex(mr, mi);
-    // (C - j Omega G) u: -j Omega (gr + j gi) = Omega gi - j Omega gr
-    Du(i) = Complex(cr + omega * gi, ci - omega * gr);
-    if constexpr (!Extended) Kd(i) = Complex(kdr, kdi);
+  const auto parts = [](VectorXcd& v) { return reinterpret_cast<double*>(v.data()); };
+  band_pair_product(rotor.mass_diagonals(), rotor.gyroscopic_diagonals(), U, parts(Mu),
+                    parts(Gu));
+  // -j Omega G u: -j Omega (gr + j gi) = Omega gi - j Omega gr
+  const Complex mjw(0.0, -omega);
+  if constexpr (Extended) {
+    Du = mjw * Gu;
+  } else {
+    Kd.resize(n);
+    band_pair_product(rotor.damping_diagonals(), rotor.stiffness_diagonals(), U,
+                      parts(Du), parts(Kd));
+    Du += mjw * Gu;
   }
 }
 
@@ -159,8 +182,8 @@ void band_products(const Rotor& rotor, double omega,
 // of Kc u (entries ~EI / l^3, 1e10 and more, against bearing stiffnesses ~1e5 N/m
 // and lambda^2 M of the low modes), so with `extended` Kc u (and Cc u where there
 // is structural damping, Cc = eta Kc cancelling alike) is formed in twice the
-// precision and accumulated in long double (the smaller terms in double). Without it
-// (derivative_products(), which needs only w and uMu) everything is double.
+// precision and the sum taken in double-double (the smaller terms in double). Without
+// it (derivative_products(), which needs only w and uMu) everything is double.
 void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
               const Eigen::Ref<const VectorXcd>& u, bool extended, VectorXcd& r,
               VectorXcd& w, Complex& uMu, bool transposed = false,
@@ -168,25 +191,28 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   const Index n = rotor.n_dof();
   ResidualWork local;
   ResidualWork& ws = work ? *work : local;
-  VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku;
+  VectorXcd &Mu = ws.Mu, &Du = ws.Du, &Ku = ws.Ku, &Gu = ws.Gu;
   // (Cc u compensated only where there is structural damping: band_products()
   // leaves Cc out with Extended, which for Cc = 0 is exact)
   const bool damped = extended && rotor.norms().C > 0.0;
   if (extended) {
-    band_products<true>(rotor, pc.omega, u, Mu, Du, Ku);
-    compensated_band_product(rotor.stiffness_diagonals(), u, ws.hi, ws.lo, ws.rl);
-    if (damped)
-      compensated_band_product(rotor.damping_diagonals(), u, ws.hi, ws.lo, ws.cl);
+    band_products<true>(rotor, pc.omega, u, Mu, Du, Ku, Gu);
+    compensated_band_product(rotor.stiffness_diagonals(), u, ws.hi, ws.lo);
+    if (damped) compensated_band_product(rotor.damping_diagonals(), u, ws.chi, ws.clo);
   } else {
-    band_products<false>(rotor, pc.omega, u, Mu, Du, Ku);
+    band_products<false>(rotor, pc.omega, u, Mu, Du, Ku, Gu);
   }
   const NodeTerms& t = pc.terms;
   for (std::size_t b = 0; b < t.dof.size(); ++b) Du(t.dof[b]) += t.c(b) * u(t.dof[b]);
   // A controlled rotor adds kappa_b C_b(lambda) at its bearings:
   // r = T(lambda) u, w = T'(lambda) u and uMu = u^T T''(lambda) u / 2 (controller.hpp).
-  // (extended: Du without Cc u, which r takes in long double below)
+  // (extended: Du without Cc u, which r takes in twice the precision below)
   w = (2.0 * lambda) * Mu + Du;
-  if (damped) w += ws.cl.cast<Complex>();
+  if (damped) {
+    for (Index i = 0; i < n; ++i)
+      w(i) +=
+          Complex(ws.chi(2 * i) + ws.clo(2 * i), ws.chi(2 * i + 1) + ws.clo(2 * i + 1));
+  }
   uMu = (u.transpose() * Mu)(0);
   r = (lambda * lambda) * Mu + lambda * Du;
   if (rotor.rational()) {
@@ -203,16 +229,34 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     }
   }
   if (extended) {
-    LVector& rl = ws.rl;                                               // (Kc u, above)
-    if (damped) rl += LComplex(lambda.real(), lambda.imag()) * ws.cl;  // + lambda Cc u
+    // Kc u as hi + lo (interleaved parts), then + lambda Cc u and the bearings'
+    // k u with their products exact, and r's double terms last, by TwoSum
+    double* h = ws.hi.data();
+    double* l = ws.lo.data();
+    const auto add_complex = [&](Index i, Complex a, double xr, double xi) {
+      add_product(h[2 * i], l[2 * i], a.real(), xr);  // (a.re + j a.im)(xr + j xi)
+      add_product(h[2 * i], l[2 * i], -a.imag(), xi);
+      add_product(h[2 * i + 1], l[2 * i + 1], a.real(), xi);
+      add_product(h[2 * i + 1], l[2 * i + 1], a.imag(), xr);
+    };
+    if (damped) {  // + lambda (chi + clo)
+      const double* ch = ws.chi.data();
+      const double* cl = ws.clo.data();
+      for (Index i = 0; i < n; ++i) {
+        add_complex(i, lambda, ch[2 * i], ch[2 * i + 1]);
+        const Complex small = lambda * Complex(cl[2 * i], cl[2 * i + 1]);
+        l[2 * i] += small.real();
+        l[2 * i + 1] += small.imag();
+      }
+    }
     for (std::size_t b = 0; b < t.dof.size(); ++b) {
       const Index i = t.dof[b];
-      rl(i) +=
-          LComplex(t.k(b).real(), t.k(b).imag()) * LComplex(u(i).real(), u(i).imag());
+      add_complex(i, t.k(b), u(i).real(), u(i).imag());
     }
-    for (Index i = 0; i < n; ++i) {
-      const LComplex v = rl(i) + LComplex(r(i).real(), r(i).imag());
-      r(i) = Complex(static_cast<double>(v.real()), static_cast<double>(v.imag()));
+    double* R = reinterpret_cast<double*>(r.data());
+    for (Index i = 0; i < 2 * n; ++i) {
+      const DoubleDouble v = dd::two_sum(h[i], R[i]);
+      R[i] = v.hi + (v.lo + l[i]);
     }
   } else {
     for (std::size_t b = 0; b < t.dof.size(); ++b) Ku(t.dof[b]) += t.k(b) * u(t.dof[b]);
@@ -733,7 +777,7 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
         }
       }
       // A Newton correction needs no residual check of its own: the next
-      // residual (long double near the end) judges the iterate, and the stopping
+      // residual (Kc u in twice the precision) judges the iterate, and the stopping
       // rule only accepts tiny steps. A band factorization that cannot be trusted
       // shows up as a Newton failure; newton_pair() then runs again with checked
       // solves.
@@ -802,9 +846,9 @@ bool left_vector(const Rotor& rotor, double omega,
   // [T(lambda)^T, conj(u); (T'(lambda) u)^T, 0] [w; mu] = [0; 1]: nonsingular for a
   // simple eigenvalue (u^T conj(u) > 0 and (T'u)^T w != 0), and its solution has
   // T^T w = -mu conj(u) ~ 0 and w^T T' u = 1.
-  // Then two steps of iterative refinement with the residual T^T w in long double
-  // (as Newton's for u): a residual in double would leave w at ~eps cond, 1e-9 for
-  // the flexible modes, against ~1e-16 for u.
+  // Then two steps of iterative refinement with the residual T^T w in twice the
+  // precision (as Newton's for u): a residual in double would leave w at ~eps cond,
+  // 1e-9 for the flexible modes, against ~1e-16 for u.
   const Index n = rotor.n_dof();
   const Pieces pc = pieces(rotor, omega, gains);
   VectorXcd Tu, r, Tw;

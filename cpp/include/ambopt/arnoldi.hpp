@@ -17,7 +17,7 @@ namespace ambopt {
 // one, by modes_within() about it); `ok` is false when that does not happen within
 // the Krylov space allowed (then the caller uses the dense solve). For a rational
 // rotor (controller states, pedestals) each band solve is refined once, with Kc's
-// products in long double (arnoldi.cpp: the solve's error otherwise reaches the
+// products in twice the precision (arnoldi.cpp: the solve's error otherwise reaches the
 // higher modes through those states).
 //
 // With z = [u; lambda u] the problem is A z = lambda z, A = [0 I; -M^-1 K, -M^-1 D]

@@ -178,13 +178,15 @@ class Rotor {
   const SymBand& structural_damping() const { return m_C; }
   const SymBand& gyroscopic() const { return m_G; }
   const SymBand& structural_stiffness() const { return m_K; }
-  // Kc by diagonals, each entry twice (for a complex vector's real and imaginary
-  // parts): stiffness_diagonals()(2 j + c, d) = Kc(j + d, j), c = 0, 1. The
-  // compensated product Kc u (refine.cpp) runs along these, vectorized.
+  // The bands by diagonals: stiffness_diagonals()(j, d) = Kc(j + d, j) (0 past
+  // the end), each diagonal contiguous. The products of a residual (refine.cpp),
+  // Kc u compensated, run along these, vectorized.
   const MatrixXd& stiffness_diagonals() const { return m_K_diagonals; }
-  // Cc's the same way: structural damping proportional to stiffness (eta Kc)
-  // cancels in Cc u as Kc u does.
+  // Cc's, Mc's and G's the same way (structural damping proportional to
+  // stiffness, eta Kc, cancels in Cc u as Kc u does).
   const MatrixXd& damping_diagonals() const { return m_C_diagonals; }
+  const MatrixXd& mass_diagonals() const { return m_M_diagonals; }
+  const MatrixXd& gyroscopic_diagonals() const { return m_G_diagonals; }
   // Infinity norms of Mc, Cc, G, Kc (computed once).
   struct BandNorms {
     double M, C, G, K;
@@ -319,6 +321,7 @@ class Rotor {
   SymBand m_M, m_C, m_G, m_K;
   BandNorms m_norms{};
   MatrixXd m_K_diagonals, m_C_diagonals;  // stiffness_ and damping_diagonals()
+  MatrixXd m_M_diagonals, m_G_diagonals;  // mass_ and gyroscopic_diagonals()
   std::vector<FilterTransfer> m_filters;  // F_b(s) of each bearing (controlled)
   struct Corner {
     Index bearing, local;  // Controller::free[local] of the bearing

@@ -84,7 +84,7 @@ bool null_vector(const Rotor& rotor, double omega,
 // Newton's method on F(u, lambda) = [(lambda^2 M + lambda D + K) u;
 // u^T (2 lambda M + D) u - 1] (eq. 2-12, 2-13) for one eigenpair of the rotor. Its
 // Jacobian is the bordered matrix of eq. 2-18 (bottom row doubled), factored in
-// band form (bordered.hpp). The residual is accumulated in long double from the
+// band form (bordered.hpp). The residual is accumulated in double-double from the
 // separate pieces Mc, Cc, G, Kc and the bearing terms, so the small bearing
 // stiffness (~1e5 N/m) is not lost against FE entries of ~1e10 and eigenvalues
 // reach ~1e-13 relative accuracy. Returns false (and leaves lambda, u unchanged) if

@@ -56,12 +56,13 @@ void compensated_band_product(const MatrixXd& K, const Eigen::Ref<const VectorXc
   }
 }
 
-// hi + lo += a b with the product exact (split by fma), hi by TwoSum.
-inline void add_product(double& hi, double& lo, double a, double b) {
+// hi + err += a b with the product exact (split by fma), hi by TwoSum, the
+// rounding errors into err.
+inline void add_product(double& hi, double& err, double a, double b) {
   const double p = a * b;
   const DoubleDouble s = dd::two_sum(hi, p);
   hi = s.hi;
-  lo += s.lo + std::fma(a, b, -p);
+  err += s.lo + std::fma(a, b, -p);
 }
 
 // max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,
@@ -110,6 +111,7 @@ bool newton_update(const VectorXcd& F, int it, double lambda_floor, double tol_l
 struct ResidualWork {
   VectorXcd Mu, Du, Ku, Gu;
   VectorXd hi, lo, chi, clo;  // Kc u and Cc u by compensated_band_product()
+  VectorXd err;               // the rounding errors of the terms added to hi
 };
 
 // ya = A u and yb = B u for two symmetric bands of one bandwidth given by their
@@ -132,20 +134,26 @@ void band_pair_product(const MatrixXd& A, const MatrixXd& B, const double* __res
     const double* __restrict a = A.col(d).data();
     const double* __restrict b = B.col(d).data();
     const Index count = n - d;
-    double* __restrict ya_below = ya + 2 * d;
-    double* __restrict yb_below = yb + 2 * d;
-    const double* __restrict right = U + 2 * d;
-    for (Index j = 0; j < count; ++j) {  // A(j + d, j) u_j
-      ya_below[2 * j] += a[j] * U[2 * j];
-      ya_below[2 * j + 1] += a[j] * U[2 * j + 1];
-      yb_below[2 * j] += b[j] * U[2 * j];
-      yb_below[2 * j + 1] += b[j] * U[2 * j + 1];
+    // (the two loops write overlapping rows: each in its own block, so that no
+    // restrict-qualified pointer shares a block with another one's writes)
+    {
+      double* __restrict ya_below = ya + 2 * d;
+      double* __restrict yb_below = yb + 2 * d;
+      for (Index j = 0; j < count; ++j) {  // A(j + d, j) u_j
+        ya_below[2 * j] += a[j] * U[2 * j];
+        ya_below[2 * j + 1] += a[j] * U[2 * j + 1];
+        yb_below[2 * j] += b[j] * U[2 * j];
+        yb_below[2 * j + 1] += b[j] * U[2 * j + 1];
+      }
     }
-    for (Index j = 0; j < count; ++j) {  // A(j, j + d) u_{j+d}
-      ya[2 * j] += a[j] * right[2 * j];
-      ya[2 * j + 1] += a[j] * right[2 * j + 1];
-      yb[2 * j] += b[j] * right[2 * j];
-      yb[2 * j + 1] += b[j] * right[2 * j + 1];
+    {
+      const double* __restrict right = U + 2 * d;
+      for (Index j = 0; j < count; ++j) {  // A(j, j + d) u_{j+d}
+        ya[2 * j] += a[j] * right[2 * j];
+        ya[2 * j + 1] += a[j] * right[2 * j + 1];
+        yb[2 * j] += b[j] * right[2 * j];
+        yb[2 * j + 1] += b[j] * right[2 * j + 1];
+      }
     }
   }
 }
@@ -231,13 +239,17 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
   if (extended) {
     // Kc u as hi + lo (interleaved parts), then + lambda Cc u and the bearings'
     // k u with their products exact, and r's double terms last, by TwoSum
+    // (their rounding errors gathered apart from lo, in err: added to lo, ~n eps
+    // sum |terms|, they would be rounded at its size)
     double* h = ws.hi.data();
     double* l = ws.lo.data();
+    ws.err.setZero(2 * n);
+    double* e = ws.err.data();
     const auto add_complex = [&](Index i, Complex a, double xr, double xi) {
-      add_product(h[2 * i], l[2 * i], a.real(), xr);  // (a.re + j a.im)(xr + j xi)
-      add_product(h[2 * i], l[2 * i], -a.imag(), xi);
-      add_product(h[2 * i + 1], l[2 * i + 1], a.real(), xi);
-      add_product(h[2 * i + 1], l[2 * i + 1], a.imag(), xr);
+      add_product(h[2 * i], e[2 * i], a.real(), xr);  // (a.re + j a.im)(xr + j xi)
+      add_product(h[2 * i], e[2 * i], -a.imag(), xi);
+      add_product(h[2 * i + 1], e[2 * i + 1], a.real(), xi);
+      add_product(h[2 * i + 1], e[2 * i + 1], a.imag(), xr);
     };
     if (damped) {  // + lambda (chi + clo)
       const double* ch = ws.chi.data();
@@ -245,18 +257,22 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
       for (Index i = 0; i < n; ++i) {
         add_complex(i, lambda, ch[2 * i], ch[2 * i + 1]);
         const Complex small = lambda * Complex(cl[2 * i], cl[2 * i + 1]);
-        l[2 * i] += small.real();
-        l[2 * i + 1] += small.imag();
+        e[2 * i] += small.real();
+        e[2 * i + 1] += small.imag();
       }
     }
     for (std::size_t b = 0; b < t.dof.size(); ++b) {
       const Index i = t.dof[b];
       add_complex(i, t.k(b), u(i).real(), u(i).imag());
     }
+    // (hi + r and then + lo both by TwoSum: lo, the compensated product's
+    // gathered errors, reaches ~n eps sum |terms|, 1e4 at 21000 elements, whose
+    // rounding in a plain addition would be above a long-double sum's)
     double* R = reinterpret_cast<double*>(r.data());
     for (Index i = 0; i < 2 * n; ++i) {
       const DoubleDouble v = dd::two_sum(h[i], R[i]);
-      R[i] = v.hi + (v.lo + l[i]);
+      const DoubleDouble t = dd::two_sum(v.hi, l[i]);
+      R[i] = t.hi + ((t.lo + v.lo) + e[i]);
     }
   } else {
     for (std::size_t b = 0; b < t.dof.size(); ++b) Ku(t.dof[b]) += t.k(b) * u(t.dof[b]);

@@ -271,8 +271,8 @@ void residual(const Rotor& rotor, const Pieces& pc, Complex lambda,
     double* R = reinterpret_cast<double*>(r.data());
     for (Index i = 0; i < 2 * n; ++i) {
       const DoubleDouble v = dd::two_sum(h[i], R[i]);
-      const DoubleDouble t = dd::two_sum(v.hi, l[i]);
-      R[i] = t.hi + ((t.lo + v.lo) + e[i]);
+      const DoubleDouble w2 = dd::two_sum(v.hi, l[i]);
+      R[i] = w2.hi + ((w2.lo + v.lo) + e[i]);
     }
   } else {
     for (std::size_t b = 0; b < t.dof.size(); ++b) Ku(t.dof[b]) += t.k(b) * u(t.dof[b]);

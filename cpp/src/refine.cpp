@@ -11,6 +11,15 @@
 namespace ambopt {
 namespace {
 
+// hi + err += a b with the product exact (split by fma), hi by TwoSum, the
+// rounding errors into err.
+inline void add_product(double& hi, double& err, double a, double b) {
+  const double p = a * b;
+  const DoubleDouble s = dd::two_sum(hi, p);
+  hi = s.hi;
+  err += s.lo + std::fma(a, b, -p);
+}
+
 // A u in twice the working precision for a band A given by its diagonals
 // (Rotor::stiffness_diagonals(), damping_diagonals()), Kc u below, as hi + lo
 // over the interleaved real and imaginary parts (2 n doubles each): every
@@ -30,23 +39,14 @@ void compensated_band_product(const MatrixXd& K, const Eigen::Ref<const VectorXc
   double* __restrict h = hi.data();
   double* __restrict l = lo.data();
   const double* __restrict U = reinterpret_cast<const double*>(u.data());
-  // ho + p = s + (that) exactly, with k x = p + e exactly
-  const auto two_sum_into = [](double& ho, double& lw, double k, double x) {
-    const double p = k * x;
-    const double e = std::fma(k, x, -p);
-    const double s = ho + p;
-    const double v = s - ho;
-    lw += ((ho - (s - v)) + (p - v)) + e;
-    ho = s;
-  };
-  // rows offset + j, j < count: k[j] x_j (both parts)
+  // rows offset + j, j < count: k[j] x_j (both parts), by add_product()
   const auto add = [&](const double* __restrict k, const double* __restrict x,
                        Index offset, Index count) {
     double* __restrict ho = h + 2 * offset;
     double* __restrict lw = l + 2 * offset;
     for (Index j = 0; j < count; ++j) {
-      two_sum_into(ho[2 * j], lw[2 * j], k[j], x[2 * j]);
-      two_sum_into(ho[2 * j + 1], lw[2 * j + 1], k[j], x[2 * j + 1]);
+      add_product(ho[2 * j], lw[2 * j], k[j], x[2 * j]);
+      add_product(ho[2 * j + 1], lw[2 * j + 1], k[j], x[2 * j + 1]);
     }
   };
   for (Index d = 0; d <= bw; ++d) {
@@ -54,15 +54,6 @@ void compensated_band_product(const MatrixXd& K, const Eigen::Ref<const VectorXc
     add(k, U, d, n - d);                     // Kc(j + d, j) u_j into row j + d
     if (d > 0) add(k, U + 2 * d, 0, n - d);  // Kc(j, j + d) u_{j+d} into row j
   }
-}
-
-// hi + err += a b with the product exact (split by fma), hi by TwoSum, the
-// rounding errors into err.
-inline void add_product(double& hi, double& err, double a, double b) {
-  const double p = a * b;
-  const DoubleDouble s = dd::two_sum(hi, p);
-  hi = s.hi;
-  err += s.lo + std::fma(a, b, -p);
 }
 
 // max_i |re z_i| + |im z_i|: a norm within a factor sqrt(2) of the max modulus,

@@ -20,6 +20,7 @@ import ambopt
 import numpy as np
 import pytest
 import reference_controllers as rc
+import scipy.linalg
 from ambopt import _core
 from ambopt.controllers import Controller, Notch
 from ambopt.objective import tracked_are_lowest
@@ -219,6 +220,76 @@ def test_a_sensor_beside_its_actuator_beyond_the_dense_limit(flywheel, ki):
         assert np.linalg.norm(T @ u) / (scale * np.linalg.norm(u)) < 1e-11
         assert np.linalg.norm(T.T @ w) / (scale * np.linalg.norm(w)) < 1e-11
         assert w @ Td @ u == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_sensor_far_beside_its_actuator_sensitivities_against_differences(flywheel):
+    """A sensor one coarse node beside its actuator is 300 DOF from it on the mesh
+    split 150 times: its controller term is a rank-one update of the band
+    (Sherman-Morrison-Woodbury, bordered.hpp LowRankUpdate), where before it
+    widened the band to 300 (cubic in the mesh: 130 s for these modes). The
+    lowest modes' T(lambda) is factored in double-double here (needs_extended),
+    the update applied in double. d lambda of the six lowest modes (the bordered
+    solves of eq. 2-23 with the update) against central differences of exact
+    eigen-solves: h = 1e-4 of kp and kd, 1e-3 of ki (the integrators' modes 1C
+    and 2C are good to ~1e-12 here, too little for h = 1e-4: 2e-5 seen); seen
+    <= 6.4e-8."""
+    model = variants(flywheel)["sensor beside"]
+    big = model.refined(150).assemble()
+    b1 = big.model.bearings[0]
+    assert b1.controller.sensor_node - b1.node == 150
+    e = big.sensitivities(5000.0, KP, KD, n_modes=6, ki=KI)
+    g0 = np.concatenate([KP, KD, KI])
+    fd = np.empty_like(e.dlambda)
+    for m in range(g0.size):
+        h = (1e-4 if m < 4 else 1e-3) * g0[m]
+        lam = []
+        for step in (h, -h):
+            g = g0.copy()
+            g[m] += step
+            modes = big.modes(5000.0, g[0:2], g[2:4], n_modes=6, ki=g[4:6])
+            assert list(modes.labels) == list(e.modes.labels)
+            lam.append(modes.eigenvalues)
+        fd[:, m] = (lam[0] - lam[1]) / (2 * h)
+    error = np.abs(e.dlambda - fd).max(axis=0) / np.abs(fd).max(axis=0)
+    assert error.max() < 1e-6
+
+
+@pytest.mark.parametrize(("factor", "tol"), [(4, 1e-10), (25, 1e-7)])
+def test_a_sensor_far_beside_its_actuator_receptance_against_a_dense_solve(
+    flywheel, factor, tol
+):
+    """The frequency responses' band LU (frequency.cpp ShiftedBand) with the sensor
+    8 and 50 DOF from its actuator: the rank-one update as in the eigen-solves,
+    where before the band was widened to the gap (34 s for the sensitivity margins
+    of the mesh split 100 times, now 3 s). The closed-loop receptance at the
+    bearings against a dense LU of T(s) with the reference C(s), refined with its
+    residual in long double (a plain dense solve is good to only ~1e-8 at x4 and
+    1e-4 at x25). Seen 5e-12 at x4; 1.4e-8 at x25, as collocated sensors there
+    (8.7e-9: the response's one refinement step)."""
+    model = variants(flywheel)["sensor beside"]
+    big = model.refined(factor).assemble()
+    speed = 5000.0
+    g = big.gains(KP, KD, ki=KI)
+    M, D, K = big.matrices(speed, KP, KD, ki=KI)
+    rows = big.bearing_dofs
+    E = np.zeros((M.shape[0], rows.size), complex)
+    E[rows, np.arange(rows.size)] = 1.0
+    for s in [2j * math.pi * 20, 2j * math.pi * 400, -30 + 2j * math.pi * 1000]:
+        H = np.asarray(_core.bearing_receptance(big._core, speed * RPM, g, s, True))
+        sl = np.clongdouble(s)
+        T = sl**2 * M.astype(np.clongdouble) + sl * D.astype(np.clongdouble) + K
+        for b, brg in enumerate(big.model.bearings):
+            ctl = brg.controller.to_dict()
+            T[2 * brg.node, 2 * brg.controller.sensor_node] += brg.kappa * (
+                rc.controller_tf(ctl, KP[b], KD[b], KI[b], s)
+            )
+        lu = scipy.linalg.lu_factor(T.astype(complex))
+        x = scipy.linalg.lu_solve(lu, E)
+        for _ in range(3):
+            r = (E - T @ x.astype(np.clongdouble)).astype(complex)
+            x = x + scipy.linalg.lu_solve(lu, r)
+        ref = x[rows]
+        assert np.abs(H - ref).max() < tol * np.abs(ref).max()
 
 
 def test_an_integrators_slow_mode_inside_the_slow_radius(flywheel):

@@ -252,12 +252,8 @@ Rotor::Rotor(RotorSpec spec) : m_spec(std::move(spec)) {
   }
   for (const Support& sp : m_spec.supports) m_cross_coupled |= sp.cross_coupled();
   count_pedestals();
-  m_pencil_bandwidth = kBandwidth;
-  for (Index b = 0; b < n_bearings(); ++b) {
-    const Index gap = std::abs(sensor_dof(b) - bearing_dof(b));
-    if (gap != 0) m_symmetric = false;
-    m_pencil_bandwidth = std::max(m_pencil_bandwidth, gap);
-  }
+  for (Index b = 0; b < n_bearings(); ++b)
+    if (sensor_dof(b) != bearing_dof(b)) m_symmetric = false;
 }
 
 void Rotor::count_pedestals() {

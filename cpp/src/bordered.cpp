@@ -35,7 +35,74 @@ MatrixXcd ComplexBand::dense() const {
       A(i, j) = (*this)(i, j);
     }
   }
+  for (const RankOne& t : m_terms)
+    for (int a = 0; a < 2; ++a)
+      for (int b = 0; b < 2; ++b) A(t.xi[a], t.yi[b]) += t.x[a] * t.y[b];
   return A;
+}
+
+RankOne diagonal_and_rank_one(Index a, Index s, Complex g, bool transposed) {
+  RankOne t;
+  t.xi[0] = t.xi[1] = t.yi[0] = t.yi[1] = a;
+  if (transposed) {
+    t.xi[0] = s;
+    t.x[0] = g;
+    t.x[1] = -g;
+    t.y[0] = 1.0;
+  } else {
+    t.x[0] = 1.0;
+    t.yi[0] = s;
+    t.y[0] = g;
+    t.y[1] = -g;
+  }
+  return t;
+}
+
+void LowRankUpdate::set_terms(const std::vector<RankOne>& terms,
+                              const Eigen::Ref<const VectorXd>& scale, Index n,
+                              Index rows) {
+  m_terms = terms;  // (same count: no allocation)
+  const Index m = static_cast<Index>(m_terms.size());
+  for (RankOne& t : m_terms) {
+    for (int e = 0; e < 2; ++e) {
+      if (t.xi[e] < 0 || t.xi[e] >= n || t.yi[e] < 0 || t.yi[e] >= n)
+        throw InvalidArgument("band matrix: a rank-one term's index is out of range");
+      if (scale.size() == 0) continue;
+      t.x[e] *= scale(t.xi[e]);
+      t.y[e] *= scale(t.yi[e]);
+    }
+  }
+  m_Z.setZero(rows, m);
+  for (Index k = 0; k < m; ++k) {
+    const RankOne& t = m_terms[static_cast<std::size_t>(k)];
+    for (int e = 0; e < 2; ++e) m_Z(t.xi[e], k) += t.x[e];
+  }
+}
+
+bool LowRankUpdate::finish() {
+  const Index m = static_cast<Index>(m_terms.size());
+  MatrixXcd cap = MatrixXcd::Identity(m, m);
+  for (Index k = 0; k < m; ++k) {
+    const RankOne& t = m_terms[static_cast<std::size_t>(k)];
+    for (Index l = 0; l < m; ++l)
+      for (int e = 0; e < 2; ++e) cap(k, l) += t.y[e] * m_Z(t.yi[e], l);
+  }
+  const Eigen::PartialPivLU<MatrixXcd> lu(cap);
+  // (a capacitance near singular: B0 is, where B is not; the callers fall back)
+  if (!m_Z.allFinite() || !(lu.rcond() > 1e-10)) return false;
+  m_cap_inv = lu.inverse();
+  return true;
+}
+
+void LowRankUpdate::apply(Eigen::Ref<MatrixXcd> x) const {
+  const Index m = static_cast<Index>(m_terms.size());
+  if (m == 0) return;
+  MatrixXcd w = MatrixXcd::Zero(m, x.cols());  // Y^T x
+  for (Index k = 0; k < m; ++k) {
+    const RankOne& t = m_terms[static_cast<std::size_t>(k)];
+    for (int e = 0; e < 2; ++e) w.row(k) += t.y[e] * x.row(t.yi[e]);
+  }
+  x.noalias() -= m_Z * (m_cap_inv * w);
 }
 
 BorderedBandLU::BorderedBandLU(ComplexBand P, const Eigen::Ref<const VectorXcd>& b,
@@ -58,6 +125,7 @@ void BorderedBandLU::refactor(const ComplexBand& P,
     throw InvalidArgument("bordered matrix: refactor needs the shape of the first");
   }
   m_P.m_ab = P.m_ab;  // (same size: no allocation)
+  m_P.m_terms = P.m_terms;
   m_col = b;
   m_row = c;
   factor(d);
@@ -74,14 +142,22 @@ void BorderedBandLU::factor(Complex d) {
   }
   m_ok = factor_band(n, m_P.kl(), m_P.ku(), ab.data(), ab.rows(), m_pivot.data(),
                      m_inv_diag.data(), m_col.data(), m_row.data(), d, scale, m_last);
+  if (m_ok)
+    m_ok = m_update.factor(m_P.m_terms, VectorXd(), n, n + 1,
+                           [&](MatrixXcd& Z) { solve_base(Z); });
 }
 
 void BorderedBandLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
-  const Index n = m_P.size();
   if (!m_ok) throw NumericalError("bordered matrix factorization failed");
-  if (rhs.rows() != n + 1) {
+  if (rhs.rows() != m_P.size() + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
+  solve_base(rhs);
+  m_update.apply(rhs);
+}
+
+void BorderedBandLU::solve_base(Eigen::Ref<MatrixXcd> rhs) const {
+  const Index n = m_P.size();
   const auto& ab = m_P.m_ab;
   solve_band(n, m_P.kl(), m_P.ku(), ab.data(), ab.rows(), m_pivot.data(),
              m_inv_diag.data(), m_col.data(), m_row.data(), m_last, rhs.data(),
@@ -135,6 +211,15 @@ double scale_band(const ComplexBand& P, const VectorXd& S, const VectorXcd& b,
       col += mag(qj[i]);
     }
     norm = std::max(norm, col);
+  }
+  // the terms beyond the band, scaled (their entries' sizes added to the norm)
+  if (&Q != &P) Q.terms() = P.terms();
+  for (RankOne& t : Q.terms()) {
+    for (int e = 0; e < 2; ++e) {
+      t.x[e] *= s[t.xi[e]];
+      t.y[e] *= s[t.yi[e]];
+    }
+    norm += (mag(t.x[0]) + mag(t.x[1])) * (mag(t.y[0]) + mag(t.y[1]));
   }
   return norm;
 }
@@ -226,6 +311,8 @@ void BorderedSolver::prepare(Complex d) {
       col += mag(m_P(i, j));
     m_norm = std::max(m_norm, col);
   }
+  for (const RankOne& t : m_P.terms())
+    m_norm += (mag(t.x[0]) + mag(t.x[1])) * (mag(t.y[0]) + mag(t.y[1]));
 }
 
 // Residual of the scaled bordered system, B x - f, column by column (the band
@@ -251,6 +338,11 @@ MatrixXcd BorderedSolver::residual(const MatrixXcd& x, const MatrixXcd& f) const
       last += m_c(j) * xk[j];
     }
     rk[n] += last;
+    for (const RankOne& t : m_P.terms()) {  // + x (y^T x_k)
+      const Complex yx = t.y[0] * xk[t.yi[0]] + t.y[1] * xk[t.yi[1]];
+      rk[t.xi[0]] += t.x[0] * yx;
+      rk[t.xi[1]] += t.x[1] * yx;
+    }
   }
   return r;
 }

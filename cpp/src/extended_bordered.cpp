@@ -20,7 +20,7 @@ void ExtendedBorderedLU::factor(const ComplexBand& hi, const ComplexBand& lo,
                                 const Eigen::Ref<const VectorXcd>& c, Complex d) {
   const Index n = hi.size(), kl = hi.kl(), ku = hi.ku(), ld = hi.ld();
   if (!lo.same_shape(n, kl, ku) || scale.size() != n || b.size() != n ||
-      c.size() != n || n < 1) {
+      c.size() != n || n < 1 || !lo.terms().empty()) {
     throw InvalidArgument("extended bordered matrix: the parts' shapes differ");
   }
   m_n = n;
@@ -55,6 +55,11 @@ void ExtendedBorderedLU::factor(const ComplexBand& hi, const ComplexBand& lo,
   }
   m_ok = factor_band(n, kl, ku, m_ab.data(), ld, m_pivot.data(), m_inv_diag.data(),
                      m_col.data(), m_row.data(), ComplexDD(d), largest, m_last);
+  // (hi's terms beyond the band: their products with the scale are exact too; lo
+  // has none, fill_pencil)
+  if (m_ok)
+    m_ok = m_update.factor(hi.terms(), scale, n, n + 1,
+                           [&](MatrixXcd& Z) { solve_base(Z); });
 }
 
 void ExtendedBorderedLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
@@ -62,6 +67,11 @@ void ExtendedBorderedLU::solve(Eigen::Ref<MatrixXcd> rhs) const {
   if (rhs.rows() != m_n + 1) {
     throw InvalidArgument("bordered solve: right-hand side must have n + 1 rows");
   }
+  solve_base(rhs);
+  m_update.apply(rhs);
+}
+
+void ExtendedBorderedLU::solve_base(Eigen::Ref<MatrixXcd> rhs) const {
   const Index rows = m_n + 1, cols = rhs.cols();
   std::vector<ComplexDD> f(static_cast<std::size_t>(rows * cols));
   for (Index k = 0; k < cols; ++k)

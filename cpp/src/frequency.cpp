@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "ambopt/arnoldi.hpp"
+#include "ambopt/bordered.hpp"
 #include "ambopt/modal.hpp"
 #include "ambopt/parallel.hpp"
 
@@ -26,7 +27,7 @@ class ShiftedBand {
       : m_rotor(rotor),
         m_gains(gains),
         m_n(rotor.n_dof()),
-        m_bw(rotor.pencil_bandwidth()),
+        m_bw(rotor.mass().bandwidth()),
         m_M(2 * m_bw + 1, m_n),
         m_D(2 * m_bw + 1, m_n),
         m_K(2 * m_bw + 1, m_n),
@@ -61,10 +62,19 @@ class ShiftedBand {
     m_lu.bottomRows(2 * m_bw + 1) = s2 * m_M + s * m_D + m_K;
     // a controlled rotor's kappa_b C_b(s) at its bearings (controller.hpp)
     m_rotor.controller_terms(m_gains, s, m_z);
+    m_terms.clear();
     for (std::size_t b = 0; b < m_z.size(); ++b) {  // at (actuator, sensor)
       const Index a = m_rotor.term_dof(static_cast<Index>(b));
       const Index c = m_rotor.term_sensor_dof(static_cast<Index>(b));
-      m_lu(kv + a - c, c) += m_z[b].value;
+      const Complex g = m_z[b].value;
+      if (std::abs(a - c) <= m_bw) {
+        m_lu(kv + a - c, c) += g;
+        continue;
+      }
+      // a sensor beyond the band (a fine mesh): g on the actuator's diagonal and
+      // the difference as a rank-one term (as refine.cpp fill_pencil)
+      m_lu(kv, a) += g;
+      m_terms.push_back(diagonal_and_rank_one(a, c, g, false));
     }
     Index ju = 0;
     for (Index j = 0; j < m_n; ++j) {
@@ -92,7 +102,8 @@ class ShiftedBand {
         for (Index t = 1; t <= km; ++t) at(j + t, c) -= at(j + t, j) * u;
       }
     }
-    return true;
+    return m_update.factor(m_terms, VectorXd(), m_n, m_n,
+                           [&](MatrixXcd& Z) { solve_base(Z); });
   }
 
   // Solves P(s) X = B in place for the factored s, with one step of iterative
@@ -132,6 +143,13 @@ class ShiftedBand {
 
   // Solves P(s) X = B in place, for the factored s.
   void solve(MatrixXcd& X) const {
+    solve_base(X);
+    m_update.apply(X);
+  }
+
+ private:
+  // Solves with the band LU alone (without m_terms).
+  void solve_base(MatrixXcd& X) const {
     const Index kl = m_bw, kv = 2 * m_bw;
     for (Index j = 0; j < m_n; ++j) {
       if (m_pivot(j) != j) X.row(j).swap(X.row(m_pivot(j)));
@@ -145,14 +163,15 @@ class ShiftedBand {
     }
   }
 
- private:
   static double cabs1(Complex z) { return std::abs(z.real()) + std::abs(z.imag()); }
   Complex& at(Index i, Index j) { return m_lu(2 * m_bw + i - j, j); }
   const Complex& at(Index i, Index j) const { return m_lu(2 * m_bw + i - j, j); }
 
   const Rotor& m_rotor;
   VectorXd m_gains;
-  std::vector<Jet> m_z;  // the controller terms at m_s
+  std::vector<Jet> m_z;          // the controller terms at m_s
+  std::vector<RankOne> m_terms;  // those of m_z beyond the band
+  LowRankUpdate m_update;        // m_terms applied to the band LU's solves
   Index m_n, m_bw;
   Complex m_s;
   MatrixXd m_M;

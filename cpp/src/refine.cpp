@@ -349,13 +349,13 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
                  bool shaft_stiffness, ComplexBand& P, ComplexBand* lo = nullptr) {
   const Index n = rotor.n_dof(), bw = rotor.mass().bandwidth();
   const double with_kc = shaft_stiffness ? 1.0 : 0.0;
-  const Index kb = rotor.pencil_bandwidth();
   for (ComplexBand* B : {&P, lo}) {
     if (!B) continue;
-    if (B->same_shape(n, kb, kb)) {
+    if (B->same_shape(n, bw, bw)) {
       B->set_zero_outside(bw);  // (the diagonals |i - j| <= bw are all written below)
+      B->terms().clear();
     } else {
-      *B = ComplexBand(n, kb, kb);
+      *B = ComplexBand(n, bw, bw);
     }
   }
   const Complex lam2 = lambda * lambda, jw(0.0, -pc.omega);
@@ -421,11 +421,19 @@ void fill_pencil(const Rotor& rotor, const Pieces& pc, Complex lambda, bool tran
     for (std::size_t b = 0; b < z.size(); ++b) {
       const Index a = rotor.term_dof(static_cast<Index>(b));
       const Index s = rotor.term_sensor_dof(static_cast<Index>(b));
-      if (transposed) {
-        add(s, a, z[b].value);
-      } else {
-        add(a, s, z[b].value);
+      const Complex g = z[b].value;
+      if (std::abs(a - s) <= bw) {
+        if (transposed) {
+          add(s, a, g);
+        } else {
+          add(a, s, g);
+        }
+        continue;
       }
+      // a sensor beyond the band (a fine mesh): g on the actuator's diagonal, as a
+      // collocated controller, and the difference as a rank-one term
+      add(a, a, g);
+      P.terms().push_back(diagonal_and_rank_one(a, s, g, transposed));
     }
   }
 }
@@ -464,7 +472,7 @@ void extended_pencil(const Rotor& rotor, double omega,
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed, bool shaft_stiffness) {
-  const Index kb = rotor.pencil_bandwidth();
+  const Index kb = rotor.mass().bandwidth();
   ComplexBand P(rotor.n_dof(), kb, kb);
   fill_pencil(rotor, pieces(rotor, omega, gains), lambda, transposed, shaft_stiffness,
               P);
@@ -753,8 +761,8 @@ NewtonPair newton_iteration(const Rotor& rotor, double omega,
   double last_step = std::numeric_limits<double>::infinity();
   const double floor = lambda_floor(rotor, pc.terms);
   F.resize(n + 1);
-  ComplexBand& P = ws.P;  // T(lambda) of each step, in one storage
-  const Index kb = rotor.pencil_bandwidth();
+  ComplexBand& P = ws.P;                      // T(lambda) of each step, in one storage
+  const Index kb = rotor.mass().bandwidth();  // (fill_pencil's band)
   if (ws.spare && ws.spare->same_shape(n, kb, kb)) out.jacobian = std::move(ws.spare);
   ws.spare.reset();
   bool refined = false;  // Newton's corrections by solve_refined()

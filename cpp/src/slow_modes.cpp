@@ -23,6 +23,10 @@ MatrixXcd band_times(const ComplexBand& B, const MatrixXcd& x) {
     const Index lo = std::max<Index>(0, j - B.ku()), hi = std::min(n - 1, j + B.kl());
     for (Index i = lo; i <= hi; ++i) y.row(i) += B(i, j) * x.row(j);
   }
+  for (const RankOne& t : B.terms()) {  // + x (y^T x)
+    const Eigen::RowVectorXcd yx = t.y[0] * x.row(t.yi[0]) + t.y[1] * x.row(t.yi[1]);
+    for (int e = 0; e < 2; ++e) y.row(t.xi[e]) += t.x[e] * yx;
+  }
   return y;
 }
 
@@ -64,6 +68,12 @@ Reduced reduce(const Rotor& rotor, double omega, const Eigen::Ref<const VectorXd
     for (Index j = 0; j <= std::min(n - 1, i + T.ku()); ++j) T(i, j) = 0.0;
     for (Index j = 0; j <= std::min(n - 1, i + T.kl()); ++j) T(j, i) = 0.0;
     T(i, i) = 1.0;
+  }
+  for (RankOne& t : T.terms()) {  // (their entries in those rows and columns too)
+    for (int e = 0; e < 2; ++e) {
+      if (t.xi[e] < 2) t.x[e] = 0.0;
+      if (t.yi[e] < 2) t.y[e] = 0.0;
+    }
   }
   MatrixXcd rhs = MatrixXcd::Zero(n + 1, 2);
   rhs.topRows(n) = EV;

@@ -205,8 +205,6 @@ class Rotor {
   // False if a sensor is beside its actuator: T(lambda) is then not symmetric
   // (kappa C(lambda) at (actuator, sensor)), and modes need left eigenvectors.
   bool symmetric() const { return m_symmetric; }
-  // Half-bandwidth of T(lambda): 3, or the farthest sensor from its actuator.
-  Index pencil_bandwidth() const { return m_pencil_bandwidth; }
   // Throws InvalidArgument unless gains has n_gains() finite entries (free corners
   // > 0).
   void check_gains(const Eigen::Ref<const VectorXd>& gains) const;
@@ -334,7 +332,6 @@ class Rotor {
   bool m_cross_coupled = false;
   bool m_rational = false;
   Index m_n_pedestals = 0;
-  Index m_pencil_bandwidth = 3;
 };
 
 }  // namespace ambopt

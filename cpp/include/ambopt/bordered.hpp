@@ -24,8 +24,24 @@
 
 namespace ambopt {
 
+// A rank-one term x y^T of a matrix beyond its band, x and y with at most two
+// entries each (index, value; an unused entry has value 0): a sensor beside its
+// actuator, far from it on a fine mesh (kappa C(lambda) at (actuator, sensor)),
+// which as a band entry would widen the band to their distance.
+struct RankOne {
+  Index xi[2] = {0, 0}, yi[2] = {0, 0};
+  Complex x[2] = {0.0, 0.0}, y[2] = {0.0, 0.0};
+};
+
+// The entry g at (a, s) far off the band as g at (a, a), in the band, plus the
+// rank-one term g e_a (e_s - e_a)^T returned (transposed: g at (s, a), the term
+// g (e_s - e_a) e_a^T): the matrix is the same, and without the term its band is
+// that of a collocated controller.
+RankOne diagonal_and_rank_one(Index a, Index s, Complex g, bool transposed);
+
 // General complex band matrix with room for the fill of partial pivoting
-// (LAPACK layout: ab(kl + ku + i - j, j) = A(i, j)).
+// (LAPACK layout: ab(kl + ku + i - j, j) = A(i, j)), plus rank-one terms beyond the
+// band: A = band + sum x y^T (terms(); none for most rotors).
 class ComplexBand {
  public:
   ComplexBand(Index n, Index kl, Index ku);
@@ -40,8 +56,15 @@ class ComplexBand {
   Complex* data() { return m_ab.data(); }
   const Complex* data() const { return m_ab.data(); }
   Index ld() const { return m_ab.rows(); }
-  // All entries (and the fill rows) to 0, keeping the storage.
-  void set_zero() { m_ab.setZero(); }
+  // The rank-one terms beyond the band (the solvers apply them by the
+  // Sherman-Morrison-Woodbury formula: LowRankUpdate).
+  std::vector<RankOne>& terms() { return m_terms; }
+  const std::vector<RankOne>& terms() const { return m_terms; }
+  // All entries (and the fill rows) to 0, keeping the storage; no terms.
+  void set_zero() {
+    m_ab.setZero();
+    m_terms.clear();
+  }
   // Every entry to 0 but the diagonals |i - j| <= d, which the caller then writes
   // in full (a pencil's own band): the fill rows and the outer diagonals only. The
   // storage of those diagonals outside the matrix (its corners) keeps its zeros
@@ -57,6 +80,43 @@ class ComplexBand {
   friend class BorderedSolver;
   Index m_n, m_kl, m_ku;
   MatrixXcd m_ab;
+  std::vector<RankOne> m_terms;
+};
+
+// The rank-one terms of a band matrix (ComplexBand::terms()) added to a factored
+// base B0 (a band LU of the band alone, bordered or not): B = B0 + X Y^T, solved
+// by the Sherman-Morrison-Woodbury formula x = y - Z (I + Y^T Z)^-1 Y^T y,
+// y = B0^-1 f, Z = B0^-1 X (one solve per term, at the factorization). With the
+// controller's term moved onto the actuator's diagonal (refine.cpp fill_pencil,
+// frequency.cpp ShiftedBand) B0 is the rotor with collocated control, regular
+// wherever B is; the callers' residual checks and refinements judge the result.
+class LowRankUpdate {
+ public:
+  // Z and the capacitance I + Y^T Z for the terms scaled by diag(scale) on both
+  // sides (scale empty: unscaled), `rows` the size of B0 (n, or n + 1 with a
+  // border; the terms' indices are below n). `solve_base(Z)` solves B0 in place.
+  // False if the capacitance is near singular.
+  template <class Solve>
+  bool factor(const std::vector<RankOne>& terms,
+              const Eigen::Ref<const VectorXd>& scale, Index n, Index rows,
+              Solve&& solve_base) {
+    set_terms(terms, scale, n, rows);
+    if (m_terms.empty()) return true;
+    solve_base(m_Z);
+    return finish();
+  }
+  // x <- x - Z (I + Y^T Z)^-1 Y^T x for each column of x (rows x k), x = B0^-1 f.
+  void apply(Eigen::Ref<MatrixXcd> x) const;
+  bool empty() const { return m_terms.empty(); }
+
+ private:
+  void set_terms(const std::vector<RankOne>& terms,
+                 const Eigen::Ref<const VectorXd>& scale, Index n,
+                 Index rows);    // m_terms scaled, m_Z = X
+  bool finish();                 // the capacitance from m_Z, factored
+  std::vector<RankOne> m_terms;  // scaled
+  MatrixXcd m_Z;                 // B0^-1 X, rows x m
+  MatrixXcd m_cap_inv;           // (I + Y^T Z)^-1, m x m
 };
 
 // The final 2x2 block of a bordered band LU (rows/columns {n-1, border}),
@@ -83,13 +143,15 @@ class BorderedBandLU {
   void solve(Eigen::Ref<MatrixXcd> rhs) const;
 
  private:
-  void factor(Complex d);   // of m_P, m_col, m_row as set
+  void factor(Complex d);                            // of m_P, m_col, m_row as set
+  void solve_base(Eigen::Ref<MatrixXcd> rhs) const;  // B0 (the band alone)
   ComplexBand m_P;          // L multipliers below, U on and above the diagonal
   Eigen::VectorXi m_pivot;  // row swapped with row j at step j
   VectorXcd m_inv_diag;     // 1 / U(j, j), j < n - 1
   VectorXcd m_col;          // border column, transformed
   VectorXcd m_row;          // border row multipliers (first n-1 entries)
   Block2<Complex> m_last;   // final 2x2 block
+  LowRankUpdate m_update;   // m_P's terms beyond the band
   bool m_ok = true;
 };
 
@@ -115,11 +177,13 @@ class ExtendedBorderedLU {
   void solve(Eigen::Ref<MatrixXcd> rhs) const;
 
  private:
+  void solve_base(Eigen::Ref<MatrixXcd> rhs) const;  // B0 (the band alone)
   Index m_n = 0, m_kl = 0, m_ku = 0;
   std::vector<ComplexDD> m_ab;  // LAPACK band layout as ComplexBand's
   std::vector<ComplexDD> m_inv_diag, m_col, m_row;
   std::vector<int> m_pivot;
   Block2<ComplexDD> m_last;
+  LowRankUpdate m_update;  // hi's terms beyond the band (in double)
   bool m_ok = false;
 };
 

@@ -10,10 +10,11 @@
 
 namespace ambopt {
 
-// P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3, or
-// Rotor::pencil_bandwidth() with sensors beside their actuators); `transposed`:
-// P(lambda)^T (it differs only there). Without `shaft_stiffness`: P(lambda) - Kc,
-// the terms that do work on a rigid motion (slow_modes.hpp).
+// P(lambda) = lambda^2 M + lambda D + K of the rotor in band form (kl = ku = 3);
+// a sensor beside its actuator farther than the band is a rank-one term
+// (ComplexBand::terms(), with kappa C(lambda) on the actuator's diagonal in the
+// band); `transposed`: P(lambda)^T (it differs only there). Without `shaft_stiffness`:
+// P(lambda) - Kc, the terms that do work on a rigid motion (slow_modes.hpp).
 ComplexBand pencil(const Rotor& rotor, double omega,
                    const Eigen::Ref<const VectorXd>& gains, Complex lambda,
                    bool transposed = false, bool shaft_stiffness = true);

@@ -254,7 +254,7 @@ def test_a_sensor_far_beside_its_actuator_sensitivities_against_differences(flyw
     assert error.max() < 1e-6
 
 
-@pytest.mark.parametrize(("factor", "tol"), [(4, 1e-10), (25, 1e-7)])
+@pytest.mark.parametrize(("factor", "tol"), [(4, 1e-10), (25, 1e-8)])
 def test_a_sensor_far_beside_its_actuator_receptance_against_a_dense_solve(
     flywheel, factor, tol
 ):
@@ -264,8 +264,9 @@ def test_a_sensor_far_beside_its_actuator_receptance_against_a_dense_solve(
     of the mesh split 100 times, now 3 s). The closed-loop receptance at the
     bearings against a dense LU of T(s) with the reference C(s), refined with its
     residual in long double (a plain dense solve is good to only ~1e-8 at x4 and
-    1e-4 at x25). Seen 5e-12 at x4; 1.4e-8 at x25, as collocated sensors there
-    (8.7e-9: the response's one refinement step)."""
+    1e-4 at x25). Seen 5e-12 at x4; at x25 1.8e-9 (1.4e-8 with the response's one
+    refinement step before, as collocated sensors there: 8.7e-9; now it refines
+    until the correction is below 1e-7 of the response)."""
     model = variants(flywheel)["sensor beside"]
     big = model.refined(factor).assemble()
     speed = 5000.0

@@ -590,3 +590,37 @@ def test_an_unstable_closed_loop_has_no_margins(flywheel_system):
 def test_limits_given_as_text_are_refused(bad):
     with pytest.raises(ValueError, match="limits must be three numbers"):
         check_limits(bad)
+
+
+@pytest.mark.parametrize(("factor", "offsets"), [(1, (0, 2)), (2, (1, 1))])
+def test_the_peak_of_a_conjugate_pair_is_the_maximum_not_its_flank(factor, offsets):
+    """At 0 rpm every mode's backward and forward whirl are a conjugate pair: one
+    |Im lambda| but for round-off, so the scan grid had each of their half-power
+    points twice, ~1e-12 apart, and a peak refined from such a point had a bracket
+    of ~0 width on one side. Found by an independent review: with the controllers
+    as built and bearing 2's sensor two nodes inboard the peak was reported on the
+    flank of the true one (2.4466 at 1003.888 Hz against 2.6436 at 1004.470 Hz),
+    with the sensors beside on the mesh split twice 6.306 against 6.349; which
+    mesh failed flipped with round-off. Now the reported peak is the maximum of
+    |S| over a dense scan of the band and a fine one about the peak (|S| itself is
+    checked against the real model above)."""
+    import dataclasses
+
+    from test_controllers import BUILT, ETA, KD, KI, KP, with_controllers
+
+    fly = ambopt.load_model("flywheel")
+    ctl = [
+        dataclasses.replace(BUILT, sensor_node=b.node + d)
+        for b, d in zip(fly.bearings, offsets)
+    ]
+    system = with_controllers(fly, ctl, structural_damping=ETA).refined(factor)
+    system = system.assemble()
+    (margins,) = sensitivity_margins(system, [0.0], KP, KD, ki=KI)
+    for a in margins.axes:
+        f = np.concatenate(
+            [np.geomspace(1.0, 1e4, 4000), np.linspace(0.97, 1.03, 3001) * a.frequency_hz]
+        )
+        S = np.abs(axis_responses(system, 0.0, KP, KD, ki=KI, frequency_hz=f).S)
+        assert a.peak >= S[:, a.bearing - 1].max() * (1 - 1e-9)
+        at = axis_responses(system, 0.0, KP, KD, ki=KI, frequency_hz=[a.frequency_hz])
+        assert abs(at.S[0, a.bearing - 1]) == pytest.approx(a.peak, rel=1e-9)

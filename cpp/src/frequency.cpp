@@ -106,14 +106,41 @@ class ShiftedBand {
                            [&](MatrixXcd& Z) { solve_base(Z); });
   }
 
-  // Solves P(s) X = B in place for the factored s, with one step of iterative
-  // refinement whose residual B - P(s) X is accumulated in long double from the
-  // band pieces: the bearing stiffness (~1e5 N/m) beside FE entries of ~1e10 makes
-  // P badly scaled, and a plain solve gives the receptance to only ~1e-10.
+  // Solves P(s) X = B in place for the factored s, with iterative refinement
+  // whose residual B - P(s) X is accumulated in long double from the band pieces:
+  // the bearing stiffness (~1e5 N/m) beside FE entries of ~1e10 makes P badly
+  // scaled, and a plain solve gives the receptance to only ~1e-10 on the flywheel
+  // (one step then suffices), ~1e-2 on its mesh split 60 times, where one step left
+  // it 1e-4 off (found by an independent review). Steps until the correction is
+  // below 1e-7 of X (the error left is that times the steps' contraction, itself
+  // ~ the first correction's size), at most kMaxSteps, and never one that grows.
   void solve_refined(MatrixXcd& X) const {
+    constexpr int kMaxSteps = 6;
     const MatrixXcd B = X;
     solve(X);
     MatrixXcd R(m_n, X.cols());
+    double last = std::numeric_limits<double>::infinity();
+    for (int step = 0; step < kMaxSteps; ++step) {
+      residual(B, X, R);
+      solve(R);
+      const double size = R.cwiseAbs().maxCoeff();
+      if (!(size < last)) break;  // (not contracting: X as it is)
+      X += R;
+      last = size;
+      if (size <= 1e-7 * X.cwiseAbs().maxCoeff()) break;
+    }
+  }
+
+  // Solves P(s) X = B in place, for the factored s.
+  void solve(MatrixXcd& X) const {
+    solve_base(X);
+    m_update.apply(X);
+  }
+
+ private:
+  // R = B - P(s) X in long double (the band pieces and the controller terms at
+  // (actuator, sensor)), rounded to double.
+  void residual(const MatrixXcd& B, const MatrixXcd& X, MatrixXcd& R) const {
     using LC = std::complex<long double>;
     const LC s(m_s.real(), m_s.imag()), s2 = s * s;
     for (Index c = 0; c < X.cols(); ++c) {
@@ -137,17 +164,8 @@ class ShiftedBand {
             Complex(static_cast<double>(acc.real()), static_cast<double>(acc.imag()));
       }
     }
-    solve(R);
-    X += R;
   }
 
-  // Solves P(s) X = B in place, for the factored s.
-  void solve(MatrixXcd& X) const {
-    solve_base(X);
-    m_update.apply(X);
-  }
-
- private:
   // Solves with the band LU alone (without m_terms).
   void solve_base(MatrixXcd& X) const {
     const Index kl = m_bw, kv = 2 * m_bw;
@@ -366,11 +384,24 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
   }
   if (poles.ok) {
     const double spacing = grid > 1 ? (l1 - l0) / (grid - 1) : 1.0;  // in log w
+    std::vector<std::pair<double, double>> done;  // (centre, half) of those placed
     for (Index k = 0; k < poles.values.size(); ++k) {
       const double centre = std::abs(poles.values(k).imag());
       const double half = std::abs(poles.values(k).real());  // half-power half-width
       // a resonance wider than the log spacing is resolved by the log grid
       if (!(centre > lo && centre < hi) || half > 0.5 * spacing * centre) continue;
+      // A conjugate pair (at 0 rpm every mode's backward and forward whirl) has
+      // one |Im lambda| but for round-off: its points would come twice, ~1e-12
+      // apart, and a peak refined between such a pair and its neighbour had a
+      // bracket of ~0 width on one side (the peak reported on the flank of the
+      // true one, 2.447 against 2.644). A pole within 1e-3 half-widths of one
+      // placed adds nothing.
+      const bool placed = std::any_of(done.begin(), done.end(), [&](const auto& p) {
+        return std::abs(p.first - centre) <= 1e-3 * std::min(p.second, half) &&
+               std::abs(p.second - half) <= 1e-3 * std::max(p.second, half);
+      });
+      if (placed) continue;
+      done.emplace_back(centre, half);
       for (int t = -2; t <= 2; ++t) {  // a peak between two is >= 0.89 of its top
         const double v = centre + t * half;
         if (v > lo && v < hi) w.push_back(v);
@@ -378,7 +409,11 @@ std::vector<double> scan_grid(const Rotor& rotor, double omega, const VectorXd& 
     }
   }
   std::sort(w.begin(), w.end());
-  w.erase(std::unique(w.begin(), w.end()), w.end());
+  // (and points within 1e-9 of each other as one: a peak's bracket is its
+  // neighbours)
+  w.erase(std::unique(w.begin(), w.end(),
+                      [](double a, double b) { return b - a <= 1e-9 * std::abs(b); }),
+          w.end());
   return w;
 }
 

@@ -617,9 +617,8 @@ def test_the_peak_of_a_conjugate_pair_is_the_maximum_not_its_flank(factor, offse
     system = system.assemble()
     (margins,) = sensitivity_margins(system, [0.0], KP, KD, ki=KI)
     for a in margins.axes:
-        f = np.concatenate(
-            [np.geomspace(1.0, 1e4, 4000), np.linspace(0.97, 1.03, 3001) * a.frequency_hz]
-        )
+        about = np.linspace(0.97, 1.03, 3001) * a.frequency_hz
+        f = np.concatenate([np.geomspace(1.0, 1e4, 4000), about])
         S = np.abs(axis_responses(system, 0.0, KP, KD, ki=KI, frequency_hz=f).S)
         assert a.peak >= S[:, a.bearing - 1].max() * (1 - 1e-9)
         at = axis_responses(system, 0.0, KP, KD, ki=KI, frequency_hz=[a.frequency_hz])

@@ -226,13 +226,17 @@ def test_a_sensor_far_beside_its_actuator_sensitivities_against_differences(flyw
     """A sensor one coarse node beside its actuator is 300 DOF from it on the mesh
     split 150 times: its controller term is a rank-one update of the band
     (Sherman-Morrison-Woodbury, bordered.hpp LowRankUpdate), where before it
-    widened the band to 300 (cubic in the mesh: 130 s for these modes). The
-    lowest modes' T(lambda) is factored in double-double here (needs_extended),
+    widened the band to 300 (cubic in the mesh: ~130 s for these sensitivities).
+    The lowest modes' T(lambda) is factored in double-double here (needs_extended),
     the update applied in double. d lambda of the six lowest modes (the bordered
-    solves of eq. 2-23 with the update) against central differences of exact
-    eigen-solves: h = 1e-4 of kp and kd, 1e-3 of ki (the integrators' modes 1C
-    and 2C are good to ~1e-12 here, too little for h = 1e-4: 2e-5 seen); seen
-    <= 6.4e-8."""
+    solves of eq. 2-23 with the update) against Richardson-extrapolated central
+    differences of exact eigen-solves (h = 1e-3 and 2e-3 of each gain). What bounds
+    the comparison is the eigen-solves' own accuracy on this mesh, which depends on
+    the rounding of the build: the sensitivities of the release and the sanitizer
+    builds agree to 1e-13, but the perturbed eigenvalues differ by up to 1.6e-9,
+    and the differences by up to 1.2e-6 (release) and 2.7e-5 (sanitizers; the
+    integrators' mode 2C). A wrong update is off by O(1) (the one-sided
+    sensitivities of such a rotor were 78 % off)."""
     model = variants(flywheel)["sensor beside"]
     big = model.refined(150).assemble()
     b1 = big.model.bearings[0]
@@ -241,17 +245,19 @@ def test_a_sensor_far_beside_its_actuator_sensitivities_against_differences(flyw
     g0 = np.concatenate([KP, KD, KI])
     fd = np.empty_like(e.dlambda)
     for m in range(g0.size):
-        h = (1e-4 if m < 4 else 1e-3) * g0[m]
-        lam = []
-        for step in (h, -h):
-            g = g0.copy()
-            g[m] += step
-            modes = big.modes(5000.0, g[0:2], g[2:4], n_modes=6, ki=g[4:6])
-            assert list(modes.labels) == list(e.modes.labels)
-            lam.append(modes.eigenvalues)
-        fd[:, m] = (lam[0] - lam[1]) / (2 * h)
+        central = []
+        for h in (1e-3 * g0[m], 2e-3 * g0[m]):
+            lam = []
+            for step in (h, -h):
+                g = g0.copy()
+                g[m] += step
+                modes = big.modes(5000.0, g[0:2], g[2:4], n_modes=6, ki=g[4:6])
+                assert list(modes.labels) == list(e.modes.labels)
+                lam.append(modes.eigenvalues)
+            central.append((lam[0] - lam[1]) / (2 * h))
+        fd[:, m] = (4 * central[0] - central[1]) / 3
     error = np.abs(e.dlambda - fd).max(axis=0) / np.abs(fd).max(axis=0)
-    assert error.max() < 1e-6
+    assert error.max() < 1e-4
 
 
 @pytest.mark.parametrize(("factor", "tol"), [(4, 1e-10), (25, 1e-8)])

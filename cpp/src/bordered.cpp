@@ -67,10 +67,8 @@ void LowRankUpdate::set_terms(const std::vector<RankOne>& terms,
     for (int e = 0; e < 2; ++e) {
       if (t.xi[e] < 0 || t.xi[e] >= n || t.yi[e] < 0 || t.yi[e] >= n)
         throw InvalidArgument("band matrix: a rank-one term's index is out of range");
-      if (scale.size() == 0) continue;
-      t.x[e] *= scale(t.xi[e]);
-      t.y[e] *= scale(t.yi[e]);
     }
+    if (scale.size() != 0) t.scale(scale);
   }
   m_Z.setZero(rows, m);
   for (Index k = 0; k < m; ++k) {
@@ -215,11 +213,8 @@ double scale_band(const ComplexBand& P, const VectorXd& S, const VectorXcd& b,
   // the terms beyond the band, scaled (their entries' sizes added to the norm)
   if (&Q != &P) Q.terms() = P.terms();
   for (RankOne& t : Q.terms()) {
-    for (int e = 0; e < 2; ++e) {
-      t.x[e] *= s[t.xi[e]];
-      t.y[e] *= s[t.yi[e]];
-    }
-    norm += (mag(t.x[0]) + mag(t.x[1])) * (mag(t.y[0]) + mag(t.y[1]));
+    t.scale(s);
+    norm += t.size();
   }
   return norm;
 }
@@ -311,8 +306,7 @@ void BorderedSolver::prepare(Complex d) {
       col += mag(m_P(i, j));
     m_norm = std::max(m_norm, col);
   }
-  for (const RankOne& t : m_P.terms())
-    m_norm += (mag(t.x[0]) + mag(t.x[1])) * (mag(t.y[0]) + mag(t.y[1]));
+  for (const RankOne& t : m_P.terms()) m_norm += t.size();
 }
 
 // Residual of the scaled bordered system, B x - f, column by column (the band

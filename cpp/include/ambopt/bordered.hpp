@@ -16,6 +16,7 @@
 // O(n (kl + ku)) per right-hand side: linear in the number of elements.
 #pragma once
 
+#include <cmath>
 #include <optional>
 #include <vector>
 
@@ -31,6 +32,19 @@ namespace ambopt {
 struct RankOne {
   Index xi[2] = {0, 0}, yi[2] = {0, 0};
   Complex x[2] = {0.0, 0.0}, y[2] = {0.0, 0.0};
+  // S x y^T S for S = diag(s) (s indexable by the DOF).
+  template <class Scale>
+  void scale(const Scale& s) {
+    for (int e = 0; e < 2; ++e) {
+      x[e] *= s[xi[e]];
+      y[e] *= s[yi[e]];
+    }
+  }
+  // A bound of its entries' sizes (|re| + |im|), for the matrix's norm.
+  double size() const {
+    const auto mag = [](Complex z) { return std::abs(z.real()) + std::abs(z.imag()); };
+    return (mag(x[0]) + mag(x[1])) * (mag(y[0]) + mag(y[1]));
+  }
 };
 
 // The entry g at (a, s) far off the band as g at (a, a), in the band, plus the
